@@ -1,0 +1,3 @@
+from ballbal.cli import app
+
+app()

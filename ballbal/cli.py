@@ -1,0 +1,32 @@
+"""The ``ballbal`` command line: thin commands that parse, load, call one function, report.
+
+Commands live in modules of their own (``cli_*.py``), each exposing ``register(app)``; this file
+only assembles them.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+app = typer.Typer(
+    name="ballbal",
+    help="Balance a ball on a plate: design, simulate, calibrate cameras, run the rig.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# One entry per command module; each module defines ``register(app: typer.Typer) -> None``.
+_COMMAND_MODULES = [
+    "ballbal.cli_core",
+]
+
+for _name in _COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,29 @@
+"""What every command shares: user errors become one line on stderr and exit code 1."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import ParamSpec, TypeVar
+
+import typer
+
+from ballbal.errors import UserError
+
+P = ParamSpec("P")
+T = TypeVar("T")
+
+
+def report_user_errors(command: Callable[P, T]) -> Callable[P, T]:
+    """Wrap a typer command: a ``UserError`` prints ``error: <message>`` and exits with code 1."""
+
+    @functools.wraps(command)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> T:
+        try:
+            return command(*args, **kwargs)
+        except UserError as error:
+            print(f"error: {error}", file=sys.stderr)
+            raise typer.Exit(code=1) from None
+
+    return wrapper

@@ -1,0 +1,2 @@
+"""Controller design (LQR) and reference trajectories."""
+

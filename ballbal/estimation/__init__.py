@@ -1,0 +1,2 @@
+"""State estimation: EKF steps, delay compensation, outlier gating."""
+

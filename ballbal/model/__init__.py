@@ -1,0 +1,2 @@
+"""Plant model: state ordering, parameters, ball and robot dynamics, combined plant."""
+

@@ -1,0 +1,2 @@
+"""Figures (matplotlib lives only here)."""
+

@@ -1,0 +1,2 @@
+"""The real-time rig: virtual rig, control loop, safety supervisor, run journal."""
+

@@ -1,0 +1,2 @@
+"""KUKA FRI 1.x: wire codec, transport, client session, command limits."""
+

@@ -1,0 +1,2 @@
+"""Closed-loop simulation and its metrics."""
+

@@ -1,0 +1,2 @@
+"""Stereo vision: geometry, calibration, colour model, ball finding, rendering, sources."""
+
