@@ -1,0 +1,93 @@
+"""Camera geometry, pure numpy: pinhole cameras with OpenCV's distortion model, projection,
+frames. No cv2 here, so the math can be tested and reused without OpenCV.
+
+Frames live in names: ``cam_from_world`` (4, 4) maps homogeneous points of W into the camera
+frame (x right, y down, z forward, OpenCV's convention); points ``p_world`` (n, 3); pixels
+``uv_px`` (n, 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """One calibrated camera.
+
+    Attributes
+    ----------
+    camera_matrix : (3, 3) intrinsics K, pixels.
+    dist_coeffs : (5,) OpenCV distortion k1, k2, p1, p2, k3.
+    image_size : (width, height) in pixels.
+    cam_from_world : (4, 4) rigid transform from W to the camera frame, metres.
+    """
+
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray
+    image_size: tuple[int, int]
+    cam_from_world: np.ndarray
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.camera_matrix, dtype=float)
+        d = np.asarray(self.dist_coeffs, dtype=float).reshape(-1)
+        t = np.asarray(self.cam_from_world, dtype=float)
+        if k.shape != (3, 3):
+            raise ValueError(f"camera_matrix must be (3, 3), got {k.shape}")
+        if d.shape != (5,):
+            raise ValueError(f"dist_coeffs must have 5 entries, got {d.shape}")
+        if t.shape != (4, 4):
+            raise ValueError(f"cam_from_world must be (4, 4), got {t.shape}")
+        object.__setattr__(self, "camera_matrix", k)
+        object.__setattr__(self, "dist_coeffs", d)
+        object.__setattr__(self, "cam_from_world", t)
+        object.__setattr__(self, "image_size", (int(self.image_size[0]), int(self.image_size[1])))
+
+    @property
+    def world_from_cam(self) -> np.ndarray:
+        """(4, 4) inverse of ``cam_from_world``."""
+        return invert_rigid(self.cam_from_world)
+
+    @property
+    def centre_world(self) -> np.ndarray:
+        """(3,) the optical centre in W."""
+        return self.world_from_cam[:3, 3]
+
+
+def invert_rigid(a_from_b: np.ndarray) -> np.ndarray:
+    """Inverse (4, 4) of a rigid transform (4, 4)."""
+    rot = a_from_b[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = rot.T
+    out[:3, 3] = -rot.T @ a_from_b[:3, 3]
+    return out
+
+
+def transform_points(a_from_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
+    """Points (n, 3) in frame b mapped into frame a by the (4, 4) transform ``a_from_b``."""
+    p_b = np.asarray(p_b, dtype=float)
+    return p_b @ a_from_b[:3, :3].T + a_from_b[:3, 3]
+
+
+def distort_normalized(xy: np.ndarray, dist_coeffs: np.ndarray) -> np.ndarray:
+    """OpenCV's radial-tangential distortion of normalized image points (n, 2) -> (n, 2)."""
+    k1, k2, p1, p2, k3 = dist_coeffs
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack([xd, yd], axis=1)
+
+
+def project(camera: PinholeCamera, p_world: np.ndarray) -> np.ndarray:
+    """Pixels (n, 2) of world points (n, 3), with distortion (matches ``cv2.projectPoints``)."""
+    p_cam = transform_points(camera.cam_from_world, np.atleast_2d(p_world))
+    xy = p_cam[:, :2] / p_cam[:, 2:3]
+    xy_d = distort_normalized(xy, camera.dist_coeffs)
+    k = camera.camera_matrix
+    u = k[0, 0] * xy_d[:, 0] + k[0, 1] * xy_d[:, 1] + k[0, 2]
+    v = k[1, 1] * xy_d[:, 1] + k[1, 2]
+    return np.stack([u, v], axis=1)
