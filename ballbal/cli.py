@@ -18,6 +18,13 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+
+@app.callback()
+def _root() -> None:
+    """Balance a ball on a plate: design, simulate, calibrate cameras, run the rig."""
+
+
 # One entry per command module; each module defines ``register(app: typer.Typer) -> None``.
 _COMMAND_MODULES = [
     "ballbal.cli_core",
