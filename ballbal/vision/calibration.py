@@ -1,0 +1,445 @@
+"""Camera calibration: intrinsics from chessboard views, the stereo pair, and the rig relative
+to the robot's world frame W (system calibration, thesis A.2).
+
+The recipe is OpenCV's (``findChessboardCorners`` -> ``cornerSubPix`` -> ``calibrateCamera`` ->
+``stereoCalibrate`` -> ``stereoRectify``) with three changes:
+
+- the square size (metres) is required, never defaulted to 1, so every length comes out in metres;
+- the sub-pixel window is chosen per view from the board's square size in pixels
+  (``SUBPIX_WINDOW_FRACTION`` of it): the usual fixed 11 x 11 half-window reaches past the board's
+  outer edge on boards of ~30 px squares and pulls corners pixels off; a fifth of a square gave
+  the lowest reprojection error on OpenCV's 9 x 6 sample pairs (0.15: 0.195 px, 0.2: 0.185 px,
+  0.25: 0.188 px, fixed 11: 0.41 px, left camera);
+- views whose RMS exceeds ``outlier_factor`` times the median are flagged and the fit is repeated
+  without them (their errors under the final model are still reported).
+
+System calibration: a marker on the plate is moved to known robot poses, so its positions in W are
+known; its pixels in both cameras are measured. The rig's pose ``cam_left_from_world`` (the stereo
+geometry stays fixed) is solved by ``scipy.optimize.least_squares`` on the reprojection residuals,
+started from a closed-form fit (stereo triangulation, then the rigid Kabsch alignment).
+
+Shapes: corners ``(n_corners, 2)`` pixels; board points ``(n_corners, 3)`` metres in the board
+frame; transforms ``(4, 4)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from ballbal.errors import UserError
+from ballbal.vision.geometry import PinholeCamera, invert_rigid, project, transform_points
+
+SUBPIX_WINDOW_FRACTION = 0.2
+_SUBPIX_HALF_WINDOW_RANGE_PX = (2, 11)
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
+_FIND_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+MIN_VIEWS = 3
+
+
+@dataclass(frozen=True)
+class Chessboard:
+    """A chessboard target.
+
+    Attributes
+    ----------
+    inner_corners : (columns, rows) of inner corners, as ``patternSize`` of OpenCV.
+    square_size : side of one square, metres (> 0).
+    """
+
+    inner_corners: tuple[int, int]
+    square_size: float
+
+    def __post_init__(self) -> None:
+        cols, rows = (int(n) for n in self.inner_corners)
+        if cols < 2 or rows < 2:
+            raise UserError(f"board: inner corners {cols}x{rows}: need at least 2x2")
+        if not (np.isfinite(self.square_size) and self.square_size > 0):
+            raise UserError(f"board: square size {self.square_size}: must be a positive length in metres")
+        object.__setattr__(self, "inner_corners", (cols, rows))
+        object.__setattr__(self, "square_size", float(self.square_size))
+
+    @property
+    def points(self) -> np.ndarray:
+        """(n_corners, 3) float32 corner positions in the board frame, metres (z = 0), row-major."""
+        cols, rows = self.inner_corners
+        grid = np.zeros((rows * cols, 3), np.float32)
+        grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * self.square_size
+        return grid
+
+    @property
+    def label(self) -> str:
+        """``"9x6"``: the inner-corner count as written on the command line."""
+        return f"{self.inner_corners[0]}x{self.inner_corners[1]}"
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """The board found in one image: ``corners_px`` (n_corners, 2), refined with a half-window of
+    ``window_px`` pixels; ``name`` is the image's file name."""
+
+    name: str
+    corners_px: np.ndarray
+    window_px: int
+
+
+def read_gray(path: Path) -> np.ndarray:
+    """(height, width) uint8 grey image of ``path``; ``UserError`` if it is not a readable image."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such image file")
+    data = np.fromfile(path, dtype=np.uint8)
+    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
+    if image is None:
+        raise UserError(f"{path}: not a readable image (expected PNG, JPEG, BMP, TIFF, ...)")
+    return image
+
+
+def subpixel_half_window_px(corners_px: np.ndarray, board: Chessboard) -> int:
+    """Half-window for ``cornerSubPix``: a fraction of the smaller median square side (pixels)
+    along the rows and the columns of the detected ``corners_px`` (n_corners, 2)."""
+    cols, rows = board.inner_corners
+    grid = corners_px.reshape(rows, cols, 2)
+    along_rows = np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2))
+    along_cols = np.median(np.linalg.norm(np.diff(grid, axis=0), axis=2))
+    lo, hi = _SUBPIX_HALF_WINDOW_RANGE_PX
+    return int(np.clip(round(SUBPIX_WINDOW_FRACTION * min(along_rows, along_cols)), lo, hi))
+
+
+def find_board(gray: np.ndarray, board: Chessboard, name: str = "") -> BoardView | None:
+    """The board in a grey image (height, width), with sub-pixel corners; None if not found."""
+    found, corners = cv2.findChessboardCorners(gray, board.inner_corners, flags=_FIND_FLAGS)
+    if not found:
+        return None
+    window = subpixel_half_window_px(corners.reshape(-1, 2), board)
+    refined = cv2.cornerSubPix(gray, corners, (window, window), (-1, -1), _SUBPIX_CRITERIA)
+    return BoardView(name=name, corners_px=refined.reshape(-1, 2).astype(np.float64), window_px=window)
+
+
+def detect_boards(paths: Sequence[Path], board: Chessboard,
+                  skip_missing: bool = False) -> tuple[list[BoardView | None], tuple[int, int]]:
+    """Read and search every image; return one view per path (None where skipped) and the common
+    image size (width, height). ``UserError`` on an unreadable image, a size that differs from the
+    first image's, or a board not found (unless ``skip_missing``)."""
+    views: list[BoardView | None] = []
+    size: tuple[int, int] | None = None
+    for path in paths:
+        gray = read_gray(path)
+        this_size = (gray.shape[1], gray.shape[0])
+        if size is None:
+            size = this_size
+        elif this_size != size:
+            raise UserError(f"{path}: image size {this_size[0]}x{this_size[1]} differs from "
+                            f"{size[0]}x{size[1]} of {Path(paths[0]).name}; all views must share one size")
+        view = find_board(gray, board, Path(path).name)
+        if view is None and not skip_missing:
+            raise UserError(f"{path}: no {board.label} chessboard found (check the board's inner "
+                            "corner count, or skip such images with --skip-missing)")
+        views.append(view)
+    if size is None:
+        raise UserError("no images given")
+    return views, size
+
+
+@dataclass(frozen=True)
+class IntrinsicsResult:
+    """One camera's intrinsics and how well they fit.
+
+    Attributes
+    ----------
+    camera_matrix : (3, 3) K, pixels.
+    dist_coeffs : (5,) k1, k2, p1, p2, k3.
+    image_size : (width, height), pixels.
+    rms_px : RMS reprojection error over the views kept in the fit.
+    view_names : (n_views,) names of all views.
+    per_view_rms_px : (n_views,) RMS of each view under the final model (flagged ones included).
+    flagged : names of the views left out of the final fit.
+    """
+
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray
+    image_size: tuple[int, int]
+    rms_px: float
+    view_names: tuple[str, ...]
+    per_view_rms_px: np.ndarray
+    flagged: tuple[str, ...] = field(default=())
+
+    def camera(self, cam_from_world: np.ndarray | None = None) -> PinholeCamera:
+        """This camera as a ``PinholeCamera`` (the camera frame is W unless a pose is given)."""
+        pose = np.eye(4) if cam_from_world is None else cam_from_world
+        return PinholeCamera(self.camera_matrix, self.dist_coeffs, self.image_size, pose)
+
+
+def _view_rms_px(board: Chessboard, view: BoardView, k: np.ndarray, dist: np.ndarray,
+                 rvec: np.ndarray | None = None, tvec: np.ndarray | None = None) -> float:
+    """RMS reprojection error (pixels) of one view; the board pose is solved if not given."""
+    if rvec is None or tvec is None:
+        _, rvec, tvec = cv2.solvePnP(board.points, view.corners_px, k, dist)
+    uv, _ = cv2.projectPoints(board.points, rvec, tvec, k, dist)
+    return float(np.sqrt(np.mean(np.sum((uv.reshape(-1, 2) - view.corners_px) ** 2, axis=1))))
+
+
+def _check_view_count(n: int, what: str) -> None:
+    if n < MIN_VIEWS:
+        raise UserError(f"{what}: {n} usable chessboard view(s); need at least {MIN_VIEWS} at "
+                        "different tilts and distances")
+
+
+def _flag(per_view: np.ndarray, names: Sequence[str], outlier_factor: float) -> list[str]:
+    limit = outlier_factor * float(np.median(per_view))
+    return [name for name, err in zip(names, per_view) if err > limit]
+
+
+def calibrate_intrinsics(views: Sequence[BoardView], board: Chessboard, image_size: tuple[int, int],
+                         outlier_factor: float = 3.0, what: str = "camera") -> IntrinsicsResult:
+    """K and distortion of one camera from its board views (``cv2.calibrateCamera``).
+
+    Views with per-view RMS > ``outlier_factor`` x median are flagged and the fit is repeated
+    without them, provided at least ``MIN_VIEWS`` remain.
+    """
+    views = list(views)
+    _check_view_count(len(views), what)
+
+    def fit(subset: list[BoardView]) -> tuple[float, np.ndarray, np.ndarray]:
+        rms, k, dist, _, _ = cv2.calibrateCamera(
+            [board.points] * len(subset), [v.corners_px.astype(np.float32) for v in subset],
+            image_size, None, None)
+        return float(rms), k, dist.reshape(-1)[:5]
+
+    rms, k, dist = fit(views)
+    names = [v.name for v in views]
+    flagged = _flag(np.array([_view_rms_px(board, v, k, dist) for v in views]), names, outlier_factor)
+    kept = [v for v in views if v.name not in flagged]
+    if flagged and len(kept) >= MIN_VIEWS:
+        rms, k, dist = fit(kept)
+    else:
+        flagged = []
+    per_view = np.array([_view_rms_px(board, v, k, dist) for v in views])
+    return IntrinsicsResult(k, dist, tuple(image_size), rms, tuple(names), per_view, tuple(flagged))
+
+
+@dataclass(frozen=True)
+class StereoResult:
+    """A calibrated stereo pair.
+
+    Attributes
+    ----------
+    left, right : each camera's own intrinsic calibration.
+    right_from_left : (4, 4) rigid transform from the left camera frame to the right's, metres.
+    rms_px : stereo RMS reprojection error over the pairs kept.
+    pair_names : (n_pairs,) ``"left.jpg|right.jpg"`` names.
+    per_pair_rms_px : (n_pairs, 2) RMS of each pair in the left and right image.
+    flagged : pairs left out of the final stereo fit.
+    rectify_left, rectify_right : (3, 3) rectifying rotations; proj_left, proj_right (3, 4).
+    mean_vertical_disparity_px : mean |v_left - v_right| of all corners after rectification.
+    spacing_error : (n_edges,) triangulated length of every board edge between neighbouring
+        corners divided by the square size, minus 1.
+    """
+
+    left: IntrinsicsResult
+    right: IntrinsicsResult
+    right_from_left: np.ndarray
+    rms_px: float
+    pair_names: tuple[str, ...]
+    per_pair_rms_px: np.ndarray
+    flagged: tuple[str, ...]
+    rectify_left: np.ndarray
+    rectify_right: np.ndarray
+    proj_left: np.ndarray
+    proj_right: np.ndarray
+    mean_vertical_disparity_px: float
+    spacing_error: np.ndarray
+
+    @property
+    def baseline(self) -> float:
+        """Distance between the optical centres, metres."""
+        return float(np.linalg.norm(self.right_from_left[:3, 3]))
+
+    def cameras(self) -> tuple[PinholeCamera, PinholeCamera]:
+        """Both cameras, W being the left camera's frame (until a system calibration)."""
+        return self.left.camera(np.eye(4)), self.right.camera(self.right_from_left)
+
+
+def _rigid(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = rotation
+    out[:3, 3] = np.asarray(translation, dtype=float).reshape(3)
+    return out
+
+
+def calibrate_stereo(left_views: Sequence[BoardView], right_views: Sequence[BoardView],
+                     board: Chessboard, image_size: tuple[int, int],
+                     outlier_factor: float = 3.0) -> StereoResult:
+    """Intrinsics of each camera, then R, T between them (intrinsics fixed), then rectification.
+
+    ``left_views[i]`` and ``right_views[i]`` are the same instant.
+    """
+    if len(left_views) != len(right_views):
+        raise UserError(f"stereo: {len(left_views)} left views but {len(right_views)} right views")
+    left = calibrate_intrinsics(left_views, board, image_size, outlier_factor, "left camera")
+    right = calibrate_intrinsics(right_views, board, image_size, outlier_factor, "right camera")
+    names = [f"{a.name}|{b.name}" for a, b in zip(left_views, right_views)]
+    pairs = list(zip(left_views, right_views))
+
+    def fit(subset: list[tuple[BoardView, BoardView]]):
+        out = cv2.stereoCalibrateExtended(
+            [board.points] * len(subset), [a.corners_px.astype(np.float32) for a, _ in subset],
+            [b.corners_px.astype(np.float32) for _, b in subset], left.camera_matrix,
+            left.dist_coeffs, right.camera_matrix, right.dist_coeffs, image_size, None, None,
+            flags=cv2.CALIB_FIX_INTRINSIC)
+        return float(out[0]), _rigid(out[5], out[6])
+
+    rms, right_from_left = fit(pairs)
+    per_pair = _pair_errors(pairs, board, left, right, right_from_left)
+    flagged = _flag(per_pair.max(axis=1), names, outlier_factor)
+    kept = [p for p, n in zip(pairs, names) if n not in flagged]
+    if flagged and len(kept) >= MIN_VIEWS:
+        rms, right_from_left = fit(kept)
+        per_pair = _pair_errors(pairs, board, left, right, right_from_left)
+    else:
+        flagged, kept = [], pairs
+    r1, r2, p1, p2, *_ = cv2.stereoRectify(
+        left.camera_matrix, left.dist_coeffs, right.camera_matrix, right.dist_coeffs, image_size,
+        right_from_left[:3, :3], right_from_left[:3, 3:], alpha=0)
+    vdisp, spacing = _rectified_checks(kept, board, left, right, (r1, r2, p1, p2))
+    return StereoResult(left, right, right_from_left, rms, tuple(names), per_pair, tuple(flagged),
+                        r1, r2, p1, p2, vdisp, spacing)
+
+
+def _pair_errors(pairs, board: Chessboard, left: IntrinsicsResult, right: IntrinsicsResult,
+                 right_from_left: np.ndarray) -> np.ndarray:
+    """(n_pairs, 2) RMS per pair with the board pose solved in the left camera."""
+    out = np.empty((len(pairs), 2))
+    for i, (a, b) in enumerate(pairs):
+        _, rvec, tvec = cv2.solvePnP(board.points, a.corners_px, left.camera_matrix, left.dist_coeffs)
+        left_from_board = _rigid(cv2.Rodrigues(rvec)[0], tvec)
+        right_from_board = right_from_left @ left_from_board
+        out[i, 0] = _view_rms_px(board, a, left.camera_matrix, left.dist_coeffs, rvec, tvec)
+        out[i, 1] = _view_rms_px(board, b, right.camera_matrix, right.dist_coeffs,
+                                 cv2.Rodrigues(right_from_board[:3, :3])[0], right_from_board[:3, 3])
+    return out
+
+
+def _rectified_checks(pairs, board: Chessboard, left: IntrinsicsResult, right: IntrinsicsResult,
+                      rect) -> tuple[float, np.ndarray]:
+    """Mean vertical disparity (px) after rectification, and triangulated edge lengths / square - 1."""
+    r1, r2, p1, p2 = rect
+    cols, rows = board.inner_corners
+    vdisp, spacing = [], []
+    for a, b in pairs:
+        ua = cv2.undistortPoints(a.corners_px.reshape(-1, 1, 2), left.camera_matrix,
+                                 left.dist_coeffs, R=r1, P=p1).reshape(-1, 2)
+        ub = cv2.undistortPoints(b.corners_px.reshape(-1, 1, 2), right.camera_matrix,
+                                 right.dist_coeffs, R=r2, P=p2).reshape(-1, 2)
+        vdisp.append(np.abs(ua[:, 1] - ub[:, 1]))
+        hom = cv2.triangulatePoints(p1, p2, ua.T, ub.T)
+        grid = (hom[:3] / hom[3]).T.reshape(rows, cols, 3)
+        for axis in (0, 1):
+            spacing.append(np.linalg.norm(np.diff(grid, axis=axis), axis=2).ravel())
+    return float(np.mean(np.concatenate(vdisp))), np.concatenate(spacing) / board.square_size - 1.0
+
+
+# --- system calibration: the rig relative to the robot's world frame W -------------------------
+
+def world_from_plate(plate_pose: np.ndarray) -> np.ndarray:
+    """(4, 4) plate -> world for a pose q = [x_P, y_P, z_P, alpha_x, alpha_y] (5,);
+    R = R_y(alpha_y) @ R_x(alpha_x) (DESIGN.md section 3)."""
+    x, y, z, alpha_x, alpha_y = np.asarray(plate_pose, dtype=float)
+    rot = Rotation.from_euler("YX", [alpha_y, alpha_x]).as_matrix()
+    return _rigid(rot, [x, y, z])
+
+
+def marker_positions_world(plate_poses: np.ndarray, marker_in_plate: np.ndarray) -> np.ndarray:
+    """(n, 3) marker positions in W for plate poses (n, 5) and the marker's position (3,) in P."""
+    marker = np.asarray(marker_in_plate, dtype=float).reshape(1, 3)
+    return np.vstack([transform_points(world_from_plate(q), marker) for q in plate_poses])
+
+
+@dataclass(frozen=True)
+class SystemResult:
+    """The stereo rig located in W.
+
+    Attributes
+    ----------
+    cam_left_from_world, cam_right_from_world : (4, 4) the cameras' poses.
+    residuals_px : (n_obs, 2, 2) reprojection residual [camera (left, right), (u, v)].
+    rms_px : RMS of all residuals; max_px : largest residual length.
+    point_error : (n_obs,) distance (m) between the triangulated marker and its known position.
+    """
+
+    cam_left_from_world: np.ndarray
+    cam_right_from_world: np.ndarray
+    residuals_px: np.ndarray
+    rms_px: float
+    max_px: float
+    point_error: np.ndarray
+
+
+def _kabsch(p_a: np.ndarray, p_b: np.ndarray) -> np.ndarray:
+    """(4, 4) rigid ``a_from_b`` that best maps points p_b (n, 3) onto p_a (n, 3)."""
+    ca, cb = p_a.mean(axis=0), p_b.mean(axis=0)
+    u, _, vt = np.linalg.svd((p_b - cb).T @ (p_a - ca))
+    sign = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
+    return _rigid(rot, ca - rot @ cb)
+
+
+def _triangulate(left: PinholeCamera, right: PinholeCamera, uv_left: np.ndarray,
+                 uv_right: np.ndarray) -> np.ndarray:
+    """(n, 3) points in W seen at pixels (n, 2) in both cameras (linear, after undistortion)."""
+    rays = []
+    for cam, uv in ((left, uv_left), (right, uv_right)):
+        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.camera_matrix, cam.dist_coeffs)
+        rays.append(xy.reshape(-1, 2).T)
+    hom = cv2.triangulatePoints(left.cam_from_world[:3], right.cam_from_world[:3], *rays)
+    return (hom[:3] / hom[3]).T
+
+
+def calibrate_system(left: PinholeCamera, right: PinholeCamera, uv_left_px: np.ndarray,
+                     uv_right_px: np.ndarray, p_world: np.ndarray) -> SystemResult:
+    """Solve the rig pose in W from a marker at known positions ``p_world`` (n, 3) seen at
+    ``uv_left_px`` / ``uv_right_px`` (n, 2); the cameras' stereo geometry stays as calibrated.
+
+    Minimises the sum of squared reprojection errors in both images over ``cam_left_from_world``
+    (rotation vector and translation).
+    """
+    p_world = np.asarray(p_world, dtype=float).reshape(-1, 3)
+    uv_l = np.asarray(uv_left_px, dtype=float).reshape(-1, 2)
+    uv_r = np.asarray(uv_right_px, dtype=float).reshape(-1, 2)
+    if not (len(p_world) == len(uv_l) == len(uv_r)):
+        raise UserError("system calibration: marker positions and pixel observations differ in count")
+    if len(p_world) < 4:
+        raise UserError(f"system calibration: {len(p_world)} marker observations; need at least 4")
+    if np.linalg.matrix_rank(p_world - p_world.mean(axis=0), tol=1e-3) < 2:
+        raise UserError("system calibration: the marker positions lie on a line; move the plate "
+                        "to poses that span a plane or a volume")
+    right_from_left = right.cam_from_world @ left.world_from_cam
+    rig_left = PinholeCamera(left.camera_matrix, left.dist_coeffs, left.image_size, np.eye(4))
+    rig_right = PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size, right_from_left)
+    start = _kabsch(_triangulate(rig_left, rig_right, uv_l, uv_r), p_world)
+
+    def cameras(params: np.ndarray) -> tuple[PinholeCamera, PinholeCamera]:
+        pose = _rigid(Rotation.from_rotvec(params[:3]).as_matrix(), params[3:])
+        return (PinholeCamera(left.camera_matrix, left.dist_coeffs, left.image_size, pose),
+                PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size,
+                              right_from_left @ pose))
+
+    def residuals(params: np.ndarray) -> np.ndarray:
+        cam_l, cam_r = cameras(params)
+        return np.concatenate([(project(cam_l, p_world) - uv_l).ravel(),
+                               (project(cam_r, p_world) - uv_r).ravel()])
+
+    x0 = np.concatenate([Rotation.from_matrix(start[:3, :3]).as_rotvec(), start[:3, 3]])
+    solution = least_squares(residuals, x0, method="lm", xtol=1e-12, ftol=1e-12)
+    cam_l, cam_r = cameras(solution.x)
+    res = solution.fun.reshape(2, -1, 2).transpose(1, 0, 2)
+    error = np.linalg.norm(_triangulate(cam_l, cam_r, uv_l, uv_r) - p_world, axis=1)
+    return SystemResult(cam_l.cam_from_world, cam_r.cam_from_world, res,
+                        float(np.sqrt(np.mean(res ** 2))), float(np.linalg.norm(res, axis=2).max()),
+                        error)

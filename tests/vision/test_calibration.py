@@ -1,0 +1,202 @@
+"""Calibration against real chessboard pairs, and system calibration against synthetic truth."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from ballbal.errors import UserError
+from ballbal.vision import calibration as cal
+from ballbal.vision.geometry import PinholeCamera, invert_rigid, project
+from chessboard_data import image_paths
+
+BOARD = cal.Chessboard((9, 6), 1.0)  # the square size of these images is unknown: 1 unit
+
+
+@pytest.fixture(scope="module")
+def views():
+    """Board views of the 14 real pairs: (left views, right views, image size)."""
+    left, size = cal.detect_boards(image_paths("left"), BOARD)
+    right, size_right = cal.detect_boards(image_paths("right"), BOARD)
+    assert size == size_right == (640, 480)
+    return left, right, size
+
+
+@pytest.fixture(scope="module")
+def stereo(views):
+    left, right, size = views
+    return cal.calibrate_stereo(left, right, BOARD, size)
+
+
+def test_real_pairs_meet_the_accuracy_targets(stereo):
+    assert stereo.left.rms_px <= 0.5
+    assert stereo.right.rms_px <= 0.5
+    assert stereo.rms_px <= 0.5
+    assert stereo.mean_vertical_disparity_px <= 0.3
+    # Triangulated neighbouring corners lie one square apart: on average and edge by edge (RMS).
+    assert abs(np.mean(stereo.spacing_error)) < 0.01
+    assert np.sqrt(np.mean(stereo.spacing_error ** 2)) < 0.01
+    assert stereo.spacing_error.shape == (14 * (8 * 6 + 9 * 5),)
+
+
+def test_real_pairs_geometry_is_plausible(stereo):
+    # A horizontal rig, cameras nearly parallel: the right camera sits along -x of the left's
+    # frame (points shift left in the right image), a few squares away.
+    t = stereo.right_from_left[:3, 3]
+    assert t[0] < 0 and abs(t[1]) < 0.05 * abs(t[0]) and abs(t[2]) < 0.05 * abs(t[0])
+    assert np.degrees(Rotation.from_matrix(stereo.right_from_left[:3, :3]).magnitude()) < 5.0
+    assert stereo.per_pair_rms_px.shape == (14, 2)
+    assert stereo.left.per_view_rms_px.shape == (14,)
+    assert not stereo.flagged and not stereo.left.flagged and not stereo.right.flagged
+    left_cam, right_cam = stereo.cameras()
+    assert np.allclose(right_cam.cam_from_world, stereo.right_from_left)
+    assert np.allclose(left_cam.cam_from_world, np.eye(4))
+
+
+def test_subpixel_window_suits_the_square_size(views):
+    left, _, _ = views
+    windows = {v.window_px for v in left}
+    # The squares are 32-46 px here, so a fifth of one: 6-9 px, well under the usual 11.
+    assert windows <= set(range(5, 10))
+
+
+def test_fixed_large_window_fits_worse(views, monkeypatch):
+    """The 11 x 11 half-window of OpenCV's sample pulls corners near the outer edge off."""
+    left, _, size = views
+    chosen = cal.calibrate_intrinsics(left, BOARD, size).rms_px
+    gray = cal.read_gray(image_paths("left")[1])
+    view = cal.find_board(gray, BOARD, "left02.jpg")
+    monkeypatch.setattr(cal, "_SUBPIX_HALF_WINDOW_RANGE_PX", (11, 11))
+    wide = cal.find_board(gray, BOARD, "left02.jpg")
+    assert wide.window_px == 11 and view.window_px < 11
+    swapped = [wide if v.name == "left02.jpg" else v for v in left]
+    assert cal.calibrate_intrinsics(swapped, BOARD, size).per_view_rms_px[1] > 1.5 * chosen
+
+
+def test_a_spoiled_view_is_flagged_and_left_out(views):
+    left, _, size = views
+    rng = np.random.default_rng(3)
+    bad = cal.BoardView("bad.jpg", left[4].corners_px + rng.normal(0.0, 3.0, (54, 2)), 7)
+    spoiled = left[:4] + [bad] + left[5:]
+    result = cal.calibrate_intrinsics(spoiled, BOARD, size)
+    assert result.flagged == ("bad.jpg",)
+    assert result.rms_px <= 0.25  # the refit without it is as good as the clean fit
+    assert result.per_view_rms_px[4] > 2.0  # still reported, under the final model
+
+
+def test_too_few_views(views):
+    left, _, size = views
+    with pytest.raises(UserError, match="2 usable chessboard view"):
+        cal.calibrate_intrinsics(left[:2], BOARD, size, what="left camera")
+
+
+def test_bad_images(tmp_path):
+    text = tmp_path / "notes.jpg"
+    text.write_text("not an image")
+    with pytest.raises(UserError, match="notes.jpg: not a readable image"):
+        cal.read_gray(text)
+    with pytest.raises(UserError, match="no such image file"):
+        cal.read_gray(tmp_path / "missing.png")
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((480, 640), 128, np.uint8))
+    with pytest.raises(UserError, match="blank.png: no 9x6 chessboard found"):
+        cal.detect_boards([blank], BOARD)
+    views, _ = cal.detect_boards([blank], BOARD, skip_missing=True)
+    assert views == [None]
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.full((240, 320), 128, np.uint8))
+    with pytest.raises(UserError, match="image size 320x240 differs from 640x480"):
+        cal.detect_boards([blank, small], BOARD, skip_missing=True)
+
+
+def test_board_needs_a_real_square_size():
+    with pytest.raises(UserError, match="positive length in metres"):
+        cal.Chessboard((9, 6), 0.0)
+    assert cal.Chessboard((9, 6), 0.025).points[1, 0] == pytest.approx(0.025)
+
+
+# --- system calibration on synthetic data --------------------------------------------------------
+
+def _camera_at(eye, target, k) -> PinholeCamera:
+    """A camera at ``eye`` (3,) in W looking at ``target`` (3,), image up ~ +z of W."""
+    forward = np.subtract(target, eye) / np.linalg.norm(np.subtract(target, eye))
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    world_from_cam = np.eye(4)
+    world_from_cam[:3, :3] = np.column_stack([right, np.cross(forward, right), forward])
+    world_from_cam[:3, 3] = eye
+    return PinholeCamera(k, np.array([-0.1, 0.08, 3e-4, -2e-4, 0.0]), (659, 493),
+                         invert_rigid(world_from_cam))
+
+
+@pytest.fixture(scope="module")
+def marker_scene():
+    """A rig 1.5 m from the plate and a marker on the plate at 40 random robot poses."""
+    k = np.array([[850.0, 0.0, 330.0], [0.0, 850.0, 245.0], [0.0, 0.0, 1.0]])
+    plate = np.array([0.6, 0.0, 0.5])
+    left = _camera_at([1.6, -0.225, 1.6], plate, k)
+    right = _camera_at([1.6, 0.225, 1.6], plate, k)
+    rng = np.random.default_rng(7)
+    poses = np.column_stack([
+        plate + rng.uniform([-0.15, -0.15, -0.1], [0.15, 0.15, 0.1], (40, 3)),
+        rng.uniform(-0.2, 0.2, (40, 2)),
+    ])
+    p_world = cal.marker_positions_world(poses, [0.05, -0.03, 0.01])
+    return left, right, p_world
+
+
+def _rotation_error_deg(a_from_b: np.ndarray, c_from_b: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(a_from_b[:3, :3] @ c_from_b[:3, :3].T).magnitude()))
+
+
+def test_marker_positions_follow_the_plate_pose():
+    # alpha_y > 0 lowers the plate's +x edge: a marker at +x in P goes down in W.
+    p = cal.marker_positions_world(np.array([[0.0, 0.0, 0.5, 0.0, 0.1]]), [0.2, 0.0, 0.0])
+    assert p[0, 2] == pytest.approx(0.5 - 0.2 * np.sin(0.1))
+    # alpha_x > 0 raises the +y edge.
+    p = cal.marker_positions_world(np.array([[0.0, 0.0, 0.5, 0.1, 0.0]]), [0.0, 0.2, 0.0])
+    assert p[0, 2] == pytest.approx(0.5 + 0.2 * np.sin(0.1))
+
+
+def test_system_calibration_recovers_the_rig_pose(marker_scene):
+    left, right, p_world = marker_scene
+    # The stereo calibration knows the rig only up to its pose: W = the left camera.
+    right_from_left = right.cam_from_world @ left.world_from_cam
+    rig_left = PinholeCamera(left.camera_matrix, left.dist_coeffs, left.image_size, np.eye(4))
+    rig_right = PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size, right_from_left)
+    result = cal.calibrate_system(rig_left, rig_right, project(left, p_world),
+                                  project(right, p_world), p_world)
+    assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 1e-3
+    assert np.linalg.norm(result.cam_right_from_world[:3, 3] - right.cam_from_world[:3, 3]) < 1e-3
+    assert _rotation_error_deg(result.cam_left_from_world, left.cam_from_world) < 0.1
+    assert result.rms_px < 1e-6
+    assert result.residuals_px.shape == (40, 2, 2)
+    assert result.point_error.max() < 1e-6
+
+
+def test_system_calibration_reports_residuals_of_noisy_data(marker_scene):
+    left, right, p_world = marker_scene
+    rng = np.random.default_rng(11)
+    noise_px = 0.3
+    uv_l = project(left, p_world) + rng.normal(0.0, noise_px, (40, 2))
+    uv_r = project(right, p_world) + rng.normal(0.0, noise_px, (40, 2))
+    result = cal.calibrate_system(left, right, uv_l, uv_r, p_world)
+    # 160 residuals minus 6 parameters: the RMS is close to the pixel noise.
+    assert 0.7 * noise_px < result.rms_px < 1.1 * noise_px
+    assert result.max_px > result.rms_px
+    assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 5e-3
+    assert _rotation_error_deg(result.cam_left_from_world, left.cam_from_world) < 0.3
+    # Pixel noise of 0.3 px at 1.5 m with f = 850 px is about 0.5 mm of marker position.
+    assert 1e-4 < np.sqrt(np.mean(result.point_error ** 2)) < 3e-3
+
+
+def test_system_calibration_rejects_degenerate_input(marker_scene):
+    left, right, p_world = marker_scene
+    line = np.outer(np.linspace(0, 0.2, 6), [1.0, 0.0, 0.0]) + [0.6, 0.0, 0.5]
+    with pytest.raises(UserError, match="lie on a line"):
+        cal.calibrate_system(left, right, project(left, line), project(right, line), line)
+    with pytest.raises(UserError, match="need at least 4"):
+        cal.calibrate_system(left, right, project(left, p_world[:3]), project(right, p_world[:3]),
+                             p_world[:3])
