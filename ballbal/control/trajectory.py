@@ -1,4 +1,6 @@
-"""Reference trajectories for the ball (in P) and the plate (in W), superimposed (thesis 4.1.3, C.2).
+"""Reference trajectories for the ball (in P) and the plate (in W), superimposed.
+
+Thesis 4.1.3 and appendix C.2.
 
 Every reference is a frozen spec whose ``evaluate(t)`` takes times ``t`` (n,) in seconds and returns
 :class:`Samples`: position, velocity and acceleration, each (n, k) for the k coordinates it drives
@@ -67,7 +69,8 @@ def _positive(name: str, value: float) -> None:
 
 
 def _non_negative(name: str, value: float) -> None:
-    _require(np.isfinite(value) and value >= 0, name, f"must be a finite number >= 0, got {value!r}")
+    _require(np.isfinite(value) and value >= 0, name,
+             f"must be a finite number >= 0, got {value!r}")
 
 
 def _finite(name: str, value: float) -> None:
@@ -82,6 +85,14 @@ def _check_coordinates(name: str, coordinates: tuple[str, ...], size: int | None
     for c in coordinates:
         _require(c in allowed, name, f"unknown coordinate {c!r}; allowed: {', '.join(allowed)}")
     _require(len(set(coordinates)) == len(coordinates), name, f"repeats a name: {coordinates!r}")
+
+
+def _check_planar(spec: CircleSpec | HeartSpec | RectangleSpec) -> None:
+    """The fields every planar shape has: centre, two coordinates, timing."""
+    _finite("centre", np.asarray(spec.centre, dtype=float))
+    _require(len(spec.centre) == 2, "centre", f"needs 2 values, got {spec.centre!r}")
+    _check_coordinates("coordinates", tuple(spec.coordinates), 2)
+    _check_timing(spec)
 
 
 def _check_timing(spec: _Timing) -> None:
@@ -127,7 +138,7 @@ Path = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def _shaped(t: np.ndarray, path: Path, centre: np.ndarray, timing: _Timing) -> Samples:
-    """Apply time scaling, start time and amplitude ramp to a path p(s) with p', p'' (each (n, k))."""
+    """Time scaling, start time and amplitude ramp applied to a path p(s), p', p'' (each (n, k))."""
     t = _times(t)
     k = timing.time_scale
     a, da, dda = smoothstep(t, timing.start_time, timing.ramp_time)
@@ -215,11 +226,8 @@ class CircleSpec(_Timing):
                  "give exactly one of period (s) and speed (m/s)")
         _positive("period" if self.period is not None else "speed",
                   self.period if self.period is not None else self.speed)
-        _finite("centre", np.asarray(self.centre, dtype=float))
-        _require(len(self.centre) == 2, "centre", f"needs 2 values, got {self.centre!r}")
         _finite("phase", self.phase)
-        _check_coordinates("coordinates", tuple(self.coordinates), 2)
-        _check_timing(self)
+        _check_planar(self)
 
     @property
     def lap_time(self) -> float:
@@ -272,11 +280,8 @@ class HeartSpec(_Timing):
     def __post_init__(self) -> None:
         _positive("size", self.size)
         _positive("period", self.period)
-        _finite("centre", np.asarray(self.centre, dtype=float))
-        _require(len(self.centre) == 2, "centre", f"needs 2 values, got {self.centre!r}")
         _finite("phase", self.phase)
-        _check_coordinates("coordinates", tuple(self.coordinates), 2)
-        _check_timing(self)
+        _check_planar(self)
 
     def _path(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         w = 2 * np.pi / self.period
@@ -318,10 +323,7 @@ class RectangleSpec(_Timing):
         _require(self.corner_radius <= 0.5 * min(self.width, self.height), "corner_radius",
                  f"must be <= half the shorter side ({0.5 * min(self.width, self.height)} m), "
                  f"got {self.corner_radius}")
-        _finite("centre", np.asarray(self.centre, dtype=float))
-        _require(len(self.centre) == 2, "centre", f"needs 2 values, got {self.centre!r}")
-        _check_coordinates("coordinates", tuple(self.coordinates), 2)
-        _check_timing(self)
+        _check_planar(self)
 
     @property
     def path_length(self) -> float:
@@ -374,7 +376,8 @@ def _advance(d: np.ndarray, psi: np.ndarray, kappa: np.ndarray) -> np.ndarray:
     d, psi, kappa = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (d, psi, kappa)))
     straight = _stack(d * np.cos(psi), d * np.sin(psi))
     k = np.where(kappa == 0, 1.0, kappa)
-    turn = _stack(np.sin(psi + k * d) - np.sin(psi), np.cos(psi) - np.cos(psi + k * d)) / k[..., None]
+    turn = _stack(np.sin(psi + k * d) - np.sin(psi), np.cos(psi) - np.cos(psi + k * d))
+    turn = turn / k[..., None]
     return np.where((kappa == 0)[..., None], straight, turn)
 
 
@@ -407,15 +410,14 @@ class CurveSpec(_Timing):
 
     def _path(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h = _FD_STEP_S
-        p = self._call(self.function, s)
-        if self.derivative is not None:
-            dp = self._call(self.derivative, s)
-        else:
-            dp = (self._call(self.function, s + h) - self._call(self.function, s - h)) / (2 * h)
+        f, df = self.function, self.derivative
+        p = self._call(f, s)
+        central = (lambda g: (self._call(g, s + h) - self._call(g, s - h)) / (2 * h))
+        dp = central(f) if df is None else self._call(df, s)
         if self.second_derivative is not None:
             ddp = self._call(self.second_derivative, s)
-        elif self.derivative is not None:
-            ddp = (self._call(self.derivative, s + h) - self._call(self.derivative, s - h)) / (2 * h)
+        elif df is not None:
+            ddp = central(df)
         else:
             h2 = 10 * h  # balances truncation against rounding for the second difference
             ddp = (self._call(self.function, s + h2) - 2 * p

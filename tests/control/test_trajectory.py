@@ -219,8 +219,9 @@ def test_feedforward_tilt_produces_the_ball_acceleration_in_the_linear_model():
                                     np.zeros_like(circle), ZETA_BASKETBALL, R_BASKETBALL)
     error = np.linalg.norm(got - circle, axis=1) / np.linalg.norm(circle, axis=1)
     omega = 2 * np.pi / 5.0
-    # (t = 0 excluded: without a ramp the circle jumps in there, an impulse in the tilt's acceleration)
-    np.testing.assert_allclose(error[1:], R_BASKETBALL * omega**2 / (ZETA_BASKETBALL * G), rtol=1e-4)
+    # (not t = 0: without a ramp the circle jumps in there, an impulse in the tilt's acceleration)
+    expected = R_BASKETBALL * omega**2 / (ZETA_BASKETBALL * G)
+    np.testing.assert_allclose(error[1:], expected, rtol=1e-4)
     # the tilt's rate and acceleration are the time derivatives of the tilt
     h = 1e-4
     fd = (ref.plate_samples(t + h).position - ref.plate_samples(t - h).position)[:, 3:] / (2 * h)
