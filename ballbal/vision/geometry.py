@@ -91,3 +91,58 @@ def project(camera: PinholeCamera, p_world: np.ndarray) -> np.ndarray:
     u = k[0, 0] * xy_d[:, 0] + k[0, 1] * xy_d[:, 1] + k[0, 2]
     v = k[1, 1] * xy_d[:, 1] + k[1, 2]
     return np.stack([u, v], axis=1)
+
+
+def undistort_normalized(
+    xy_d: np.ndarray, dist_coeffs: np.ndarray, iterations: int = 6
+) -> np.ndarray:
+    """Inverse of :func:`distort_normalized`: distorted normalized points (n, 2) -> (n, 2).
+
+    Newton's method on the 2x2 Jacobian of the distortion, starting from the distorted point;
+    for the mild lenses of machine-vision cameras six steps reach ~1e-12.
+    """
+    k1, k2, p1, p2, k3 = dist_coeffs
+    xy_d = np.asarray(xy_d, dtype=float)
+    xd, yd = xy_d[:, 0], xy_d[:, 1]
+    x, y = xd.copy(), yd.copy()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+        j_xx = radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x
+        j_yy = radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x
+        j_xy = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
+        det = j_xx * j_yy - j_xy * j_xy
+        x = x - (j_yy * fx - j_xy * fy) / det
+        y = y - (j_xx * fy - j_xy * fx) / det
+    return np.stack([x, y], axis=1)
+
+
+def pixel_rays(camera: PinholeCamera, uv_px: np.ndarray) -> np.ndarray:
+    """Unit rays (n, 3) in the camera frame through pixels (n, 2), distortion removed."""
+    k = camera.camera_matrix
+    uv_px = np.asarray(uv_px, dtype=float)
+    y_d = (uv_px[:, 1] - k[1, 2]) / k[1, 1]
+    x_d = (uv_px[:, 0] - k[0, 2] - k[0, 1] * y_d) / k[0, 0]
+    xy = undistort_normalized(np.stack([x_d, y_d], axis=1), camera.dist_coeffs)
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def look_at(eye_world: np.ndarray, target_world: np.ndarray, up_world=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``cam_from_world`` (4, 4) of a camera at ``eye_world`` (3,) looking at ``target_world`` (3,).
+
+    OpenCV axes: z forward, x right, y down; image "up" is as close to ``up_world`` as possible.
+    """
+    eye = np.asarray(eye_world, dtype=float)
+    forward = np.asarray(target_world, dtype=float) - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up_world, dtype=float))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    world_from_cam = np.eye(4)
+    world_from_cam[:3, :3] = np.stack([right, down, forward], axis=1)
+    world_from_cam[:3, 3] = eye
+    return invert_rigid(world_from_cam)
