@@ -158,7 +158,7 @@ def test_step_of_the_thesis_set_point_experiment():
     smooth = StepSpec("y_P", ((2.0, 0.2),), transition_time=0.5)
     t = np.linspace(0.0, 4.0, 40001)
     v = smooth.evaluate(t).velocity[:, 0]
-    assert np.trapezoid(v, t) == pytest.approx(0.2, rel=1e-6)
+    assert np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)) == pytest.approx(0.2, rel=1e-6)
     assert smooth.evaluate(np.array([2.25])).position[0, 0] == pytest.approx(0.1)
 
 
