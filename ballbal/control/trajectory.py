@@ -88,10 +88,12 @@ def _check_coordinates(name: str, coordinates: tuple[str, ...], size: int | None
 
 
 def _check_planar(spec: CircleSpec | HeartSpec | RectangleSpec) -> None:
-    """The fields every planar shape has: centre, two coordinates, timing."""
-    _finite("centre", np.asarray(spec.centre, dtype=float))
+    """The fields every planar shape has: centre, two coordinates, timing (lists become tuples)."""
     _require(len(spec.centre) == 2, "centre", f"needs 2 values, got {spec.centre!r}")
-    _check_coordinates("coordinates", tuple(spec.coordinates), 2)
+    _finite("centre", np.asarray(spec.centre, dtype=float))
+    object.__setattr__(spec, "centre", tuple(float(c) for c in spec.centre))
+    object.__setattr__(spec, "coordinates", tuple(spec.coordinates))
+    _check_coordinates("coordinates", spec.coordinates, 2)
     _check_timing(spec)
 
 
@@ -184,6 +186,8 @@ class StepSpec:
         _check_coordinates("coordinate", (self.coordinate,), 1)
         _finite("initial", self.initial)
         _non_negative("transition_time", self.transition_time)
+        for step in self.steps:
+            _require(len(step) == 2, "steps", f"each step is a (time_s, value) pair, got {step!r}")
         object.__setattr__(self, "steps", tuple((float(a), float(b)) for a, b in self.steps))
         times = [s[0] for s in self.steps]
         _finite("steps", np.array(self.steps, dtype=float))
@@ -398,7 +402,8 @@ class CurveSpec(_Timing):
         for name in ("derivative", "second_derivative"):
             value = getattr(self, name)
             _require(value is None or callable(value), name, "must be a callable or None")
-        _check_coordinates("coordinates", tuple(self.coordinates), None)
+        object.__setattr__(self, "coordinates", tuple(self.coordinates))
+        _check_coordinates("coordinates", self.coordinates, None)
         _check_timing(self)
 
     def _call(self, f: Callable[[np.ndarray], np.ndarray], s: np.ndarray) -> np.ndarray:

@@ -246,6 +246,8 @@ def test_feedforward_tilt_produces_the_ball_acceleration_in_the_linear_model():
     (lambda: RectangleSpec(0.2, -0.1, speed=0.1), "height"),
     (lambda: StepSpec("y_P", ((2.0, 0.1), (1.0, 0.0))), "steps"),
     (lambda: StepSpec("w_P"), "coordinate"),
+    (lambda: StepSpec("y_P", ((2.0,),)), "steps"),
+    (lambda: CircleSpec(0.1, period=1.0, centre=(0.0, 0.0, 1.0)), "centre"),
     (lambda: CurveSpec(3.0), "function"),
     (lambda: Reference(ball=(StepSpec("y_P"),)), r"ball\[0\].coordinates"),
     (lambda: FeedforwardSpec(zeta=1.5), "zeta"),
@@ -259,3 +261,11 @@ def test_curve_with_wrong_width_is_rejected():
     spec = CurveSpec(lambda s: np.zeros((len(s), 3)))
     with pytest.raises(ValueError, match="3 columns for 2 coordinates"):
         spec.evaluate(np.zeros(4))
+
+
+def test_lists_from_a_config_become_tuples():
+    spec = CircleSpec(0.1, period=2.0, centre=[0.1, 0], coordinates=["x_P", "y_P"])
+    assert spec.centre == (0.1, 0.0) and spec.coordinates == ("x_P", "y_P")
+    assert hash(spec) == hash(CircleSpec(0.1, period=2.0, centre=(0.1, 0.0),
+                                         coordinates=("x_P", "y_P")))
+    assert StepSpec("y_P", [[2.0, 0.2]]).steps == ((2.0, 0.2),)
