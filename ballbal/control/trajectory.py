@@ -21,6 +21,12 @@ Shapes (circle, heart, rectangle, custom curve) share three timing fields:
 
 With amplitude ``a(t)`` and path ``p(s)``: ``pos = c + a p``, ``vel = a' p + a k p'``,
 ``acc = a'' p + 2 a' k p' + a k^2 p''`` with ``k = time_scale``.
+
+Feed-forward: :func:`feedforward_plate` turns a desired ball acceleration into plate tilt (small
+angles, flat plate, ``r_B ddalpha`` neglected). The tilt follows the ball's acceleration, so its
+own acceleration needs the reference's fourth derivative: a shape that starts without a ramp (or
+a sharp rectangle corner) gives an impulse there. The command is the plate pose reference
+itself (the robot inner loop has unit static gain); its lag is left to the feedback.
 """
 
 from __future__ import annotations
