@@ -1,0 +1,192 @@
+"""The ball on the plate: accelerations (compiled from the sympy derivation), geometry, energy.
+
+The equations are derived once in ``derive.py``; this module dispatches to the generated code
+(compiled by numba) for the model variant and plate shape, and adds the geometry a user needs:
+where the ball is in W, how fast it spins, its energy.
+
+Ball state ``b`` (5,): [x_B, y_B, dx_B, dy_B, sigma] (sigma ignored by the ``thesis`` model);
+plate state ``pl`` (15,): [q, dq, ddq] as in ``state.py``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ballbal.model import _generated as gen
+from ballbal.model.params import ModelParams
+
+_jit = numba.njit(cache=True, fastmath=False)
+
+_SYSTEMS = tuple(_jit(getattr(gen, f"{v}_{s}_system"))
+                 for v in ("physical", "thesis") for s in ("flat", "rounded"))
+_JACOBIANS = tuple(_jit(getattr(gen, f"{v}_{s}_jac"))
+                   for v in ("physical", "thesis") for s in ("flat", "rounded"))
+_system0, _system1, _system2, _system3 = _SYSTEMS
+_jac0, _jac1, _jac2, _jac3 = _JACOBIANS
+
+#: Arguments of the generated Jacobians, as indices into the combined state (spin: 19).
+JACOBIAN_STATE_INDEX = np.array([15, 16, 17, 18, 19, 3, 4, 8, 9, 13, 14, 5, 6, 7, 10, 11, 12])
+N_JACOBIAN_COLUMNS = len(JACOBIAN_STATE_INDEX)
+
+
+@_jit
+def _system(code, b, pl, prm, a, out):
+    if code == 0:
+        _system0(b, pl, prm, a, out)
+    elif code == 1:
+        _system1(b, pl, prm, a, out)
+    elif code == 2:
+        _system2(b, pl, prm, a, out)
+    else:
+        _system3(b, pl, prm, a, out)
+
+
+@_jit
+def _residual_jacobian(code, b, pl, prm, a, out):
+    if code == 0:
+        _jac0(b, pl, prm, a, out)
+    elif code == 1:
+        _jac1(b, pl, prm, a, out)
+    elif code == 2:
+        _jac2(b, pl, prm, a, out)
+    else:
+        _jac3(b, pl, prm, a, out)
+
+
+@_jit
+def _solve3(m, rhs, out):
+    """out = M^-1 rhs for M (9,) row-major, by Cramer's rule (M is well conditioned here)."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]
+    c0 = a4 * a8 - a5 * a7
+    c1 = a5 * a6 - a3 * a8
+    c2 = a3 * a7 - a4 * a6
+    inv_det = 1.0 / (a0 * c0 + a1 * c1 + a2 * c2)
+    r0, r1, r2 = rhs[0], rhs[1], rhs[2]
+    out[0] = (c0 * r0 + (a2 * a7 - a1 * a8) * r1 + (a1 * a5 - a2 * a4) * r2) * inv_det
+    out[1] = (c1 * r0 + (a0 * a8 - a2 * a6) * r1 + (a2 * a3 - a0 * a5) * r2) * inv_det
+    out[2] = (c2 * r0 + (a1 * a6 - a0 * a7) * r1 + (a0 * a4 - a1 * a3) * r2) * inv_det
+
+
+@_jit
+def accelerations(code, b, pl, prm, out):
+    """Write [ddx_B, ddy_B, dsigma] into ``out`` (3,) for model ``code`` (see ModelParams)."""
+    zero = np.zeros(3)
+    system = np.empty(12)
+    _system(code, b, pl, prm, zero, system)
+    _solve3(system[:9], -system[9:12], out)
+
+
+@_jit
+def acceleration_jacobian(code, b, pl, prm, out):
+    """Accelerations (returned, (3,)) and their Jacobian written into ``out`` (3, 17).
+
+    Columns follow ``JACOBIAN_STATE_INDEX``; by implicit differentiation da/dz = -M^-1 de/dz.
+    """
+    acc = np.empty(3)
+    system = np.empty(12)
+    _system(code, b, pl, prm, np.zeros(3), system)
+    _solve3(system[:9], -system[9:12], acc)
+    de = np.empty(3 * 17)
+    _residual_jacobian(code, b, pl, prm, acc, de)
+    column = np.empty(3)
+    rhs = np.empty(3)
+    for j in range(17):
+        rhs[0] = -de[j]
+        rhs[1] = -de[17 + j]
+        rhs[2] = -de[34 + j]
+        _solve3(system[:9], rhs, column)
+        out[0, j] = column[0]
+        out[1, j] = column[1]
+        out[2, j] = column[2]
+    return acc
+
+
+def _ball5(ball_state: np.ndarray) -> np.ndarray:
+    b = np.zeros(5)
+    b[: len(ball_state)] = ball_state
+    return b
+
+
+def ball_derivative(ball_state: np.ndarray, plate_state: np.ndarray, params: ModelParams) -> np.ndarray:
+    """Time derivative of the ball state driven by a given plate motion.
+
+    Parameters
+    ----------
+    ball_state : (5,) [x_B, y_B, dx_B, dy_B, sigma] (``physical``) or (4,) (``thesis``).
+    plate_state : (15,) plate pose, rate and acceleration [q, dq, ddq].
+    params : the model.
+
+    Returns
+    -------
+    Same shape as ``ball_state``: [dx_B, dy_B, ddx_B, ddy_B(, dsigma)].
+    """
+    ball_state = np.asarray(ball_state, dtype=float)
+    acc = np.empty(3)
+    accelerations(params.model_code, _ball5(ball_state), np.asarray(plate_state, dtype=float),
+                  params.vector, acc)
+    out = np.array([ball_state[2], ball_state[3], acc[0], acc[1], acc[2]])
+    return out[: len(ball_state)]
+
+
+def rotation(alpha_x: float, alpha_y: float) -> np.ndarray:
+    """(3, 3) plate -> world rotation R = R_y(alpha_y) R_x(alpha_x)."""
+    cx, sx, cy, sy = np.cos(alpha_x), np.sin(alpha_x), np.cos(alpha_y), np.sin(alpha_y)
+    r_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    r_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    return r_y @ r_x
+
+
+def plate_angular_velocity(alpha_x: float, alpha_y: float, dalpha_x: float, dalpha_y: float) -> np.ndarray:
+    """(3,) the plate's angular velocity in P coordinates (alpha_z = 0)."""
+    return np.array([dalpha_x, dalpha_y * np.cos(alpha_x), -dalpha_y * np.sin(alpha_x)])
+
+
+def centre_and_normal(x_b: float, y_b: float, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
+    """Ball centre relative to the pivot and the contact normal, both (3,) in P."""
+    r_b, plate = params.ball.radius, params.plate
+    if plate.shape == "rounded":
+        rho = r_b + plate.radius
+        z_surface = np.sqrt(rho**2 - x_b**2 - y_b**2) - plate.radius
+        normal = np.array([x_b, y_b, z_surface + plate.radius]) / rho
+    else:
+        z_surface = r_b
+        normal = np.array([0.0, 0.0, 1.0])
+    return np.array([x_b, y_b, z_surface + plate.pivot_depth]), normal
+
+
+def ball_world_position(ball_state: np.ndarray, pose: np.ndarray, params: ModelParams) -> np.ndarray:
+    """(3,) ball centre in W for a ball state and a plate (pivot) pose q (5,)."""
+    centre, _ = centre_and_normal(ball_state[0], ball_state[1], params)
+    return np.asarray(pose[:3]) + rotation(pose[3], pose[4]) @ centre
+
+
+def ball_velocity_in_plate(ball_state: np.ndarray, params: ModelParams) -> np.ndarray:
+    """(3,) the ball centre's velocity relative to the plate, in P (tangent to the surface)."""
+    x_b, y_b, dx_b, dy_b = ball_state[:4]
+    centre, normal = centre_and_normal(x_b, y_b, params)
+    dz = 0.0 if params.plate.shape == "flat" else -(x_b * dx_b + y_b * dy_b) / normal[2] / (
+        params.ball.radius + params.plate.radius)
+    return np.array([dx_b, dy_b, dz])
+
+
+def ball_angular_velocity(ball_state: np.ndarray, plate_state: np.ndarray, params: ModelParams) -> np.ndarray:
+    """(3,) the ball's angular velocity in P coordinates, from rolling without slip and sigma."""
+    _, normal = centre_and_normal(ball_state[0], ball_state[1], params)
+    w_plate = plate_angular_velocity(plate_state[3], plate_state[4], plate_state[8], plate_state[9])
+    sigma = ball_state[4] if len(ball_state) > 4 else w_plate @ normal
+    rolling = np.cross(normal, ball_velocity_in_plate(ball_state, params)) / params.ball.radius
+    return w_plate + rolling + (sigma - w_plate @ normal) * normal
+
+
+def ball_energy(ball_state: np.ndarray, plate_state: np.ndarray, params: ModelParams) -> float:
+    """Kinetic plus potential energy (J) of the ball; conserved on a still plate."""
+    rot = rotation(plate_state[3], plate_state[4])
+    w_plate = rot @ plate_angular_velocity(plate_state[3], plate_state[4], plate_state[8], plate_state[9])
+    centre, _ = centre_and_normal(ball_state[0], ball_state[1], params)
+    v_world = (np.asarray(plate_state[5:8]) + np.cross(w_plate, rot @ centre)
+               + rot @ ball_velocity_in_plate(ball_state, params))
+    omega = ball_angular_velocity(ball_state, plate_state, params)
+    height = plate_state[2] + (rot @ centre)[2]
+    m, inertia = params.ball.mass, params.ball.inertia
+    return 0.5 * m * v_world @ v_world + 0.5 * inertia * omega @ omega + m * params.gravity * height

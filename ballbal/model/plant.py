@@ -1,0 +1,234 @@
+"""The combined plant: robot inner loop + ball on the plate, one function for every use.
+
+``f(x, u, params)`` is the plant of the simulation, the linearisation, the EKF and the virtual
+rig; ``h(x)`` its output. The compiled kernels (``rhs``, ``rk4``, ``jacobians_into``) take the
+packed arguments of ``CompiledModel`` so hot loops call them without Python overhead.
+
+Shapes: x (n,) with n = params.n_states (19 or 20, see ``state.py``); u (5,); y (7,).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numba
+import numpy as np
+import scipy.linalg
+
+from ballbal.model import robot
+from ballbal.model.ball import JACOBIAN_STATE_INDEX, acceleration_jacobian, accelerations
+from ballbal.model.params import ModelParams
+from ballbal.model.state import ACCEL, BALL_POS, N_INPUTS, N_OUTPUTS, OUT_BALL, OUT_POSE, POSE
+
+_jit = numba.njit(cache=True)
+
+
+@_jit
+def rhs(x, u, gains, code, prm, out):
+    """Write dx/dt (n,) into ``out`` for state x (n,), input u (5,), robot gains (5, 3)."""
+    for i in range(5):
+        out[i] = x[5 + i]
+        out[5 + i] = x[10 + i]
+        out[10 + i] = gains[i, 0] * (u[i] - x[i]) - gains[i, 1] * x[5 + i] - gains[i, 2] * x[10 + i]
+    b = np.zeros(5)
+    n = x.shape[0]
+    for i in range(n - 15):
+        b[i] = x[15 + i]
+    acc = np.empty(3)
+    accelerations(code, b, x[:15], prm, acc)
+    out[15] = x[17]
+    out[16] = x[18]
+    out[17] = acc[0]
+    out[18] = acc[1]
+    if n > 19:
+        out[19] = acc[2]
+
+
+@_jit
+def rk4(x, u, dt, substeps, gains, code, prm):
+    """State after ``dt`` seconds of constant input u (zero-order hold), by RK4 in ``substeps``."""
+    n = x.shape[0]
+    h = dt / substeps
+    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    y = x.copy()
+    for _ in range(substeps):
+        rhs(y, u, gains, code, prm, k1)
+        rhs(y + 0.5 * h * k1, u, gains, code, prm, k2)
+        rhs(y + 0.5 * h * k2, u, gains, code, prm, k3)
+        rhs(y + h * k3, u, gains, code, prm, k4)
+        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return y
+
+
+@_jit
+def jacobians_into(x, gains, code, prm, a_out, b_out):
+    """Write df/dx into a_out (n, n) and df/du into b_out (n, 5)."""
+    n = x.shape[0]
+    a_out[:, :] = 0.0
+    b_out[:, :] = 0.0
+    for i in range(5):
+        a_out[i, 5 + i] = 1.0
+        a_out[5 + i, 10 + i] = 1.0
+        a_out[10 + i, i] = -gains[i, 0]
+        a_out[10 + i, 5 + i] = -gains[i, 1]
+        a_out[10 + i, 10 + i] = -gains[i, 2]
+        b_out[10 + i, i] = gains[i, 0]
+    a_out[15, 17] = 1.0
+    a_out[16, 18] = 1.0
+    b = np.zeros(5)
+    for i in range(n - 15):
+        b[i] = x[15 + i]
+    jac = np.empty((3, 17))
+    acceleration_jacobian(code, b, x[:15], prm, jac)
+    rows = 3 if n > 19 else 2
+    for r in range(rows):
+        for j in range(17):
+            col = JACOBIAN_INDEX[j]
+            if col < n:
+                a_out[17 + r, col] += jac[r, j]
+
+
+JACOBIAN_INDEX = JACOBIAN_STATE_INDEX
+
+
+@_jit
+def rhs_batch(xs, us, gains, code, prm, out):
+    """Row-wise ``rhs`` for a batch: xs (k, n), us (k, 5) -> out (k, n)."""
+    for i in range(xs.shape[0]):
+        rhs(xs[i], us[i], gains, code, prm, out[i])
+
+
+@dataclass(frozen=True)
+class CompiledModel:
+    """The packed arguments of the compiled kernels for one ``ModelParams``."""
+
+    params: ModelParams
+
+    @cached_property
+    def gains(self) -> np.ndarray:
+        """(5, 3) robot inner-loop gains."""
+        return self.params.robot_gains
+
+    @cached_property
+    def vector(self) -> np.ndarray:
+        """(6,) packed physical parameters."""
+        return self.params.vector
+
+    @property
+    def code(self) -> int:
+        """Model variant and plate shape as an integer."""
+        return self.params.model_code
+
+    @property
+    def n_states(self) -> int:
+        return self.params.n_states
+
+
+def compiled(params: ModelParams) -> CompiledModel:
+    """Packed kernel arguments for ``params``."""
+    return CompiledModel(params)
+
+
+def f(x: np.ndarray, u: np.ndarray, params: ModelParams | CompiledModel) -> np.ndarray:
+    """The plant dx/dt = f(x, u).
+
+    Parameters
+    ----------
+    x : (n,) state, or (k, n) for a batch of states.
+    u : (5,) commanded plate pose, or (k, 5).
+    params : model parameters (or their ``CompiledModel``, faster in loops).
+
+    Returns
+    -------
+    dx/dt of the shape of ``x``.
+    """
+    model = params if isinstance(params, CompiledModel) else CompiledModel(params)
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    _check_state(x, model.n_states)
+    out = np.empty_like(x)
+    if x.ndim == 1:
+        rhs(x, u, model.gains, model.code, model.vector, out)
+    else:
+        rhs_batch(x, np.broadcast_to(u, (x.shape[0], N_INPUTS)).copy(), model.gains, model.code,
+                  model.vector, out)
+    return out
+
+
+def h(x: np.ndarray) -> np.ndarray:
+    """Output y (7,): the plate pose q (5) and the ball position [x_B, y_B] (2) in P."""
+    x = np.asarray(x, dtype=float)
+    y = np.empty(x.shape[:-1] + (N_OUTPUTS,))
+    y[..., OUT_POSE] = x[..., POSE]
+    y[..., OUT_BALL] = x[..., BALL_POS]
+    return y
+
+
+def output_matrix(n_states: int) -> np.ndarray:
+    """C (7, n) with y = C x (h is linear)."""
+    c = np.zeros((N_OUTPUTS, n_states))
+    c[OUT_POSE, POSE] = np.eye(5)
+    c[OUT_BALL, BALL_POS] = np.eye(2)
+    return c
+
+
+def jacobians(x: np.ndarray, u: np.ndarray, params: ModelParams | CompiledModel) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobians A = df/dx (n, n) and B = df/du (n, 5) at (x, u)."""
+    model = params if isinstance(params, CompiledModel) else CompiledModel(params)
+    x = np.asarray(x, dtype=float)
+    _check_state(x, model.n_states)
+    a = np.empty((model.n_states, model.n_states))
+    b = np.empty((model.n_states, N_INPUTS))
+    jacobians_into(x, model.gains, model.code, model.vector, a, b)
+    return a, b
+
+
+def step(x: np.ndarray, u: np.ndarray, dt: float, params: ModelParams | CompiledModel,
+         substeps: int = 4) -> np.ndarray:
+    """State (n,) after ``dt`` s with the input held constant (zero-order hold), RK4."""
+    model = params if isinstance(params, CompiledModel) else CompiledModel(params)
+    x = np.asarray(x, dtype=float)
+    _check_state(x, model.n_states)
+    return rk4(x, np.asarray(u, dtype=float), float(dt), int(substeps), model.gains, model.code,
+               model.vector)
+
+
+def equilibrium(params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
+    """The rest point of the linearisation: everything zero (plate level at the origin)."""
+    return np.zeros(params.n_states), np.zeros(N_INPUTS)
+
+
+def linearize(params: ModelParams, x0: np.ndarray | None = None, u0: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous linear model (A, B, C, D) of f and h about (x0, u0), default the rest point."""
+    xe, ue = equilibrium(params)
+    x0 = xe if x0 is None else np.asarray(x0, dtype=float)
+    u0 = ue if u0 is None else np.asarray(u0, dtype=float)
+    a, b = jacobians(x0, u0, params)
+    return a, b, output_matrix(params.n_states), np.zeros((N_OUTPUTS, N_INPUTS))
+
+
+def discretize(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation: (A_d (n, n), B_d (n, m)) for sample time dt (s)."""
+    n, m = b.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n] = a * dt
+    block[:n, n:] = b * dt
+    phi = scipy.linalg.expm(block)
+    return phi[:n, :n], phi[:n, n:]
+
+
+def robot_matrices(params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
+    """(A_R (15, 15), B_R (15, 5)) of the robot inner loop alone."""
+    return robot.inner_loop_matrices(params.robot_gains)
+
+
+def _check_state(x: np.ndarray, n: int) -> None:
+    if x.shape[-1] != n:
+        raise ValueError(f"state must have {n} entries for this model, got shape {x.shape}")
+
+
+__all__ = ["f", "h", "jacobians", "step", "linearize", "discretize", "output_matrix",
+           "equilibrium", "compiled", "CompiledModel", "rhs", "rk4", "jacobians_into",
+           "rhs_batch", "robot_matrices", "ACCEL"]
