@@ -61,7 +61,7 @@ FRI_QUALITY_OK = 2
 # = 10/sqrt(3) at u = 1/2 -+ sqrt(3)/6.
 _QUINTIC_PEAK_RATE = 15.0 / 8.0
 _QUINTIC_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
-_TRANSLATION_AXES = slice(0, 3)  # x_P, y_P, z_P in m; the rest (alpha_x, alpha_y) in rad
+_IS_TRANSLATION = np.array([True, True, True, False, False])  # x_P, y_P, z_P (m) vs tilts (rad)
 # Timers compare with this slack, s, so that e.g. 25 frames of 0.02 s count as 0.5 s.
 _TIME_EPS = 1e-9
 
@@ -137,18 +137,12 @@ class SupervisorSettings:
     @property
     def level_speed(self) -> np.ndarray:
         """(5,) peak levelling rate per pose axis (m/s for x, y, z; rad/s for the tilts)."""
-        return _per_axis(self.level_speed_lin, self.level_speed_rot)
+        return np.where(_IS_TRANSLATION, self.level_speed_lin, self.level_speed_rot)
 
     @property
     def level_accel(self) -> np.ndarray:
         """(5,) peak levelling acceleration per pose axis (m/s^2, rad/s^2)."""
-        return _per_axis(self.level_accel_lin, self.level_accel_rot)
-
-
-def _per_axis(linear: float, rotational: float) -> np.ndarray:
-    values = np.full(N_AXES, rotational)
-    values[_TRANSLATION_AXES] = linear
-    return values
+        return np.where(_IS_TRANSLATION, self.level_accel_lin, self.level_accel_rot)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,231 @@
+"""The run journal: round trip through pandas, the flush rule, torn lines, events, the run
+directory, and a writer killed with SIGKILL that loses at most its last second."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from datetime import datetime, timezone
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ballbal.errors import UserError
+from ballbal.rig.log import (
+    EventLog,
+    Journal,
+    RunDirectory,
+    read_events,
+    read_journal,
+)
+from ballbal.rig.supervisor import State, Transition
+
+COLUMNS = ("t", "x_B", "y_B", "n_rejected", "state")
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_rows_round_trip_exactly_through_pandas(tmp_path):
+    rng = np.random.default_rng(1)
+    values = rng.normal(size=(50, 2)) * 1e-3
+    with Journal(tmp_path / "j.csv", COLUMNS) as journal:
+        for k, (x, y) in enumerate(values):
+            journal.append([0.02 * k, x, y, k % 3, "BALANCE" if k % 2 else "WAIT"])
+        journal.append([1.0, math.nan, math.inf, -1, "FAULT"])
+        journal.append([np.float64(1.5), np.float64(-0.25), np.float32(0.5), np.int64(7), "LEVEL"])
+    direct = pd.read_csv(tmp_path / "j.csv")
+    frame = read_journal(tmp_path / "j.csv")
+    pd.testing.assert_frame_equal(direct, frame)
+    assert frame.attrs["dropped_lines"] == 0
+    assert tuple(frame.columns) == COLUMNS and len(frame) == 52
+    np.testing.assert_array_equal(frame[["x_B", "y_B"]].to_numpy()[:50], values)  # exact
+    assert frame["n_rejected"].dtype == np.int64
+    assert list(frame["state"][:2]) == ["WAIT", "BALANCE"]
+    assert math.isnan(frame["x_B"][50]) and frame["y_B"][50] == math.inf
+    assert list(frame.iloc[51]) == [1.5, -0.25, 0.5, 7, "LEVEL"]
+
+
+def test_rows_reach_the_file_within_the_flush_interval(tmp_path):
+    clock = FakeClock()
+    path = tmp_path / "j.csv"
+    journal = Journal(path, COLUMNS, flush_interval=0.25, fsync_interval=None, clock=clock)
+    assert path.read_text() == "t,x_B,y_B,n_rejected,state\n"  # the header is written through
+    for k in range(10):
+        clock.now = 0.02 * k  # 0 .. 0.18 s: still buffered
+        journal.append([clock.now, 0.0, 0.0, 0, "WAIT"])
+    assert len(read_journal(path)) == 0
+    clock.now = 0.25
+    journal.append([clock.now, 0.0, 0.0, 0, "WAIT"])
+    assert len(read_journal(path)) == 11
+    journal.close()
+    journal.close()  # twice is fine
+    assert journal.rows_written == 11
+
+
+def test_a_torn_last_line_is_dropped_and_reported(tmp_path):
+    path = tmp_path / "j.csv"
+    with Journal(path, COLUMNS) as journal:
+        for k in range(5):
+            journal.append([float(k), 0.1, 0.2, k, "WAIT"])
+    with open(path, "a") as f:
+        f.write("5.0,0.1,0.")  # a kill mid-row
+    frame = read_journal(path)
+    assert frame.attrs["dropped_lines"] == 1
+    assert list(frame["t"]) == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert frame["x_B"].dtype == np.float64  # the torn row did not spoil the types
+
+    path.write_text("t,x_")  # killed while writing the header
+    torn_header = read_journal(path)
+    assert torn_header.empty and torn_header.attrs["dropped_lines"] == 1
+
+
+@pytest.mark.parametrize("row, match", [
+    ([0.0, 1.0], "a row needs 5 values, got 2"),
+    ([0.0, 1.0, 2.0, 3, "BAL,ANCE"], "without commas"),
+    ([0.0, 1.0, 2.0, 3, 'say "hi"'], "quotes"),
+    ([0.0, np.zeros(2), 2.0, 3, "WAIT"], "scalars"),
+    ([0.0, 1.0, 2.0, 3, "two\nlines"], "line"),
+])
+def test_bad_rows_are_refused(tmp_path, row, match):
+    with Journal(tmp_path / "j.csv", COLUMNS) as journal:
+        with pytest.raises(ValueError, match=match):
+            journal.append(row)
+    assert len(read_journal(tmp_path / "j.csv")) == 0
+
+
+@pytest.mark.parametrize("columns, match", [
+    ((), "at least one column"),
+    (("t", "x", "t"), "duplicate journal columns: t"),
+    (("t", "a,b"), "bad journal column name"),
+    (("t", " x"), "bad journal column name"),
+])
+def test_bad_columns_are_refused(tmp_path, columns, match):
+    with pytest.raises(ValueError, match=match):
+        Journal(tmp_path / "j.csv", columns)
+
+
+def test_a_journal_is_never_opened_twice(tmp_path):
+    Journal(tmp_path / "j.csv", COLUMNS).close()
+    with pytest.raises(FileExistsError):
+        Journal(tmp_path / "j.csv", COLUMNS)
+
+
+def test_events_round_trip_and_tolerate_a_torn_line(tmp_path):
+    path = tmp_path / "events.jsonl"
+    transition = Transition(1.25, State.BALANCE, State.FAULT, "vision lost: 6 frames > 5")
+    with EventLog(path) as events:
+        events.write(transition.as_event())
+        events.note(2.0, "operator pushed the ball", push_N=np.float64(3.5),
+                    direction=np.array([1.0, 0.0]), residual=math.nan)
+    with open(path, "a") as f:
+        f.write('{"t": 3.0, "ki')
+    assert read_events(path) == [
+        {"t": 1.25, "kind": "transition", "from": "BALANCE", "to": "FAULT",
+         "cause": "vision lost: 6 frames > 5"},
+        {"t": 2.0, "kind": "note", "message": "operator pushed the ball", "push_N": 3.5,
+         "direction": [1.0, 0.0], "residual": None},
+    ]
+
+
+def test_run_directory_holds_the_journal_events_and_inputs(tmp_path):
+    experiment = tmp_path / "basketball.yaml"
+    experiment.write_text("name: basketball\n")
+    design = tmp_path / "gains.json"
+    design.write_text("{}")
+    now = datetime(2026, 12, 13, 3, 4, 5, tzinfo=timezone.utc)
+    runs = tmp_path / "runs"
+    run = RunDirectory(runs, "basketball", {"experiment": experiment, "design": design}, now=now)
+    assert run.path == runs / "basketball-20261213T030405Z"
+    assert (run.path / "experiment.yaml").read_text() == "name: basketball\n"
+    assert run.inputs == {"experiment": run.path / "experiment.yaml",
+                          "design": run.path / "design.json"}
+    with run.open_journal(COLUMNS) as journal, run.open_events() as events:
+        journal.append([0.0, 0.0, 0.0, 0, "WAIT"])
+        events.note(0.0, "start")
+    assert len(read_journal(run.journal_path)) == 1
+    assert read_events(run.events_path)[0]["message"] == "start"
+    again = RunDirectory(runs, "basketball", now=now)  # same second: a new directory
+    assert again.path == runs / "basketball-20261213T030405Z-2"
+
+
+def test_run_directory_reports_a_missing_input_and_a_bad_name(tmp_path):
+    with pytest.raises(UserError, match=r"nope\.yaml: no such file \(wanted as the run's "
+                                        r"calibration\)"):
+        RunDirectory(tmp_path, "x", {"calibration": tmp_path / "nope.yaml"})
+    with pytest.raises(ValueError, match="one path component"):
+        RunDirectory(tmp_path, "../x")
+
+
+def test_appending_a_row_is_cheap(tmp_path):
+    """A 40-column row of floats in well under the 20 us aim (bound loose for loaded CI)."""
+    columns = [f"c{i}" for i in range(39)] + ["state"]
+    row = np.random.default_rng(0).normal(size=39).tolist() + ["BALANCE"]
+    with Journal(tmp_path / "j.csv", columns) as journal:
+        n = 2000
+        start = time.perf_counter()
+        for _ in range(n):
+            journal.append(row)
+        per_row = (time.perf_counter() - start) / n
+    assert per_row < 200e-6
+
+
+WRITER = textwrap.dedent("""
+    import sys, time
+    from ballbal.rig.log import EventLog, Journal
+    journal = Journal(sys.argv[1] + "/journal.csv", ["seq", "t", "x_B", "y_B", "state"])
+    events = EventLog(sys.argv[1] + "/events.jsonl")
+    period = 0.005
+    seq = 0
+    next_t = time.monotonic()
+    while True:
+        t = time.monotonic()
+        journal.append([seq, t, 1e-3 * seq, -1e-3 * seq, "BALANCE"])
+        if seq % 100 == 0:
+            events.note(t, "tick", seq=seq)
+        if seq == 0:
+            print("ready", flush=True)
+        seq += 1
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+""")
+
+
+def test_a_killed_writer_loses_at_most_its_last_second(tmp_path):
+    child = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "ready\n"
+        time.sleep(1.6)
+        t_kill = time.monotonic()  # CLOCK_MONOTONIC: the same clock as the child's
+        os.kill(child.pid, signal.SIGKILL)
+        assert child.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    frame = read_journal(tmp_path / "journal.csv")
+    assert frame.attrs["dropped_lines"] in (0, 1)
+    # complete: every row from the first one on, none missing, in order
+    np.testing.assert_array_equal(frame["seq"], np.arange(len(frame)))
+    np.testing.assert_allclose(frame["x_B"], 1e-3 * frame["seq"])
+    assert np.all(frame["state"] == "BALANCE")
+    t_first, t_last = frame["t"].iloc[0], frame["t"].iloc[-1]
+    assert t_last < t_kill
+    assert t_last >= t_kill - 1.0  # the guarantee: at most the last second is lost
+    # the child's own rate: ~200 rows/s, so the rows cover what it had written
+    assert len(frame) >= 0.5 * 200 * (t_last - t_first)
+    ticks = read_events(tmp_path / "events.jsonl")
+    assert [e["seq"] for e in ticks] == list(range(0, 100 * len(ticks), 100))
+    assert ticks[-1]["seq"] <= frame["seq"].iloc[-1] + 100
