@@ -197,13 +197,17 @@ class _Reader:
         return out
 
     def metadata(self, value: Any, key: str, numbers_only: bool) -> dict[str, Any]:
+        """A mapping of scalars or (nested) lists of them: numbers only for ``errors``."""
         items = self.mapping(value, key)
         scalar = (int, float) if numbers_only else (int, float, str, bool)
+
+        def ok(item: Any) -> bool:
+            return all(map(ok, item)) if isinstance(item, list) else isinstance(item, scalar)
+
         for name, item in items.items():
-            entries = item if isinstance(item, list) else [item]
-            if not all(isinstance(v, scalar) for v in entries):
-                kind = "a number or a list of numbers" if numbers_only else "a string, a number or a list of them"
-                raise self.fail(f"{key}.{name}", f"must be {kind}")
+            if not ok(item):
+                kind = "numbers" if numbers_only else "strings or numbers"
+                raise self.fail(f"{key}.{name}", f"must be {kind}, or (nested) lists of them")
         return dict(items)
 
 

@@ -113,7 +113,7 @@ def _mutations():
         ("bad world frame", set_("table", "world_frame"), "world_frame", "robot, camera"),
         ("stereo disagrees", set_([0.3, 0, 0], "stereo", "right_from_left_translation"),
          "stereo", "disagrees"),
-        ("bad error value", set_({"a": 1}, "errors", "stereo_rms_px"), "errors.stereo_rms_px", "number"),
+        ("bad error value", set_({"a": 1}, "errors", "stereo_rms_px"), "errors.stereo_rms_px", "must be numbers"),
         ("cameras not a mapping", set_([1, 2], "cameras"), "cameras", "mapping"),
     ]
 
@@ -143,3 +143,21 @@ def test_unreadable_and_invalid_files(tmp_path):
     empty.write_text("")
     with pytest.raises(ConfigError, match="must be a mapping"):
         load_calibration(empty)
+
+
+def test_shipped_virtual_rig_file_matches_the_virtual_cameras():
+    """``calib/virtual-rig.yaml`` is the exact virtual rig; regenerate it after changing the rig:
+    ``python -c "from ballbal.vision.render import default_virtual_stereo_rig as r;
+    from ballbal.vision.calib_file import write_virtual_rig_calibration as w;
+    w('calib/virtual-rig.yaml', *r())"``."""
+    from pathlib import Path
+
+    from ballbal.vision.render import default_virtual_stereo_rig
+
+    shipped = load_calibration(Path(__file__).parents[2] / "calib" / "virtual-rig.yaml")
+    assert shipped.world_frame == "robot"
+    for got, want in zip(shipped.stereo_pair(), default_virtual_stereo_rig()):
+        np.testing.assert_allclose(got.camera_matrix, want.camera_matrix, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got.dist_coeffs, want.dist_coeffs, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got.cam_from_world, want.cam_from_world, rtol=0, atol=1e-12)
+        assert got.image_size == want.image_size

@@ -200,3 +200,69 @@ def test_system_calibration_rejects_degenerate_input(marker_scene):
     with pytest.raises(UserError, match="need at least 4"):
         cal.calibrate_system(left, right, project(left, p_world[:3]), project(right, p_world[:3]),
                              p_world[:3])
+
+
+# --- rendered chessboards with known truth -------------------------------------------------------
+
+def _boards_facing_the_rig(left, right, board: cal.Chessboard, n: int, rng) -> list[np.ndarray]:
+    """``n`` board poses (4, 4) 0.9-1.4 m in front of the rig, tilted up to ~30 deg, spread over
+    the common field of view."""
+    from ballbal.vision.render import PLATE_HOME_WORLD
+
+    mid = 0.5 * (left.centre_world + right.centre_world)
+    view = np.subtract(PLATE_HOME_WORLD, mid)
+    view /= np.linalg.norm(view)
+    side = np.cross(view, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(side, view)
+    cols, rows = board.inner_corners
+    centre_board = np.array([(cols - 1) / 2, (rows - 1) / 2, 0.0]) * board.square_size
+    poses = []
+    for _ in range(n):
+        distance = rng.uniform(0.9, 1.4)
+        target = mid + distance * (view + rng.uniform(-0.12, 0.12) * side + rng.uniform(-0.08, 0.08) * up)
+        normal = target - mid
+        normal /= np.linalg.norm(normal)
+        x = np.cross([0.0, 0.0, 1.0], normal)
+        x /= np.linalg.norm(x)
+        rot = np.column_stack([x, np.cross(normal, x), normal]) @ Rotation.from_rotvec(
+            rng.uniform(-0.5, 0.5, 3) * [1.0, 1.0, 0.3]).as_matrix()
+        pose = np.eye(4)
+        pose[:3, :3] = rot
+        pose[:3, 3] = target - rot @ centre_board
+        poses.append(pose)
+    return poses
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    """14 rendered stereo views (sensor noise 2 DN) of a 9x6 board of 5 cm squares by the
+    virtual rig, and the stereo calibration from them."""
+    from ballbal.vision.render import default_virtual_stereo_rig, render_chessboard
+
+    left, right = default_virtual_stereo_rig()
+    board = cal.Chessboard((9, 6), 0.05)
+    rng = np.random.default_rng(1)
+    views = {"left": [], "right": []}
+    for i, pose in enumerate(_boards_facing_the_rig(left, right, board, 14, rng)):
+        for name, camera in (("left", left), ("right", right)):
+            shot = render_chessboard(camera, pose, board.inner_corners, board.square_size,
+                                     supersample=2, noise_std_dn=2.0, rng=rng)
+            view = cal.find_board(shot.image, board, f"{name}{i:02d}")
+            assert view is not None, f"board not found in rendered view {name}{i:02d}"
+            views[name].append(view)
+    result = cal.calibrate_stereo(views["left"], views["right"], board, left.image_size)
+    return left, right, result
+
+
+def test_rendered_views_recover_focal_length_and_baseline(rendered):
+    left, right, result = rendered
+    for truth, fit in ((left, result.left), (right, result.right)):
+        for axis in (0, 1):
+            f_true = truth.camera_matrix[axis, axis]
+            assert abs(fit.camera_matrix[axis, axis] / f_true - 1.0) < 0.005
+    right_from_left = right.cam_from_world @ left.world_from_cam
+    assert abs(result.baseline - np.linalg.norm(right_from_left[:3, 3])) < 1e-3
+    assert np.linalg.norm(result.right_from_left[:3, 3] - right_from_left[:3, 3]) < 5e-3
+    assert _rotation_error_deg(result.right_from_left, right_from_left) < 0.3  # ~ c_x error / f
+    assert result.rms_px < 0.3

@@ -1,0 +1,249 @@
+"""``ballbal calibrate intrinsics|stereo|system``: cameras from chessboard images, then the rig
+relative to the robot. Each command validates its inputs, calls the calibration, writes the
+calibration file (``ballbal.vision.calib_file``) and prints a one-screen report."""
+
+from __future__ import annotations
+
+import csv
+import sys
+import textwrap
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from ballbal.cli_common import report_user_errors
+from ballbal.errors import UserError
+
+BoardOption = Annotated[str, typer.Option("--board", help="Inner corners COLSxROWS, e.g. 9x6.")]
+SquareOption = Annotated[float, typer.Option("--square-size", help="Side of one square, metres (required).")]
+OutlierOption = Annotated[float, typer.Option(
+    "--outlier-factor", help="Flag and drop views whose RMS exceeds this factor x the median.")]
+SkipOption = Annotated[bool, typer.Option("--skip-missing", help="Skip images where the board is not found.")]
+
+#: Columns of a system-calibration observations file (CSV, one row per robot pose).
+PIXEL_COLUMNS = ("u_left_px", "v_left_px", "u_right_px", "v_right_px")
+WORLD_COLUMNS = ("x_W", "y_W", "z_W")
+POSE_COLUMNS = ("x_P", "y_P", "z_P", "alpha_x", "alpha_y")
+
+
+def parse_board(text: str, square_size: float):
+    """``"9x6"`` and a square size (m) -> ``Chessboard``; ``UserError`` if malformed."""
+    from ballbal.vision.calibration import Chessboard
+
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise UserError(f"--board {text!r}: expected inner corners as COLSxROWS, e.g. 9x6")
+    return Chessboard((int(parts[0]), int(parts[1])), square_size)
+
+
+def read_marker_observations(path: Path, marker_in_plate: tuple[float, float, float]):
+    """(p_world (n, 3), uv_left (n, 2), uv_right (n, 2)) from a CSV with the pixel columns and
+    either the marker in W (``x_W, y_W, z_W``, m) or the plate pose (``x_P .. alpha_y``, m and
+    rad; the marker then sits at ``marker_in_plate`` in P)."""
+    from ballbal.vision.calibration import marker_positions_world
+
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        raise UserError(f"{path}: cannot read the observations ({error.__class__.__name__})") from None
+    header = set(rows[0]) if rows else set()
+    where = WORLD_COLUMNS if set(WORLD_COLUMNS) <= header else POSE_COLUMNS
+    missing = [c for c in PIXEL_COLUMNS + where if c not in header]
+    if missing:
+        raise UserError(f"{path}: missing column(s) {', '.join(missing)}; need "
+                        f"{', '.join(PIXEL_COLUMNS)} and either {', '.join(WORLD_COLUMNS)} or "
+                        f"{', '.join(POSE_COLUMNS)}")
+    values = np.empty((len(rows), len(PIXEL_COLUMNS) + len(where)))
+    for i, row in enumerate(rows):
+        for j, column in enumerate(PIXEL_COLUMNS + where):
+            try:
+                values[i, j] = float(row[column])
+            except (TypeError, ValueError):
+                raise UserError(f"{path}: row {i + 2}: {column} = {row[column]!r}: not a number") from None
+            if not np.isfinite(values[i, j]):
+                raise UserError(f"{path}: row {i + 2}: {column}: must be finite")
+    pixels, positions = values[:, :4], values[:, 4:]
+    if where == POSE_COLUMNS:
+        positions = marker_positions_world(positions, marker_in_plate)
+    return positions, pixels[:, :2], pixels[:, 2:]
+
+
+def _glob_images(folder: Path, pattern: str) -> list[Path]:
+    paths = sorted(p for p in folder.glob(pattern) if p.is_file())
+    if not paths:
+        raise UserError(f"{folder}: no files match {pattern!r}")
+    return paths
+
+
+def _kept(paths: list[Path], views: list) -> tuple[list[Path], list]:
+    pairs = [(p, v) for p, v in zip(paths, views) if v is not None]
+    return [p for p, _ in pairs], [v for _, v in pairs]
+
+
+def _camera_lines(name: str, result) -> list[str]:
+    k, d = result.camera_matrix, result.dist_coeffs
+    per_view = textwrap.wrap("per view (px): " + "  ".join(
+        f"{n} {e:.3f}" for n, e in zip(result.view_names, result.per_view_rms_px)),
+        width=98, initial_indent="  ", subsequent_indent="    ")
+    flagged = ", ".join(result.flagged) or "none"
+    return [f"{name}: RMS {result.rms_px:.3f} px over {len(result.view_names) - len(result.flagged)} views;"
+            f" fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f} px",
+            f"  dist k1 {d[0]:+.4f} k2 {d[1]:+.4f} p1 {d[2]:+.5f} p2 {d[3]:+.5f} k3 {d[4]:+.4f}",
+            *per_view, f"  flagged (left out): {flagged}"]
+
+
+def _camera_errors(name: str, result) -> dict:
+    return {f"{name}_rms_px": result.rms_px, f"{name}_per_view_rms_px": result.per_view_rms_px}
+
+
+def _print(lines: list[str]) -> None:
+    sys.stdout.write("\n".join(lines) + "\n")
+
+
+def intrinsics_command(images: list[Path], board_text: str, square_size: float, camera: str,
+                       out: Path, outlier_factor: float, skip_missing: bool) -> None:
+    """Calibrate one camera and write a single-camera calibration file."""
+    from ballbal.vision import calibration as cal
+    from ballbal.vision.calib_file import Calibration, save_calibration
+
+    board = parse_board(board_text, square_size)
+    views, size = cal.detect_boards(images, board, skip_missing)
+    images, views = _kept(list(images), views)
+    result = cal.calibrate_intrinsics(views, board, size, outlier_factor, f"{camera} camera")
+    provenance = {"command": "calibrate intrinsics", "board": board.label, "square_size_m": square_size,
+                  "images": [str(p) for p in images], "flagged_views": list(result.flagged)}
+    save_calibration(out, Calibration({camera: result.camera()}, "camera", None, provenance,
+                                      _camera_errors(camera, result)))
+    _print([f"board {board.label}, square {square_size:g} m, image {size[0]}x{size[1]} px"]
+           + _camera_lines(camera, result) + [f"wrote {out}"])
+
+
+def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_text: str,
+                   square_size: float, out: Path, outlier_factor: float, skip_missing: bool) -> None:
+    """Calibrate both cameras and the pair from synchronised image pairs in one folder."""
+    from ballbal.vision import calibration as cal
+    from ballbal.vision.calib_file import Calibration, save_calibration
+
+    board = parse_board(board_text, square_size)
+    left_paths, right_paths = _glob_images(folder, left_pattern), _glob_images(folder, right_pattern)
+    if len(left_paths) != len(right_paths):
+        raise UserError(f"{folder}: {len(left_paths)} left images ({left_pattern}) but "
+                        f"{len(right_paths)} right images ({right_pattern}); pairs must match")
+    left_views, size = cal.detect_boards(left_paths, board, skip_missing)
+    right_views, right_size = cal.detect_boards(right_paths, board, skip_missing)
+    if right_size != size:
+        raise UserError(f"{right_paths[0]}: image size {right_size[0]}x{right_size[1]} differs from "
+                        f"the left images' {size[0]}x{size[1]}")
+    both = [(a, b) for a, b in zip(left_views, right_views) if a is not None and b is not None]
+    result = cal.calibrate_stereo([a for a, _ in both], [b for _, b in both], board, size, outlier_factor)
+    left, right = result.cameras()
+    errors = {**_camera_errors("left", result.left), **_camera_errors("right", result.right),
+              "stereo_rms_px": result.rms_px, "stereo_per_pair_rms_px": result.per_pair_rms_px,
+              "mean_vertical_disparity_px": result.mean_vertical_disparity_px,
+              "spacing_error_mean": float(np.mean(result.spacing_error)),
+              "spacing_error_rms": float(np.sqrt(np.mean(result.spacing_error ** 2)))}
+    provenance = {"command": "calibrate stereo", "board": board.label, "square_size_m": square_size,
+                  "pairs": list(result.pair_names), "flagged_pairs": list(result.flagged)}
+    save_calibration(out, Calibration({"left": left, "right": right}, "camera",
+                                      result.right_from_left, provenance, errors))
+    angle = np.degrees(np.arccos(np.clip((np.trace(result.right_from_left[:3, :3]) - 1) / 2, -1, 1)))
+    t = result.right_from_left[:3, 3]
+    _print([f"board {board.label}, square {square_size:g} m, image {size[0]}x{size[1]} px, "
+            f"{len(both)} pairs"]
+           + _camera_lines("left", result.left) + _camera_lines("right", result.right)
+           + [f"stereo: RMS {result.rms_px:.3f} px; baseline {result.baseline:.4f} m "
+              f"(T {t[0]:+.4f} {t[1]:+.4f} {t[2]:+.4f}), rotation {angle:.2f} deg",
+              f"  after rectification: mean vertical disparity {result.mean_vertical_disparity_px:.3f} px",
+              f"  triangulated square spacing: mean {100 * np.mean(result.spacing_error):+.2f} %, "
+              f"RMS {100 * np.sqrt(np.mean(result.spacing_error ** 2)):.2f} %",
+              f"  flagged pairs (left out): {', '.join(result.flagged) or 'none'}", f"wrote {out}"])
+
+
+def system_command(calibration_path: Path, observations: Path, marker_in_plate: str, out: Path) -> None:
+    """Locate a calibrated stereo rig in the robot's world frame W from marker observations."""
+    from ballbal.vision.calib_file import Calibration, load_calibration, save_calibration
+    from ballbal.vision.calibration import calibrate_system
+    from ballbal.vision.geometry import PinholeCamera
+
+    try:
+        marker = tuple(float(v) for v in marker_in_plate.split(","))
+    except ValueError:
+        marker = ()
+    if len(marker) != 3 or not np.all(np.isfinite(marker)):
+        raise UserError(f"--marker-in-plate {marker_in_plate!r}: expected three numbers x,y,z in metres")
+    calibration = load_calibration(calibration_path)
+    left, right = calibration.stereo_pair(calibration_path)
+    p_world, uv_left, uv_right = read_marker_observations(observations, marker)
+    result = calibrate_system(left, right, uv_left, uv_right, p_world)
+    cameras = {"left": PinholeCamera(left.camera_matrix, left.dist_coeffs, left.image_size,
+                                     result.cam_left_from_world),
+               "right": PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size,
+                                      result.cam_right_from_world)}
+    errors = {**calibration.errors, "system_rms_px": result.rms_px, "system_max_px": result.max_px,
+              "system_point_error_rms_m": float(np.sqrt(np.mean(result.point_error ** 2)))}
+    provenance = {**calibration.provenance, "system_command": "calibrate system",
+                  "system_observations": str(observations), "system_points": len(p_world)}
+    provenance.pop("created_utc", None)
+    save_calibration(out, Calibration(cameras, "robot", calibration.right_from_left, provenance, errors))
+    worst = int(np.argmax(np.linalg.norm(result.residuals_px, axis=2).max(axis=1)))
+    centres = [cam.centre_world for cam in cameras.values()]
+    _print([f"system calibration from {len(p_world)} marker positions",
+            f"  reprojection RMS {result.rms_px:.3f} px, max {result.max_px:.3f} px "
+            f"(observation {worst + 1})",
+            f"  triangulated marker vs known: RMS {1e3 * np.sqrt(np.mean(result.point_error ** 2)):.2f} mm,"
+            f" max {1e3 * result.point_error.max():.2f} mm",
+            "  left camera at  " + " ".join(f"{v:+.4f}" for v in centres[0]) + " m in W",
+            "  right camera at " + " ".join(f"{v:+.4f}" for v in centres[1]) + " m in W",
+            f"wrote {out}"])
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``calibrate`` command group to ``app``."""
+    calibrate = typer.Typer(help="Calibrate cameras: intrinsics, the stereo pair, the rig in W.",
+                            no_args_is_help=True)
+    app.add_typer(calibrate, name="calibrate")
+
+    @calibrate.command()
+    @report_user_errors
+    def intrinsics(
+        images: Annotated[list[Path], typer.Argument(exists=True, dir_okay=False, help="Chessboard images.")],
+        square_size: SquareOption,
+        out: Annotated[Path, typer.Option(help="Calibration file to write.")],
+        board: BoardOption = "9x6",
+        camera: Annotated[str, typer.Option(help="Name of the camera in the file.")] = "left",
+        outlier_factor: OutlierOption = 3.0,
+        skip_missing: SkipOption = False,
+    ) -> None:
+        """One camera's intrinsics (K, distortion) from chessboard images."""
+        intrinsics_command(images, board, square_size, camera, out, outlier_factor, skip_missing)
+
+    @calibrate.command()
+    @report_user_errors
+    def stereo(
+        folder: Annotated[Path, typer.Argument(exists=True, file_okay=False, help="Folder of image pairs.")],
+        square_size: SquareOption,
+        out: Annotated[Path, typer.Option(help="Calibration file to write.")],
+        left: Annotated[str, typer.Option(help="Glob of the left images (sorted by name).")] = "left*",
+        right: Annotated[str, typer.Option(help="Glob of the right images (sorted by name).")] = "right*",
+        board: BoardOption = "9x6",
+        outlier_factor: OutlierOption = 3.0,
+        skip_missing: SkipOption = False,
+    ) -> None:
+        """Both cameras and the pair (R, T, rectification) from synchronised chessboard pairs."""
+        stereo_command(folder, left, right, board, square_size, out, outlier_factor, skip_missing)
+
+    @calibrate.command()
+    @report_user_errors
+    def system(
+        calibration: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Stereo calibration file.")],
+        observations: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help=(
+            "CSV: u_left_px, v_left_px, u_right_px, v_right_px and x_W, y_W, z_W or the plate "
+            "pose x_P, y_P, z_P, alpha_x, alpha_y (m, rad)."))],
+        out: Annotated[Path, typer.Option(help="Calibration file to write.")],
+        marker_in_plate: Annotated[str, typer.Option(help="Marker position in P, x,y,z metres.")] = "0,0,0",
+    ) -> None:
+        """The stereo rig relative to the robot's world frame from a marker at known poses."""
+        system_command(calibration, observations, marker_in_plate, out)
