@@ -5,25 +5,18 @@ monotonic clock) and an :class:`Observation`; it sends the returned :class:`Deci
 ``command`` and journals its ``transitions``. Feed the *sent* command, not the proposed one, to
 the estimator.
 
-States and the command sent in each (``home`` is the level home pose, shape (5,)):
+States, the command sent in each (``home`` is the level home pose, shape (5,)) and the way out:
 
-========  ==========================================================  =========================
-state     command                                                     left when
-========  ==========================================================  =========================
-WAIT      ``home``                                                    ball seen within
-                                                                      ``catch_radius`` of the
-                                                                      centre for ``catch_time``
-                                                                      (thesis 5.1) -> BALANCE
-BALANCE   the controller's; during the first ``engage_time`` s        a fault -> FAULT;
-          blended in from ``home`` with a quintic ramp                :meth:`stop` -> LEVEL
-FAULT     the last command sent, held                                 ``hold_time`` elapsed
-                                                                      -> LEVEL
-LEVEL     a quintic path from the held command to ``home`` whose      plate home -> WAIT
-          duration keeps every axis within the levelling speed and    (``STOPPED`` if
-          acceleration                                                ``latch_faults`` or
-                                                                      stopped)
-STOPPED   ``home``                                                    :meth:`reset` -> WAIT
-========  ==========================================================  =========================
+- WAIT: ``home``. -> BALANCE once the ball is seen within ``catch_radius`` of the centre for
+  ``catch_time`` (thesis 5.1).
+- BALANCE: the controller's, blended in from ``home`` by a quintic ramp over the first
+  ``engage_time``. -> FAULT on a fault; -> LEVEL on :meth:`stop`.
+- FAULT: the last command sent, held. -> LEVEL after ``hold_time``.
+- LEVEL: a quintic path from the held command to ``home``, as short as the levelling speed and
+  acceleration of every axis allow. -> WAIT when home (STOPPED if ``latch_faults`` or stopping).
+- STOPPED: ``home``. -> WAIT on :meth:`reset`.
+
+The supervisor starts in WAIT or, given the plate's ``start_pose``, in LEVEL from there.
 
 Faults (checked in BALANCE only; WAIT already commands home): vision lost for more than
 ``max_lost_frames`` consecutive frames, the ball outside the square plate (``|x_B|`` or ``|y_B|``
@@ -37,7 +30,7 @@ rate, and WAIT/STOPPED send ``home``. Within BALANCE, after the blend, the contr
 passes through unchanged (its own rate is bounded by ``robot/limits.py``).
 
 After levelling from a fault the supervisor returns to WAIT by default: the catch condition (the
-ball held still near the centre for 0.5 s, a deliberate act) re-arms it, as at start-up. Set
+ball held near the centre for 0.5 s, a deliberate act) re-arms it, as at start-up. Set
 ``latch_faults`` to end in STOPPED instead, which needs :meth:`reset`. A :meth:`stop` request
 (Ctrl-C) always ends in STOPPED, via LEVEL when the plate is not home. Requests are flags, taken
 at the next :meth:`step`, so a signal handler can set them.
@@ -210,6 +203,13 @@ class Decision:
     transitions: tuple[Transition, ...]
 
 
+def _pose(value: np.ndarray, name: str) -> np.ndarray:
+    pose = np.array(value, dtype=float)
+    if pose.shape != (N_AXES,) or not np.isfinite(pose).all():
+        raise ValueError(f"{name} must be 5 finite values, got {value!r}")
+    return pose
+
+
 def quintic_duration(start: np.ndarray, end: np.ndarray, speed: np.ndarray,
                      accel: np.ndarray) -> float:
     """Shortest duration, s, of a quintic rest-to-rest path from ``start`` to ``end`` (both (5,))
@@ -233,17 +233,22 @@ class Supervisor:
     ----------
     settings : thresholds and rates.
     home_pose : (5,) the level home pose of the plate, also the command in WAIT and STOPPED.
+    start_pose : (5,) the plate's pose when commanding begins, if it may be away from home:
+        the supervisor then starts in LEVEL, from there, so the first command does not jump.
     """
 
-    def __init__(self, settings: SupervisorSettings, home_pose: np.ndarray) -> None:
-        home = np.array(home_pose, dtype=float)
-        if home.shape != (N_AXES,) or not np.isfinite(home).all():
-            raise ValueError(f"home_pose must be 5 finite values, got {home_pose!r}")
+    def __init__(self, settings: SupervisorSettings, home_pose: np.ndarray,
+                 start_pose: np.ndarray | None = None) -> None:
+        home = _pose(home_pose, "home_pose")
         home.setflags(write=False)
         self.settings = settings
         self.home_pose = home
         self._state = State.WAIT
         self._command = home.copy()
+        self._level_from_start = start_pose is not None
+        if self._level_from_start:
+            self._state = State.LEVEL
+            self._command = _pose(start_pose, "start_pose")
         self._t_last: float | None = None
         self._lost_frames = 0
         self._caught_since: float | None = None
@@ -273,6 +278,9 @@ class Supervisor:
         if not math.isfinite(t) or (self._t_last is not None and t < self._t_last):
             raise ValueError(f"step time must be finite and non-decreasing, got {t} "
                              f"after {self._t_last}")
+        if self._level_from_start:  # the path from the start pose begins with the first step
+            self._level_from_start = False
+            self._enter(State.LEVEL, t)
         self._t_last = t
         self._lost_frames = 0 if observation.ball_seen else self._lost_frames + 1
         transitions: list[Transition] = []

@@ -104,6 +104,23 @@ def test_starts_in_wait_commanding_home():
     np.testing.assert_array_equal(d.command, HOME)
 
 
+def test_a_start_pose_away_from_home_is_levelled_first():
+    s = SupervisorSettings()
+    sup = Supervisor(s, HOME, start_pose=TILTED)
+    assert sup.state is State.LEVEL
+    decisions, _ = run(sup, obs(), 1.0, 200)
+    np.testing.assert_array_equal(decisions[0].command, TILTED)
+    k_wait = [d.state for d in decisions].index(State.WAIT)
+    assert k_wait * DT == pytest.approx(quintic_duration(TILTED, HOME, s.level_speed,
+                                                         s.level_accel), abs=DT)
+    assert [(tr.from_state, tr.to_state, tr.cause) for tr in transitions(decisions)][0] == (
+        State.LEVEL, State.WAIT, "plate home")
+    rate = np.diff([d.command for d in decisions[:k_wait + 1]], axis=0) / DT
+    assert np.all(np.abs(rate) <= s.level_speed * (1 + 1e-9))
+    with pytest.raises(ValueError, match="start_pose must be 5 finite values"):
+        Supervisor(s, HOME, start_pose=np.full(5, math.nan))
+
+
 def test_catch_after_exactly_half_a_second_near_the_centre():
     sup = Supervisor(SupervisorSettings(catch_radius=0.03), HOME)
     decisions, _ = run(sup, obs(position=(0.02, -0.02)), 0.0, 30)  # |p| = 0.028 < 0.03
