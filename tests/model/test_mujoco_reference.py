@@ -9,14 +9,17 @@ from scipy.integrate import solve_ivp
 
 from mujoco_reference import (
     G,
+    PlateGeometry,
     SineMotion,
     build_model,
     constant_acceleration_motion,
+    cross3,
     plate_angular_velocity_world,
     run_mujoco,
     world_from_plate_rotation,
     zeta,
 )
+
 
 BALLS = {  # radius (m), mass (kg), inertia (kg m^2), zeta to 4 decimals (thesis 5.1)
     "basketball": (0.122, 0.94, 0.0093, 0.6007),
@@ -79,16 +82,51 @@ def test_translating_tilted_plate_closed_form():
     assert np.abs(run.ball_in_plate[:, :2] - expected).max() < 1e-4
 
 
-def test_energy_is_conserved_on_a_still_tilted_plate():
+# On the curved plate MuJoCo's time stepping loses energy at first order in dt (8e-6 of the
+# energy exchanged at dt = 0.25 ms, half that at half the step); on the flat plate 1e-7.
+@pytest.mark.parametrize(("plate", "rel_tol"), [(PlateGeometry(), 1e-6),
+                                                (PlateGeometry(radius=5.0, pivot_depth=0.02), 2e-5)],
+                         ids=["flat", "rounded"])
+def test_energy_is_conserved_on_a_still_tilted_plate(plate, rel_tol):
     """No slip, no rolling or torsional friction: m g z + m v^2/2 + I w^2/2 stays constant."""
     radius, mass, inertia = BASKETBALL
     q0 = np.array([0.0, 0.0, 0.1, np.deg2rad(4.0), np.deg2rad(-3.0)])
     run = run_mujoco(constant_acceleration_motion(q0, np.zeros(5)), radius, mass, inertia,
-                     np.array([0.0, 0.0, 0.4, 0.3]), 2.0, spin0=3.0)
+                     np.array([0.0, 0.0, 0.4, 0.3]), 1.5, spin0=3.0, plate=plate)
     energy = run.energy(mass, inertia)
     kinetic_change = 0.5 * mass * np.ptp(np.sum(run.ball_vel_world**2, axis=1))
     assert kinetic_change > 0.05  # the ball did speed up and slow down
-    assert np.ptp(energy[10:]) < 1e-6 * kinetic_change  # after the contact settles (~2 ms)
+    assert np.ptp(energy[10:]) < rel_tol * kinetic_change  # after the contact settles (~2 ms)
+
+
+def test_ball_rolls_off_a_rounded_plate_as_off_a_sphere():
+    """On a still level convex plate the centre moves on a sphere of radius rho = r_B + r_P:
+    rho theta'' = zeta g sin(theta), and x_B = rho sin(theta)."""
+    radius, mass, inertia = BASKETBALL
+    plate = PlateGeometry(radius=2.0)
+    rho = radius + plate.radius
+    run = run_mujoco(constant_acceleration_motion(np.zeros(5), np.zeros(5)), radius, mass, inertia,
+                     np.array([0.01, 0.0, 0.0, 0.0]), 2.0, plate=plate)
+    rate = zeta(radius, mass, inertia) * G / rho
+    theta = solve_ivp(lambda t, y: [y[1], rate * np.sin(y[0])], (0.0, 2.0), [np.arcsin(0.01 / rho), 0.0],
+                      t_eval=run.t, method="DOP853", rtol=1e-12, atol=1e-14).y[0]
+    assert rho * np.sin(theta[-1]) > 0.1  # it did roll off (unstable: +zeta g x / rho)
+    assert np.abs(run.ball_in_plate[:, 0] - rho * np.sin(theta)).max() < 1e-5
+    assert np.abs(run.ball_in_plate[:, 2] - (rho * np.cos(theta) - plate.radius)).max() < 1e-5
+
+
+def test_pivot_motion_derivatives():
+    """The plate surface's rate and acceleration derived from the pivot's match finite differences."""
+    motion = PlateGeometry(pivot_depth=0.02).surface_motion(
+        _sines(5, np.array([0.03, 0.03, 0.03, np.deg2rad(10.0), np.deg2rad(10.0)])))
+    step = 1e-6
+    for t in (0.0, 0.37, 1.3):
+        q, dq, ddq = motion(t)
+        (q_plus, dq_plus, _), (q_minus, dq_minus, _) = motion(t + step), motion(t - step)
+        np.testing.assert_allclose(dq, (q_plus - q_minus) / (2 * step), atol=1e-8)
+        np.testing.assert_allclose(ddq, (dq_plus - dq_minus) / (2 * step), atol=1e-7)
+        pivot = _sines(5, np.array([0.03, 0.03, 0.03, np.deg2rad(10.0), np.deg2rad(10.0)]))(t)[0]
+        np.testing.assert_allclose(q[:3] - pivot[:3], 0.02 * world_from_plate_rotation(q)[:, 2])
 
 
 def test_spin_about_the_normal_is_free():
@@ -106,11 +144,6 @@ def _sines(seed: int, amplitude: np.ndarray, n_terms: int = 3) -> SineMotion:
                       amplitude=amplitude[:, None] * rng.uniform(0.3, 1.0, (5, n_terms)) / n_terms,
                       omega=2 * np.pi * rng.uniform(0.3, 1.5, (5, n_terms)),
                       phase=rng.uniform(0, 2 * np.pi, (5, n_terms)))
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two (3,) vectors (np.cross is slow for single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _plate_rolling_on_still_ball(tilt: SineMotion, centre: np.ndarray, radius: float, duration: float):
@@ -143,10 +176,10 @@ def _plate_rolling_on_still_ball(tilt: SineMotion, centre: np.ndarray, radius: f
         q = a.copy()
         q[:3] = centre - u
         dq = da.copy()
-        dq[:3] = -_cross(omega, u) - du
+        dq[:3] = -cross3(omega, u) - du
         ddq = dda.copy()
-        ddq[:3] = (-_cross(domega, u) - _cross(omega, _cross(omega, u))
-                   - 2 * _cross(omega, du) - ddu)
+        ddq[:3] = (-cross3(domega, u) - cross3(omega, cross3(omega, u))
+                   - 2 * cross3(omega, du) - ddu)
         return q, dq, ddq
 
     return motion, np.array([0.0, 0.0, *s_dot(*tilt(0.0)[:2])])
