@@ -1,12 +1,62 @@
-"""Core commands: ``design`` and ``simulate``."""
+"""Core commands: ``design`` (and ``simulate``, registered by ``cli_sim``)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated, Optional
+
 import typer
+
+from ballbal.cli_common import report_user_errors
+from ballbal.errors import UserError
+
+
+def load_experiment_or_default(experiment: Path | None, ball: str | None):
+    """The experiment file if given, else the embedded default for ``ball`` (basketball)."""
+    from ballbal.config import default_experiment, load_experiment
+
+    if experiment is not None:
+        if ball is not None:
+            raise UserError("give an experiment file or --ball, not both")
+        return load_experiment(experiment)
+    return default_experiment(ball or "basketball")
+
+
+def run_design(experiment_path: Path | None, ball: str | None, out: Path) -> Path:
+    """Design the LQR of an experiment; write design.json, design.txt and poles.png."""
+    from ballbal.control.design import DesignError, design_experiment
+    from ballbal.designs import design_report, save_design
+    from ballbal.report.plots import plot_poles
+
+    experiment = load_experiment_or_default(experiment_path, ball)
+    try:
+        design = design_experiment(experiment)
+    except DesignError as error:
+        raise UserError(f"{experiment.source}: controller: {error}") from None
+    directory = out / experiment.name
+    path = save_design(design, directory / "design.json")
+    report = design_report(design, experiment.name)
+    (directory / "design.txt").write_text(report)
+    plot_poles(design.poles, design.kind == "discrete", f"{experiment.name}: closed-loop poles",
+               directory / "poles.png")
+    print(report, end="")
+    print(f"wrote {path}, {directory / 'design.txt'}, {directory / 'poles.png'}")
+    return path
 
 
 def register(app: typer.Typer) -> None:
     """Add the core commands to ``app``."""
+
+    @app.command()
+    @report_user_errors
+    def design(
+        experiment: Annotated[Optional[Path], typer.Argument(
+            exists=True, dir_okay=False, help="Experiment YAML (default: the embedded default).")] = None,
+        ball: Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")] = None,
+        out: Annotated[Path, typer.Option(help="Where to write the design.")] = Path("runs"),
+    ) -> None:
+        """Design the LQR controller of an experiment: gains, poles, report, design file."""
+        run_design(experiment, ball, out)
 
     @app.command()
     def version() -> None:

@@ -22,7 +22,7 @@ SHAPES = ("flat", "rounded")
 
 def _finite_positive(name: str, value: float) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ class BallParams:
         limit = self.mass * self.radius**2
         if self.inertia > limit:
             raise ValueError(
-                f"inertia must lie in (0, m r^2] = (0, {limit:.6g}] kg m^2, got {self.inertia!r}")
+                f"inertia: must lie in (0, m r^2] = (0, {limit:.6g}] kg m^2, got {self.inertia!r}")
 
     @property
     def zeta(self) -> float:
@@ -72,15 +72,15 @@ class PlateParams:
 
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
-            raise ValueError(f"shape must be one of {', '.join(SHAPES)}, got {self.shape!r}")
+            raise ValueError(f"shape: must be one of {', '.join(SHAPES)}, got {self.shape!r}")
         if self.shape == "rounded":
             if self.radius is None:
-                raise ValueError("a rounded plate needs its radius r_P")
+                raise ValueError("radius: a rounded plate needs its radius r_P (m)")
             _finite_positive("radius", self.radius)
         elif self.radius is not None:
-            raise ValueError("a flat plate has no radius; set shape: rounded or drop radius")
+            raise ValueError("radius: a flat plate has no radius; set shape: rounded or drop radius")
         if not (math.isfinite(self.pivot_depth) and self.pivot_depth >= 0):
-            raise ValueError(f"pivot_depth must be finite and >= 0, got {self.pivot_depth!r}")
+            raise ValueError(f"pivot_depth: must be finite and >= 0, got {self.pivot_depth!r}")
         _finite_positive("half_size", self.half_size)
 
 
@@ -109,17 +109,17 @@ class ModelParams:
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
+            raise ValueError(f"variant: must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
         if self.plate.shape == "rounded" and self.plate.radius <= self.ball.radius:
-            raise ValueError(f"the rounded plate's radius {self.plate.radius} m must exceed the "
+            raise ValueError(f"plate: the rounded plate's radius {self.plate.radius} m must exceed the "
                              f"ball's radius {self.ball.radius} m")
         poles = np.asarray(self.robot_poles, dtype=float)
         if poles.shape != (5, 3):
-            raise ValueError(f"robot_poles must be 5 axes x 3 poles, got shape {poles.shape}")
+            raise ValueError(f"robot_poles: must be 5 axes x 3 poles, got shape {poles.shape}")
         if not np.all(np.isfinite(poles)) or np.any(poles >= 0):
-            raise ValueError("robot poles must be finite and < 0 (stable, real) rad/s")
+            raise ValueError("robot_poles: must be finite and < 0 (stable, real) rad/s")
         if not (math.isfinite(self.gravity) and self.gravity >= 0):
-            raise ValueError(f"gravity must be finite and >= 0, got {self.gravity!r}")
+            raise ValueError(f"gravity: must be finite and >= 0, got {self.gravity!r}")
 
     @property
     def has_spin(self) -> bool:

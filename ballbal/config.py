@@ -1,0 +1,434 @@
+"""Experiments: YAML files -> validated, frozen ``Experiment`` objects.
+
+An experiment names the ball (a preset in ``balls/`` or inline), the plate, the model variant,
+the robot inner loop, the controller (rate, Q/R), the estimator, noise and delay, the simulation
+(length, seed, initial state) and the trajectory. Every key is optional except ``name``; missing
+ones take the defaults below. Unknown keys, wrong types and non-physical values are errors that
+name the file, the key path, the bad value and what is allowed.
+
+Example::
+
+    name: basketball-displaced
+    ball: basketball                    # or {radius: 0.1, mass: 0.5, inertia: 0.002}
+    plate: {shape: flat, pivot_depth: 0.0, half_size: 0.3}
+    model: {variant: physical}          # physical | thesis
+    robot: {poles: [-20, -20, -20]}     # rad/s, every axis; axis_poles: {z_P: [...]}
+    controller: {rate_hz: 50, design: discrete, q: {x_B: 20}, r: 0.3}
+    estimator: {delay_compensation: replay}
+    noise: {ball_std: 0.015, outlier_rate: 0.0, dropout_rate: 0.0}
+    delay: {ball_frames: 3, robot_frames: 1}
+    simulation: {duration: 20, seed: 0}
+    initial: {x_B: 0.1, y_B: 0.1}
+    trajectory:
+      ball: [{kind: circle, radius: 0.1, period: 10}]
+      plate: [{kind: step, coordinate: y_P, steps: [[2.0, 0.2]]}]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ballbal.config_schema import build, construct, describe, join
+from ballbal.control import trajectory as traj
+from ballbal.errors import ConfigError
+from ballbal.estimation.filter import EstimatorSettings
+from ballbal.model.params import BallParams, ModelParams, PlateParams
+from ballbal.model.state import INPUT_NAMES, POSE_NAMES, state_names
+from ballbal.sim.metrics import MetricsSpec
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+BALLS_DIR = REPO_ROOT / "balls"
+EXPERIMENTS_DIR = REPO_ROOT / "experiments"
+
+#: Default LQR state weights (by state name); a file's ``controller.q`` overrides entries.
+DEFAULT_Q = {
+    "x_P": 1.0, "y_P": 1.0, "z_P": 1.0, "alpha_x": 1.0, "alpha_y": 1.0,
+    "dx_P": 0.1, "dy_P": 0.1, "dz_P": 0.1, "dalpha_x": 0.1, "dalpha_y": 0.1,
+    "ddx_P": 0.001, "ddy_P": 0.001, "ddz_P": 0.001, "ddalpha_x": 0.001, "ddalpha_y": 0.001,
+    "x_B": 50.0, "y_B": 50.0, "dx_B": 5.0, "dy_B": 5.0,
+}
+
+
+@dataclass(frozen=True)
+class ModelSection:
+    """``model:`` the variant of the ball model (``physical`` or ``thesis``)."""
+
+    variant: str = "physical"
+
+
+@dataclass(frozen=True)
+class RobotSection:
+    """``robot:`` inner-loop poles (rad/s): ``poles`` for every axis, ``axis_poles`` per axis."""
+
+    poles: tuple[float, float, float] = (-20.0, -20.0, -20.0)
+    axis_poles: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in self.axis_poles:
+            if name not in POSE_NAMES:
+                raise ValueError(f"axis_poles.{name}: unknown axis; allowed: {', '.join(POSE_NAMES)}")
+
+    @property
+    def table(self) -> tuple[tuple[float, ...], ...]:
+        """(5, 3) poles per axis."""
+        return tuple(tuple(self.axis_poles.get(name, self.poles)) for name in POSE_NAMES)
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """``controller:`` LQR at ``rate_hz``; ``design`` discrete (default) or continuous (thesis).
+
+    ``q`` maps state names to weights (defaults ``DEFAULT_Q``); ``r`` is the input weight, one
+    number for all five inputs or a mapping by input name (thesis: 0.3). ``integral`` adds
+    integral action on the ball position with weight ``integral_weight``.
+    """
+
+    rate_hz: float = 50.0
+    design: str = "discrete"
+    q: dict[str, float] = field(default_factory=dict)
+    r: float | dict[str, float] = 0.3
+    integral: bool = False
+    integral_weight: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz: must be > 0, got {self.rate_hz!r}")
+        if self.design not in ("discrete", "continuous"):
+            raise ValueError(f"design: must be discrete or continuous, got {self.design!r}")
+        allowed = state_names(False)
+        for name, weight in self.q.items():
+            if name not in allowed:
+                raise ValueError(f"q.{name}: unknown state; allowed: {', '.join(allowed)}")
+            if weight < 0:
+                raise ValueError(f"q.{name}: a weight must be >= 0, got {weight!r}")
+        weights = self.r.items() if isinstance(self.r, dict) else [("", self.r)]
+        for name, weight in weights:
+            key = f"r.{name}" if name else "r"
+            if name and name not in INPUT_NAMES:
+                raise ValueError(f"{key}: unknown input; allowed: {', '.join(INPUT_NAMES)}")
+            if not weight > 0:
+                raise ValueError(f"{key}: an input weight must be > 0, got {weight!r}")
+        if not self.integral_weight >= 0:
+            raise ValueError(f"integral_weight: must be >= 0, got {self.integral_weight!r}")
+
+    @property
+    def sample_time(self) -> float:
+        """Controller period (s)."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def state_weights(self) -> dict[str, float]:
+        """All 19 state weights, defaults filled in."""
+        return {**DEFAULT_Q, **self.q}
+
+    @property
+    def input_weights(self) -> dict[str, float]:
+        """All 5 input weights."""
+        if isinstance(self.r, dict):
+            return {name: self.r.get(name, 0.3) for name in INPUT_NAMES}
+        return {name: self.r for name in INPUT_NAMES}
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """``noise:`` simulated measurement errors (SI): Gaussian stds, outliers, dropouts."""
+
+    ball_std: float = 0.015
+    robot_std: float = 0.0001
+    outlier_rate: float = 0.0
+    outlier_magnitude: float = 0.15
+    dropout_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("ball_std", "robot_std", "outlier_magnitude"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+        for name in ("outlier_rate", "dropout_rate"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name}: a rate must lie in [0, 1], got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class DelaySettings:
+    """``delay:`` measurement delays in controller frames (thesis: ball 3, robot 1)."""
+
+    ball_frames: int = 3
+    robot_frames: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("ball_frames", "robot_frames"):
+            if not 0 <= getattr(self, name) <= 50:
+                raise ValueError(f"{name}: must lie in [0, 50] frames, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """``simulation:`` length (s), plant integration step (s), seed, output rate, linear twin."""
+
+    duration: float = 20.0
+    dt: float = 0.001
+    seed: int = 0
+    sample_rate_hz: float = 100.0
+    linear: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0 < self.duration <= 3600:
+            raise ValueError(f"duration: must lie in (0, 3600] s, got {self.duration!r}")
+        if not 0 < self.dt <= 0.005:
+            raise ValueError(f"dt: must lie in (0, 0.005] s (>= 200 Hz), got {self.dt!r}")
+        if not self.sample_rate_hz > 0:
+            raise ValueError(f"sample_rate_hz: must be > 0, got {self.sample_rate_hz!r}")
+
+
+_TRAJECTORY_KINDS: dict[str, type] = {
+    "step": traj.StepSpec,
+    "circle": traj.CircleSpec,
+    "heart": traj.HeartSpec,
+    "rectangle": traj.RectangleSpec,
+}
+
+
+@dataclass(frozen=True)
+class TrajectorySection:
+    """``trajectory:`` reference specs for the ball (in P) and the plate (in W), superimposed."""
+
+    ball: tuple[Any, ...] = ()
+    plate: tuple[Any, ...] = ()
+    feedforward: bool = False
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A whole experiment, validated. Build with ``load_experiment`` or ``default_experiment``."""
+
+    name: str
+    ball: BallParams
+    description: str = ""
+    plate: PlateParams = field(default_factory=PlateParams)
+    model: ModelSection = field(default_factory=ModelSection)
+    robot: RobotSection = field(default_factory=RobotSection)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    noise: NoiseSettings = field(default_factory=NoiseSettings)
+    delay: DelaySettings = field(default_factory=DelaySettings)
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    initial: dict[str, float] = field(default_factory=dict)
+    trajectory: TrajectorySection = field(default_factory=TrajectorySection)
+    metrics: MetricsSpec = field(default_factory=MetricsSpec)
+    source: str = "<defaults>"
+
+    @property
+    def model_params(self) -> ModelParams:
+        """The plant's parameters."""
+        return ModelParams(ball=self.ball, plate=self.plate, variant=self.model.variant,
+                           robot_poles=self.robot.table)
+
+    @property
+    def reference(self) -> traj.Reference:
+        """The reference trajectory (ball in P, plate in W)."""
+        feedforward = (traj.FeedforwardSpec(zeta=self.ball.zeta)
+                       if self.trajectory.feedforward else None)
+        return traj.Reference(ball=self.trajectory.ball, plate=self.trajectory.plate,
+                              feedforward=feedforward)
+
+    @property
+    def design_hash(self) -> str:
+        """SHA-256 (16 hex digits) of everything a controller design depends on."""
+        return digest({key: self.to_dict()[key] for key in ("ball", "plate", "model", "robot", "controller")})
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fully resolved experiment (every default filled in), YAML/JSON-ready."""
+        out = _plain(dataclasses.asdict(self))
+        out.pop("source")
+        out["trajectory"] = {
+            "ball": [_spec_to_dict(s) for s in self.trajectory.ball],
+            "plate": [_spec_to_dict(s) for s in self.trajectory.plate],
+            "feedforward": self.trajectory.feedforward,
+        }
+        out["controller"]["q"] = self.controller.state_weights
+        out["controller"]["r"] = self.controller.input_weights
+        out["ball"]["zeta"] = self.ball.zeta
+        return out
+
+
+def digest(data: Any) -> str:
+    """Stable short hash of JSON-able data."""
+    text = json.dumps(data, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+def _spec_to_dict(spec: Any) -> dict[str, Any]:
+    kind = next(k for k, cls in _TRAJECTORY_KINDS.items() if isinstance(spec, cls))
+    return {"kind": kind, **_plain(dataclasses.asdict(spec))}
+
+
+def ball_presets() -> list[str]:
+    """Names of the ball presets shipped in ``balls/``."""
+    return sorted(p.stem for p in BALLS_DIR.glob("*.yaml") if "." not in p.stem)
+
+
+def read_yaml(path: Path) -> Any:
+    """Parse a YAML file; unreadable files, syntax errors and empty files are ConfigErrors."""
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(path, "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(path, "", f"cannot read: {error}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        raise ConfigError(path, "", f"YAML syntax error at {where}{problem}") from None
+    if data is None:
+        raise ConfigError(path, "", "the file is empty")
+    return data
+
+
+def load_ball(spec: Any, file: str = "<defaults>", path: str = "ball") -> BallParams:
+    """A ball from a preset name or an inline mapping {name?, radius, mass, inertia}."""
+    if isinstance(spec, str):
+        preset = BALLS_DIR / f"{spec}.yaml"
+        if not preset.is_file():
+            raise ConfigError(file, path, f"no ball preset {spec!r}; presets: {', '.join(ball_presets())}")
+        data = read_yaml(preset)
+        if isinstance(data, dict):
+            data = {"name": spec, **data}
+        return build(BallParams, data, str(preset), "")
+    if isinstance(spec, dict):
+        return build(BallParams, {"name": "custom", **spec}, file, path)
+    raise ConfigError(file, path, f"expected a preset name or a mapping, got {describe(spec)}")
+
+
+def _trajectory(data: Any, file: str, path: str) -> TrajectorySection:
+    if data is None:
+        return TrajectorySection()
+    if not isinstance(data, dict):
+        raise ConfigError(file, path, f"expected a mapping, got {describe(data)}")
+    allowed = ("ball", "plate", "feedforward")
+    for key in data:
+        if key not in allowed:
+            raise ConfigError(file, join(path, str(key)), f"unknown key; allowed: {', '.join(allowed)}")
+    specs: dict[str, tuple[Any, ...]] = {}
+    for part in ("ball", "plate"):
+        items = data.get(part) or []
+        part_path = join(path, part)
+        if isinstance(items, dict):
+            items = [items]
+        if not isinstance(items, list):
+            raise ConfigError(file, part_path, f"expected a list of trajectory specs, got {describe(items)}")
+        built = []
+        for i, item in enumerate(items):
+            item_path = join(part_path, i)
+            if not isinstance(item, dict) or "kind" not in item:
+                raise ConfigError(file, item_path,
+                                  f"expected a mapping with 'kind' ({', '.join(_TRAJECTORY_KINDS)})")
+            kind = item["kind"]
+            if kind not in _TRAJECTORY_KINDS:
+                raise ConfigError(file, join(item_path, "kind"),
+                                  f"{describe(kind)} is not one of {', '.join(_TRAJECTORY_KINDS)}")
+            fields = {k: v for k, v in item.items() if k != "kind"}
+            if part == "plate" and kind != "step" and "coordinates" not in fields:
+                fields["coordinates"] = ["x_P", "y_P"]
+            built.append(build(_TRAJECTORY_KINDS[kind], fields, file, item_path))
+        specs[part] = tuple(built)
+    feedforward = data.get("feedforward", False)
+    if not isinstance(feedforward, bool):
+        raise ConfigError(file, join(path, "feedforward"), f"expected true or false, got {describe(feedforward)}")
+    return TrajectorySection(ball=specs["ball"], plate=specs["plate"], feedforward=feedforward)
+
+
+def _initial(data: Any, file: str, spin: bool) -> dict[str, float]:
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(file, "initial", f"expected a mapping of state names to values, got {describe(data)}")
+    allowed = state_names(spin)
+    out = {}
+    for name, value in data.items():
+        key = join("initial", str(name))
+        if name not in allowed:
+            raise ConfigError(file, key, f"unknown state; allowed: {', '.join(allowed)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(file, key, f"expected a finite number, got {describe(value)}")
+        out[name] = float(value)
+    return out
+
+
+_SECTIONS = {
+    "plate": PlateParams, "model": ModelSection, "robot": RobotSection,
+    "controller": ControllerSettings, "noise": NoiseSettings, "delay": DelaySettings,
+    "simulation": SimulationSettings, "metrics": MetricsSpec,
+}
+_TOP_KEYS = ("name", "description", "ball", *_SECTIONS, "estimator", "initial", "trajectory")
+
+
+def experiment_from_mapping(data: Any, file: str = "<defaults>") -> Experiment:
+    """Validate a parsed experiment mapping; ConfigError names the first problem found."""
+    if not isinstance(data, dict):
+        raise ConfigError(file, "", f"expected a mapping of sections, got {describe(data)}")
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise ConfigError(file, str(key), f"unknown key; allowed: {', '.join(_TOP_KEYS)}")
+    name = data.get("name", Path(file).stem if file != "<defaults>" else "default")
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\ "):
+        raise ConfigError(file, "name", f"expected a name without spaces or slashes, got {describe(name)}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(file, "description", f"expected a string, got {describe(description)}")
+    sections = {key: build(cls, data.get(key), file, key) for key, cls in _SECTIONS.items()}
+    delay = sections["delay"]
+    estimator = build(EstimatorSettings, data.get("estimator"), file, "estimator",
+                      exclude=("ball_delay_frames", "robot_delay_frames"),
+                      extra={"ball_delay_frames": delay.ball_frames,
+                             "robot_delay_frames": delay.robot_frames})
+    ball = load_ball(data.get("ball", "basketball"), file)
+    experiment = construct(Experiment, dict(
+        name=name, description=description, ball=ball, estimator=estimator,
+        initial=_initial(data.get("initial"), file, sections["model"].variant == "physical"),
+        trajectory=_trajectory(data.get("trajectory"), file, "trajectory"),
+        source=file, **sections), file, "")
+    try:
+        experiment.model_params
+    except ValueError as error:
+        message = str(error)
+        key, _, text = message.partition(": ")
+        path = {"plate": "plate.radius", "variant": "model.variant",
+                "robot_poles": "robot.poles"}.get(key, key)
+        raise ConfigError(file, path, text or message) from None
+    return experiment
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read and validate an experiment YAML file."""
+    return experiment_from_mapping(read_yaml(Path(path)), str(path))
+
+
+def default_experiment(ball: str = "basketball", **sections: Any) -> Experiment:
+    """The embedded default experiment for a ball preset, sections overridable as mappings."""
+    return experiment_from_mapping({"name": f"{ball}-default", "ball": ball, **sections})
+
+
+def dump_experiment(experiment: Experiment) -> str:
+    """The resolved experiment as YAML text."""
+    return yaml.safe_dump(experiment.to_dict(), sort_keys=False)
