@@ -24,11 +24,13 @@ milliseconds, and events come at the worst moments, faults) and synced by the sa
 thread. A kill can leave the last line half written; :func:`read_journal` and
 :func:`read_events` drop it, and :func:`read_journal` says so.
 
-Values are floats, ints and short strings without commas, quotes or line breaks (state names);
-they are written with ``str``: the shortest text that reads back as the same float64, and a float
-stays a float (``1.0``, not ``1``, so pandas keeps the column's type). ``%.17g`` would format
-about 1.5 times faster but turns integral floats into integers. Rows are fastest as Python
-floats (``ndarray.tolist()``); numpy scalars work but format about twice as slowly.
+Values are floats, ints and short strings without commas, quotes or line breaks (state names).
+The first row fixes each column's format: where it holds a float, ``%#.17g`` (17 significant
+digits read back as the same float64; the ``#`` keeps the decimal point, so ``1.0`` stays a
+float for pandas; an int above 2**53 in such a column would be rounded); elsewhere ``str``.
+That is about 1.5 times faster than ``str``/``repr`` on floats (whose shortest-digits search
+dominates the cost of a row) at the price of longer numbers. Rows are fastest as Python floats
+(``ndarray.tolist()``).
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from ballbal.errors import UserError
 
 if TYPE_CHECKING:
@@ -53,7 +57,7 @@ if TYPE_CHECKING:
 JOURNAL_NAME = "journal.csv"
 EVENTS_NAME = "events.jsonl"
 _BUFFER_BYTES = 1 << 20
-_FORBIDDEN_IN_ROW = ('"', "\n", "\r", "[")  # quotes, line breaks, array reprs
+_FORBIDDEN_IN_ROW = ('"', "\r", "[")  # quotes, carriage returns, array reprs
 
 
 class Journal:
@@ -84,6 +88,7 @@ class Journal:
         self._file = open(self.path, "x", encoding="utf-8", newline="", buffering=_BUFFER_BYTES)
         self._file.write(",".join(columns) + "\n")
         self.rows_written = 0
+        self._format: str | None = None  # from the first row's value types
         self.flush()
         self._syncer = _Syncer(self._file.fileno(), fsync_interval) if fsync_interval else None
 
@@ -91,16 +96,31 @@ class Journal:
         """Append one row, values in column order (floats, ints, short strings)."""
         if len(row) != self._n_columns:
             raise ValueError(f"a row needs {self._n_columns} values, got {len(row)}")
-        line = ",".join(map(str, row))
-        if line.count(",") != self._n_columns - 1 or any(c in line for c in _FORBIDDEN_IN_ROW):
+        if self._format is None:
+            self._format = _row_format(row)
+        try:
+            line = self._format % tuple(row)
+        except TypeError:
+            raise ValueError(self._explain(row)) from None
+        if (line.count(",") != self._n_columns - 1 or line.count("\n") != 1
+                or any(c in line for c in _FORBIDDEN_IN_ROW)):
             raise ValueError(f"row values must be scalars without commas, quotes or line "
                              f"breaks: {line[:80]!r}")
-        self._file.write(line + "\n")
+        self._file.write(line)
         self.rows_written += 1
         now = self._clock()
         if now >= self._next_flush:
             self._file.flush()
             self._next_flush = now + self.flush_interval
+
+    def _explain(self, row: Sequence[Any]) -> str:
+        for column, kind, value in zip(self.columns, self._format.split(","), row):
+            try:
+                kind.rstrip("\n") % value
+            except TypeError:
+                return (f"journal column {column} holds numbers (its first value was a float), "
+                        f"got {value!r}")
+        return f"row values must be scalars: {row!r:.80}"
 
     def flush(self) -> None:
         """Hand every buffered row to the OS and sync it to disk now."""
@@ -144,6 +164,12 @@ class _Syncer:
     def stop(self) -> None:
         self._stopped.set()
         self._thread.join()
+
+
+def _row_format(row: Sequence[Any]) -> str:
+    """The %-format of every row: ``%#.17g`` where the first row holds a float, ``%s`` elsewhere."""
+    kinds = ["%#.17g" if isinstance(value, (float, np.floating)) else "%s" for value in row]
+    return ",".join(kinds) + "\n"
 
 
 def _check_columns(columns: tuple[str, ...]) -> None:

@@ -57,6 +57,18 @@ def test_rows_round_trip_exactly_through_pandas(tmp_path):
     assert list(frame.iloc[51]) == [1.5, -0.25, 0.5, 7, "LEVEL"]
 
 
+def test_column_types_survive_the_round_trip(tmp_path):
+    with Journal(tmp_path / "j.csv", COLUMNS) as journal:
+        journal.append([1.0, 0.0, -2.0, 0, "WAIT"])  # integral floats stay floats
+        journal.append([2, 1, 2**60, 1, "WAIT"])  # ints in float columns are written as floats
+        with pytest.raises(ValueError, match="journal column x_B holds numbers .* got 'FAULT'"):
+            journal.append([3.0, "FAULT", 0.0, 0, "WAIT"])
+    frame = read_journal(tmp_path / "j.csv")
+    assert list(frame.dtypes[:4]) == [np.float64] * 3 + [np.int64]
+    assert pd.api.types.is_string_dtype(frame["state"])
+    assert list(frame.iloc[1][:3]) == [2.0, 1.0, float(2**60)]
+
+
 def test_rows_reach_the_file_within_the_flush_interval(tmp_path):
     clock = FakeClock()
     path = tmp_path / "j.csv"
