@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntFlag
+from functools import cached_property
 
 import numpy as np
 
@@ -86,20 +87,27 @@ class CartesianLimits:
         if self.max_tilt >= math.pi / 2:
             raise ValueError(f"max_tilt must be below pi/2 rad, got {self.max_tilt!r}")
 
-    @property
+    @cached_property
     def half_extent(self) -> np.ndarray:
-        """(6,) bound on |c| per coordinate."""
-        return np.array([*self.workspace_half_extent, self.max_tilt, self.max_tilt, self.max_yaw])
+        """(6,) bound on |c| per coordinate (read-only)."""
+        return _frozen([*self.workspace_half_extent, self.max_tilt, self.max_tilt, self.max_yaw])
 
-    @property
+    @cached_property
     def max_velocity(self) -> np.ndarray:
-        """(6,) velocity bound per coordinate."""
-        return np.repeat([self.max_linear_velocity, self.max_angular_velocity], 3)
+        """(6,) velocity bound per coordinate (read-only)."""
+        return _frozen(np.repeat([self.max_linear_velocity, self.max_angular_velocity], 3))
 
-    @property
+    @cached_property
     def max_acceleration(self) -> np.ndarray:
-        """(6,) acceleration bound per coordinate."""
-        return np.repeat([self.max_linear_acceleration, self.max_angular_acceleration], 3)
+        """(6,) acceleration bound per coordinate (read-only)."""
+        return _frozen(np.repeat([self.max_linear_acceleration, self.max_angular_acceleration],
+                                 3))
+
+
+def _frozen(values) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.setflags(write=False)
+    return array
 
 
 def rotation_zyx(alpha_x: float, alpha_y: float, alpha_z: float = 0.0) -> np.ndarray:
@@ -200,13 +208,19 @@ def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: f
     eps = limits.max_acceleration * (dt * dt)
     shaped = Violation.NONE
     clipped = np.clip(target, -h, h)
-    for flag, group in _GROUPS:
-        if np.any(clipped[group] != target[group]):
-            shaped |= flag
+    outside = clipped != target
+    if outside.any():
+        for flag, group in _GROUPS:
+            if outside[group].any():
+                shaped |= flag
     wanted = clipped - c_prev
-    if np.any(np.abs(wanted) > v_step):
+    fast = np.abs(wanted) > v_step
+    if fast.any():
         shaped |= Violation.VELOCITY
-    if np.any(np.abs(np.clip(wanted, -v_step, v_step) - u_prev) > eps):
+        wanted_step = np.clip(wanted, -v_step, v_step)
+    else:
+        wanted_step = wanted
+    if (np.abs(wanted_step - u_prev) > eps).any():
         shaped |= Violation.ACCELERATION
     # arrive at the target without overshoot, then respect walls, velocity, acceleration
     approach = np.sign(wanted) * _braking_step(np.abs(wanted), eps)

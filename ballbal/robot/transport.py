@@ -17,8 +17,10 @@ know it).
 from __future__ import annotations
 
 import collections
+import select
 import socket
 import threading
+import time
 
 from ballbal.robot.fri_protocol import DEFAULT_PORT
 
@@ -58,7 +60,8 @@ class UdpTransport:
             raise OSError(f"cannot bind UDP {local[0]}:{local[1]}: {error.strerror}") from None
         self._buffer = bytearray(_MAX_DATAGRAM)
         self._view = memoryview(self._buffer)
-        self._timeout: float | None = -1.0
+        self._socket.setblocking(False)
+        self._readable = (self._socket,)
         self.dropped_foreign = 0
         self.send_errors = 0
 
@@ -76,17 +79,28 @@ class UdpTransport:
         return False
 
     def recv(self, timeout: float | None) -> bytes | None:
-        """Next datagram from the peer, or ``None`` after ``timeout`` seconds (``None``: block)."""
-        if timeout != self._timeout:
-            self._socket.settimeout(timeout)
-            self._timeout = timeout
+        """Next datagram from the peer, or ``None`` after ``timeout`` seconds (``None``: block).
+
+        Waits with ``select`` (microsecond resolution; socket timeouts round up to whole ms).
+        """
+        deadline = None if timeout is None else time.perf_counter() + timeout
         while True:
             try:
                 size, address = self._socket.recvfrom_into(self._buffer)
-            except (TimeoutError, BlockingIOError):
-                return None
+            except BlockingIOError:
+                if deadline is None:
+                    select.select(self._readable, (), ())
+                    continue
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0 or not select.select(self._readable, (), (), remaining)[0]:
+                    return None
+                continue
             if self._accept(address):
                 return bytes(self._view[:size])
+
+    def fileno(self) -> int:
+        """The socket's file descriptor (for ``select``)."""
+        return self._socket.fileno()
 
     def drain(self) -> tuple[bytes | None, int]:
         """Read what is already queued without waiting: (newest datagram or None, count read)."""

@@ -1,0 +1,529 @@
+"""The FRI 1.x client session (PC side) and the thread that runs it.
+
+:class:`FriSession` is the protocol state machine: bytes and a time in, the answer's bytes out,
+no sockets, no threads of its own (h11's shape). :class:`FriClient` owns a transport and runs
+the session in its own thread, paced by the KRC: block on receive, answer at once, repeat.
+
+Per measurement packet the session
+
+* validates it (a bad datagram is counted by field and not answered: there is no counter to
+  reflect);
+* answers with ``reflSeqCount`` = the packet's ``sendSeqCount``, from one preallocated buffer;
+* outside command mode, or with the drives off, mirrors ``msr.cmdCartPos`` into ``cartPos``
+  (no jump when the KRC switches to CMD);
+* on entering command mode starts from that commanded pose, fixes the start frame (the centre
+  of the workspace box) at the first entry, and ramps the velocity bound from 0 to 1 over
+  ``ramp_time``;
+* in command mode moves the command one step towards the target through
+  :func:`~ballbal.robot.limits.limit_step` (workspace, tilt, velocity, acceleration; shaped
+  bounds are counted). Pose mode (default) takes the target pose as is; twist mode integrates
+  the commanded twist over the FRI sample time on *every* cycle (not only when a new twist
+  arrives), and drops a twist older than ``controller_timeout`` (the pose is held).
+
+KRL handshake (one convention; ``krc_sim`` implements the KRL side):
+
+* ``cmd.krl.int_data[15]`` (``$FRI_FRM_INT[16]``): the PC's request, :class:`KrlRequest`
+  START = 10 (go to CMD), STOP = 20 (go to MON), written on every answer;
+* ``msr.krl.int_data[15]`` (``$FRI_TO_INT[16]``): KRL status, :class:`KrlStatus`;
+* ``msr.krl.int_data[14]`` (``$FRI_TO_INT[15]``): the last fault, :class:`KrcFault`.
+
+KRL calls ``friStart`` only at PERFECT quality. After a fault (interpolation error, limit,
+quality lost) KRL ignores START until it has seen another request; the client, when it loses
+command mode, switches its request to STOP and counts it, so command mode is re-entered only
+when the user asks again.
+
+Threads: a controller (e.g. 50 Hz) calls ``set_target_pose``/``set_target_frame``/``set_twist``
+and ``feedback``/``statistics`` from its own thread; they take one lock, as does the FRI thread
+once per cycle.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot import limits as lim
+
+KRL_REQUEST_INDEX = 15
+KRL_STATUS_INDEX = 15
+KRL_FAULT_INDEX = 14
+
+
+class KrlRequest(IntEnum):
+    """What the PC asks KRL for (``$FRI_FRM_INT[16]``)."""
+
+    NONE = 0
+    START = 10
+    STOP = 20
+
+
+class KrlStatus(IntEnum):
+    """What KRL reports (``$FRI_TO_INT[16]``)."""
+
+    NONE = 0
+    MONITOR = 10
+    COMMAND = 20
+    CLOSING = 30
+
+
+class KrcFault(IntEnum):
+    """Why the KRC last left command mode or refused it (``$FRI_TO_INT[15]``)."""
+
+    NONE = 0
+    INTERPOLATION = 1
+    LIMIT = 2
+    QUALITY = 3
+    START_REFUSED = 4
+
+
+@dataclass(frozen=True)
+class ClientConfig:
+    """Session parameters (SI).
+
+    Attributes
+    ----------
+    limits : bounds every command passes.
+    ramp_time : s over which the velocity bound ramps up after entering command mode.
+    controller_timeout : s after which a twist counts as stale (held) and a pose target as late.
+    cart_stiffness : (6,) N/m, Nm/rad, order X Y Z, Rz Ry Rx.
+    cart_damping : (6,) normalised damping.
+    max_sample_time : s, the largest ``desiredCmdSampleTime`` accepted.
+    turnaround_window : number of turnaround samples kept for the percentiles.
+    """
+
+    limits: lim.CartesianLimits = lim.CartesianLimits()
+    ramp_time: float = 0.5
+    controller_timeout: float = 0.1
+    cart_stiffness: tuple[float, ...] = (1000.0, 1000.0, 1000.0, 100.0, 100.0, 100.0)
+    cart_damping: tuple[float, ...] = (0.7,) * 6
+    max_sample_time: float = 0.1
+    turnaround_window: int = 1 << 16
+
+    def __post_init__(self) -> None:
+        for name in ("ramp_time", "controller_timeout", "max_sample_time"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        for name in ("cart_stiffness", "cart_damping"):
+            values = tuple(float(v) for v in getattr(self, name))
+            if len(values) != 6 or not all(math.isfinite(v) and v >= 0 for v in values):
+                raise ValueError(f"{name} must be 6 finite values >= 0, got {values!r}")
+            object.__setattr__(self, name, values)
+        if self.turnaround_window < 100:
+            raise ValueError("turnaround_window must be at least 100 samples")
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """The latest valid measurement, for the controller.
+
+    Attributes
+    ----------
+    time : host clock at receipt, s. state, quality, power : as on the wire.
+    msr_frame : (3, 4) measured TCP frame, m. msr_pose : (5,) its plate pose.
+    sent_frame : (3, 4) the ``cartPos`` last sent. commanding : the last answer commanded.
+    krl_status, fault : the KRL handshake slots.
+    """
+
+    time: float
+    state: fp.FriState
+    quality: fp.FriQuality
+    power: int
+    msr_frame: np.ndarray
+    msr_pose: np.ndarray
+    sent_frame: np.ndarray
+    commanding: bool
+    krl_status: int
+    fault: int
+
+
+@dataclass(frozen=True)
+class Statistics:
+    """Counters since the session began; turnaround percentiles over the last window (s)."""
+
+    received: int
+    answered: int
+    rejected: int
+    rejected_by_field: dict[str, int]
+    missed_sequence: int
+    stale: int
+    late_controller_cycles: int
+    rejected_targets: int
+    shaped: dict[str, int]
+    command_entries: int
+    entries_refused: int
+    command_mode_lost: int
+    quality_seen: dict[str, int]
+    turnaround_p50: float
+    turnaround_p99: float
+    turnaround_max: float
+    krc_answer_rate: float
+    krc_miss_counter: int
+
+
+_U16 = struct.Struct("<H")
+_F32 = struct.Struct("<f")
+_O = fp.OFFSET
+_MIRROR = slice(_O["data.cmd_cart_pos"], _O["data.cmd_cart_pos"] + 48)
+_CART = slice(fp.CMD_OFFSET["cmd.cart_pos"], fp.CMD_OFFSET["cmd.cart_pos"] + 48)
+_REQUEST = fp.CMD_OFFSET["krl.int_data"] + 4 * KRL_REQUEST_INDEX
+_VIOLATION_NAMES = [v for v in lim.Violation if v]
+
+
+class FriSession:
+    """The client protocol state machine. Feed it datagrams with :meth:`receive`.
+
+    Parameters
+    ----------
+    config : session parameters.
+    clock : host clock for the controller-side calls, s (injected for tests).
+    """
+
+    def __init__(self, config: ClientConfig = ClientConfig(),
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.config = config
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._out = fp.PacketBuffer(fp.CMD_DTYPE)
+        self._out.view("cmd.cmd_flags")[0] = (fp.CmdFlag.CARTPOS | fp.CmdFlag.CARTSTIFF
+                                              | fp.CmdFlag.CARTDAMP)
+        self._out.view("cmd.cart_stiffness")[:] = config.cart_stiffness
+        self._out.view("cmd.cart_damping")[:] = config.cart_damping
+        self._cart = self._out.view("cmd.cart_pos")
+        self._send_seq = 0
+        self._last_seq: int | None = None
+        self._request = KrlRequest.STOP
+        # command-mode state (FRI thread only)
+        self.start_frame: np.ndarray | None = None
+        self.command_period = 0.0
+        self._commanding = False
+        self._refused = False
+        self._c = np.zeros(6)
+        self._u = np.zeros(6)
+        self._cycles = 0
+        self._in_twist = False
+        # controller inputs (under the lock)
+        self._target_frame: np.ndarray | None = None
+        self._target_version = 0
+        self._target_time = -math.inf
+        self._twist: np.ndarray | None = None
+        self._seen_version = -1
+        self._target_c = np.zeros(6)
+        # outputs (under the lock)
+        self._latest: bytes | None = None
+        self._latest_time = 0.0
+        self._sent = np.zeros(48, dtype=np.uint8)
+        self._turnaround = np.full(config.turnaround_window, np.nan)
+        self._n_turnaround = 0
+        self._counts = dict.fromkeys(
+            ("received", "answered", "rejected", "missed_sequence", "stale", "late",
+             "rejected_targets", "entries", "refused", "lost"), 0)
+        self._rejected_by_field: dict[str, int] = {}
+        self._shaped = dict.fromkeys((v.name for v in _VIOLATION_NAMES), 0)
+        self._quality = dict.fromkeys((q.name for q in fp.FriQuality), 0)
+
+    # ---- controller side (any thread) -------------------------------------------------------
+    def set_target_pose(self, pose: np.ndarray) -> bool:
+        """Target plate pose (5,) ``[x, y, z, alpha_x, alpha_y]`` in the robot base frame
+        (pose mode). Returns False (counted, last good target kept) if not finite."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (5,):
+            raise ValueError(f"a plate pose has shape (5,), got {pose.shape}")
+        return self._set_target(lim.frame_from_pose(pose) if np.all(np.isfinite(pose)) else None)
+
+    def set_target_frame(self, frame: np.ndarray) -> bool:
+        """Target TCP frame, (3, 4) or (4, 4), in the robot base frame (pose mode).
+        Returns False (counted, last good target kept) if not finite or not rigid."""
+        frame = np.asarray(frame, dtype=float)[:3]
+        if frame.shape != (3, 4):
+            raise ValueError(f"a frame has shape (3, 4) or (4, 4), got {frame.shape}")
+        good = np.all(np.isfinite(frame)) and lim.is_rigid_frame(frame)
+        return self._set_target(frame.copy() if good else None)
+
+    def set_twist(self, linear: np.ndarray, angular: np.ndarray) -> bool:
+        """Twist mode: linear (3,) m/s and angular (3,) rad/s velocity in the base frame,
+        integrated every FRI cycle. Returns False (counted, ignored) if not finite."""
+        twist = np.concatenate([np.asarray(linear, float), np.asarray(angular, float)])
+        if twist.shape != (6,):
+            raise ValueError("a twist is a linear (3,) and an angular (3,) velocity")
+        with self._lock:
+            if not np.all(np.isfinite(twist)):
+                self._counts["rejected_targets"] += 1
+                return False
+            self._twist, self._target_time = twist, self._clock()
+        return True
+
+    def _set_target(self, frame: np.ndarray | None) -> bool:
+        with self._lock:
+            if frame is None:
+                self._counts["rejected_targets"] += 1
+                return False
+            self._target_frame, self._twist = frame, None
+            self._target_version += 1
+            self._target_time = self._clock()
+        return True
+
+    def request_command_mode(self) -> None:
+        """Ask KRL to switch to command mode (written on every answer from now on)."""
+        self._request = KrlRequest.START
+
+    def request_monitor_mode(self) -> None:
+        """Ask KRL to go back to monitor mode."""
+        self._request = KrlRequest.STOP
+
+    def record_turnaround(self, seconds: float) -> None:
+        """Record one receive -> send time (called by the thread that owns the socket)."""
+        self._turnaround[self._n_turnaround % self._turnaround.size] = seconds
+        self._n_turnaround += 1
+
+    def count_stale(self, n: int) -> None:
+        """Count measurement packets skipped because a newer one was queued."""
+        self._counts["stale"] += n
+
+    # ---- FRI side (one thread) ---------------------------------------------------------------
+    def receive(self, data: bytes, now: float) -> bytearray | None:
+        """Process one datagram; return the answer to send, or None if it was rejected.
+
+        Never raises for bad input: rejections are counted by field in :meth:`statistics`.
+        """
+        counts = self._counts
+        counts["received"] += 1
+        try:
+            state, quality = fp.validate_measurement(data)
+            period = _F32.unpack_from(data, _O["intf.desired_cmd_sample_time"])[0]
+            if not 0.0 < period <= self.config.max_sample_time:
+                raise fp.RemoteProtocolError("intf.desired_cmd_sample_time",
+                                             f"{period} s outside (0, max_sample_time]")
+        except fp.RemoteProtocolError as error:
+            counts["rejected"] += 1
+            self._rejected_by_field[error.field] = self._rejected_by_field.get(error.field, 0) + 1
+            return None
+        seq = _U16.unpack_from(data, 0)[0]
+        if self._last_seq is not None:
+            counts["missed_sequence"] += (seq - self._last_seq - 1) % fp.SEQ_MODULUS
+        self._last_seq = seq
+        self._quality[fp.FriQuality(quality).name] += 1
+        power = _U16.unpack_from(data, _O["robot.power"])[0]
+        if state == fp.FriState.CMD and power != 0:
+            if not self._commanding:
+                self._enter(data, period, now)
+            elif not self._refused:
+                self._command_step(now)
+        else:
+            if self._commanding and state != fp.FriState.CMD:
+                if self._request == KrlRequest.START:
+                    counts["lost"] += 1
+                    self._request = KrlRequest.STOP
+            self._commanding = False
+            self._out.data[_CART] = data[_MIRROR]
+        struct.pack_into("<i", self._out.data, _REQUEST, self._request)
+        self._send_seq += 1
+        self._out.write_header(self._send_seq, seq)
+        counts["answered"] += 1
+        with self._lock:
+            self._latest, self._latest_time = data, now
+            self._sent[:] = np.frombuffer(self._out.data, np.uint8, 48, _CART.start)
+        return self._out.data
+
+    def _enter(self, data: bytes, period: float, now: float) -> None:
+        """First commanding cycle: answer with the measured commanded pose itself."""
+        self._commanding, self._cycles, self.command_period = True, 0, period
+        self._out.data[_CART] = data[_MIRROR]
+        entry = np.frombuffer(data, "<f4", 12, _MIRROR.start).reshape(3, 4).astype(float)
+        self._counts["entries"] += 1
+        if self.start_frame is None and lim.is_rigid_frame(entry):
+            self.start_frame = entry
+        self._refused = True
+        if self.start_frame is not None and lim.is_rigid_frame(entry):
+            c = lim.relative_coordinates(entry, self.start_frame)
+            self._refused = bool(np.any(np.abs(c) > self.config.limits.half_extent + 1e-6))
+        if self._refused:  # hold the entry pose and ask to leave
+            self._counts["refused"] += 1
+            self._request = KrlRequest.STOP
+            return
+        self._c, self._u, self._in_twist = c, np.zeros(6), False
+        with self._lock:  # hold the entry pose until the controller speaks again
+            self._target_frame, self._twist = entry, None
+            self._target_version += 1
+            self._target_time = now
+
+    def _command_step(self, now: float) -> None:
+        dt = self.command_period
+        with self._lock:
+            twist, version, stamp = self._twist, self._target_version, self._target_time
+            frame = self._target_frame
+        late = now - stamp > self.config.controller_timeout
+        if late:
+            self._counts["late"] += 1
+        if version != self._seen_version:
+            self._target_c = lim.relative_coordinates(frame, self.start_frame)
+            self._seen_version = version
+        if twist is not None and not self._in_twist:  # twist mode starts at the command
+            self._target_c = self._c.copy()
+        self._in_twist = twist is not None
+        if twist is not None and not late:
+            self._integrate_twist(twist, dt)
+        self._cycles += 1
+        scale = min(1.0, self._cycles * dt / self.config.ramp_time)
+        self._c, self._u, shaped = lim.limit_step(self._c, self._u, self._target_c, dt,
+                                                  self.config.limits, scale)
+        if shaped:
+            for flag in _VIOLATION_NAMES:
+                if shaped & flag:
+                    self._shaped[flag.name] += 1
+        self._cart[...] = lim.frame_from_relative(self._c, self.start_frame)
+
+    def _integrate_twist(self, twist: np.ndarray, dt: float) -> None:
+        """target <- (p + v dt, Rot(w dt) R), re-orthonormalised, clipped to the box."""
+        frame = lim.frame_from_relative(self._target_c, self.start_frame)
+        frame[:, 3] += twist[:3] * dt
+        frame[:, :3] = lim.orthonormalize(_rotvec(twist[3:] * dt) @ frame[:, :3])
+        h = self.config.limits.half_extent
+        self._target_c = np.clip(lim.relative_coordinates(frame, self.start_frame), -h, h)
+
+    # ---- read-outs (any thread) --------------------------------------------------------------
+    def feedback(self) -> Feedback | None:
+        """The latest valid measurement and what was answered, or None before the first one."""
+        with self._lock:
+            data, stamp, sent = self._latest, self._latest_time, self._sent.copy()
+            commanding = self._commanding and not self._refused
+        if data is None:
+            return None
+        packet = fp.decode_measurement(data)
+        msr = packet.data.msr_cart_pos.astype(float)
+        return Feedback(time=stamp, state=fp.FriState(packet.intf.state),
+                        quality=fp.FriQuality(packet.intf.quality), power=packet.robot.power,
+                        msr_frame=msr, msr_pose=lim.pose_from_frame(msr),
+                        sent_frame=sent.view("<f4").reshape(3, 4).astype(float),
+                        commanding=commanding,
+                        krl_status=int(packet.krl.int_data[KRL_STATUS_INDEX]),
+                        fault=int(packet.krl.int_data[KRL_FAULT_INDEX]))
+
+    def latest_measurement(self) -> fp.MeasurementPacket | None:
+        """The whole latest valid measurement packet, decoded."""
+        with self._lock:
+            data = self._latest
+        return None if data is None else fp.decode_measurement(data)
+
+    def statistics(self) -> Statistics:
+        """A snapshot of the counters."""
+        with self._lock:
+            c = dict(self._counts)
+            n = min(self._n_turnaround, self._turnaround.size)
+            turn = self._turnaround[:n].copy()
+            data = self._latest
+        rate, misses = math.nan, 0
+        if data is not None:
+            rate = _F32.unpack_from(data, _O["intf.answer_rate"])[0]
+            misses = struct.unpack_from("<I", data, _O["intf.miss_counter"])[0]
+        p50, p99, worst = (np.percentile(turn, [50, 99]).tolist() + [turn.max()]) if n else (
+            math.nan, math.nan, math.nan)
+        return Statistics(
+            received=c["received"], answered=c["answered"], rejected=c["rejected"],
+            rejected_by_field=dict(self._rejected_by_field),
+            missed_sequence=c["missed_sequence"], stale=c["stale"],
+            late_controller_cycles=c["late"], rejected_targets=c["rejected_targets"],
+            shaped=dict(self._shaped), command_entries=c["entries"],
+            entries_refused=c["refused"], command_mode_lost=c["lost"],
+            quality_seen=dict(self._quality), turnaround_p50=p50, turnaround_p99=p99,
+            turnaround_max=float(worst), krc_answer_rate=rate, krc_miss_counter=misses)
+
+
+def _rotvec(w: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the rotation vector w (3,) (Rodrigues)."""
+    angle = math.sqrt(float(w @ w))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = w / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * (kx @ kx)
+
+
+class FriClient:
+    """Runs a :class:`FriSession` on a transport in a thread of its own (named ``"fri"``).
+
+    The thread blocks on receive, answers the newest queued measurement at once (older queued
+    ones are counted as stale) and records the receive -> send time. It tries to raise itself to
+    real-time priority (SCHED_FIFO; ignored without the permission) and shortens the
+    interpreter's thread switch interval so that a busy controller thread cannot hold it off
+    for the default 5 ms.
+
+    Parameters
+    ----------
+    transport : a ``UdpTransport`` (bound, peer set) or a ``MemoryTransport``.
+    config : session parameters.
+    clock : host clock, s.
+    switch_interval : seconds for ``sys.setswitchinterval`` while running, or None to leave it.
+    """
+
+    def __init__(self, transport, config: ClientConfig = ClientConfig(),
+                 clock: Callable[[], float] = time.perf_counter,
+                 switch_interval: float | None = 2e-4) -> None:
+        self.transport = transport
+        self.session = FriSession(config, clock)
+        self._clock = clock
+        self._switch_interval = switch_interval
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.realtime = False
+
+    def start(self) -> FriClient:
+        """Start the FRI thread."""
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+        self._thread = threading.Thread(target=self._run, name="fri", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            self.realtime = True
+        except (OSError, AttributeError):
+            self.realtime = False
+        session, transport, clock = self.session, self.transport, self._clock
+        while not self._stop.is_set():
+            data = transport.recv(0.05)
+            if data is None:
+                continue
+            t0 = clock()
+            newer, stale = transport.drain()
+            if newer is not None:
+                data = newer
+                session.count_stale(stale)
+            answer = session.receive(data, t0)
+            if answer is not None:
+                transport.send(answer)
+                session.record_turnaround(clock() - t0)
+
+    def wait_for(self, predicate: Callable[[Feedback], bool], timeout: float) -> bool:
+        """Poll the feedback every ms until ``predicate(feedback)`` or ``timeout`` s pass."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            feedback = self.session.feedback()
+            if feedback is not None and predicate(feedback):
+                return True
+            time.sleep(0.001)
+        return False
+
+    def stop(self) -> None:
+        """Stop the thread (the transport stays open; close it yourself)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+    def __enter__(self) -> FriClient:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
