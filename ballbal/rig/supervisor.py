@@ -47,7 +47,7 @@ import numpy as np
 
 from ballbal.model.state import N_AXES
 
-#: FRI quality from which commanding is allowed (FRI_QUALITY: 0 UNACCEPTABLE, 1 BAD, 2 OK, 3 PERFECT).
+#: FRI quality from which commanding is allowed (0 UNACCEPTABLE, 1 BAD, 2 OK, 3 PERFECT).
 FRI_QUALITY_OK = 2
 
 # Quintic s(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1]: peak ds/du = 15/8 at u = 1/2, peak |d2s/du2|

@@ -38,15 +38,15 @@ def transitions(decisions):
     return [tr for d in decisions for tr in d.transitions]
 
 
-def balancing(**overrides):
+def balancing(settings_=None, **overrides):
     """A supervisor already in BALANCE (past the blend) and the next step time."""
-    sup = Supervisor(SupervisorSettings(**overrides), HOME)
+    sup = Supervisor(settings_ or SupervisorSettings(**overrides), HOME)
     decisions, t = run(sup, obs(), 0.0, 40)
     assert sup.state is State.BALANCE
     return sup, t
 
 
-# -- settings and inputs ---------------------------------------------------------------------------
+# -- settings and inputs --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"catch_radius": 0.0}, "catch_radius must be > 0"),
@@ -95,7 +95,7 @@ def test_quintic_duration_meets_speed_and_acceleration_exactly():
     assert quintic(-1.0) == 0.0 and quintic(2.0) == 1.0
 
 
-# -- WAIT -> BALANCE: the catch rule -------------------------------------------------------------------
+# -- WAIT -> BALANCE: the catch rule --------------------------------------------------------------
 
 def test_starts_in_wait_commanding_home():
     sup = Supervisor(SupervisorSettings(), HOME)
@@ -173,7 +173,7 @@ def test_entering_balance_blends_in_the_controller_command():
     assert np.all(steps <= 15 / 8 * DT / 0.2 * np.abs(TILTED - HOME) + 1e-15)
 
 
-# -- BALANCE -> FAULT: every cause -----------------------------------------------------------------------
+# -- BALANCE -> FAULT: every cause ----------------------------------------------------------------
 
 @pytest.mark.parametrize("bad, cause", [
     (obs(position=(0.26, 0.0)), "ball off the plate at (0.260, 0.000) m, half-size 0.25 m"),
@@ -228,14 +228,12 @@ def test_repeated_limit_violations_within_the_window():
     assert decisions[-1].transitions[0].cause == "5 limit violations in 1 s > 4"
 
 
-# -- FAULT -> LEVEL -> WAIT: hold, then a smooth return home ----------------------------------------------
+# -- FAULT -> LEVEL -> WAIT: hold, then a smooth return home --------------------------------------
 
 def test_lost_vision_holds_then_levels_smoothly_then_waits():
     s = SupervisorSettings(max_lost_frames=5, hold_time=0.5, level_speed_lin=0.05,
                            level_speed_rot=0.1, level_accel_lin=0.25, level_accel_rot=0.5)
-    sup, t = balancing(**{f: getattr(s, f) for f in ("max_lost_frames", "hold_time",
-                                                      "level_speed_lin", "level_speed_rot",
-                                                      "level_accel_lin", "level_accel_rot")})
+    sup, t = balancing(s)
     before = sup.step(t, obs()).command
     np.testing.assert_array_equal(before, TILTED)
     dt = 0.002  # a fine step to see the path's rate and acceleration
@@ -262,7 +260,7 @@ def test_lost_vision_holds_then_levels_smoothly_then_waits():
     assert np.all(np.abs(rate) <= s.level_speed * (1 + 1e-9))
     assert np.all(np.abs(accel[k_level + 1:]) <= s.level_accel * (1 + 1e-6))
     assert np.abs(rate[k_level + 1:k_wait]).max(axis=0)[3] == pytest.approx(0.1, rel=1e-3)
-    np.testing.assert_array_equal(commands[k_wait + 1:], np.tile(HOME, (len(commands) - k_wait - 1, 1)))
+    assert np.all(commands[k_wait + 1:] == HOME)
 
 
 def test_faults_can_latch_in_stopped_until_reset():
@@ -288,7 +286,7 @@ def test_zero_hold_and_home_already_pass_through_in_one_step():
     assert d.state is State.WAIT and all(tr.t == 0.52 for tr in d.transitions)
 
 
-# -- stop (Ctrl-C) -------------------------------------------------------------------------------
+# -- stop (Ctrl-C) --------------------------------------------------------------------------------
 
 def test_stop_while_balancing_levels_at_once_and_ends_stopped():
     sup, t = balancing()
@@ -336,7 +334,7 @@ def test_transition_as_event():
                              "cause": "FRI quality 1 below OK (2)"}
 
 
-# -- property: never a jump ---------------------------------------------------------------------
+# -- property: never a jump -----------------------------------------------------------------------
 
 SPAN = np.array([0.05, 0.05, 0.05, 0.3, 0.3])  # controller commands within HOME +- SPAN
 
