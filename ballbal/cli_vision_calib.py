@@ -38,18 +38,17 @@ def parse_board(text: str, square_size: float):
     return Chessboard((int(parts[0]), int(parts[1])), square_size)
 
 
-def read_marker_observations(path: Path, marker_in_plate: tuple[float, float, float]):
-    """(p_world (n, 3), uv_left (n, 2), uv_right (n, 2)) from a CSV with the pixel columns and
-    either the marker in W (``x_W, y_W, z_W``, m) or the plate pose (``x_P .. alpha_y``, m and
-    rad; the marker then sits at ``marker_in_plate`` in P)."""
-    from ballbal.vision.calibration import marker_positions_world
-
+def read_marker_observations(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """({"p_world": (n, 3)} or {"plate_poses": (n, 5)}, uv_left (n, 2), uv_right (n, 2)) from a
+    CSV with the pixel columns and either the marker in W (``x_W, y_W, z_W``, m) or the plate
+    pose from the robot (``x_P .. alpha_y``, m and rad)."""
     try:
         with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.DictReader(handle))
+            reader = csv.DictReader(handle)
+            rows = list(reader)
     except (OSError, UnicodeDecodeError, csv.Error) as error:
         raise UserError(f"{path}: cannot read the observations ({error.__class__.__name__})") from None
-    header = set(rows[0]) if rows else set()
+    header = set(reader.fieldnames or ())
     where = WORLD_COLUMNS if set(WORLD_COLUMNS) <= header else POSE_COLUMNS
     missing = [c for c in PIXEL_COLUMNS + where if c not in header]
     if missing:
@@ -65,10 +64,8 @@ def read_marker_observations(path: Path, marker_in_plate: tuple[float, float, fl
                 raise UserError(f"{path}: row {i + 2}: {column} = {row[column]!r}: not a number") from None
             if not np.isfinite(values[i, j]):
                 raise UserError(f"{path}: row {i + 2}: {column}: must be finite")
-    pixels, positions = values[:, :4], values[:, 4:]
-    if where == POSE_COLUMNS:
-        positions = marker_positions_world(positions, marker_in_plate)
-    return positions, pixels[:, :2], pixels[:, 2:]
+    targets = {"plate_poses" if where == POSE_COLUMNS else "p_world": values[:, 4:]}
+    return targets, values[:, :2], values[:, 2:4]
 
 
 def _glob_images(folder: Path, pattern: str) -> list[Path]:
@@ -162,7 +159,8 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
               f"  flagged pairs (left out): {', '.join(result.flagged) or 'none'}", f"wrote {out}"])
 
 
-def system_command(calibration_path: Path, observations: Path, marker_in_plate: str, out: Path) -> None:
+def system_command(calibration_path: Path, observations: Path, marker_in_plate: str, fit_marker: bool,
+                   out: Path) -> None:
     """Locate a calibrated stereo rig in the robot's world frame W from marker observations."""
     from ballbal.vision.calib_file import Calibration, load_calibration, save_calibration
     from ballbal.vision.calibration import calibrate_system
@@ -176,8 +174,14 @@ def system_command(calibration_path: Path, observations: Path, marker_in_plate: 
         raise UserError(f"--marker-in-plate {marker_in_plate!r}: expected three numbers x,y,z in metres")
     calibration = load_calibration(calibration_path)
     left, right = calibration.stereo_pair(calibration_path)
-    p_world, uv_left, uv_right = read_marker_observations(observations, marker)
-    result = calibrate_system(left, right, uv_left, uv_right, p_world)
+    targets, uv_left, uv_right = read_marker_observations(observations)
+    if fit_marker and "plate_poses" not in targets:
+        raise UserError(f"{observations}: --fit-marker needs plate poses (columns "
+                        f"{', '.join(POSE_COLUMNS)}), not marker positions in W")
+    if "plate_poses" in targets:
+        targets.update(marker_in_plate=marker, fit_marker=fit_marker)
+    result = calibrate_system(left, right, uv_left, uv_right, **targets)
+    n_points = len(uv_left)
     cameras = {"left": PinholeCamera(left.camera_matrix, left.dist_coeffs, left.image_size,
                                      result.cam_left_from_world),
                "right": PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size,
@@ -185,12 +189,15 @@ def system_command(calibration_path: Path, observations: Path, marker_in_plate: 
     errors = {**calibration.errors, "system_rms_px": result.rms_px, "system_max_px": result.max_px,
               "system_point_error_rms_m": float(np.sqrt(np.mean(result.point_error ** 2)))}
     provenance = {**calibration.provenance, "system_command": "calibrate system",
-                  "system_observations": str(observations), "system_points": len(p_world)}
+                  "system_observations": str(observations), "system_points": n_points,
+                  "marker_in_plate_m": result.marker_in_plate.tolist()}
     provenance.pop("created_utc", None)
     save_calibration(out, Calibration(cameras, "robot", calibration.right_from_left, provenance, errors))
     worst = int(np.argmax(np.linalg.norm(result.residuals_px, axis=2).max(axis=1)))
     centres = [cam.centre_world for cam in cameras.values()]
-    _print([f"system calibration from {len(p_world)} marker positions",
+    marker_line = ("  marker in P (fitted): " if fit_marker else "  marker in P: ") + " ".join(
+        f"{v:+.4f}" for v in result.marker_in_plate) + " m"
+    _print([f"system calibration from {n_points} marker positions", marker_line,
             f"  reprojection RMS {result.rms_px:.3f} px, max {result.max_px:.3f} px "
             f"(observation {worst + 1})",
             f"  triangulated marker vs known: RMS {1e3 * np.sqrt(np.mean(result.point_error ** 2)):.2f} mm,"
@@ -243,7 +250,10 @@ def register(app: typer.Typer) -> None:
             "CSV: u_left_px, v_left_px, u_right_px, v_right_px and x_W, y_W, z_W or the plate "
             "pose x_P, y_P, z_P, alpha_x, alpha_y (m, rad)."))],
         out: Annotated[Path, typer.Option(help="Calibration file to write.")],
-        marker_in_plate: Annotated[str, typer.Option(help="Marker position in P, x,y,z metres.")] = "0,0,0",
+        marker_in_plate: Annotated[str, typer.Option(
+            help="Marker position in P, x,y,z metres (the start value with --fit-marker).")] = "0,0,0",
+        fit_marker: Annotated[bool, typer.Option(
+            help="Also fit the marker's position on the plate (needs tilted plate poses).")] = False,
     ) -> None:
         """The stereo rig relative to the robot's world frame from a marker at known poses."""
-        system_command(calibration, observations, marker_in_plate, out)
+        system_command(calibration, observations, marker_in_plate, fit_marker, out)

@@ -192,6 +192,31 @@ def test_system_calibration_reports_residuals_of_noisy_data(marker_scene):
     assert 1e-4 < np.sqrt(np.mean(result.point_error ** 2)) < 3e-3
 
 
+def test_system_calibration_fits_the_marker_on_the_plate(marker_scene):
+    """The marker's place on the plate need not be known: tilted poses determine it."""
+    left, right, _ = marker_scene
+    rng = np.random.default_rng(2)
+    poses = np.column_stack([np.add([0.6, 0.0, 0.5], rng.uniform(-0.1, 0.1, (30, 3))),
+                             rng.uniform(-0.25, 0.25, (30, 2))])
+    marker = np.array([0.05, -0.03, 0.01])
+    p_world = cal.marker_positions_world(poses, marker)
+    uv_l, uv_r = project(left, p_world), project(right, p_world)
+    result = cal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses,
+                                  marker_in_plate=(0.0, 0.0, 0.0), fit_marker=True)
+    assert np.linalg.norm(result.marker_in_plate - marker) < 1e-6
+    assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 1e-6
+    # Without fitting, the wrong marker guess shows up in the residuals (cm on the plate, px here).
+    wrong = cal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
+    assert wrong.rms_px > 1.0 and wrong.point_error.max() > 0.01
+    # Level poses cannot tell the marker's offset from the rig's position.
+    level = poses.copy()
+    level[:, 3:] = 0.0
+    p_level = cal.marker_positions_world(level, marker)
+    with pytest.raises(UserError, match="tilt the plate about both axes"):
+        cal.calibrate_system(left, right, project(left, p_level), project(right, p_level),
+                             plate_poses=level, fit_marker=True)
+
+
 def test_system_calibration_rejects_degenerate_input(marker_scene):
     left, right, p_world = marker_scene
     line = np.outer(np.linspace(0, 0.2, 6), [1.0, 0.0, 0.0]) + [0.6, 0.0, 0.5]

@@ -98,6 +98,11 @@ def test_system_command_locates_the_virtual_rig(tmp_path):
     assert np.abs(got_right.cam_from_world - right.cam_from_world).max() < 1e-6
     assert located.errors["system_rms_px"] < 1e-6
     assert "reprojection RMS 0.000 px" in result.stdout
+    # The marker's place on the plate, fitted from a rough start.
+    result = _run("system", rig_file, csv, "--marker-in-plate", "0,0,0", "--fit-marker", "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "marker in P (fitted): +0.0400 +0.0200 +0.0100 m" in result.stdout
+    assert load_calibration(out).provenance["marker_in_plate_m"] == pytest.approx(marker, abs=1e-9)
 
 
 def test_non_image_file(tmp_path):
@@ -180,3 +185,8 @@ def test_bad_observations_file(stereo_file, tmp_path):
     _assert_one_line_error(result, "row 2: u_right_px = 'six': not a number")
     result = _run("system", stereo_file[0], csv, "--marker-in-plate", "1,2", "--out", tmp_path / "x.yaml")
     _assert_one_line_error(result, "--marker-in-plate '1,2': expected three numbers")
+    csv.write_text("x_W,y_W,z_W,u_left_px,v_left_px,u_right_px,v_right_px\n1,2,3,4,5,6,7\n")
+    result = _run("system", stereo_file[0], csv, "--fit-marker", "--out", tmp_path / "x.yaml")
+    _assert_one_line_error(result, "--fit-marker needs plate poses")
+    result = _run("system", stereo_file[0], csv, "--out", tmp_path / "x.yaml")
+    _assert_one_line_error(result, "1 marker observation(s); need at least 4")
