@@ -1,0 +1,378 @@
+"""A simulated KRC (the robot controller side of FRI 1.x) for loopback runs and the virtual rig.
+
+:class:`KrcSimulator` is the controller with a step API and no sockets: ``tick(now)`` advances
+one FRI cycle of ``cycle_time`` and returns the measurement packet to send (None while OFF);
+``receive(data, now)`` takes a datagram from the PC. ``plate`` gives the plate's pose, rate and
+acceleration after each tick, so the virtual rig can embed the class and move a ball with them.
+:func:`run_krc` paces a simulator in real time on a transport (``ballbal virtual-krc``).
+
+What it does, per cycle (our design; KUKA's internals are not public):
+
+* link statistics over the last ``window`` (100) packets: a packet is answered when a valid
+  command packet reflecting its counter arrives before the next tick; latency = arrival - send;
+  jitter = mean |latency - mean|. Quality: PERFECT if answer rate >= 0.99 and mean latency
+  < cycle/2 over a full window; OK >= 0.95; BAD >= 0.8; else UNACCEPTABLE;
+* states OFF -> MON (``friOpen`` after ``open_delay``) -> CMD -> MON, driven by the KRL handshake
+  of ``fri_client`` (request/status/fault slots), polled every ``krl_poll_time``; ``friStart``
+  waits for PERFECT (reporting START_REFUSED meanwhile); after a fault a new START needs a
+  different request first;
+* in CMD: the first command must equal the KRL pose (else INTERPOLATION error), each command
+  may move at most ``max_linear_velocity * cycle`` / ``max_angular_velocity * cycle`` from the
+  previous one (else INTERPOLATION error: a jump), and may deviate at most ``max_deviation``
+  from the measured pose (else LIMIT). A single missing answer holds the last command;
+  ``max_consecutive_misses`` in a row or UNACCEPTABLE quality is a QUALITY fault. A fault
+  brakes (rate and acceleration zeroed, the KRL pose set to where the plate is) and goes to MON;
+* the plate follows the commanded pose through the thesis' inner loop
+  (``model/robot.py``: ``inner_loop_matrices``), discretised exactly (zero-order hold);
+  ``msrCartPos`` is the plate frame plus Gaussian noise (``noise_std``, < 0.1 mm) from a
+  seeded generator. In CMD ``cmdCartPosFriOffset`` = FRI command - KRL pose, elementwise.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from ballbal.model.robot import gains, inner_loop_matrices
+from ballbal.model.state import ACCEL, N_AXES, N_ROBOT, POSE, RATE
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot import limits as lim
+from ballbal.robot.fri_client import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
+                                      KrcFault, KrlRequest, KrlStatus)
+
+
+@dataclass(frozen=True)
+class KrcConfig:
+    """Simulated controller parameters (SI).
+
+    Attributes
+    ----------
+    cycle_time : FRI period T, s (``friOpen(T_ms)``).
+    home_pose : (5,) plate pose held in MON at start, [m, m, m, rad, rad].
+    poles : (3,) closed-loop poles of the inner loop, rad/s, the same for all five axes.
+    noise_std : (2,) std of the measured position (m) and angles (rad).
+    window : packets in the statistics window.
+    krl_poll_time : s between KRL handshake polls. open_delay : s from start to ``friOpen``.
+    entry_tolerance : (2,) m, rad: first command vs KRL pose.
+    max_linear_velocity, max_angular_velocity : per-cycle jump limits, m/s, rad/s.
+    max_deviation : (2,) m, rad: command vs measured pose.
+    max_consecutive_misses : missing answers in a row that end CMD.
+    """
+
+    cycle_time: float = 0.002
+    home_pose: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    poles: tuple[float, float, float] = (-30.0, -40.0, -50.0)
+    noise_std: tuple[float, float] = (3e-5, 3e-5)
+    window: int = 100
+    krl_poll_time: float = 0.012
+    open_delay: float = 0.05
+    entry_tolerance: tuple[float, float] = (1e-3, 1e-3)
+    max_linear_velocity: float = 1.0
+    max_angular_velocity: float = 4.0
+    max_deviation: tuple[float, float] = (0.1, 0.5)
+    max_consecutive_misses: int = 10
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.cycle_time) and 0.001 <= self.cycle_time <= 0.1):
+            raise ValueError(f"cycle_time must be 1..100 ms, got {self.cycle_time!r} s")
+        if len(self.home_pose) != N_AXES or not all(map(math.isfinite, self.home_pose)):
+            raise ValueError(f"home_pose must be 5 finite numbers, got {self.home_pose!r}")
+        if not all(p < 0 for p in self.poles) or len(self.poles) != 3:
+            raise ValueError(f"poles must be 3 negative rates, got {self.poles!r}")
+        if max(self.noise_std) >= 1e-4 or min(self.noise_std) < 0:
+            raise ValueError("noise_std must be in [0, 1e-4) (the LWR measures below 0.1 mm)")
+        if self.window < 10 or self.max_consecutive_misses < 1:
+            raise ValueError("window must be >= 10 and max_consecutive_misses >= 1")
+
+
+@dataclass(frozen=True)
+class PlateState:
+    """The plate after a tick: pose (5,), rate (5,), acceleration (5,), SI."""
+
+    pose: np.ndarray
+    rate: np.ndarray
+    accel: np.ndarray
+
+
+_O = fp.CMD_OFFSET
+_CART = _O["cmd.cart_pos"]
+_REQUEST = _O["krl.int_data"] + 4 * KRL_REQUEST_INDEX
+
+
+class KrcSimulator:
+    """The KRC side of FRI, one ``tick`` per cycle (see the module docstring).
+
+    Parameters
+    ----------
+    config : controller parameters.
+    rng : seeded generator for the measurement noise.
+    """
+
+    def __init__(self, config: KrcConfig = KrcConfig(),
+                 rng: np.random.Generator | None = None) -> None:
+        self.config = config
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        t = config.cycle_time
+        a, b = inner_loop_matrices(gains(np.tile(config.poles, (N_AXES, 1))))
+        block = np.zeros((N_ROBOT + N_AXES, N_ROBOT + N_AXES))
+        block[:N_ROBOT, :N_ROBOT], block[:N_ROBOT, N_ROBOT:] = a, b
+        zoh = expm(block * t)
+        self._ad, self._bd = zoh[:N_ROBOT, :N_ROBOT], zoh[:N_ROBOT, N_ROBOT:]
+        self._x = np.zeros(N_ROBOT)
+        self._x[POSE] = config.home_pose
+        self.krl_pose = np.array(config.home_pose, dtype=float)
+        self.state = fp.FriState.OFF
+        self.quality = fp.FriQuality.UNACCEPTABLE
+        self.fault = KrcFault.NONE
+        self.status = KrlStatus.NONE
+        self.time = 0.0
+        self.closing = False
+        self._out = fp.PacketBuffer(fp.MSR_DTYPE)
+        self._static_fields()
+        self._seq = 0
+        self._refl = 0
+        self._sent_at = 0.0
+        self._answer: bytes | None = None
+        self._request = KrlRequest.NONE
+        self._armed = True
+        self._next_poll = config.open_delay
+        self._command_frame: np.ndarray | None = None
+        self._misses_in_row = 0
+        w = config.window
+        self._answered = np.zeros(w, dtype=bool)
+        self._latency = np.zeros(w)
+        self._n_window = 0
+        self.counts = dict.fromkeys(("sent", "answered", "missed", "rejected", "late",
+                                     "foreign", "faults"), 0)
+        self.faults: list[tuple[float, KrcFault]] = []
+
+    def _static_fields(self) -> None:
+        v, t = self._out.view, self.config.cycle_time
+        v("intf.desired_msr_sample_time")[0] = t
+        v("intf.desired_cmd_sample_time")[0] = t
+        v("intf.safety_limits")[0] = 1.0
+        v("robot.power")[0] = 0x7F
+        v("robot.control")[0] = fp.FriControl.CART_IMP
+        v("robot.temperature")[:] = 35.0
+        v("data.mass_matrix")[:] = np.eye(fp.N_JOINTS)
+
+    @property
+    def plate(self) -> PlateState:
+        """The plate's true pose, rate and acceleration (each (5,)) after the last tick."""
+        return PlateState(self._x[POSE].copy(), self._x[RATE].copy(), self._x[ACCEL].copy())
+
+    # ---- the PC's answers --------------------------------------------------------------------
+    def receive(self, data: bytes, now: float) -> None:
+        """Take one datagram from the PC; bad or late ones are counted and ignored."""
+        try:
+            fp.validate_command(data)
+        except fp.RemoteProtocolError:
+            self.counts["rejected"] += 1
+            return
+        if fp.read_header(data)[1] != self._seq or self._answer is not None:
+            self.counts["late"] += 1
+            return
+        self._answer = data
+        self._latency[self._n_window % self.config.window] = now - self._sent_at
+
+    # ---- one cycle ---------------------------------------------------------------------------
+    def tick(self, now: float) -> bytes | None:
+        """Advance one cycle; return the measurement packet to send, or None while OFF."""
+        cfg = self.config
+        if self.state != fp.FriState.OFF:
+            self._close_window()
+        self._apply_command()
+        self._x = self._ad @ self._x + self._bd @ self._target()
+        self.time += cfg.cycle_time
+        if self.time + 1e-12 >= self._next_poll:
+            self._krl_poll()
+            self._next_poll += cfg.krl_poll_time
+        if self.state == fp.FriState.OFF:
+            return None
+        self._seq = (self._seq + 1) % fp.SEQ_MODULUS
+        self._answer, self._sent_at = None, now
+        self.counts["sent"] += 1
+        return self._pack()
+
+    def _close_window(self) -> None:
+        """Book the answer (or its absence) to the packet sent last, grade the link."""
+        cfg, i = self.config, self._n_window % self.config.window
+        answered = self._answer is not None
+        self._answered[i] = answered
+        self._n_window += 1
+        if answered:
+            self.counts["answered"] += 1
+            self._refl = fp.read_header(self._answer)[0]
+            self._misses_in_row = 0
+        else:
+            self.counts["missed"] += 1
+            self._misses_in_row += 1
+        n = min(self._n_window, cfg.window)
+        rate = self._answered[:n].mean()
+        lat = self._latency[:n][self._answered[:n]]
+        mean_latency = lat.mean() if lat.size else math.inf
+        if rate >= 0.99 and mean_latency < cfg.cycle_time / 2 and n == cfg.window:
+            self.quality = fp.FriQuality.PERFECT
+        elif rate >= 0.95:
+            self.quality = fp.FriQuality.OK
+        elif rate >= 0.8:
+            self.quality = fp.FriQuality.BAD
+        else:
+            self.quality = fp.FriQuality.UNACCEPTABLE
+        v = self._out.view
+        v("intf.answer_rate")[0] = rate
+        v("intf.miss_rate")[0] = 1.0 - rate
+        v("intf.latency")[0] = mean_latency if lat.size else 0.0
+        v("intf.jitter")[0] = np.abs(lat - lat.mean()).mean() if lat.size else 0.0
+        v("intf.miss_counter")[0] = self.counts["missed"]
+        if answered:
+            self._request = struct.unpack_from("<i", self._answer, _REQUEST)[0]
+            if self._request != KrlRequest.START:
+                self._armed = True
+
+    def _apply_command(self) -> None:
+        """In CMD: check the new command (entry, jump, deviation, link) or hold the last one."""
+        if self.state != fp.FriState.CMD:
+            return
+        cfg = self.config
+        if self._misses_in_row >= cfg.max_consecutive_misses or (
+                self.quality == fp.FriQuality.UNACCEPTABLE):
+            self._brake(KrcFault.QUALITY)
+            return
+        if self._answer is None:
+            return  # hold the last command across a missing answer
+        flags = struct.unpack_from("<I", self._answer, _O["cmd.cmd_flags"])[0]
+        if flags & fp.CmdFlag.CARTPOS:
+            frame = np.frombuffer(self._answer, "<f4", 12, _CART).reshape(3, 4).astype(float)
+        else:
+            frame = lim.frame_from_pose(self.krl_pose)
+        if not lim.is_rigid_frame(frame):
+            self._brake(KrcFault.LIMIT)
+            return
+        entering = self._command_frame is None
+        previous = lim.frame_from_pose(self.krl_pose) if entering else self._command_frame
+        step, angle = _frame_distance(frame, previous)
+        if entering:
+            bad = step > cfg.entry_tolerance[0] or angle > cfg.entry_tolerance[1]
+        else:
+            bad = (step > cfg.max_linear_velocity * cfg.cycle_time
+                   or angle > cfg.max_angular_velocity * cfg.cycle_time)
+        if bad:
+            self._brake(KrcFault.INTERPOLATION)
+            return
+        deviation, tilt = _frame_distance(frame, lim.frame_from_pose(self._x[POSE]))
+        if deviation > cfg.max_deviation[0] or tilt > cfg.max_deviation[1]:
+            self._brake(KrcFault.LIMIT)
+            return
+        self._command_frame = frame
+
+    def _target(self) -> np.ndarray:
+        """(5,) the pose the inner loop follows this cycle."""
+        if self.state == fp.FriState.CMD and self._command_frame is not None:
+            return lim.pose_from_frame(self._command_frame)
+        return self.krl_pose
+
+    def _brake(self, fault: KrcFault) -> None:
+        self._x[RATE] = 0.0
+        self._x[ACCEL] = 0.0
+        self.krl_pose = self._x[POSE].copy()
+        self._leave_command(fault)
+
+    def _leave_command(self, fault: KrcFault) -> None:
+        self.state, self.status, self._command_frame = fp.FriState.MON, KrlStatus.MONITOR, None
+        if fault != KrcFault.NONE:
+            self.fault, self._armed = fault, False
+            self.counts["faults"] += 1
+            self.faults.append((self.time, fault))
+
+    def _krl_poll(self) -> None:
+        """The KRL program: friOpen, friStart on START at PERFECT, friStop on STOP, friClose."""
+        if self.state == fp.FriState.OFF:
+            if not self.closing:
+                self.state, self.status = fp.FriState.MON, KrlStatus.MONITOR
+            return
+        if self.closing:
+            if self.state == fp.FriState.CMD:
+                if self._command_frame is not None:
+                    self.krl_pose = lim.pose_from_frame(self._command_frame)
+                self._leave_command(KrcFault.NONE)
+            self.state, self.status = fp.FriState.OFF, KrlStatus.CLOSING
+        elif self.state == fp.FriState.MON and self._request == KrlRequest.START and self._armed:
+            if self.quality == fp.FriQuality.PERFECT:
+                self.state, self.status, self.fault = (fp.FriState.CMD, KrlStatus.COMMAND,
+                                                       KrcFault.NONE)
+            else:
+                self.fault = KrcFault.START_REFUSED
+        elif self.state == fp.FriState.CMD and self._request != KrlRequest.START:
+            if self._command_frame is not None:
+                self.krl_pose = lim.pose_from_frame(self._command_frame)
+            self._leave_command(KrcFault.NONE)
+
+    def close(self) -> None:
+        """``friClose`` at the next KRL poll: leave CMD, then stop sending (OFF)."""
+        self.closing = True
+
+    def _pack(self) -> bytes:
+        cfg, v = self.config, self._out.view
+        self._out.write_header(self._seq, self._refl)
+        v("intf.timestamp")[0] = self.time
+        v("intf.state")[0] = self.state
+        v("intf.quality")[0] = self.quality
+        v("krl.int_data")[KRL_STATUS_INDEX] = self.status
+        v("krl.int_data")[KRL_FAULT_INDEX] = self.fault
+        noise = np.repeat(cfg.noise_std, (3, 2)) * self._rng.standard_normal(N_AXES)
+        v("data.msr_cart_pos")[...] = lim.frame_from_pose(self._x[POSE] + noise)
+        krl_frame = lim.frame_from_pose(self.krl_pose)
+        v("data.cmd_cart_pos")[...] = krl_frame
+        offset = 0.0 if self._command_frame is None else self._command_frame - krl_frame
+        v("data.cmd_cart_pos_fri_offset")[...] = offset
+        return bytes(self._out.data)
+
+
+def _frame_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Translation distance (m) and rotation angle (rad) between two (3, 4) frames."""
+    cos = (np.trace(a[:, :3] @ b[:, :3].T) - 1.0) / 2.0
+    return float(np.linalg.norm(a[:, 3] - b[:, 3])), math.acos(min(1.0, max(-1.0, cos)))
+
+
+def run_krc(simulator: KrcSimulator, transport, duration: float,
+            clock: Callable[[], float] = time.perf_counter,
+            on_tick: Callable[[KrcSimulator], None] | None = None) -> dict[str, int]:
+    """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
+
+    Sends each packet on its tick, takes answers as they arrive (waiting with ``select``), and
+    returns the simulator's counters plus ``overruns`` (ticks more than one cycle late).
+    """
+    period = simulator.config.cycle_time
+    start = clock()
+    next_tick, overruns = start, 0
+    while True:
+        now = clock()
+        if now >= next_tick:
+            if now - start >= duration and not simulator.closing:
+                simulator.close()
+            packet = simulator.tick(now)
+            if packet is not None:
+                transport.send(packet)
+            elif simulator.closing:
+                break
+            if on_tick is not None:
+                on_tick(simulator)
+            next_tick += period
+            if now - next_tick > period:
+                overruns += 1
+                next_tick = now + period
+        else:
+            data = transport.recv(next_tick - now)
+            if data is not None:
+                simulator.receive(data, clock())
+    counts = dict(simulator.counts)
+    counts["overruns"] = overruns
+    counts["foreign"] = getattr(transport, "dropped_foreign", 0)
+    return counts

@@ -1,0 +1,167 @@
+"""The simulated KRC in lockstep with the client session (no sockets, simulated time)."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot import limits as lim
+from ballbal.robot.fri_client import FriSession, KrcFault, KrlStatus
+from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+
+HOME = (0.5, 0.0, 0.4, 0.0, 0.0)
+T = 0.002
+
+
+class Lockstep:
+    """A simulator and a session wired together; ``answer`` may be replaced to misbehave."""
+
+    def __init__(self, seed: int = 0, latency: float = 1e-4, **config) -> None:
+        self.sim = KrcSimulator(KrcConfig(home_pose=HOME, **config), np.random.default_rng(seed))
+        self.clock = 0.0
+        self.session = FriSession(clock=lambda: self.clock)
+        self.latency = latency
+        self.answer = lambda packet, now: self.session.receive(packet, now)
+        self.packets: list[bytes] = []
+
+    def run(self, seconds: float, each=None) -> None:
+        for _ in range(round(seconds / self.sim.config.cycle_time)):
+            self.clock += self.sim.config.cycle_time
+            packet = self.sim.tick(self.clock)
+            if each is not None:
+                each()
+            if packet is None:
+                continue
+            self.packets.append(packet)
+            answer = self.answer(packet, self.clock)
+            if answer is not None:
+                self.sim.receive(bytes(answer), self.clock + self.latency)
+
+    def enter_command_mode(self) -> None:
+        self.session.request_command_mode()
+        self.run(0.5)
+        assert self.sim.state == fp.FriState.CMD
+
+
+def test_off_then_mon_then_cmd_by_the_krl_handshake() -> None:
+    rig = Lockstep()
+    assert rig.sim.tick(0.0) is None and rig.sim.state == fp.FriState.OFF  # silent while OFF
+    rig.run(0.1)
+    assert rig.sim.state == fp.FriState.MON and rig.sim.status == KrlStatus.MONITOR
+    assert rig.sim.quality < fp.FriQuality.PERFECT          # window not full yet
+    rig.run(0.3)
+    assert rig.sim.quality == fp.FriQuality.PERFECT and rig.sim.state == fp.FriState.MON
+    rig.enter_command_mode()
+    packet = fp.decode_measurement(rig.packets[-1])
+    assert packet.intf.state == fp.FriState.CMD and packet.krl.int_data[15] == KrlStatus.COMMAND
+    assert packet.intf.answer_rate == 1.0 and packet.intf.miss_counter == 0
+    assert packet.head.refl_seq_count == (packet.head.send_seq_count - 1) % 65536
+    assert packet.intf.desired_cmd_sample_time == pytest.approx(T)
+    rig.session.request_monitor_mode()
+    rig.run(0.1)
+    assert rig.sim.state == fp.FriState.MON and rig.sim.fault == KrcFault.NONE
+
+
+def test_command_mode_is_refused_below_perfect() -> None:
+    rig = Lockstep(latency=0.0015)  # answers arrive, but late: mean latency > T/2
+    rig.session.request_command_mode()
+    rig.run(1.0)
+    assert rig.sim.quality == fp.FriQuality.OK
+    assert rig.sim.state == fp.FriState.MON and rig.sim.fault == KrcFault.START_REFUSED
+
+
+def test_dropped_answers_grade_the_link() -> None:
+    rig = Lockstep()
+    count = [0]
+    inner = rig.answer
+
+    def lossy(packet, now):
+        count[0] += 1
+        return inner(packet, now) if count[0] % 10 else None   # 90 % answered
+
+    rig.answer = lossy
+    rig.run(1.0)
+    assert rig.sim.quality == fp.FriQuality.BAD
+    assert fp.decode_measurement(rig.packets[-1]).intf.answer_rate == pytest.approx(0.9)
+
+
+def test_commanded_move_is_followed_and_measured_with_small_noise() -> None:
+    rig = Lockstep()
+    rig.enter_command_mode()
+    target = np.array(HOME) + [0.05, 0.0, 0.0, 0.0, math.radians(5)]
+    rig.run(1.5, each=lambda: rig.session.set_target_pose(target))
+    assert rig.sim.faults == []
+    np.testing.assert_allclose(rig.sim.plate.pose, target, atol=1e-5)
+    msr = np.array([lim.pose_from_frame(fp.decode_measurement(p).data.msr_cart_pos)
+                    for p in rig.packets[-100:]])
+    noise = msr[:, :3] - target[:3]
+    assert 5e-6 < noise.std() < 1e-4                      # measured, but below 0.1 mm
+    # the inner loop is third order: the plate's acceleration is continuous and returns to 0
+    assert np.all(np.abs(rig.sim.plate.accel) < 1e-3)
+
+
+def test_a_raw_jump_is_an_interpolation_error_and_brakes() -> None:
+    rig = Lockstep()
+    rig.enter_command_mode()
+    inner = rig.answer
+
+    def jump(packet, now):
+        answer = bytearray(inner(packet, now))
+        struct.pack_into("<f", answer, 172 + 4 * 3, struct.unpack_from("<f", answer, 172 + 12)[0]
+                         + 0.01)                          # x + 1 cm in one cycle
+        return answer
+
+    rig.answer = jump
+    rig.run(0.01)
+    assert rig.sim.state == fp.FriState.MON and rig.sim.fault == KrcFault.INTERPOLATION
+    assert np.all(np.abs(rig.sim.plate.rate) < 1e-9) and rig.sim.plate.pose[0] < HOME[0] + 1e-3
+    assert fp.decode_measurement(rig.packets[-1]).krl.int_data[14] == KrcFault.INTERPOLATION
+    # the latch: the client saw command mode end, asks for STOP; a new START is honoured
+    rig.answer = inner
+    rig.run(0.1)
+    assert rig.session.statistics().command_mode_lost == 1
+    rig.enter_command_mode()
+
+
+def test_an_entry_that_does_not_match_the_krl_pose_is_refused() -> None:
+    rig = Lockstep()
+    inner = rig.answer
+
+    def offset_entry(packet, now):
+        answer = bytearray(inner(packet, now))
+        struct.pack_into("<f", answer, 172 + 12, 0.51)      # never mirrored x
+        return answer
+
+    rig.answer = offset_entry
+    rig.session.request_command_mode()
+    rig.run(0.5)
+    assert KrcFault.INTERPOLATION in [fault for _, fault in rig.sim.faults]
+
+
+def test_a_silent_client_drops_the_krc_to_mon() -> None:
+    rig = Lockstep()
+    rig.enter_command_mode()
+    rig.answer = lambda packet, now: None
+    rig.run(0.05)
+    assert rig.sim.state == fp.FriState.MON and rig.sim.fault == KrcFault.QUALITY
+    assert rig.sim.faults[-1][0] == pytest.approx(rig.sim.time - 0.03, abs=0.01)
+
+
+def test_seeded_runs_are_identical() -> None:
+    runs = []
+    for _ in range(2):
+        rig = Lockstep(seed=7)
+        rig.run(0.3)
+        runs.append(rig.packets[-1][244:292])
+    assert runs[0] == runs[1]
+
+
+def test_config_is_validated() -> None:
+    with pytest.raises(ValueError, match="noise_std"):
+        KrcConfig(noise_std=(2e-4, 0.0))
+    with pytest.raises(ValueError, match="cycle_time"):
+        KrcConfig(cycle_time=0.0005)
