@@ -93,8 +93,9 @@ class PlateGeometry:
     radius: float | None = None
     pivot_depth: float = 0.0
 
-    def ball_centre_and_normal(self, x_b: float, y_b: float, ball_radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """Ball centre (3,) in P touching the surface at in-plane position (x_b, y_b), and the normal (3,)."""
+    def ball_centre_and_normal(self, x_b: float, y_b: float,
+                               ball_radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Centre (3,) in P of a ball touching the surface at in-plane (x_b, y_b); the normal (3,)."""
         if self.radius is None:
             return np.array([x_b, y_b, ball_radius]), np.array([0.0, 0.0, 1.0])
         rho = ball_radius + self.radius
@@ -193,7 +194,7 @@ def build_model(radius: float, mass: float, inertia: float, dt: float, gravity: 
     </body>
     <body name="ball" pos="0 0 1">
       <freejoint name="ball"/>
-      <inertial pos="0 0 0" mass="{mass:.12g}" diaginertia="{inertia:.12g} {inertia:.12g} {inertia:.12g}"/>
+      <inertial pos="0 0 0" mass="{mass:.12g}" diaginertia="{' '.join([f'{inertia:.12g}'] * 3)}"/>
       <geom name="ball" type="sphere" size="{radius:.12g}" condim="3" friction="{_FRICTION:g} 0 0"
             solref="{solref}" solimp="0.99 0.999 0.0001"/>
     </body>
@@ -235,7 +236,8 @@ class MujocoRun:
 
 def rolling_ball_velocity(q: np.ndarray, dq: np.ndarray, ball0: np.ndarray, radius: float,
                           spin: float | None = None, penetration: float = 0.0,
-                          plate: PlateGeometry = PlateGeometry()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                          plate: PlateGeometry = PlateGeometry(),
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ball centre position, velocity and angular velocity in W, each (3,), rolling on the plate.
 
     ``q, dq`` (5,) are the pose and rate of P (the top surface's centre). ``ball0 = [x_B, y_B,

@@ -25,6 +25,7 @@ from mujoco_reference import (
 
 DURATION = 3.0  # s
 TOLERANCE = 0.5e-3  # m, max over the trajectory
+ACHIEVED = 1e-5  # m: what ``physical`` does (about 1e-7 m); a bound that catches subtler errors
 BALLS = {  # radius (m), mass (kg), inertia (kg m^2), thesis 5.1
     "basketball": (0.122, 0.94, 0.0093),
     "gymnastic": (0.085, 0.417, 0.0012),
@@ -56,7 +57,8 @@ def simulate_ballbal(motion: SineMotion, params: ModelParams, ball0: np.ndarray,
     q, dq, _ = motion(0.0)
     state0 = np.asarray(ball0, float)
     if params.has_spin:  # zero spin relative to the plate, as the MuJoCo ball starts
-        state0 = np.append(state0, world_from_plate_rotation(q)[:, 2] @ plate_angular_velocity_world(q, dq))
+        normal = world_from_plate_rotation(q)[:, 2]
+        state0 = np.append(state0, normal @ plate_angular_velocity_world(q, dq))
 
     def rhs(time: float, ball_state: np.ndarray) -> np.ndarray:
         return ball_derivative(ball_state, np.concatenate(motion(time)), params)
@@ -67,30 +69,52 @@ def simulate_ballbal(motion: SineMotion, params: ModelParams, ball0: np.ndarray,
     return solution.y[:2].T
 
 
-@pytest.fixture(scope="module", params=list(CASES))
-def comparison(request):
-    """Max deviation (m) of both ballbal variants from MuJoCo on the same combined plate motion."""
-    ball_name, plate_params, plate_geometry = CASES[request.param]
+BALL0 = np.array([0.02, -0.01, 0.03, 0.02])  # [x_B, y_B, dx_B, dy_B] at t = 0
+
+
+def deviations(motion: SineMotion, ball_name: str, plate_params: PlateParams = PlateParams(),
+               plate_geometry: PlateGeometry = PlateGeometry()) -> tuple[dict[str, float], np.ndarray]:
+    """Max deviation (m) of each ballbal variant from MuJoCo, and MuJoCo's ball travel (2,) (m)."""
     radius, mass, inertia = BALLS[ball_name]
-    motion = combined_motion(seed=2)
-    ball0 = np.array([0.02, -0.01, 0.03, 0.02])
-    t, mujoco_xy = simulate_mujoco(motion, radius, mass, inertia, ball0, DURATION,
+    t, mujoco_xy = simulate_mujoco(motion, radius, mass, inertia, BALL0, DURATION,
                                    plate=plate_geometry)
     ball = BallParams(name=ball_name, radius=radius, mass=mass, inertia=inertia)
     errors = {}
     for variant in ("physical", "thesis"):
         params = ModelParams(ball=ball, plate=plate_params, variant=variant)
-        errors[variant] = np.abs(simulate_ballbal(motion, params, ball0, t) - mujoco_xy).max()
+        errors[variant] = np.abs(simulate_ballbal(motion, params, BALL0, t) - mujoco_xy).max()
     return errors, np.ptp(mujoco_xy, axis=0)
 
 
+@pytest.fixture(scope="module", params=list(CASES))
+def comparison(request):
+    """Both ballbal variants against MuJoCo on the combined plate motion."""
+    ball_name, plate_params, plate_geometry = CASES[request.param]
+    return deviations(combined_motion(seed=2), ball_name, plate_params, plate_geometry)
+
+
 def test_physical_model_follows_mujoco(comparison):
+    """``physical`` stays within 0.5 mm of MuJoCo's ball over the whole trajectory."""
     errors, travel = comparison
     assert travel.min() > 0.02  # the ball did go places
     assert errors["physical"] <= TOLERANCE
+    assert errors["physical"] <= ACHIEVED
 
 
 def test_thesis_model_is_measurably_worse(comparison):
+    """``thesis`` misses MuJoCo by more than the tolerance and more than twice ``physical``."""
     errors, _ = comparison
     assert errors["thesis"] > TOLERANCE
     assert errors["thesis"] > 2 * errors["physical"]
+
+
+@pytest.mark.parametrize(("axes", "thesis_agrees"), [((0, 1, 2), True), ((3, 4), False)],
+                         ids=["translation", "rotation"])
+def test_thesis_error_comes_from_the_plate_rotation(axes, thesis_agrees):
+    """Translating the plate only, the thesis model is right; tilting it, only ``physical`` is."""
+    full = combined_motion(seed=2)
+    amplitude = np.zeros_like(full.amplitude)
+    amplitude[list(axes)] = full.amplitude[list(axes)]
+    errors, _ = deviations(SineMotion(full.offset, amplitude, full.omega, full.phase), "basketball")
+    assert errors["physical"] <= TOLERANCE
+    assert (errors["thesis"] <= TOLERANCE) == thesis_agrees

@@ -29,7 +29,7 @@ BASKETBALL = BALLS["basketball"][:3]
 
 
 def test_plate_body_follows_ballbal_pose_convention():
-    """The plate body's frame is P: origin q[:3], rotation R_y(alpha_y) R_x(alpha_x), rate as ballbal's."""
+    """The plate body's frame is P: origin q[:3], rotation R_y(alpha_y) R_x(alpha_x), ballbal's rate."""
     model = build_model(*BASKETBALL, dt=5e-4)
     data = mujoco.MjData(model)
     rng = np.random.default_rng(3)
@@ -54,7 +54,7 @@ def test_plate_body_follows_ballbal_pose_convention():
 @pytest.mark.parametrize("ball", BALLS)
 @pytest.mark.parametrize("axis", ["alpha_x", "alpha_y"])
 def test_fixed_tilt_rolls_with_zeta_g_sin_alpha(ball, axis):
-    """x_B(t) = x0 + zeta g sin(alpha) t^2 / 2 (alpha_y, to +x) and the mirror image for alpha_x (to -y)."""
+    """x_B(t) = x0 + zeta g sin(alpha) t^2 / 2 for alpha_y (to +x); the mirror image for alpha_x (-y)."""
     radius, mass, inertia, zeta_thesis = BALLS[ball]
     assert zeta(radius, mass, inertia) == pytest.approx(zeta_thesis, abs=5e-5)
     alpha = np.deg2rad(5.0)
@@ -70,7 +70,7 @@ def test_fixed_tilt_rolls_with_zeta_g_sin_alpha(ball, axis):
 
 
 def test_translating_tilted_plate_closed_form():
-    """A plate translating with constant acceleration a_P: in P the ball rolls with zeta (g - a_P)_tangential."""
+    """A plate translating with constant acceleration a_P: in P the ball rolls with zeta (g - a_P)_t."""
     radius, mass, inertia = BASKETBALL
     q0 = np.array([0.1, -0.2, 0.3, np.deg2rad(-2.0), np.deg2rad(3.0)])
     ddq = np.array([0.8, -0.5, 1.5, 0.0, 0.0])
