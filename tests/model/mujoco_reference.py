@@ -12,8 +12,8 @@ The plate is driven kinematically: before every step its joint positions and vel
 overwritten with the prescribed motion, and a joint force ``armature * ddq`` makes the contact
 solver see the prescribed acceleration (the plate's joints carry a huge armature, its body is
 nearly massless and gravity-compensated, so the ball cannot push it). A mocap body would not do:
-MuJoCo treats mocap bodies as static in the dynamics, so a moving mocap plate would reach the
-contact with zero velocity.
+MuJoCo treats mocap bodies as static in the dynamics (a moving mocap plate's body velocity reads
+zero, and a ball resting on it stays where it is while the plate slides away underneath).
 
 Contact: ``condim=3`` (sliding friction only: no torsional or rolling friction, the ball's spin
 about the normal is free), elliptic cones with a high ``impratio`` and friction coefficient, the
