@@ -355,6 +355,8 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
     while True:
         now = clock()
         if now >= next_tick:
+            while (data := transport.recv(0.0)) is not None:  # answers already queued
+                simulator.receive(data, now)
             if now - start >= duration and not simulator.closing:
                 simulator.close()
             packet = simulator.tick(now)
