@@ -21,6 +21,8 @@ SquareOption = Annotated[float, typer.Option("--square-size", help="Side of one 
 OutlierOption = Annotated[float, typer.Option(
     "--outlier-factor", help="Flag and drop views whose RMS exceeds this factor x the median.")]
 SkipOption = Annotated[bool, typer.Option("--skip-missing", help="Skip images where the board is not found.")]
+BayerOption = Annotated[str | None, typer.Option(
+    "--bayer", help="The images are raw Bayer mosaics of this layout: RGGB, BGGR, GRBG or GBRG.")]
 
 #: Columns of a system-calibration observations file (CSV, one row per robot pose).
 PIXEL_COLUMNS = ("u_left_px", "v_left_px", "u_right_px", "v_right_px")
@@ -101,17 +103,18 @@ def _print(lines: list[str]) -> None:
 
 
 def intrinsics_command(images: list[Path], board_text: str, square_size: float, camera: str,
-                       out: Path, outlier_factor: float, skip_missing: bool) -> None:
+                       out: Path, outlier_factor: float, skip_missing: bool, bayer: str | None) -> None:
     """Calibrate one camera and write a single-camera calibration file."""
     from ballbal.vision import calibration as cal
     from ballbal.vision.calib_file import Calibration, save_calibration
 
     board = parse_board(board_text, square_size)
-    views, size = cal.detect_boards(images, board, skip_missing)
+    views, size = cal.detect_boards(images, board, skip_missing, bayer)
     images, views = _kept(list(images), views)
     result = cal.calibrate_intrinsics(views, board, size, outlier_factor, f"{camera} camera")
     provenance = {"command": "calibrate intrinsics", "board": board.label, "square_size_m": square_size,
-                  "images": [str(p) for p in images], "flagged_views": list(result.flagged)}
+                  "bayer": bayer or "none", "images": [str(p) for p in images],
+                  "flagged_views": list(result.flagged)}
     save_calibration(out, Calibration({camera: result.camera()}, "camera", None, provenance,
                                       _camera_errors(camera, result)))
     _print([f"board {board.label}, square {square_size:g} m, image {size[0]}x{size[1]} px"]
@@ -119,7 +122,8 @@ def intrinsics_command(images: list[Path], board_text: str, square_size: float, 
 
 
 def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_text: str,
-                   square_size: float, out: Path, outlier_factor: float, skip_missing: bool) -> None:
+                   square_size: float, out: Path, outlier_factor: float, skip_missing: bool,
+                   bayer: str | None) -> None:
     """Calibrate both cameras and the pair from synchronised image pairs in one folder."""
     from ballbal.vision import calibration as cal
     from ballbal.vision.calib_file import Calibration, save_calibration
@@ -129,8 +133,8 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
     if len(left_paths) != len(right_paths):
         raise UserError(f"{folder}: {len(left_paths)} left images ({left_pattern}) but "
                         f"{len(right_paths)} right images ({right_pattern}); pairs must match")
-    left_views, size = cal.detect_boards(left_paths, board, skip_missing)
-    right_views, right_size = cal.detect_boards(right_paths, board, skip_missing)
+    left_views, size = cal.detect_boards(left_paths, board, skip_missing, bayer)
+    right_views, right_size = cal.detect_boards(right_paths, board, skip_missing, bayer)
     if right_size != size:
         raise UserError(f"{right_paths[0]}: image size {right_size[0]}x{right_size[1]} differs from "
                         f"the left images' {size[0]}x{size[1]}")
@@ -143,7 +147,8 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
               "spacing_error_mean": float(np.mean(result.spacing_error)),
               "spacing_error_rms": float(np.sqrt(np.mean(result.spacing_error ** 2)))}
     provenance = {"command": "calibrate stereo", "board": board.label, "square_size_m": square_size,
-                  "pairs": list(result.pair_names), "flagged_pairs": list(result.flagged)}
+                  "bayer": bayer or "none", "pairs": list(result.pair_names),
+                  "flagged_pairs": list(result.flagged)}
     save_calibration(out, Calibration({"left": left, "right": right}, "camera",
                                       result.right_from_left, provenance, errors))
     angle = np.degrees(np.arccos(np.clip((np.trace(result.right_from_left[:3, :3]) - 1) / 2, -1, 1)))
@@ -223,9 +228,10 @@ def register(app: typer.Typer) -> None:
         camera: Annotated[str, typer.Option(help="Name of the camera in the file.")] = "left",
         outlier_factor: OutlierOption = 3.0,
         skip_missing: SkipOption = False,
+        bayer: BayerOption = None,
     ) -> None:
         """One camera's intrinsics (K, distortion) from chessboard images."""
-        intrinsics_command(images, board, square_size, camera, out, outlier_factor, skip_missing)
+        intrinsics_command(images, board, square_size, camera, out, outlier_factor, skip_missing, bayer)
 
     @calibrate.command()
     @report_user_errors
@@ -238,9 +244,10 @@ def register(app: typer.Typer) -> None:
         board: BoardOption = "9x6",
         outlier_factor: OutlierOption = 3.0,
         skip_missing: SkipOption = False,
+        bayer: BayerOption = None,
     ) -> None:
         """Both cameras and the pair (R, T, rectification) from synchronised chessboard pairs."""
-        stereo_command(folder, left, right, board, square_size, out, outlier_factor, skip_missing)
+        stereo_command(folder, left, right, board, square_size, out, outlier_factor, skip_missing, bayer)
 
     @calibrate.command()
     @report_user_errors

@@ -276,3 +276,14 @@ def load_calibration(path: str | Path) -> Calibration:
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(path, "", f"not valid YAML{where}") from None
     return calibration_from_dict(doc, path)
+
+
+def load_stereo_rig(path: str | Path, in_robot_frame: bool = True) -> tuple[PinholeCamera, PinholeCamera]:
+    """(left, right) cameras of a stereo calibration file, for the rig loop. With
+    ``in_robot_frame`` the file must be located in the robot's W (``ballbal calibrate system``)."""
+    calibration = load_calibration(path)
+    if in_robot_frame and calibration.world_frame != "robot":
+        raise ConfigError(path, "world_frame", f"is {calibration.world_frame!r}: the cameras are not "
+                                               "located in the robot's frame yet; run "
+                                               "`ballbal calibrate system` first")
+    return calibration.stereo_pair(path)

@@ -40,6 +40,8 @@ _SUBPIX_HALF_WINDOW_RANGE_PX = (2, 11)
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
 _FIND_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 MIN_VIEWS = 3
+#: Raw sensor layouts, named in GenICam order (``RGGB``: R at row 0, column 0).
+BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
 
 
 @dataclass(frozen=True)
@@ -88,15 +90,24 @@ class BoardView:
     window_px: int
 
 
-def read_gray(path: Path) -> np.ndarray:
-    """(height, width) uint8 grey image of ``path``; ``UserError`` if it is not a readable image."""
+def read_gray(path: Path, bayer: str | None = None) -> np.ndarray:
+    """(height, width) uint8 grey image of ``path``, demosaiced first if it is a raw ``bayer``
+    mosaic (one of ``BAYER_PATTERNS``, GenICam order); ``UserError`` if it is not a readable image."""
     path = Path(path)
+    if bayer is not None and bayer not in BAYER_PATTERNS:
+        raise UserError(f"Bayer pattern {bayer!r}: must be one of {', '.join(BAYER_PATTERNS)}")
     if not path.is_file():
         raise UserError(f"{path}: no such image file")
     data = np.fromfile(path, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
+    flag = cv2.IMREAD_GRAYSCALE if bayer is None else cv2.IMREAD_UNCHANGED
+    image = cv2.imdecode(data, flag) if data.size else None
     if image is None:
         raise UserError(f"{path}: not a readable image (expected PNG, JPEG, BMP, TIFF, ...)")
+    if bayer is not None:
+        if image.ndim != 2 or image.dtype != np.uint8:
+            raise UserError(f"{path}: a raw {bayer} mosaic must be one 8-bit channel, got "
+                            f"{image.shape[2] if image.ndim == 3 else 1} channel(s) of {image.dtype}")
+        image = cv2.cvtColor(image, getattr(cv2, f"COLOR_Bayer{bayer}2GRAY"))
     return image
 
 
@@ -121,15 +132,15 @@ def find_board(gray: np.ndarray, board: Chessboard, name: str = "") -> BoardView
     return BoardView(name=name, corners_px=refined.reshape(-1, 2).astype(np.float64), window_px=window)
 
 
-def detect_boards(paths: Sequence[Path], board: Chessboard,
-                  skip_missing: bool = False) -> tuple[list[BoardView | None], tuple[int, int]]:
-    """Read and search every image; return one view per path (None where skipped) and the common
-    image size (width, height). ``UserError`` on an unreadable image, a size that differs from the
-    first image's, or a board not found (unless ``skip_missing``)."""
+def detect_boards(paths: Sequence[Path], board: Chessboard, skip_missing: bool = False,
+                  bayer: str | None = None) -> tuple[list[BoardView | None], tuple[int, int]]:
+    """Read (see ``read_gray``) and search every image; return one view per path (None where
+    skipped) and the common image size (width, height). ``UserError`` on an unreadable image, a
+    size that differs from the first image's, or a board not found (unless ``skip_missing``)."""
     views: list[BoardView | None] = []
     size: tuple[int, int] | None = None
     for path in paths:
-        gray = read_gray(path)
+        gray = read_gray(path, bayer)
         this_size = (gray.shape[1], gray.shape[0])
         if size is None:
             size = this_size

@@ -161,3 +161,17 @@ def test_shipped_virtual_rig_file_matches_the_virtual_cameras():
         np.testing.assert_allclose(got.dist_coeffs, want.dist_coeffs, rtol=0, atol=1e-12)
         np.testing.assert_allclose(got.cam_from_world, want.cam_from_world, rtol=0, atol=1e-12)
         assert got.image_size == want.image_size
+
+
+def test_the_rig_loop_needs_cameras_located_in_the_robot_frame(tmp_path, rig):
+    from ballbal.vision.calib_file import load_stereo_rig
+
+    stereo = _stereo(*rig)
+    robot = save_calibration(tmp_path / "robot.yaml", stereo)
+    left, right = load_stereo_rig(robot)
+    np.testing.assert_array_equal(right.cam_from_world, rig[1].cam_from_world)
+    camera_only = Calibration(stereo.cameras, "camera", stereo.right_from_left)
+    path = save_calibration(tmp_path / "camera.yaml", camera_only)
+    with pytest.raises(ConfigError, match=r"world_frame: is 'camera'.*calibrate system"):
+        load_stereo_rig(path)
+    assert load_stereo_rig(path, in_robot_frame=False)[0].image_size == (659, 493)

@@ -111,6 +111,32 @@ def test_bad_images(tmp_path):
         cal.detect_boards([blank, small], BOARD, skip_missing=True)
 
 
+def test_raw_bayer_images(tmp_path):
+    """A raw RGGB mosaic (as the GC655C delivers) is demosaiced before the board search."""
+    from ballbal.vision.render import default_virtual_stereo_rig, render_chessboard
+
+    camera, _ = default_virtual_stereo_rig()
+    board = cal.Chessboard((9, 6), 0.05)
+    pose = np.eye(4)
+    pose[:3, :3] = camera.world_from_cam[:3, :3]
+    pose[:3, 3] = camera.centre_world + camera.world_from_cam[:3, :3] @ [-0.2, -0.125, 1.0]
+    shot = render_chessboard(camera, pose, board.inner_corners, board.square_size, colour=True)
+    mosaic = np.zeros(shot.image.shape[:2], np.uint8)
+    for (row, col), channel in zip([(0, 0), (0, 1), (1, 0), (1, 1)], [2, 1, 1, 0]):  # R G / G B
+        mosaic[row::2, col::2] = shot.image[row::2, col::2, channel]
+    raw = tmp_path / "raw.png"
+    cv2.imwrite(str(raw), mosaic)
+    view = cal.find_board(cal.read_gray(raw, bayer="RGGB"), board)
+    assert view is not None
+    assert np.sqrt(np.mean(np.sum((view.corners_px - shot.corners_px) ** 2, axis=1))) < 0.3
+    colour = tmp_path / "colour.png"
+    cv2.imwrite(str(colour), shot.image)
+    with pytest.raises(UserError, match="colour.png: a raw RGGB mosaic must be one 8-bit channel, got 3"):
+        cal.read_gray(colour, bayer="RGGB")
+    with pytest.raises(UserError, match="Bayer pattern 'RGB'"):
+        cal.read_gray(raw, bayer="RGB")
+
+
 def test_board_needs_a_real_square_size():
     with pytest.raises(UserError, match="positive length in metres"):
         cal.Chessboard((9, 6), 0.0)
