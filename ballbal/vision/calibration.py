@@ -301,15 +301,22 @@ def calibrate_stereo(left_views: Sequence[BoardView], right_views: Sequence[Boar
             flags=cv2.CALIB_FIX_INTRINSIC)
         return float(out[0]), _rigid(out[5], out[6])
 
-    rms, right_from_left = fit(pairs)
+    # Pairs with a view flagged by either camera's fit stay out; then pairs that spoil the stereo
+    # fit (e.g. two frames not taken at the same instant) are flagged in turn.
+    kept = [i for i, (a, b) in enumerate(pairs)
+            if a.name not in left.flagged and b.name not in right.flagged]
+    if len(kept) < MIN_VIEWS:
+        raise UserError(f"stereo: {len(kept)} pairs left without flagged views; need at least {MIN_VIEWS}")
+    rms, right_from_left = fit([pairs[i] for i in kept])
     per_pair = _pair_errors(pairs, board, left, right, right_from_left)
-    flagged = _flag(per_pair.max(axis=1), names, outlier_factor)
-    kept = [p for p, n in zip(pairs, names) if n not in flagged]
-    if flagged and len(kept) >= MIN_VIEWS:
-        rms, right_from_left = fit(kept)
+    worst = per_pair.max(axis=1)
+    spoiling = [i for i in kept if worst[i] > outlier_factor * float(np.median(worst[kept]))]
+    if spoiling and len(kept) - len(spoiling) >= MIN_VIEWS:
+        kept = [i for i in kept if i not in spoiling]
+        rms, right_from_left = fit([pairs[i] for i in kept])
         per_pair = _pair_errors(pairs, board, left, right, right_from_left)
-    else:
-        flagged, kept = [], pairs
+    flagged = [names[i] for i in range(len(pairs)) if i not in kept]
+    kept = [pairs[i] for i in kept]
     r1, r2, p1, p2, *_ = cv2.stereoRectify(
         left.camera_matrix, left.dist_coeffs, right.camera_matrix, right.dist_coeffs, image_size,
         right_from_left[:3, :3], right_from_left[:3, 3:], alpha=0)

@@ -317,3 +317,24 @@ def test_rendered_views_recover_focal_length_and_baseline(rendered):
     assert np.linalg.norm(result.right_from_left[:3, 3] - right_from_left[:3, 3]) < 5e-3
     assert _rotation_error_deg(result.right_from_left, right_from_left) < 0.3  # ~ c_x error / f
     assert result.rms_px < 0.3
+
+
+def test_a_pair_not_taken_at_one_instant_is_flagged(views, stereo):
+    """Each view fits its camera, but left05 with right06 is not a stereo pair."""
+    left, right, size = views
+    mixed = right[:4] + [right[5]] + right[5:]
+    result = cal.calibrate_stereo(left, mixed, BOARD, size)
+    assert result.flagged == ("left05.jpg|right06.jpg",)
+    assert result.per_pair_rms_px[4, 1] > 10 * np.median(result.per_pair_rms_px[:, 1])
+    assert np.allclose(result.right_from_left[:3, 3], stereo.right_from_left[:3, 3], atol=0.02)
+    assert result.rms_px <= 0.3
+
+
+def test_a_view_flagged_by_its_camera_stays_out_of_the_stereo_fit(views):
+    left, right, size = views
+    rng = np.random.default_rng(4)
+    bad = cal.BoardView("bad.jpg", left[2].corners_px + rng.normal(0.0, 3.0, (54, 2)), 7)
+    result = cal.calibrate_stereo(left[:2] + [bad] + left[3:], right, BOARD, size)
+    assert result.left.flagged == ("bad.jpg",)
+    assert result.flagged == ("bad.jpg|right03.jpg",)
+    assert result.rms_px <= 0.3
