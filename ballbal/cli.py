@@ -30,6 +30,7 @@ _COMMAND_MODULES = [
     "ballbal.cli_core",
     "ballbal.cli_robot",
     "ballbal.cli_vision_calib",
+    "ballbal.cli_vision_ball",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -202,3 +202,313 @@ def render_chessboard(
     board_points = chessboard_points(pattern, square_size_m)
     corners = project(camera, transform_points(world_from_board, board_points))
     return ChessboardImage(image, corners, board_points, np.array(world_from_board, float), camera)
+
+
+# --- ball scenes -----------------------------------------------------------------------------
+
+#: Raw sensor layout of rendered Bayer images: GenICam ``BayerRG8``, R at (row 0, col 0), G at
+#: (0, 1) and (1, 0), B at (1, 1). Demosaic with ``cv2.COLOR_BayerRGGB2BGR``.
+BAYER_PATTERN = "RGGB"
+
+
+@dataclass(frozen=True)
+class SceneLook:
+    """Appearance of a ball scene; colours are BGR reflectances in [0, 1].
+
+    Attributes
+    ----------
+    ball_bgr : (3,) ball albedo (default: a basketball's orange).
+    plate_gray : plate albedo; the plate carries a faint checker texture of ``plate_texture_m``.
+    plate_size_m : (length along the plate's x, width along y) of the plate rectangle.
+    ambient, diffuse : Lambert shading, intensity = ambient + diffuse * max(0, n . l).
+    light_dir_world : (3,) direction towards the light, W.
+    floor_z_m : height of the floor plane in W; it carries the clutter.
+    clutter_count : random shapes on the floor; their colours keep a chroma distance of at least
+        ``clutter_min_chroma_distance`` (normalized rg) from the ball, so the scene has no
+        ball-coloured clutter.
+    noise_std_dn : Gaussian sensor noise, digital numbers.
+    """
+
+    ball_bgr: tuple[float, float, float] = (0.10, 0.32, 0.78)
+    plate_gray: float = 0.55
+    plate_size_m: tuple[float, float] = (0.6, 0.6)
+    plate_texture_m: float = 0.05
+    ambient: float = 0.35
+    diffuse: float = 0.6
+    light_dir_world: tuple[float, float, float] = (0.3, -0.2, 1.0)
+    floor_z_m: float = 0.0
+    clutter_count: int = 60
+    clutter_min_chroma_distance: float = 0.08
+    noise_std_dn: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not all(0.0 <= c <= 1.0 for c in self.ball_bgr):
+            raise ValueError(f"ball_bgr must lie in [0, 1], got {self.ball_bgr}")
+        if min(self.plate_size_m) <= 0 or self.plate_texture_m <= 0:
+            raise ValueError("plate_size_m and plate_texture_m must be > 0")
+        if self.ambient < 0 or self.diffuse < 0 or self.noise_std_dn < 0:
+            raise ValueError("ambient, diffuse and noise_std_dn must be >= 0")
+
+    @property
+    def light_unit_world(self) -> np.ndarray:
+        """(3,) unit vector towards the light."""
+        v = np.asarray(self.light_dir_world, dtype=float)
+        return v / np.linalg.norm(v)
+
+
+def rg_chroma(bgr: np.ndarray) -> np.ndarray:
+    """Normalized (r, g) chromaticity (..., 2) of BGR colours (..., 3)."""
+    bgr = np.asarray(bgr, dtype=float)
+    total = np.maximum(bgr.sum(axis=-1, keepdims=True), 1e-9)
+    return np.concatenate([bgr[..., 2:3], bgr[..., 1:2]], axis=-1) / total
+
+
+def clutter_texture(look: SceneLook, rng: np.random.Generator, texel_m: float = 0.004,
+                    extent_m: tuple[float, float, float, float] = (-1.0, 3.0, -2.0, 2.0)):
+    """Floor texture (h, w, 3) float32 BGR of random discs, boxes and triangles, seeded.
+
+    Returns the texture and ``(x_min, y_min, texel_m)`` so that texel (row, col) covers the
+    floor point x = x_min + col * texel_m, y = y_min + row * texel_m.
+    """
+    x0, x1, y0, y1 = extent_m
+    w, h = int((x1 - x0) / texel_m), int((y1 - y0) / texel_m)
+    texture = np.empty((h, w, 3), np.float32)
+    texture[:] = (0.35, 0.38, 0.40)
+    ball_rg = rg_chroma(look.ball_bgr)
+    drawn = 0
+    while drawn < look.clutter_count:
+        colour = rng.uniform(0.05, 0.95, 3)
+        if np.linalg.norm(rg_chroma(colour) - ball_rg) < look.clutter_min_chroma_distance:
+            continue
+        drawn += 1
+        centre = rng.uniform((0, 0), (w, h))
+        size = rng.uniform(0.03, 0.25) / texel_m
+        kind = rng.integers(3)
+        c = tuple(float(v) for v in colour)
+        if kind == 0:
+            cv2.circle(texture, tuple(int(v) for v in centre), int(size / 2), c, -1, cv2.LINE_AA)
+        else:
+            n = 4 if kind == 1 else 3
+            angles = rng.uniform(0, 2 * np.pi) + np.arange(n) * 2 * np.pi / n
+            pts = centre + 0.5 * size * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+            cv2.fillPoly(texture, [np.rint(pts).astype(np.int32)], c, cv2.LINE_AA)
+    return texture, (x0, y0, texel_m)
+
+
+def _coverage(signed: np.ndarray) -> np.ndarray:
+    """Analytic anti-aliasing: area fraction (h, w) inside an edge from its signed function.
+
+    ``signed`` (h, w) is negative inside; divided by its gradient per pixel it becomes the signed
+    distance in pixels, and a box filter of one pixel over a straight edge gives the ramp below.
+    """
+    gy, gx = np.gradient(signed)
+    scale = np.maximum(np.hypot(gx, gy), 1e-12)
+    return np.clip(0.5 - signed / scale, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class BallImage:
+    """One rendered camera image of a ball scene, with its truth.
+
+    Attributes
+    ----------
+    image : (height, width, 3) uint8 BGR, or (height, width) uint8 raw Bayer (:data:`BAYER_PATTERN`).
+    ball_world : (3,) ball centre in W, or None for a scene without ball.
+    radius_m : ball radius.
+    world_from_plate : (4, 4) plate pose.
+    camera : the camera.
+    """
+
+    image: np.ndarray
+    ball_world: np.ndarray | None
+    radius_m: float
+    world_from_plate: np.ndarray
+    camera: PinholeCamera
+
+
+class BallScene:
+    """One camera's view of a floor with clutter, a plate and a ball; the floor is cached.
+
+    Per frame only the plate's and the ball's regions of interest are shaded, over the cached
+    floor, so one 659 x 493 frame takes a few milliseconds.
+
+    Parameters
+    ----------
+    camera : the camera.
+    look : appearance.
+    floor : a texture from :func:`clutter_texture`; pass the same one to both cameras of a rig.
+    rng : seeded generator for the sensor noise.
+    """
+
+    def __init__(self, camera: PinholeCamera, look: SceneLook, floor, rng: np.random.Generator):
+        self.camera, self.look, self.rng = camera, look, rng
+        self.rays = sample_rays(camera, 1)
+        world_from_cam = camera.world_from_cam
+        texture, (x0, y0, texel) = floor
+        cam_from_floor = camera.cam_from_world.copy()
+        cam_from_floor[:3, 3] += cam_from_floor[:3, :3] @ np.array([0.0, 0.0, look.floor_z_m])
+        x, y, depth = plane_hits(self.rays, cam_from_floor)
+        map_x = ((x - x0) / texel - 0.5).astype(np.float32)
+        map_y = ((y - y0) / texel - 0.5).astype(np.float32)
+        floor_img = cv2.remap(texture, map_x, map_y, cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0.5, 0.5, 0.5))
+        shade = look.ambient + look.diffuse * max(0.0, look.light_unit_world[2])
+        floor_img = np.where(np.isfinite(depth)[..., None], floor_img * shade, 0.6)
+        self.background = floor_img.astype(np.float32)
+        self.light_cam = (camera.cam_from_world[:3, :3] @ look.light_unit_world).astype(np.float32)
+        h, w = self.background.shape[:2]
+        self.noise = rng.normal(0.0, look.noise_std_dn, (h + 16, w + 16)).astype(np.float32)
+        del world_from_cam
+
+    def _roi(self, p_world: np.ndarray, reach_m: float) -> tuple[slice, slice] | None:
+        """Pixel box (rows, cols) holding the images of points (n, 3) grown by ``reach_m``."""
+        p_cam = transform_points(self.camera.cam_from_world, p_world)
+        if np.any(p_cam[:, 2] <= reach_m):
+            return None
+        uv = project(self.camera, p_world)
+        grow = self.camera.camera_matrix[0, 0] * reach_m * 1.3 / p_cam[:, 2] + 3.0
+        w, h = self.camera.image_size
+        c0 = int(max(np.floor(np.min(uv[:, 0] - grow)), 0))
+        c1 = int(min(np.ceil(np.max(uv[:, 0] + grow)) + 1, w))
+        r0 = int(max(np.floor(np.min(uv[:, 1] - grow)), 0))
+        r1 = int(min(np.ceil(np.max(uv[:, 1] + grow)) + 1, h))
+        if c0 >= c1 or r0 >= r1:
+            return None
+        return slice(r0, r1), slice(c0, c1)
+
+    def _plate_layer(self, roi, world_from_plate, light_cam):
+        """Plate colour (h, w, 3), coverage (h, w) and depth (h, w) inside ``roi``."""
+        look = self.look
+        cam_from_plate = self.camera.cam_from_world @ world_from_plate
+        x, y, depth = plane_hits(self.rays[roi], cam_from_plate)
+        half_x, half_y = look.plate_size_m[0] / 2, look.plate_size_m[1] / 2
+        coverage = _coverage(np.maximum(np.abs(x) - half_x, np.abs(y) - half_y))
+        coverage[~np.isfinite(depth)] = 0.0
+        k = np.pi / look.plate_texture_m
+        texture = 1.0 + 0.06 * np.sign(np.sin(k * x) * np.sin(k * y))
+        normal_cam = cam_from_plate[:3, 2]
+        shade = look.ambient + look.diffuse * abs(float(normal_cam @ light_cam))
+        value = (look.plate_gray * shade) * texture
+        return np.repeat(value[..., None], 3, axis=2), coverage, depth
+
+    def _ball_layer(self, roi, centre_cam, radius_m, light_cam):
+        """Ball colour (h, w, 3), coverage (h, w) and depth (h, w) inside ``roi``."""
+        rays = self.rays[roi]
+        b = rays @ centre_cam.astype(np.float32)
+        c2 = float(centre_cam @ centre_cam)
+        perp = np.sqrt(np.maximum(c2 - b * b, 0.0))
+        coverage = _coverage(perp - radius_m)
+        depth = b - np.sqrt(np.maximum(radius_m * radius_m - perp * perp, 0.0))
+        normal = (depth[..., None] * rays - centre_cam.astype(np.float32))
+        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-9)
+        shade = self.look.ambient + self.look.diffuse * np.maximum(normal @ light_cam, 0.0)
+        colour = shade[..., None] * np.asarray(self.look.ball_bgr, np.float32)
+        return colour, coverage, depth
+
+    def _composite(self, frame, roi, world_from_plate, light_cam, ball=None):
+        """Shade ``roi`` of ``frame`` (h, w, 3): floor, then plate and ball in depth order."""
+        base = self.background[roi]
+        p_col, p_cov, p_depth = self._plate_layer(roi, world_from_plate, light_cam)
+        if ball is None:
+            frame[roi] = base + p_cov[..., None] * (p_col - base)
+            return
+        centre_cam, radius_m, n_sub = ball
+        b_col = np.zeros_like(base)
+        b_cov = np.zeros(base.shape[:2], np.float32)
+        b_depth = np.zeros(base.shape[:2], np.float32)
+        for c in centre_cam:  # motion blur: average the ball over the exposure
+            col, cov, depth = self._ball_layer(roi, c, radius_m, light_cam)
+            b_col += cov[..., None] * col / n_sub
+            b_cov += cov / n_sub
+            b_depth += depth / n_sub
+        ball_front = (b_depth < p_depth)[..., None]
+        under_plate = base + p_cov[..., None] * (p_col - base)
+        ball_first = b_col + (1.0 - b_cov[..., None]) * under_plate
+        under_ball = b_col + (1.0 - b_cov[..., None]) * base
+        plate_first = under_ball + p_cov[..., None] * (p_col - under_ball)
+        frame[roi] = np.where(ball_front, ball_first, plate_first)
+
+    def render(
+        self,
+        ball_world: np.ndarray | None,
+        world_from_plate: np.ndarray,
+        radius_m: float = 0.122,
+        *,
+        brightness: float = 1.0,
+        light_dir_world: np.ndarray | None = None,
+        velocity_world: np.ndarray | None = None,
+        exposure_s: float = 0.0,
+        bayer: bool = True,
+    ) -> BallImage:
+        """Render one frame.
+
+        Parameters
+        ----------
+        ball_world : (3,) ball centre in W at mid-exposure; None for no ball.
+        world_from_plate : (4, 4) plate pose; the plate is the z = 0 rectangle of that frame.
+        radius_m : ball radius.
+        brightness : factor on all light (lighting changes); 1 is nominal.
+        light_dir_world : (3,) direction towards the light for ball and plate; None: the look's.
+        velocity_world : (3,) ball velocity for motion blur over ``exposure_s``.
+        exposure_s : exposure time; with a velocity, the ball is averaged over 8 positions.
+        bayer : raw :data:`BAYER_PATTERN` mosaic (h, w) instead of BGR (h, w, 3).
+        """
+        light = self.look.light_unit_world if light_dir_world is None else (
+            np.asarray(light_dir_world, float) / np.linalg.norm(light_dir_world))
+        light_cam = (self.camera.cam_from_world[:3, :3] @ light).astype(np.float32)
+        frame = self.background.copy()
+        hx, hy = self.look.plate_size_m[0] / 2, self.look.plate_size_m[1] / 2
+        corners = transform_points(world_from_plate, np.array(
+            [[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]]))
+        roi = self._roi(corners, 0.0)
+        if roi is not None:
+            self._composite(frame, roi, world_from_plate, light_cam)
+        if ball_world is not None:
+            ball_world = np.asarray(ball_world, dtype=float)
+            n_sub = 8 if (velocity_world is not None and exposure_s > 0) else 1
+            offsets = np.zeros((1, 3)) if n_sub == 1 else (
+                np.outer((np.arange(n_sub) + 0.5) / n_sub - 0.5, velocity_world) * exposure_s)
+            path = ball_world + offsets
+            roi = self._roi(path, radius_m)
+            if roi is not None:
+                centres = transform_points(self.camera.cam_from_world, path)
+                self._composite(frame, roi, world_from_plate, light_cam,
+                                (centres, radius_m, n_sub))
+        image = self._expose(frame, brightness, bayer)
+        return BallImage(image, ball_world, radius_m, np.array(world_from_plate, float),
+                         self.camera)
+
+    def _expose(self, frame: np.ndarray, brightness: float, bayer: bool) -> np.ndarray:
+        """Linear radiance (h, w, 3) -> uint8 image with noise, BGR or Bayer."""
+        h, w = frame.shape[:2]
+        dy, dx = self.rng.integers(0, 16, 2)
+        noise = self.noise[dy:dy + h, dx:dx + w]
+        if bayer:
+            raw = np.empty((h, w), np.float32)
+            raw[0::2, 0::2] = frame[0::2, 0::2, 2]
+            raw[0::2, 1::2] = frame[0::2, 1::2, 1]
+            raw[1::2, 0::2] = frame[1::2, 0::2, 1]
+            raw[1::2, 1::2] = frame[1::2, 1::2, 0]
+            out = cv2.scaleAdd(raw, 255.0 * brightness, noise)
+        else:
+            out = cv2.scaleAdd(frame, 255.0 * brightness, cv2.merge([noise, noise[::-1], noise[:, ::-1]]))
+        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def random_placement(rng: np.random.Generator, radius_m: float, occluded: bool,
+                     max_tilt_rad: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """A random plate pose near home and a ball on it, or falling past its far edge.
+
+    Returns ``ball_world`` (3,) and ``world_from_plate`` (4, 4). With ``occluded`` the ball hangs
+    0-10 cm beyond the plate's -x edge (the edge away from the cameras) and up to 10 cm below its
+    surface, so the plate hides part of it from the cameras; otherwise it rests on the plate.
+    """
+    world_from_plate = world_from_plate_home()
+    world_from_plate[:3, :3] = cv2.Rodrigues(np.append(rng.uniform(-max_tilt_rad, max_tilt_rad, 2),
+                                                       0.0))[0]
+    if occluded:
+        p_plate = np.array([-0.3 - rng.uniform(0.0, 0.1), rng.uniform(-0.25, 0.25),
+                            rng.uniform(-0.1, 0.0)])
+    else:
+        p_plate = np.append(rng.uniform(-0.3 + radius_m, 0.3 - radius_m, 2), radius_m)
+    return transform_points(world_from_plate, p_plate[None])[0], world_from_plate

@@ -1,0 +1,327 @@
+"""Find the ball in one camera image: colour probability, silhouette, sphere fit with known radius.
+
+Steps, in a region of interest around the predicted position (the whole image when lost):
+
+1. raw Bayer is demosaiced in the region only; the colour model gives a probability map;
+2. the largest connected blob above 0.5 is the ball candidate;
+3. sub-pixel silhouette points: along rays from the blob's centroid, where the probability
+   falls through 0.5 (linear interpolation of bilinear samples);
+4. the points are undistorted into unit rays e_i; the sphere (radius R known) whose tangent cone
+   they lie on is fitted by Gauss-Newton on the residuals |c x e_i| - R (distance of the centre c
+   from each ray minus R), trimmed of points that do not fit (a silhouette cut by the plate edge
+   or the image border). The centre of a sphere's image is not the image of its centre; fitting
+   the cone gives the centre itself, the cone's axis, and a depth from the cone's opening angle.
+
+The result is the centre in the camera frame with a covariance (3, 3): narrow across the line of
+sight, wide along it (the depth from one view rests on the apparent size).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ballbal.vision.ball_model import ColourModel
+from ballbal.vision.geometry import PinholeCamera, pixel_rays, project, transform_points
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    """Tuning of :func:`find_ball`.
+
+    Attributes
+    ----------
+    roi_scale : half size of the region of interest in predicted image radii.
+    roi_margin_px : added to the half size.
+    min_area_px : smallest blob that may be the ball.
+    n_rays : silhouette points sampled around the blob.
+    edge_noise_floor_px : lower bound on the silhouette noise used in the covariance.
+    edge_bias_px : systematic silhouette shift (colour mixing at the edge) allowed for in the
+        covariance along the line of sight.
+    max_rms_px : a fit worse than this is no ball.
+    min_inlier_fraction : at least this share of the rays must fit the sphere.
+    consensus_tol_px : silhouette points this close to a hypothesised cone support it.
+    trim_sigmas : points beyond this many robust sigmas are dropped.
+    depth_range_m : plausible distances of the ball from the camera.
+    """
+
+    roi_scale: float = 1.8
+    roi_margin_px: float = 12.0
+    min_area_px: int = 40
+    n_rays: int = 64
+    edge_noise_floor_px: float = 0.3
+    edge_bias_px: float = 0.3
+    max_rms_px: float = 0.8
+    min_inlier_fraction: float = 0.3
+    consensus_tol_px: float = 1.5
+    trim_sigmas: float = 3.0
+    depth_range_m: tuple[float, float] = (0.3, 6.0)
+
+    def __post_init__(self) -> None:
+        if self.roi_scale <= 1 or self.n_rays < 8 or self.min_area_px < 1:
+            raise ValueError("roi_scale must be > 1, n_rays >= 8, min_area_px >= 1")
+        if not 0 < self.min_inlier_fraction <= 1 or self.max_rms_px <= 0:
+            raise ValueError("min_inlier_fraction must be in (0, 1], max_rms_px > 0")
+
+
+@dataclass(frozen=True)
+class BallView:
+    """The ball as seen by one camera.
+
+    Attributes
+    ----------
+    centre_cam : (3,) sphere centre in the camera frame, metres.
+    cov_cam : (3, 3) its covariance.
+    centre_px : (2,) the projection of the centre (not the centre of the silhouette).
+    radius_px : apparent radius, pixels (focal length times the cone's half angle).
+    rms_px : silhouette fit residual, pixels.
+    n_inliers : silhouette points used.
+    """
+
+    centre_cam: np.ndarray
+    cov_cam: np.ndarray
+    centre_px: np.ndarray
+    radius_px: float
+    rms_px: float
+    n_inliers: int
+
+
+def region_of_interest(camera: PinholeCamera, p_world: np.ndarray, radius_m: float,
+                       params: DetectorParams) -> tuple[int, int, int, int] | None:
+    """(row0, row1, col0, col1) around the image of a ball at ``p_world`` (3,), even corners.
+
+    None when the ball would be behind the camera or outside the image.
+    """
+    p_cam = transform_points(camera.cam_from_world, np.atleast_2d(p_world))[0]
+    if p_cam[2] <= radius_m:
+        return None
+    u, v = project(camera, np.atleast_2d(p_world))[0]
+    half = params.roi_scale * camera.camera_matrix[0, 0] * radius_m / p_cam[2] + params.roi_margin_px
+    w, h = camera.image_size
+    c0, c1 = max(int(u - half) & ~1, 0), min(int(u + half + 2) & ~1, w)
+    r0, r1 = max(int(v - half) & ~1, 0), min(int(v + half + 2) & ~1, h)
+    if c1 - c0 < 8 or r1 - r0 < 8:
+        return None
+    return r0, r1, c0, c1
+
+
+def _largest_blob(prob: np.ndarray, min_area: int):
+    """Centroid (2,) and equivalent radius of the largest blob of ``prob`` (h, w) > 127."""
+    mask = (prob > 127).astype(np.uint8)
+    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    area = stats[best, cv2.CC_STAT_AREA]
+    if area < min_area:
+        return None
+    extent = max(stats[best, cv2.CC_STAT_WIDTH], stats[best, cv2.CC_STAT_HEIGHT]) / 2.0
+    return centroids[best], max(np.sqrt(area / np.pi), extent)
+
+
+def _profiles(image: np.ndarray, centre: np.ndarray, dirs: np.ndarray, radii: np.ndarray):
+    """Bilinear samples (n_rays, m, ...) of ``image`` at centre + r * dir, r (m,) or (n_rays, m)."""
+    map_x = (centre[0] + dirs[:, 0:1] * radii).astype(np.float32)
+    map_y = (centre[1] + dirs[:, 1:2] * radii).astype(np.float32)
+    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _first_drop(values: np.ndarray, level: float, start: np.ndarray, step: float):
+    """Per row of ``values`` (n, m): sub-sample position of the first fall through ``level``.
+
+    Returns the offsets (n,) from the first sample, in units of ``step`` times samples, and a
+    validity mask (n,): the row starts above the level and falls below it.
+    """
+    n = len(values)
+    below = values < level
+    first = np.argmax(below, axis=1)
+    ok = (~below[:, 0]) & below[np.arange(n), first]
+    idx = np.maximum(first, 1)
+    v0, v1 = values[np.arange(n), idx - 1], values[np.arange(n), idx]
+    frac = (v0 - level) / np.maximum(v0 - v1, 1e-6)
+    return start + (idx - 1 + frac) * step, ok
+
+
+def silhouette_points(prob: np.ndarray, bgr: np.ndarray, centre: np.ndarray, radius: float,
+                      n_rays: int, min_contrast_dn: float = 12.0) -> np.ndarray:
+    """Sub-pixel silhouette points (k, 2) along ``n_rays`` rays from a blob's ``centre`` (2,).
+
+    Coarse: where the smoothed probability ``prob`` (h, w) first falls through one half. Fine:
+    where the colour of ``bgr`` (h, w, 3) is half-way between the colours 3 px inside and
+    3 px outside the coarse edge (projected on their difference) -- the 50 % coverage point, free
+    of the colour model's threshold. Points near the map border (a cut silhouette) or with too
+    little contrast are left out.
+    """
+    angles = np.arange(n_rays) * (2.0 * np.pi / n_rays)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    step = 0.5
+    radii = np.arange(0.2 * radius, 1.6 * radius + 4.0, step)
+    smooth = cv2.blur(prob, (5, 5)).astype(np.float32)
+    coarse, ok = _first_drop(_profiles(smooth, centre, dirs, radii), 127.5, radii[0], step)
+    fine_step = 0.25
+    offsets = np.arange(-3.0, 3.0 + 1e-9, fine_step)
+    colours = _profiles(bgr, centre, dirs, coarse[:, None] + offsets[None, :])
+    inner, outer = colours[:, :2].mean(axis=1), colours[:, -2:].mean(axis=1)
+    diff = inner - outer
+    contrast2 = np.einsum("ij,ij->i", diff, diff)
+    share = np.einsum("ikj,ij->ik", colours - outer[:, None], diff) / np.maximum(contrast2, 1e-6)[:, None]
+    fine, ok_fine = _first_drop(share, 0.5, coarse + offsets[0], fine_step)
+    pts = centre + dirs * fine[:, None]
+    h, w = prob.shape
+    inside = (pts[:, 0] > 4) & (pts[:, 0] < w - 5) & (pts[:, 1] > 4) & (pts[:, 1] < h - 5)
+    return pts[ok & ok_fine & inside & (contrast2 > min_contrast_dn**2)]
+
+
+def cone_from_three(rays: np.ndarray, triplets: np.ndarray):
+    """Cone axes (k, 3) and half angles (k,) through unit ray triplets (k, 3) of ``rays`` (n, 3).
+
+    The tips of unit rays on a cone around the origin lie on a circle; its plane's normal is the
+    axis and its distance from the origin the cosine of the half angle.
+    """
+    a, b, c = rays[triplets[:, 0]], rays[triplets[:, 1]], rays[triplets[:, 2]]
+    normal = np.cross(b - a, c - a)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    cos_half = np.einsum("ij,ij->i", normal, a)
+    normal *= np.sign(cos_half)[:, None]
+    return normal, np.arccos(np.clip(np.abs(cos_half), 0.0, 1.0))
+
+
+def consensus_cone(rays: np.ndarray, tol_rad: float) -> np.ndarray:
+    """Inlier mask (n,) of the cone most silhouette rays (n, 3), ordered around it, agree on.
+
+    Hypotheses from evenly spread triplets; a ray inside a hypothesis' cone costs nothing (an
+    occluder or the image border may cut the silhouette), a ray outside it counts against it.
+    """
+    n = len(rays)
+    triplets = np.array([(i, (i + s) % n, (i + 2 * s) % n)
+                         for s in {max(n // 8, 1), max(n // 5, 1), max(n // 3, 1)}
+                         for i in range(n)])
+    axes, half = cone_from_three(rays, triplets)
+    angle = np.arccos(np.clip(rays @ axes.T, -1.0, 1.0))  # (n, k)
+    offset = angle - half[None, :]
+    inliers = np.abs(offset) < tol_rad
+    score = inliers.sum(axis=0) - 2 * (offset > tol_rad).sum(axis=0)
+    return inliers[:, int(np.argmax(score))]
+
+
+def fit_sphere_cone(rays: np.ndarray, radius_m: float, iterations: int = 10):
+    """Sphere centre (3,) whose tangent cone from the origin holds the unit ``rays`` (n, 3).
+
+    Gauss-Newton on r_i = |c x e_i| - R; the Jacobian row is the unit vector from the ray
+    towards c. Returns the centre, residuals (n,) in metres and the Jacobian (n, 3).
+    """
+    axis = rays.sum(axis=0)
+    axis /= np.linalg.norm(axis)
+    half_angle = np.mean(np.arccos(np.clip(rays @ axis, -1.0, 1.0)))
+    c = axis * radius_m / max(np.sin(half_angle), 1e-6)
+    for _ in range(iterations):
+        res, jac = cone_residuals(c, rays, radius_m)
+        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
+        c = c + step
+        if np.linalg.norm(step) < 1e-10:
+            break
+    res, jac = cone_residuals(c, rays, radius_m)
+    return c, res, jac
+
+
+def cone_residuals(c: np.ndarray, rays: np.ndarray, radius_m: float):
+    """Residuals (n,) |c x e_i| - R in metres and their Jacobian (n, 3) at a centre c (3,)."""
+    perp = c - (rays @ c)[:, None] * rays
+    dist = np.linalg.norm(perp, axis=1)
+    return dist - radius_m, perp / np.maximum(dist, 1e-12)[:, None]
+
+
+def robust_sphere_fit(rays: np.ndarray, radius_m: float, tol_rad: float, trim_sigmas: float,
+                      floor_rad: float):
+    """Consensus, then Gauss-Newton on the inliers, re-trimmed at ``trim_sigmas`` robust sigmas.
+
+    Returns centre (3,), inlier mask (n,), residuals (k,) and Jacobian (k, 3) of the inliers.
+    """
+    keep = consensus_cone(rays, tol_rad)
+    for _ in range(3):
+        if keep.sum() < 6:
+            break
+        c, _, _ = fit_sphere_cone(rays[keep], radius_m)
+        res_all, _ = cone_residuals(c, rays, radius_m)
+        dist = np.linalg.norm(c)
+        sigma = max(1.4826 * np.median(np.abs(res_all[keep])), floor_rad * dist)
+        new_keep = np.abs(res_all) < trim_sigmas * sigma
+        if np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    if keep.sum() < 6:
+        return None
+    c, res, jac = fit_sphere_cone(rays[keep], radius_m)
+    return c, keep, res, jac
+
+
+def to_bgr(image: np.ndarray, bayer: bool) -> np.ndarray:
+    """BGR (h, w, 3) of a raw RGGB mosaic (h, w) or of a BGR image (returned as is)."""
+    if bayer:
+        if image.ndim != 2:
+            raise ValueError(f"a Bayer image must be (h, w), got {image.shape}")
+        return cv2.cvtColor(image, cv2.COLOR_BayerRGGB2BGR)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"a BGR image must be (h, w, 3), got {image.shape}")
+    return image
+
+
+def find_ball(
+    image: np.ndarray,
+    camera: PinholeCamera,
+    model: ColourModel,
+    radius_m: float,
+    predicted_world: np.ndarray | None = None,
+    *,
+    bayer: bool = True,
+    params: DetectorParams = DetectorParams(),
+) -> BallView | None:
+    """The ball in one image, or None when no blob fits a sphere of ``radius_m``.
+
+    Parameters
+    ----------
+    image : (h, w) uint8 raw RGGB Bayer, or (h, w, 3) uint8 BGR with ``bayer=False``.
+    camera : the camera that took it.
+    model : the ball's colour.
+    radius_m : the ball's radius.
+    predicted_world : (3,) where the ball is expected, W; None searches the whole image.
+    """
+    w, h = camera.image_size
+    if image.shape[:2] != (h, w):
+        raise ValueError(f"image is {image.shape[1]}x{image.shape[0]}, the camera's is {w}x{h}")
+    roi = None if predicted_world is None else region_of_interest(
+        camera, predicted_world, radius_m, params)
+    r0, r1, c0, c1 = (0, h, 0, w) if roi is None else roi
+    bgr = to_bgr(image[r0:r1, c0:c1], bayer)
+    prob = model.probability_map(bgr)
+    blob = _largest_blob(prob, params.min_area_px)
+    if blob is None:
+        return None
+    pts = silhouette_points(prob, bgr.astype(np.float32), blob[0], blob[1], params.n_rays)
+    if len(pts) < params.min_inlier_fraction * params.n_rays:
+        return None
+    rays = pixel_rays(camera, pts + np.array([c0, r0], dtype=float))
+    f = camera.camera_matrix[0, 0]
+    fit = robust_sphere_fit(rays, radius_m, params.consensus_tol_px / f, params.trim_sigmas,
+                            params.edge_noise_floor_px / f)
+    if fit is None:
+        return None
+    c, keep, res, jac = fit
+    dist = float(np.linalg.norm(c))
+    rms_px = float(np.sqrt(np.mean(res**2)) * f / dist)
+    if (keep.sum() < params.min_inlier_fraction * params.n_rays or rms_px > params.max_rms_px
+            or not params.depth_range_m[0] <= dist <= params.depth_range_m[1] or c[2] <= 0):
+        return None
+    sigma_m = max(rms_px, params.edge_noise_floor_px) * dist / f
+    dof = max(len(res) - 3, 1)
+    cov = sigma_m**2 * len(res) / dof * np.linalg.inv(jac.T @ jac)
+    # a uniform silhouette shift b (rad) moves the centre along the line of sight by
+    # dD = D^2 cos(theta) / R * b, theta the cone's half angle
+    half_angle = np.arcsin(min(radius_m / dist, 1.0))
+    axis = c / dist
+    shift = dist**2 * np.cos(half_angle) / radius_m * (params.edge_bias_px / f)
+    cov = cov + shift**2 * np.outer(axis, axis)
+    centre_px = project(camera, transform_points(camera.world_from_cam, c[None]))[0]
+    return BallView(c, cov, centre_px, float(f * half_angle), rms_px, int(keep.sum()))

@@ -1,0 +1,110 @@
+"""Stereo ball measurement against rendered truth: accuracy, flags, covariance, plate frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ballbal.vision.ball_model import load_colour_model
+from ballbal.vision.detect import find_ball
+from ballbal.vision.geometry import transform_points
+from ballbal.vision.render import (
+    BallScene,
+    SceneLook,
+    clutter_texture,
+    default_virtual_stereo_rig,
+    random_placement,
+)
+from ballbal.vision.triangulate import Quality, fuse, to_plate, triangulate
+
+RADIUS = 0.122
+MODEL = Path(__file__).parents[2] / "balls" / "basketball.colour.yaml"
+
+
+@pytest.fixture(scope="module")
+def rig():
+    left, right = default_virtual_stereo_rig()
+    look = SceneLook()
+    floor = clutter_texture(look, np.random.default_rng(7))
+    scenes = (BallScene(left, look, floor, np.random.default_rng(8)),
+              BallScene(right, look, floor, np.random.default_rng(9)))
+    return left, right, scenes, load_colour_model(MODEL)
+
+
+def _measure(rig, ball, plate, brightness, predicted):
+    left, right, scenes, model = rig
+    views = [find_ball(s.render(ball, plate, RADIUS, brightness=brightness).image, cam, model,
+                       RADIUS, predicted) for s, cam in zip(scenes, (left, right))]
+    return views, triangulate(views[0], views[1], left, right)
+
+
+@pytest.fixture(scope="module")
+def placements(rig):
+    """240 random placements, one in three cut by the plate edge, brightness 0.7..1.3."""
+    rng = np.random.default_rng(2026)
+    out = []
+    for i in range(240):
+        ball, plate = random_placement(rng, RADIUS, occluded=i % 3 == 0)
+        predicted = ball + rng.normal(0.0, 0.02, 3)  # a tracker's prediction, 2 cm off
+        _, meas = _measure(rig, ball, plate, rng.uniform(0.7, 1.3), predicted)
+        out.append((ball, plate, meas))
+    return out
+
+
+def test_ball_error_below_2_mm_rms_at_1_5_m(placements):
+    ok = [(b, m) for b, _, m in placements if m.quality is Quality.OK]
+    errors = np.array([m.p_world - b for b, m in ok])
+    rms = np.sqrt(np.mean(np.sum(errors**2, axis=1)))
+    assert len(ok) >= 0.95 * len(placements)
+    assert rms < 2e-3
+    assert np.max(np.linalg.norm(errors, axis=1)) < 5e-3
+
+
+def test_every_gross_error_is_flagged(placements):
+    for ball, _, meas in placements:
+        assert meas.p_world is not None
+        if np.linalg.norm(meas.p_world - ball) > 0.01:
+            assert meas.quality is Quality.DISAGREE
+
+
+def test_covariance_is_honest(placements):
+    """Normalised squared errors: chi-square with 3 dof has mean 3; allow model error."""
+    nees = [float((m.p_world - b) @ np.linalg.solve(m.cov_world, m.p_world - b))
+            for b, _, m in placements if m.quality is Quality.OK]
+    assert 0.3 < np.mean(nees) < 12.0
+
+
+def test_plate_frame_puts_a_resting_ball_one_radius_above_the_plate(placements):
+    resting = [(b, p, m) for i, (b, p, m) in enumerate(placements)
+               if i % 3 and m.quality is Quality.OK]
+    heights = []
+    for ball, plate, meas in resting:
+        p_plate, cov_plate = to_plate(meas, plate)
+        truth = transform_points(np.linalg.inv(plate), ball[None])[0]
+        np.testing.assert_allclose(p_plate, truth, atol=5e-3)
+        assert cov_plate.shape == (3, 3)
+        heights.append(p_plate[2])
+    assert np.mean(heights) == pytest.approx(RADIUS, abs=1e-3)
+
+
+def test_one_camera_lost_gives_a_single_view_estimate(rig):
+    left, right, scenes, model = rig
+    ball, plate = random_placement(np.random.default_rng(3), RADIUS, occluded=False)
+    view = find_ball(scenes[1].render(ball, plate, RADIUS).image, right, model, RADIUS)
+    meas = triangulate(None, view, left, right)
+    assert meas.quality is Quality.LEFT_LOST
+    # depth from the apparent size alone: centimetres along the line of sight, not metres
+    assert np.linalg.norm(meas.p_world - ball) < 0.05
+    sigmas = np.sqrt(np.linalg.eigvalsh(meas.cov_world))
+    assert sigmas[-1] > 5 * sigmas[0]
+    assert triangulate(None, None, left, right).quality is Quality.LOST
+
+
+def test_fuse_is_information_addition():
+    cov_a, cov_b = np.diag([1.0, 4.0, 9.0]), np.diag([4.0, 1.0, 9.0])
+    p, cov, d2 = fuse(np.zeros(3), cov_a, np.array([1.0, 1.0, 3.0]), cov_b)
+    np.testing.assert_allclose(cov, np.diag([0.8, 0.8, 4.5]))
+    np.testing.assert_allclose(p, [0.2, 0.8, 1.5])
+    assert d2 == pytest.approx(1 / 5 + 1 / 5 + 9 / 18)
