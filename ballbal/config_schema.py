@@ -131,6 +131,8 @@ def construct(cls: type, kwargs: dict[str, Any], file: str, path: str) -> Any:
         message = str(error)
         match = _FIELD_MESSAGE.match(message)
         if match:
-            return_path = join(path, match.group(1))
-            raise ConfigError(file, return_path, match.group(2)) from None
+            raise ConfigError(file, join(path, match.group(1)), match.group(2)) from None
+        first_word = message.split(" ", 1)[0]
+        if dataclasses.is_dataclass(cls) and first_word in {f.name for f in dataclasses.fields(cls)}:
+            raise ConfigError(file, join(path, first_word), message) from None
         raise ConfigError(file, path, message) from None
