@@ -91,7 +91,7 @@ def _camera_lines(name: str, result) -> list[str]:
     return [f"{name}: RMS {result.rms_px:.3f} px over {len(result.view_names) - len(result.flagged)} views;"
             f" fx {k[0, 0]:.2f} fy {k[1, 1]:.2f} cx {k[0, 2]:.2f} cy {k[1, 2]:.2f} px",
             f"  dist k1 {d[0]:+.4f} k2 {d[1]:+.4f} p1 {d[2]:+.5f} p2 {d[3]:+.5f} k3 {d[4]:+.4f}",
-            *per_view, f"  flagged (left out): {flagged}"]
+            *per_view, f"  flagged views (not in the fit): {flagged}"]
 
 
 def _camera_errors(name: str, result) -> dict:
@@ -161,7 +161,7 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
               f"  after rectification: mean vertical disparity {result.mean_vertical_disparity_px:.3f} px",
               f"  triangulated square spacing: mean {100 * np.mean(result.spacing_error):+.2f} %, "
               f"RMS {100 * np.sqrt(np.mean(result.spacing_error ** 2)):.2f} %",
-              f"  flagged pairs (left out): {', '.join(result.flagged) or 'none'}", f"wrote {out}"])
+              f"  flagged pairs (not in the fit): {', '.join(result.flagged) or 'none'}", f"wrote {out}"])
 
 
 def system_command(calibration_path: Path, observations: Path, marker_in_plate: str, fit_marker: bool,
