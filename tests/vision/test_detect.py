@@ -1,0 +1,127 @@
+"""Ball finding in one camera against rendered truth: perspective-correct centre, no ghosts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from ballbal.vision.ball_model import load_colour_model
+from ballbal.vision.detect import DetectorParams, cone_from_three, find_ball, fit_sphere_cone
+from ballbal.vision.geometry import project, transform_points
+from ballbal.vision.render import (
+    BallScene,
+    SceneLook,
+    clutter_texture,
+    default_virtual_stereo_rig,
+    random_placement,
+    world_from_plate_home,
+)
+
+RADIUS = 0.122
+MODEL = load_colour_model(Path(__file__).parents[2] / "balls" / "basketball.colour.yaml")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    camera = default_virtual_stereo_rig()[0]
+    look = SceneLook()
+    return camera, BallScene(camera, look, clutter_texture(look, np.random.default_rng(11)),
+                             np.random.default_rng(12))
+
+
+def _true_centre_cam(camera, ball):
+    return transform_points(camera.cam_from_world, ball[None])[0]
+
+
+def test_centre_is_the_image_of_the_sphere_centre_not_of_the_blob(scene):
+    camera, render = scene
+    ball = np.array([0.78, -0.2, 0.5 + RADIUS])  # well off the optical axis
+    image = render.render(ball, world_from_plate_home(), RADIUS).image
+    view = find_ball(image, camera, MODEL, RADIUS)
+    truth_px = project(camera, ball[None])[0]
+    assert np.linalg.norm(view.centre_px - truth_px) < 0.2
+    # the silhouette's own centre is off by more than a pixel here
+    mask = MODEL.probability_map(cv2.cvtColor(image, cv2.COLOR_BayerRGGB2BGR)) > 127
+    rows, cols = np.nonzero(mask)
+    assert np.linalg.norm([cols.mean() - truth_px[0], rows.mean() - truth_px[1]]) > 1.0
+    error = view.centre_cam - _true_centre_cam(camera, ball)
+    axis = view.centre_cam / np.linalg.norm(view.centre_cam)
+    lateral = error - (error @ axis) * axis
+    assert np.linalg.norm(lateral) < 0.3e-3
+    assert abs(error @ axis) < 0.03  # depth from the apparent size alone
+    assert view.radius_px == pytest.approx(camera.camera_matrix[0, 0] * RADIUS
+                                           / np.linalg.norm(_true_centre_cam(camera, ball)), rel=0.02)
+
+
+def test_region_of_interest_and_whole_image_agree(scene):
+    camera, render = scene
+    ball, plate = random_placement(np.random.default_rng(5), RADIUS, occluded=False)
+    image = render.render(ball, plate, RADIUS, brightness=0.8).image
+    whole = find_ball(image, camera, MODEL, RADIUS)
+    tracked = find_ball(image, camera, MODEL, RADIUS, predicted_world=ball + [0.03, -0.02, 0.01])
+    np.testing.assert_allclose(tracked.centre_px, whole.centre_px, atol=0.05)
+
+
+def test_bgr_input_works_too(scene):
+    camera, render = scene
+    ball, plate = random_placement(np.random.default_rng(6), RADIUS, occluded=False)
+    image = render.render(ball, plate, RADIUS, bayer=False).image
+    view = find_ball(image, camera, MODEL, RADIUS, bayer=False)
+    assert np.linalg.norm(view.centre_px - project(camera, ball[None])[0]) < 0.3
+
+
+def test_ball_cut_by_the_plate_edge_is_still_found(scene):
+    camera, render = scene
+    rng = np.random.default_rng(8)
+    errors = []
+    for _ in range(10):
+        ball, plate = random_placement(rng, RADIUS, occluded=True)
+        view = find_ball(render.render(ball, plate, RADIUS).image, camera, MODEL, RADIUS, ball)
+        if view is not None:
+            errors.append(np.linalg.norm(view.centre_px - project(camera, ball[None])[0]))
+    assert len(errors) >= 8
+    assert np.median(errors) < 0.3
+
+
+def test_no_ball_no_detection(scene):
+    camera, _ = scene
+    look = SceneLook()
+    rng = np.random.default_rng(9)
+    for seed in range(12):
+        render = BallScene(camera, look, clutter_texture(look, np.random.default_rng(100 + seed)),
+                           np.random.default_rng(seed))
+        _, plate = random_placement(rng, RADIUS, occluded=False)
+        image = render.render(None, plate, RADIUS, brightness=rng.uniform(0.7, 1.3)).image
+        assert find_ball(image, camera, MODEL, RADIUS) is None
+        assert find_ball(image, camera, MODEL, RADIUS, predicted_world=plate[:3, 3]) is None
+
+
+def test_bad_images_are_refused(scene):
+    camera, _ = scene
+    with pytest.raises(ValueError, match="image is 100x80, the camera's is 659x493"):
+        find_ball(np.zeros((80, 100), np.uint8), camera, MODEL, RADIUS)
+    with pytest.raises(ValueError, match="Bayer image must be"):
+        find_ball(np.zeros((493, 659, 3), np.uint8), camera, MODEL, RADIUS)
+    with pytest.raises(ValueError, match="roi_scale"):
+        DetectorParams(roi_scale=0.5)
+
+
+def test_cone_fit_recovers_a_sphere_exactly():
+    centre = np.array([0.1, -0.05, 1.4])
+    axis = centre / np.linalg.norm(centre)
+    half = np.arcsin(RADIUS / np.linalg.norm(centre))
+    u = np.cross(axis, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    phi = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    rays = (np.cos(half) * axis + np.sin(half) * (np.cos(phi)[:, None] * u
+                                                  + np.sin(phi)[:, None] * v))
+    c, res, _ = fit_sphere_cone(rays[:15], RADIUS)  # a third of the silhouette is enough
+    np.testing.assert_allclose(c, centre, atol=1e-9)
+    assert np.max(np.abs(res)) < 1e-12
+    axes, halves = cone_from_three(rays, np.array([[0, 10, 20]]))
+    np.testing.assert_allclose(axes[0], axis, atol=1e-12)
+    assert halves[0] == pytest.approx(half)
