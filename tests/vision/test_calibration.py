@@ -214,8 +214,8 @@ def test_system_calibration_reports_residuals_of_noisy_data(marker_scene):
     assert result.max_px > result.rms_px
     assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 5e-3
     assert _rotation_error_deg(result.cam_left_from_world, left.cam_from_world) < 0.3
-    # Pixel noise of 0.3 px at 1.5 m with f = 850 px is about 0.5 mm of marker position.
-    assert 1e-4 < np.sqrt(np.mean(result.point_error ** 2)) < 3e-3
+    # 0.3 px at 1.5 m, f = 850 px, baseline 0.45 m: ~0.5 mm across, Z^2 sigma / (f B) ~ 2.5 mm deep.
+    assert 1e-3 < np.sqrt(np.mean(result.point_error ** 2)) < 4e-3
 
 
 def test_system_calibration_fits_the_marker_on_the_plate(marker_scene):
