@@ -31,10 +31,13 @@ def rhs(x, u, gains, code, prm, out):
         out[i] = x[5 + i]
         out[5 + i] = x[10 + i]
         out[10 + i] = gains[i, 0] * (u[i] - x[i]) - gains[i, 1] * x[5 + i] - gains[i, 2] * x[10 + i]
-    b = np.zeros(5)
     n = x.shape[0]
-    for i in range(n - 15):
-        b[i] = x[15 + i]
+    if n > 19:
+        b = x[15:]
+    else:
+        b = np.zeros(5)
+        for i in range(n - 15):
+            b[i] = x[15 + i]
     acc = np.empty(3)
     accelerations(code, b, x[:15], prm, acc)
     out[15] = x[17]
@@ -92,10 +95,10 @@ def jacobians_into(x, gains, code, prm, a_out, b_out):
 JACOBIAN_INDEX = JACOBIAN_STATE_INDEX
 
 
-@_jit
+@numba.njit(cache=True, parallel=True)
 def rhs_batch(xs, us, gains, code, prm, out):
-    """Row-wise ``rhs`` for a batch: xs (k, n), us (k, 5) -> out (k, n)."""
-    for i in range(xs.shape[0]):
+    """Row-wise ``rhs`` for a batch: xs (k, n), us (k, 5) -> out (k, n), on all cores."""
+    for i in numba.prange(xs.shape[0]):
         rhs(xs[i], us[i], gains, code, prm, out[i])
 
 
