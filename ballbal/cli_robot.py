@@ -38,7 +38,7 @@ def serve_virtual_krc(address: str, port: int, client_address: str, client_port:
               f"cycle {cycle_ms:g} ms, for {duration:g} s", flush=True)
         simulator = KrcSimulator(config, np.random.default_rng(seed))
         try:
-            counts = run_krc(simulator, transport, duration)
+            counts = run_krc(simulator, transport, duration, realtime_priority=True)
         except KeyboardInterrupt:
             counts = dict(simulator.counts)
     return counts

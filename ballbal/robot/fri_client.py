@@ -449,6 +449,15 @@ def _rotvec(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * (kx @ kx)
 
 
+def raise_to_realtime(priority: int = 10) -> bool:
+    """Put the calling thread on SCHED_FIFO ``priority``; False if not permitted here."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
 class FriClient:
     """Runs a :class:`FriSession` on a transport in a thread of its own (named ``"fri"``).
 
@@ -486,11 +495,7 @@ class FriClient:
         return self
 
     def _run(self) -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-            self.realtime = True
-        except (OSError, AttributeError):
-            self.realtime = False
+        self.realtime = raise_to_realtime()
         session, transport, clock = self.session, self.transport, self._clock
         while not self._stop.is_set():
             data = transport.recv(0.05)

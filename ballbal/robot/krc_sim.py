@@ -44,7 +44,7 @@ from ballbal.model.state import ACCEL, N_AXES, N_ROBOT, POSE, RATE
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
-                                      KrcFault, KrlRequest, KrlStatus)
+                                      KrcFault, KrlRequest, KrlStatus, raise_to_realtime)
 
 
 @dataclass(frozen=True)
@@ -343,13 +343,17 @@ def _frame_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 
 def run_krc(simulator: KrcSimulator, transport, duration: float,
             clock: Callable[[], float] = time.perf_counter,
-            on_tick: Callable[[KrcSimulator], None] | None = None) -> dict[str, int]:
+            on_tick: Callable[[KrcSimulator], None] | None = None,
+            realtime_priority: bool = False) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
     Sends each packet on its tick, takes answers as they arrive (waiting with ``select``), and
-    returns the simulator's counters plus ``overruns`` (ticks more than one cycle late).
+    returns the simulator's counters plus ``overruns`` (ticks a whole cycle late, after which
+    the cycle is stretched instead of sending a burst) and ``realtime`` (1 if the calling thread
+    got SCHED_FIFO priority, asked for with ``realtime_priority``).
     """
     period = simulator.config.cycle_time
+    realtime = raise_to_realtime(priority=20) if realtime_priority else False
     start = clock()
     next_tick, overruns = start, 0
     while True:
@@ -367,7 +371,7 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
             if on_tick is not None:
                 on_tick(simulator)
             next_tick += period
-            if now - next_tick > period:
+            if next_tick <= now:  # late by a whole cycle: stretch it rather than burst
                 overruns += 1
                 next_tick = now + period
         else:
@@ -376,5 +380,6 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
                 simulator.receive(data, clock())
     counts = dict(simulator.counts)
     counts["overruns"] = overruns
+    counts["realtime"] = int(realtime)
     counts["foreign"] = getattr(transport, "dropped_foreign", 0)
     return counts

@@ -1,0 +1,240 @@
+"""FRI client benchmark: answer turnaround under load, the 30 s loopback scenario, fuzz throughput.
+
+1. Turnaround: ``ballbal virtual-krc`` as a separate process at a 2 ms cycle on 127.0.0.1, the
+   client (``FriClient``, its own thread) in this process with a 50 Hz controller moving the plate
+   in a circle, while another process (or thread, ``--load thread``) keeps a core busy with
+   image-processing work (Bayer demosaicing, blur, HSV threshold, moments on 659 x 493 frames).
+   Prints receive -> send p50 / p99 / max and the answers the KRC missed (target: p99 <= 1 ms,
+   0 missed).
+2. The issue's 30 s loopback scenario (the CI test runs a ~5 s version): handshake, PERFECT
+   throughout, 5 cm / 5 deg moves back and forth without an interpolation error, a 0.5 m jump
+   clipped by the client's limits, a killed client dropping the KRC to MON.
+3. Fuzz: >= 1e5 corrupted / random / valid datagrams through the session: throughput, nothing
+   raised, every rejection counted, every command inside the limits.
+
+    python benchmarks/bench_fri.py [--seconds 60] [--scenario-seconds 30] [--fuzz 100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot import limits as lim
+from ballbal.robot.fri_client import ClientConfig, FriClient, FriSession, KrcFault
+from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+from ballbal.robot.transport import UdpTransport
+
+LOOPBACK = "127.0.0.1"
+
+
+def image_work(stop: threading.Event | None = None, seconds: float = 1e9) -> None:
+    """Keep one core busy with vision-like work until ``stop`` is set or ``seconds`` pass."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    bayer = rng.integers(0, 255, (493, 659), dtype=np.uint8)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not (stop is not None and stop.is_set()):
+        bgr = cv2.cvtColor(bayer, cv2.COLOR_BayerBG2BGR)
+        hsv = cv2.cvtColor(cv2.GaussianBlur(bgr, (5, 5), 1.5), cv2.COLOR_BGR2HSV)
+        mask = cv2.inRange(hsv, (5, 80, 80), (25, 255, 255))
+        cv2.moments(mask)
+        np.percentile(hsv[..., 2], 90)
+
+
+def turnaround(seconds: float, load: str) -> None:
+    transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
+    port = transport.local_address[1]
+    krc = subprocess.Popen([sys.executable, "-m", "ballbal", "virtual-krc", "--port", "0",
+                            "--client-port", str(port), "--duration", str(seconds + 3)],
+                           stdout=subprocess.PIPE, text=True)
+    stop = threading.Event()
+    loader: multiprocessing.Process | threading.Thread | None = None
+    if load == "process":
+        loader = multiprocessing.Process(target=image_work, args=(None, seconds + 6), daemon=True)
+    elif load == "thread":
+        loader = threading.Thread(target=image_work, args=(stop,), daemon=True)
+    if loader is not None:
+        loader.start()
+    client = FriClient(transport).start()
+    session = client.session
+    if not client.wait_for(lambda f: f.quality == fp.FriQuality.PERFECT, 10.0):
+        sys.exit("the virtual KRC did not reach PERFECT")
+    session.request_command_mode()
+    if not client.wait_for(lambda f: f.state == fp.FriState.CMD, 3.0):
+        sys.exit("no command mode")
+    centre = session.feedback().msr_pose
+    start = time.monotonic()
+    while (t := time.monotonic() - start) < seconds:   # the 50 Hz controller: a 3 cm circle
+        session.set_target_pose(centre + [0.03 * math.sin(t), 0.03 * (1 - math.cos(t)), 0,
+                                          0.03 * math.sin(2 * t), 0])
+        time.sleep(0.02)
+    final = session.feedback()
+    stats = session.statistics()
+    out = krc.communicate(timeout=30)[0]
+    client.stop()
+    transport.close()
+    stop.set()
+    counts = dict(re.findall(r"(\w+)=(\d+)", out))
+    print(f"turnaround ({seconds:g} s at 2 ms, load: {load}, realtime priority: "
+          f"{client.realtime}): n={stats.answered} p50={stats.turnaround_p50 * 1e6:.0f} us "
+          f"p99={stats.turnaround_p99 * 1e6:.0f} us max={stats.turnaround_max * 1e6:.0f} us "
+          f"(target p99 <= 1000 us)")
+    print(f"  KRC: sent={counts.get('sent')} answered={counts.get('answered')} "
+          f"missed={counts.get('missed')} late={counts.get('late')} faults={counts.get('faults')}"
+          f" overruns={counts.get('overruns')}; still in CMD at the end: "
+          f"{final.state == fp.FriState.CMD}")
+    print(f"  client: rejected={stats.rejected} stale={stats.stale} "
+          f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")
+
+
+def hold(session: FriSession, pose: np.ndarray, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        session.set_target_pose(pose)
+        time.sleep(0.02)
+
+
+def scenario(seconds: float) -> None:
+    home = np.array([0.5, 0.0, 0.4, 0.0, 0.0])
+    client_transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
+    krc_transport = UdpTransport((LOOPBACK, 0), peer=client_transport.local_address,
+                                 reply_to_sender=False)
+    sim = KrcSimulator(KrcConfig(home_pose=tuple(home)), np.random.default_rng(5))
+    thread = threading.Thread(target=run_krc, args=(sim, krc_transport, seconds + 30),
+                              kwargs={"realtime_priority": True}, daemon=True)
+    client = FriClient(client_transport).start()
+    thread.start()
+    session = client.session
+    client.wait_for(lambda f: f.state == fp.FriState.MON, 2.0)
+    session.request_command_mode()
+    entered = client.wait_for(lambda f: f.state == fp.FriState.CMD, 3.0)
+    before = session.statistics().quality_seen
+    move = home + [0.05, 0.0, 0.0, 0.0, math.radians(5)]
+    errors = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds - 2:
+        for pose in (move, home):
+            hold(session, pose, 1.0)
+            errors.append(np.abs(sim.plate.pose - pose).max())
+    hold(session, move + [0.5, 0, 0, 0, 0], 1.0)
+    stats = session.statistics()
+    faults_before_kill = list(sim.faults)
+    after = stats.quality_seen
+    client.stop()
+    client_transport.close()
+    t_kill = time.monotonic()
+    while sim.state == fp.FriState.CMD and time.monotonic() - t_kill < 1.0:
+        time.sleep(0.001)
+    dropped = time.monotonic() - t_kill
+    state, fault, plate_x = sim.state, KrcFault(sim.fault), sim.plate.pose[0]
+    sim.close()
+    thread.join(2.0)
+    krc_transport.close()
+    not_perfect = sum(after[q] - before[q] for q in after if q != "PERFECT")
+    print(f"scenario ({seconds:g} s loopback): CMD entered={entered}, "
+          f"non-PERFECT packets in CMD={not_perfect}, faults before the kill={faults_before_kill}")
+    print(f"  {len(errors)} moves of 5 cm / 5 deg: worst settle error after 1 s "
+          f"{max(errors) * 1e6:.1f} (um or urad); 0.5 m jump clipped "
+          f"{stats.shaped['WORKSPACE']} cycles, plate x {plate_x - home[0]:.3f} m "
+          f"from home (box 0.15 m)")
+    print(f"  killed client: KRC in {state.name} with fault {fault.name} "
+          f"after {dropped * 1e3:.0f} ms")
+
+
+def fuzz(n: int) -> None:
+    rng = np.random.default_rng(11)
+    home = lim.frame_from_pose(np.array([0.5, 0.0, 0.4, 0.0, 0.0]))
+    base = fp.PacketBuffer(fp.MSR_DTYPE)
+    base.view("intf.desired_cmd_sample_time")[0] = 0.002
+    base.view("intf.quality")[0] = fp.FriQuality.PERFECT
+    base.view("robot.power")[0] = 0x7F
+    base.view("data.cmd_cart_pos")[...] = home
+    base.view("data.msr_cart_pos")[...] = home
+    datagrams, kinds = [], []
+    for seq in range(n):
+        base.write_header(seq, 0)
+        base.view("intf.state")[0] = fp.FriState.MON if rng.random() < 0.005 else fp.FriState.CMD
+        packet = bytearray(base.data)
+        kind = rng.choice(["valid", "valid", "valid", "truncated", "oversized", "wrong_id",
+                           "random", "flip", "flip"])
+        if kind == "truncated":
+            packet = packet[:rng.integers(0, 916)]
+        elif kind == "oversized":
+            packet += rng.bytes(int(rng.integers(1, 64)))
+        elif kind == "wrong_id":
+            packet[6:8] = int(rng.integers(0, 0x2006)).to_bytes(2, "little")
+        elif kind == "random":
+            packet = bytearray(rng.bytes(916 if rng.random() < 0.5 else int(rng.integers(0, 2000))))
+        elif kind == "flip":
+            for bit in rng.integers(0, 916 * 8, rng.integers(1, 9)):
+                packet[bit // 8] ^= 1 << (bit % 8)
+        datagrams.append(bytes(packet))
+        kinds.append(kind)
+    config = ClientConfig()
+    session = FriSession(config, clock=lambda: 0.0)
+    session.request_command_mode()
+    prev: np.ndarray | None = None
+    u_prev = np.zeros(6)
+    checked = broken = raised = 0
+    start = time.perf_counter()
+    for k, data in enumerate(datagrams):
+        if k % 10 == 0:
+            session.set_target_pose(np.array([0.5, 0, 0.4, 0, 0]) + rng.uniform(-0.3, 0.3, 5))
+        try:
+            answer = session.receive(data, k * 0.002)
+        except Exception:  # noqa: BLE001 - counting what must never happen
+            raised += 1
+            continue
+        if answer is None:
+            continue  # rejected: the session's command run goes on
+        if data[144] != 2 or data[180:182] == b"\0\0":
+            prev = None
+            continue
+        frame = np.frombuffer(bytes(answer[172:220]), "<f4").reshape(3, 4).astype(float)
+        if prev is not None and session.start_frame is not None and not np.array_equal(frame,
+                                                                                      prev):
+            c_prev = lim.relative_coordinates(prev, session.start_frame)
+            c = lim.relative_coordinates(frame, session.start_frame)
+            broken += lim.check_step(c_prev, u_prev, c, session.command_period,
+                                     config.limits) != lim.Violation.NONE
+            u_prev, checked = c - c_prev, checked + 1
+        elif prev is None:
+            u_prev = np.zeros(6)
+        prev = frame
+    elapsed = time.perf_counter() - start
+    stats = session.statistics()
+    sure = sum(k in ("truncated", "oversized", "wrong_id") for k in kinds)
+    print(f"fuzz: {n} datagrams in {elapsed:.2f} s = {n / elapsed:,.0f} /s "
+          f"({elapsed / n * 1e6:.1f} us each, includes the limit step of commanding ones)")
+    print(f"  raised={raised} answered={stats.answered} rejected={stats.rejected} "
+          f"(>= {sure} certainly bad) answered+rejected={stats.answered + stats.rejected}; "
+          f"moving commands checked={checked}, failing the limit check={broken}")
+    print(f"  rejections by field: {dict(sorted(stats.rejected_by_field.items()))}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="turnaround run, s")
+    parser.add_argument("--scenario-seconds", type=float, default=30.0)
+    parser.add_argument("--fuzz", type=int, default=100_000, help="datagrams")
+    parser.add_argument("--load", choices=("process", "thread", "none"), default="process")
+    args = parser.parse_args()
+    print(f"host: {multiprocessing.cpu_count()} cores, python {sys.version.split()[0]}")
+    fuzz(args.fuzz)
+    scenario(args.scenario_seconds)
+    turnaround(args.seconds, args.load)
+
+
+if __name__ == "__main__":
+    main()
