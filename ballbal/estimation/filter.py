@@ -1,0 +1,355 @@
+"""The ball-and-plate estimator: settings, noise matrices and a thin stateful wrapper.
+
+:class:`BallPlateEstimator` combines the pure EKF steps (:mod:`ballbal.estimation.ekf`), the delay
+strategies (:mod:`ballbal.estimation.delay`) and the ball gate (:mod:`ballbal.estimation.gating`).
+Each call of :meth:`BallPlateEstimator.step` is one camera frame: the input held during the frame
+that just ended, the robot pose and ball position that arrived (either may be None), and it
+returns the estimate at the present frame.
+
+Noise numbers (thesis sect. 2.6: process noise ball 0.02 / robot 0.001, measurement noise ball
+0.05 / robot 0.001) are read as **standard deviations** in SI units:
+
+- ``measurement_noise_ball`` (m): std of each camera coordinate x_B, y_B. The thesis' cameras show
+  1-2 cm, so 5 cm is a cautious setting that trusts the model more than the images.
+- ``measurement_noise_robot`` (m, rad): std of each measured plate pose coordinate.
+- ``process_noise_ball`` (m/s^2): std of a random acceleration of the ball in P, held over one
+  frame (the discrete white-noise acceleration model: per axis ``Q = s^2 g g^T``,
+  ``g = [dt^2/2, dt]`` on (position, velocity)). It stands for the ball's imperfections (not
+  round, off-centre mass).
+- ``process_noise_robot`` (m/s^3, rad/s^3): std of a random jerk of each plate axis held over one
+  frame (``g = [dt^3/6, dt^2/2, dt]`` on (pose, rate, acceleration)).
+- ``process_noise_spin`` (rad/s^2): std of a random angular acceleration of the ball's spin
+  (``physical`` model only).
+
+Read as variances instead, 0.05 would be a 22 cm camera noise; every number is overridable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from ballbal.estimation import ekf
+from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel, Frame
+from ballbal.estimation.gating import BallGate, Reason
+from ballbal.model import plant, state
+from ballbal.model.params import ModelParams
+
+DELAY_MODES = ("replay", "augmented", "none")
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Estimator parameters (the experiment's ``estimator:`` section); SI units, stds.
+
+    Attributes
+    ----------
+    process_noise_ball : std of the ball's random acceleration (m/s^2).
+    process_noise_robot : std of each plate axis' random jerk (m/s^3, rad/s^3).
+    process_noise_spin : std of the spin's random angular acceleration (rad/s^2).
+    measurement_noise_ball : std of a camera ball coordinate (m).
+    measurement_noise_robot : std of a measured plate pose coordinate (m, rad).
+    delay_compensation : ``'replay'`` (thesis 2.6.1), ``'augmented'`` or ``'none'``.
+    ball_delay_frames : frames from taking a ball image to its measurement arriving.
+    robot_delay_frames : frames from measuring a robot pose to it arriving.
+    d_max : jump test threshold between accepted ball measurements (m); None disables it.
+    mahalanobis_gate : innovation gate probability in (0, 1); None disables it.
+    max_consecutive_rejections : rejections in a row after which a ball measurement is
+        accepted regardless (re-acquisition).
+    initial_std_robot : initial std of every robot state (m, rad and their rates/accelerations).
+    initial_std_ball_position : initial std of x_B, y_B (m).
+    initial_std_ball_velocity : initial std of dx_B, dy_B (m/s).
+    initial_std_spin : initial std of the spin (rad/s).
+    """
+
+    process_noise_ball: float = 0.02
+    process_noise_robot: float = 0.001
+    process_noise_spin: float = 0.1
+    measurement_noise_ball: float = 0.05
+    measurement_noise_robot: float = 0.001
+    delay_compensation: str = "replay"
+    ball_delay_frames: int = 3
+    robot_delay_frames: int = 1
+    d_max: float | None = 0.04
+    mahalanobis_gate: float | None = 0.999
+    max_consecutive_rejections: int = 25
+    initial_std_robot: float = 0.01
+    initial_std_ball_position: float = 0.05
+    initial_std_ball_velocity: float = 0.1
+    initial_std_spin: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("process_noise_ball", "process_noise_robot", "process_noise_spin",
+                     "measurement_noise_ball", "measurement_noise_robot", "initial_std_robot",
+                     "initial_std_ball_position", "initial_std_ball_velocity",
+                     "initial_std_spin"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if self.delay_compensation not in DELAY_MODES:
+            raise ValueError(f"delay_compensation must be one of {', '.join(DELAY_MODES)}, "
+                             f"got {self.delay_compensation!r}")
+        for name in ("ball_delay_frames", "robot_delay_frames"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be a whole number of frames >= 0, got {value!r}")
+        if self.d_max is not None and not (np.isfinite(self.d_max) and self.d_max > 0):
+            raise ValueError(f"d_max must be a positive distance in m, got {self.d_max!r}")
+        if self.mahalanobis_gate is not None and not 0.0 < self.mahalanobis_gate < 1.0:
+            raise ValueError(f"mahalanobis_gate must be a probability in (0, 1), got "
+                             f"{self.mahalanobis_gate!r}")
+        if self.max_consecutive_rejections < 1:
+            raise ValueError("max_consecutive_rejections must be >= 1, got "
+                             f"{self.max_consecutive_rejections!r}")
+
+
+def process_noise(settings: EstimatorSettings, dt: float, spin: bool) -> np.ndarray:
+    """Process noise covariance Q (n, n) over one frame of ``dt`` s for the plant state layout."""
+    n = state.n_states(spin)
+    Q = np.zeros((n, n))
+    jerk = np.array([dt**3 / 6, dt**2 / 2, dt])
+    for axis in range(state.N_AXES):
+        idx = [state.POSE.start + axis, state.RATE.start + axis, state.ACCEL.start + axis]
+        Q[np.ix_(idx, idx)] += settings.process_noise_robot**2 * np.outer(jerk, jerk)
+    accel = np.array([dt**2 / 2, dt])
+    for axis in range(2):
+        idx = [state.BALL_POS.start + axis, state.BALL_VEL.start + axis]
+        Q[np.ix_(idx, idx)] += settings.process_noise_ball**2 * np.outer(accel, accel)
+    if spin:
+        Q[state.SPIN, state.SPIN] = (settings.process_noise_spin * dt) ** 2
+    return Q
+
+
+def measurement_noise(settings: EstimatorSettings) -> np.ndarray:
+    """Measurement noise covariance R (7, 7): plate pose (5) then ball position (2)."""
+    std = np.empty(state.N_OUTPUTS)
+    std[state.OUT_POSE] = settings.measurement_noise_robot
+    std[state.OUT_BALL] = settings.measurement_noise_ball
+    return np.diag(std**2)
+
+
+def initial_covariance(settings: EstimatorSettings, spin: bool) -> np.ndarray:
+    """Initial covariance P0 (n, n), diagonal, from the settings' initial stds."""
+    std = np.empty(state.n_states(spin))
+    std[state.ROBOT] = settings.initial_std_robot
+    std[state.BALL_POS] = settings.initial_std_ball_position
+    std[state.BALL_VEL] = settings.initial_std_ball_velocity
+    if spin:
+        std[state.SPIN] = settings.initial_std_spin
+    return np.diag(std**2)
+
+
+@numba.njit(cache=True)
+def _plant_step(x, u, dt, substeps, gains, code, prm, T_robot, F_robot):  # pragma: no cover
+    n = x.shape[0]
+    r = T_robot.shape[0]
+    x_next = plant.rk4(x, u, dt, substeps, gains, code, prm)
+    A = np.empty((n, n))
+    B = np.empty((n, u.shape[0]))
+    plant.jacobians_into(0.5 * (x + x_next), gains, code, prm, A, B)
+    # One RK4 step of the linearised system is T = sum_k (A h)^k / k!, k <= 4. The robot rows of
+    # T are constant (T_robot); the ball rows follow from rows_B(A^k) = rows_B(A^(k-1)) A.
+    h = dt / substeps
+    term = A[r:] * h
+    T_ball = term.copy()
+    for i in range(n - r):
+        T_ball[i, r + i] += 1.0
+    for k in range(2, 5):
+        term = (term @ A) * (h / k)
+        T_ball += term
+    T = np.zeros((n, n))
+    T[:r, :r] = T_robot
+    T[r:] = T_ball
+    F_ball = T_ball
+    for _ in range(substeps - 1):
+        F_ball = F_ball @ T
+    F = np.zeros((n, n))
+    F[:r, :r] = F_robot
+    F[r:] = F_ball
+    return x_next, F
+
+
+@dataclass(frozen=True)
+class PlantTransition:
+    """The combined plant over one frame as an EKF transition ``(x, u) -> (x_next, F)``.
+
+    ``x_next`` is the plant's RK4 step (``plant.rk4``, ``substeps`` steps per frame, zero-order
+    hold; one step of 20 ms follows a 0.1 m pose step within 0.05 mm, far below the pose noise).
+    ``F`` is the Jacobian of that RK4 map with the analytic ``A = df/dx`` frozen at the frame's
+    midpoint ``(x + x_next) / 2``: exact for the robot rows (the inner loop is linear, they are
+    constant), and for the ball rows up to the change of A within the frame (second order).
+
+    Attributes
+    ----------
+    params : plant parameters. dt : frame time (s). substeps : RK4 steps per frame.
+    """
+
+    params: ModelParams
+    dt: float
+    substeps: int = 1
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be > 0 s, got {self.dt!r}")
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps!r}")
+        c = plant.compiled(self.params)
+        a_robot, _ = plant.robot_matrices(self.params)
+        h = self.dt / self.substeps
+        stage = np.eye(state.N_ROBOT)
+        t_robot = np.eye(state.N_ROBOT)
+        for k in range(1, 5):
+            stage = stage @ a_robot * (h / k)
+            t_robot = t_robot + stage
+        object.__setattr__(self, "_args", (float(self.dt), int(self.substeps), c.gains, c.code,
+                                           c.vector, t_robot,
+                                           np.linalg.matrix_power(t_robot, self.substeps)))
+
+    def __call__(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x_next (n,), F (n, n)) for state x (n,) and input u (5,) held over the frame."""
+        return _plant_step(x, u, *self._args)
+
+
+def plant_model(params: ModelParams, settings: EstimatorSettings, dt: float,
+                substeps: int = 1) -> FilterModel:
+    """The filter model of the combined plant at frame time ``dt`` (s) with the settings' noise."""
+    return FilterModel(PlantTransition(params, dt, substeps), None,
+                       plant.output_matrix(params.n_states),
+                       process_noise(settings, dt, params.has_spin), measurement_noise(settings))
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The estimator's answer for one frame.
+
+    Attributes
+    ----------
+    x : (n,) state estimate at the present frame.
+    P : (n, n) its covariance.
+    ball : what happened to the ball measurement that arrived: ``'fused'``, ``'absent'``,
+        ``'too_old'`` (measured before the start) or a rejection reason (``'jump'``,
+        ``'innovation'``, ``'non_finite'``).
+    ball_innovation : (2,) its innovation (m), empty unless it reached the gate.
+    ball_nis : its squared Mahalanobis distance; NaN unless it reached the gate.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    ball: str
+    ball_innovation: np.ndarray
+    ball_nis: float
+
+
+@dataclass
+class Counters:
+    """Running counts of one estimator: frames, and what became of the ball measurements."""
+
+    frames: int = 0
+    ball_fused: int = 0
+    ball_absent: int = 0
+    too_old: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: {r.value: 0 for r in Reason})
+
+    def count(self, status: str) -> None:
+        """Count one frame whose ball measurement ended as ``status`` (see ``Estimate.ball``)."""
+        self.frames += 1
+        if status == "fused":
+            self.ball_fused += 1
+        elif status == "absent":
+            self.ball_absent += 1
+        elif status == "too_old":
+            self.too_old += 1
+        else:
+            self.rejected[status] += 1
+
+
+_NO_INNOVATION = np.zeros(0)
+_NO_INNOVATION.flags.writeable = False
+_ROBOT, _BALL = 0, 1  # channel indices
+
+
+class BallPlateEstimator:
+    """Stateful EKF with delay compensation and a ball gate, one call per camera frame.
+
+    Parameters
+    ----------
+    model : the plant's filter model (transition over one frame, h, H, Q, R).
+    settings : estimator settings (delay mode and frames, gate).
+    x0 : (n,) initial estimate at frame 0. P0 : (n, n) its covariance.
+    robot_rows, ball_rows : slices of the measurement vector holding the robot pose and the
+        ball position (default: the plant's output layout, pose 0-4, ball 5-6).
+    """
+
+    def __init__(self, model: FilterModel, settings: EstimatorSettings, x0: np.ndarray,
+                 P0: np.ndarray, robot_rows: slice = state.OUT_POSE,
+                 ball_rows: slice = state.OUT_BALL) -> None:
+        self.settings = settings
+        compensate = settings.delay_compensation != "none"
+        self._channels = (
+            Channel(robot_rows, settings.robot_delay_frames if compensate else 0),
+            Channel(ball_rows, settings.ball_delay_frames if compensate else 0))
+        strategy = Augmented if settings.delay_compensation == "augmented" else FifoReplay
+        self._strategy = strategy(model, np.asarray(x0, dtype=float),
+                                  np.asarray(P0, dtype=float), self._channels)
+        self.gate = BallGate(settings.d_max, settings.mahalanobis_gate,
+                             settings.max_consecutive_rejections)
+        self.counters = Counters()
+        self._ball = ball_rows
+        self._R_ball = np.ascontiguousarray(model.R[ball_rows, ball_rows])
+        self._report: tuple[str, np.ndarray, float] = ("absent", _NO_INNOVATION, np.nan)
+        self.x, self.P = self._strategy.present_state()
+
+    def step(self, u: np.ndarray, z_robot: np.ndarray | None,
+             z_ball: np.ndarray | None) -> Estimate:
+        """Advance one frame.
+
+        Parameters
+        ----------
+        u : (5,) input held during the frame that just ended.
+        z_robot : (5,) plate pose that arrived this frame (measured ``robot_delay_frames`` ago),
+            or None.
+        z_ball : (2,) ball position in P that arrived (measured ``ball_delay_frames`` ago), or None.
+
+        Returns
+        -------
+        Estimate at the present frame.
+        """
+        self._report = ("absent", _NO_INNOVATION, np.nan)
+        frame = self.counters.frames + 1
+        if z_ball is not None:
+            z_ball = np.asarray(z_ball, dtype=float)
+            if frame - self._channels[_BALL].delay <= 0:
+                self._report = ("too_old", _NO_INNOVATION, np.nan)
+            elif not np.isfinite(z_ball).all():
+                self._report = (self.gate.check(z_ball, frame).value, _NO_INNOVATION, np.nan)
+                z_ball = None
+        if z_robot is not None:
+            z_robot = np.asarray(z_robot, dtype=float)
+        self._strategy.step(np.asarray(u, dtype=float), (z_robot, z_ball), self._advance)
+        self.x, self.P = self._strategy.present_state()
+        self.counters.count(self._report[0])
+        return Estimate(self.x, self.P, *self._report)
+
+    def _advance(self, model: FilterModel, x: np.ndarray, P: np.ndarray,
+                 frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """Predict over the frame, gate a newly arrived ball measurement, fuse what is left."""
+        x, P = ekf.predict(x, P, frame.u, model.transition, model.Q)
+        if frame.unjudged[_BALL]:
+            self._judge_ball(model, x, P, frame)
+        frame.unjudged[_ROBOT] = frame.unjudged[_BALL] = False
+        result = ekf.update(x, P, frame.z, model.h, model.H, model.R)
+        return result.x, result.P
+
+    def _judge_ball(self, model: FilterModel, x: np.ndarray, P: np.ndarray,
+                    frame: Frame) -> None:
+        ball = self._ball
+        z_ball = frame.z[ball]
+        H = model.jacobian(x)[ball]
+        innovation, _, nis = ekf.innovation(P, z_ball, model.output(x)[ball], H, self._R_ball)
+        reason = self.gate.check(z_ball, frame.time, nis)
+        if reason is not None:
+            frame.z[ball] = np.nan
+        self._report = ("fused" if reason is None else reason.value, innovation, nis)

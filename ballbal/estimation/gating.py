@@ -1,0 +1,125 @@
+"""Outlier rejection for ball measurements: the thesis' jump test and an innovation gate.
+
+Two tests, applied in this order to each ball measurement when it is about to be fused:
+
+1. **Jump test** (thesis sect. 5.3.1): reject ``z_k`` if a coordinate differs from the last
+   accepted measurement by more than ``d_max`` (4 cm, i.e. 2 m/s at 50 Hz; the thesis quotes
+   7 m/s). The thesis compares consecutive frames (per coordinate); after dropped or
+   rejected frames ballbal allows ``d_max`` per elapsed frame, so that a rejected or missing frame
+   cannot lock the test onto an old position.
+2. **Innovation gate**: reject if the squared Mahalanobis distance of the innovation (NIS) exceeds
+   the chi-square quantile of the given probability for the measurement's dimension. It uses the
+   filter's own uncertainty, so it stays tight at rest and widens when the estimate is uncertain.
+   After ``max_consecutive`` rejections in a row the next measurement is accepted regardless, so a
+   filter that has drifted away re-acquires the ball instead of rejecting it for ever.
+
+Rejections are counted by reason (:class:`Reason`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy.stats import chi2
+
+
+class Reason(str, enum.Enum):
+    """Why a measurement was not fused."""
+
+    NON_FINITE = "non_finite"
+    JUMP = "jump"
+    INNOVATION = "innovation"
+
+
+@lru_cache(maxsize=64)
+def chi2_threshold(probability: float, dof: int) -> float:
+    """Chi-square quantile: NIS bound that a consistent filter stays below with ``probability``."""
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f"gate probability must lie in (0, 1), got {probability}")
+    if dof < 1:
+        raise ValueError(f"degrees of freedom must be >= 1, got {dof}")
+    return float(chi2.ppf(probability, dof))
+
+
+def jump_exceeds(z: np.ndarray, z_last: np.ndarray, frames_elapsed: int, d_max: float) -> bool:
+    """Thesis jump test: does any coordinate move more than ``d_max`` per elapsed frame?
+
+    Parameters
+    ----------
+    z, z_last : (k,) the new and the last accepted measurement (m).
+    frames_elapsed : frames between them (>= 1).
+    d_max : allowed jump per frame (m).
+    """
+    limit = d_max * max(frames_elapsed, 1)
+    return any(abs(a - b) > limit for a, b in zip(np.asarray(z).tolist(), z_last.tolist()))
+
+
+def innovation_exceeds(nis: float, dof: int, probability: float) -> bool:
+    """Innovation gate: is the NIS beyond the chi-square ``probability`` quantile?"""
+    return bool(nis > chi2_threshold(probability, dof))
+
+
+@dataclass
+class BallGate:
+    """The state of both tests for one measurement stream, and the rejection counts.
+
+    Parameters
+    ----------
+    d_max : jump threshold per frame (m); None disables the jump test.
+    probability : innovation gate probability in (0, 1); None disables the gate.
+    max_consecutive : rejections in a row after which the next measurement is accepted.
+    """
+
+    d_max: float | None = 0.04
+    probability: float | None = 0.999
+    max_consecutive: int = 25
+    counts: dict[Reason, int] = field(default_factory=lambda: {r: 0 for r in Reason})
+    last_accepted: np.ndarray | None = None
+    last_frame: int = 0
+    consecutive: int = 0
+
+    def __post_init__(self) -> None:
+        if self.d_max is not None and not self.d_max > 0:
+            raise ValueError(f"d_max must be > 0 m, got {self.d_max}")
+        if self.probability is not None:
+            chi2_threshold(self.probability, 1)
+        if self.max_consecutive < 1:
+            raise ValueError(f"max_consecutive must be >= 1, got {self.max_consecutive}")
+
+    def check(self, z: np.ndarray, frame: int, nis: float | None = None) -> Reason | None:
+        """Decide on measurement ``z`` (k,) of time ``frame``; count and return a rejection.
+
+        ``nis`` is the squared Mahalanobis distance of its innovation (None skips the innovation
+        gate). Returns None when accepted; the accepted value becomes the jump test's reference.
+        """
+        z = np.asarray(z, dtype=float)
+        reason = self._reason(z, frame, nis)
+        if reason is Reason.NON_FINITE or (reason is not None
+                                           and self.consecutive < self.max_consecutive):
+            self.counts[reason] += 1
+            self.consecutive += 1
+            return reason
+        self.last_accepted = z.copy()
+        self.last_frame = frame
+        self.consecutive = 0
+        return None
+
+    def _reason(self, z: np.ndarray, frame: int, nis: float | None) -> Reason | None:
+        if not math.isfinite(z.sum()):
+            return Reason.NON_FINITE
+        if self.d_max is not None and self.last_accepted is not None and jump_exceeds(
+                z, self.last_accepted, frame - self.last_frame, self.d_max):
+            return Reason.JUMP
+        if self.probability is not None and nis is not None and innovation_exceeds(
+                nis, z.shape[0], self.probability):
+            return Reason.INNOVATION
+        return None
+
+    @property
+    def rejected(self) -> int:
+        """Total number of rejected measurements."""
+        return sum(self.counts.values())
