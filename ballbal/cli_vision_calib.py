@@ -77,9 +77,9 @@ def _glob_images(folder: Path, pattern: str) -> list[Path]:
     return paths
 
 
-def _kept(paths: list[Path], views: list) -> tuple[list[Path], list]:
-    pairs = [(p, v) for p, v in zip(paths, views) if v is not None]
-    return [p for p, _ in pairs], [v for _, v in pairs]
+def _skipped_line(names: list[str]) -> list[str]:
+    """The report line naming images without a board (none when nothing was skipped)."""
+    return [f"skipped, no board found: {', '.join(names)}"] if names else []
 
 
 def _camera_lines(name: str, result) -> list[str]:
@@ -109,16 +109,17 @@ def intrinsics_command(images: list[Path], board_text: str, square_size: float, 
     from ballbal.vision.calib_file import Calibration, save_calibration
 
     board = parse_board(board_text, square_size)
-    views, size = cal.detect_boards(images, board, skip_missing, bayer)
-    images, views = _kept(list(images), views)
+    found, size = cal.detect_boards(images, board, skip_missing, bayer)
+    views = [v for v in found if v is not None]
+    skipped = [p.name for p, v in zip(images, found) if v is None]
     result = cal.calibrate_intrinsics(views, board, size, outlier_factor, f"{camera} camera")
     provenance = {"command": "calibrate intrinsics", "board": board.label, "square_size_m": square_size,
                   "bayer": bayer or "none", "images": [str(p) for p in images],
-                  "flagged_views": list(result.flagged)}
+                  "skipped_images": skipped, "flagged_views": list(result.flagged)}
     save_calibration(out, Calibration({camera: result.camera()}, "camera", None, provenance,
                                       _camera_errors(camera, result)))
     _print([f"board {board.label}, square {square_size:g} m, image {size[0]}x{size[1]} px"]
-           + _camera_lines(camera, result) + [f"wrote {out}"])
+           + _skipped_line(skipped) + _camera_lines(camera, result) + [f"wrote {out}"])
 
 
 def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_text: str,
@@ -139,6 +140,8 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
         raise UserError(f"{right_paths[0]}: image size {right_size[0]}x{right_size[1]} differs from "
                         f"the left images' {size[0]}x{size[1]}")
     both = [(a, b) for a, b in zip(left_views, right_views) if a is not None and b is not None]
+    skipped = [f"{a.name}|{b.name}" for a, b, va, vb in zip(left_paths, right_paths, left_views, right_views)
+               if va is None or vb is None]
     result = cal.calibrate_stereo([a for a, _ in both], [b for _, b in both], board, size, outlier_factor)
     left, right = result.cameras()
     errors = {**_camera_errors("left", result.left), **_camera_errors("right", result.right),
@@ -148,14 +151,14 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
               "spacing_error_rms": float(np.sqrt(np.mean(result.spacing_error ** 2)))}
     provenance = {"command": "calibrate stereo", "board": board.label, "square_size_m": square_size,
                   "bayer": bayer or "none", "pairs": list(result.pair_names),
-                  "flagged_pairs": list(result.flagged)}
+                  "skipped_pairs": skipped, "flagged_pairs": list(result.flagged)}
     save_calibration(out, Calibration({"left": left, "right": right}, "camera",
                                       result.right_from_left, provenance, errors))
     angle = np.degrees(np.arccos(np.clip((np.trace(result.right_from_left[:3, :3]) - 1) / 2, -1, 1)))
     t = result.right_from_left[:3, 3]
     _print([f"board {board.label}, square {square_size:g} m, image {size[0]}x{size[1]} px, "
             f"{len(both)} pairs"]
-           + _camera_lines("left", result.left) + _camera_lines("right", result.right)
+           + _skipped_line(skipped) + _camera_lines("left", result.left) + _camera_lines("right", result.right)
            + [f"stereo: RMS {result.rms_px:.3f} px; baseline {result.baseline:.4f} m "
               f"(T {t[0]:+.4f} {t[1]:+.4f} {t[2]:+.4f}), rotation {angle:.2f} deg",
               f"  after rectification: mean vertical disparity {result.mean_vertical_disparity_px:.3f} px",

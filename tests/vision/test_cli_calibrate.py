@@ -124,6 +124,18 @@ def test_board_not_found(tmp_path):
     _assert_one_line_error(result, "no 7x5 chessboard found")
 
 
+def test_images_without_a_board_can_be_skipped(tmp_path):
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((480, 640), 200, np.uint8))
+    out = tmp_path / "left.yaml"
+    result = _run("intrinsics", *image_paths("left")[:4], blank, "--square-size", "0.025",
+                  "--skip-missing", "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "skipped, no board found: blank.png" in result.stdout
+    assert load_calibration(out).provenance["skipped_images"] == ["blank.png"]
+    assert "over 4 views" in result.stdout
+
+
 def test_too_few_views(tmp_path):
     result = _run("intrinsics", *image_paths("left")[:2], "--square-size", "0.025",
                   "--out", tmp_path / "x.yaml")
