@@ -133,7 +133,9 @@ def _joseph_update(x, P, y, H, R):  # pragma: no cover - compiled
     W[:, :n] = HP
     W[:, n] = y
     _forward(L, W)
-    nis = W[:, n] @ W[:, n]
+    nis = 0.0
+    for i in range(m):
+        nis += W[i, n] * W[i, n]
     Kt = np.ascontiguousarray(W[:, :n])
     _backward_transposed(L, Kt)
     K = np.ascontiguousarray(Kt.T)
@@ -260,7 +262,10 @@ def _innovation_kernel(P, y, H, R):  # pragma: no cover - compiled
         return S, np.inf
     w = y.copy().reshape((-1, 1))
     _forward(L, w)
-    return S, (w[:, 0] @ w[:, 0])
+    nis = 0.0
+    for i in range(w.shape[0]):
+        nis += w[i, 0] * w[i, 0]
+    return S, nis
 
 
 def _unchanged(x: np.ndarray, P: np.ndarray, mask: np.ndarray) -> UpdateResult:
