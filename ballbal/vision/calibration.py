@@ -170,6 +170,7 @@ class IntrinsicsResult:
     view_names : (n_views,) names of all views.
     per_view_rms_px : (n_views,) RMS of each view under the final model (flagged ones included).
     flagged : names of the views left out of the final fit.
+    in_fit : (n_views,) False for the flagged views.
     """
 
     camera_matrix: np.ndarray
@@ -179,6 +180,7 @@ class IntrinsicsResult:
     view_names: tuple[str, ...]
     per_view_rms_px: np.ndarray
     flagged: tuple[str, ...] = field(default=())
+    in_fit: tuple[bool, ...] = field(default=())
 
     def camera(self, cam_from_world: np.ndarray | None = None) -> PinholeCamera:
         """This camera as a ``PinholeCamera`` (the camera frame is W unless a pose is given)."""
@@ -193,11 +195,6 @@ def _view_rms_px(board: Chessboard, view: BoardView, k: np.ndarray, dist: np.nda
         _, rvec, tvec = cv2.solvePnP(board.points, view.corners_px, k, dist)
     uv, _ = cv2.projectPoints(board.points, rvec, tvec, k, dist)
     return float(np.sqrt(np.mean(np.sum((uv.reshape(-1, 2) - view.corners_px) ** 2, axis=1))))
-
-
-def _flag(per_view: np.ndarray, names: Sequence[str], outlier_factor: float) -> list[str]:
-    limit = outlier_factor * float(np.median(per_view))
-    return [name for name, err in zip(names, per_view) if err > limit]
 
 
 def calibrate_intrinsics(views: Sequence[BoardView], board: Chessboard, image_size: tuple[int, int],
@@ -219,15 +216,16 @@ def calibrate_intrinsics(views: Sequence[BoardView], board: Chessboard, image_si
         return float(rms), k, dist.reshape(-1)[:5]
 
     rms, k, dist = fit(views)
-    names = [v.name for v in views]
-    flagged = _flag(np.array([_view_rms_px(board, v, k, dist) for v in views]), names, outlier_factor)
-    kept = [v for v in views if v.name not in flagged]
-    if flagged and len(kept) >= MIN_VIEWS:
-        rms, k, dist = fit(kept)
-    else:
-        flagged = []
     per_view = np.array([_view_rms_px(board, v, k, dist) for v in views])
-    return IntrinsicsResult(k, dist, tuple(image_size), rms, tuple(names), per_view, tuple(flagged))
+    spoiling = per_view > outlier_factor * float(np.median(per_view))
+    if spoiling.any() and (~spoiling).sum() >= MIN_VIEWS:
+        rms, k, dist = fit([v for v, bad in zip(views, spoiling) if not bad])
+        per_view = np.array([_view_rms_px(board, v, k, dist) for v in views])
+    else:
+        spoiling[:] = False
+    flagged = tuple(v.name for v, bad in zip(views, spoiling) if bad)
+    return IntrinsicsResult(k, dist, tuple(image_size), rms, tuple(v.name for v in views), per_view,
+                            flagged, tuple(not b for b in spoiling))
 
 
 @dataclass(frozen=True)
@@ -303,8 +301,7 @@ def calibrate_stereo(left_views: Sequence[BoardView], right_views: Sequence[Boar
 
     # Pairs with a view flagged by either camera's fit stay out; then pairs that spoil the stereo
     # fit (e.g. two frames not taken at the same instant) are flagged in turn.
-    kept = [i for i, (a, b) in enumerate(pairs)
-            if a.name not in left.flagged and b.name not in right.flagged]
+    kept = [i for i in range(len(pairs)) if left.in_fit[i] and right.in_fit[i]]
     if len(kept) < MIN_VIEWS:
         raise UserError(f"stereo: {len(kept)} pairs left without flagged views; need at least {MIN_VIEWS}")
     rms, right_from_left = fit([pairs[i] for i in kept])

@@ -82,6 +82,7 @@ def test_a_spoiled_view_is_flagged_and_left_out(views):
     spoiled = left[:4] + [bad] + left[5:]
     result = cal.calibrate_intrinsics(spoiled, BOARD, size)
     assert result.flagged == ("bad.jpg",)
+    assert result.in_fit == tuple(i != 4 for i in range(14))
     assert result.rms_px <= 0.25  # the refit without it is as good as the clean fit
     assert result.per_view_rms_px[4] > 2.0  # still reported, under the final model
 
