@@ -1,0 +1,145 @@
+"""Delay compensation: replay and augmented state against an on-time oracle; the gain over none."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+from estimation_models import constant_velocity, matrix_sqrt
+
+from ballbal.estimation import ekf
+from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel
+from ballbal.estimation.filter import BallPlateEstimator, EstimatorSettings
+
+ROBOT, BALL = slice(0, 2), slice(2, 4)
+NO_GATE = dict(d_max=None, mahalanobis_gate=None)
+
+
+def _streams(steps: int, seed: int, dropout: float = 0.2):
+    rng = np.random.default_rng(seed)
+    inputs = rng.standard_normal((steps, 2))
+    robot = [None if rng.random() < dropout else rng.standard_normal(2) for _ in range(steps)]
+    ball = [None if rng.random() < dropout else rng.standard_normal(2) for _ in range(steps)]
+    return inputs, robot, ball
+
+
+def _oracle(model: FilterModel, x0, P0, inputs, robot, ball, k: int, d_robot: int, d_ball: int):
+    """Ordinary filter over frames 1..k with every measurement filed at the frame it was taken
+    (arrival frame - delay), using only what has arrived by frame k."""
+    x, P = x0, P0
+    for j in range(1, k + 1):
+        x, P = ekf.predict(x, P, inputs[j - 1], model.transition, model.Q)
+        z = np.full(model.n_outputs, np.nan)
+        for rows, stream, delay in ((ROBOT, robot, d_robot), (BALL, ball, d_ball)):
+            arrival = j + delay
+            if arrival <= k and stream[arrival - 1] is not None:
+                z[rows] = stream[arrival - 1]
+        result = ekf.update(x, P, z, model.h, model.H, model.R)
+        x, P = result.x, result.P
+    return x, P
+
+
+@pytest.mark.parametrize("mode", ["replay", "augmented"])
+@pytest.mark.parametrize("delays", [(1, 3), (0, 2), (2, 2), (3, 1)])
+def test_compensated_estimate_equals_the_on_time_filter_on_a_linear_model(mode, delays):
+    model = constant_velocity()
+    d_robot, d_ball = delays
+    settings = EstimatorSettings(delay_compensation=mode, robot_delay_frames=d_robot,
+                                 ball_delay_frames=d_ball, **NO_GATE)
+    x0, P0 = np.array([0.1, -0.2, 0.0, 0.5]), np.eye(4)
+    estimator = BallPlateEstimator(model, settings, x0, P0, robot_rows=ROBOT, ball_rows=BALL)
+    inputs, robot, ball = _streams(30, seed=4)
+    for k in range(1, 31):
+        estimate = estimator.step(inputs[k - 1], robot[k - 1], ball[k - 1])
+        x_ref, P_ref = _oracle(model, x0, P0, inputs, robot, ball, k, d_robot, d_ball)
+        np.testing.assert_allclose(estimate.x, x_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(estimate.P, P_ref, rtol=0, atol=1e-10)
+
+
+def test_mode_none_fuses_late_measurements_as_if_current():
+    model = constant_velocity()
+    settings = EstimatorSettings(delay_compensation="none", **NO_GATE)
+    x0, P0 = np.zeros(4), np.eye(4)
+    estimator = BallPlateEstimator(model, settings, x0, P0, robot_rows=ROBOT, ball_rows=BALL)
+    inputs, robot, ball = _streams(20, seed=2)
+    for k in range(1, 21):
+        estimate = estimator.step(inputs[k - 1], robot[k - 1], ball[k - 1])
+    x_ref, _ = _oracle(model, x0, P0, inputs, robot, ball, 20, 0, 0)
+    np.testing.assert_allclose(estimate.x, x_ref, atol=1e-12)
+
+
+def test_measurements_from_before_the_start_are_discarded_and_counted():
+    model = constant_velocity()
+    for mode in ("replay", "augmented"):
+        estimator = BallPlateEstimator(model, EstimatorSettings(delay_compensation=mode),
+                                       np.zeros(4), np.eye(4), robot_rows=ROBOT, ball_rows=BALL)
+        statuses = [estimator.step(np.zeros(2), np.zeros(2), np.zeros(2)).ball for _ in range(5)]
+        assert statuses == ["too_old"] * 3 + ["fused"] * 2
+        assert estimator.counters.too_old == 3
+
+
+def test_channels_are_validated():
+    with pytest.raises(ValueError, match="whole number"):
+        Channel(slice(0, 2), -1)
+    with pytest.raises(ValueError, match="non-empty slice"):
+        Channel(slice(2, 2), 1)
+
+
+def _tilting_plate(dt: float):
+    """Linear 1-D ball on a tilting plate: [alpha, dalpha, x_B, dx_B], command u = alpha_ref.
+
+    Plate: alpha'' = -k (alpha - u) - c alpha' (a robot-like inner loop); ball:
+    x_B'' = zeta g alpha. Exact zero-order-hold discretisation.
+    """
+    k, c, zeta_g = 400.0, 40.0, 0.6 * 9.81
+    A = np.array([[0, 1, 0, 0], [-k, -c, 0, 0], [0, 0, 0, 1], [zeta_g, 0, 0, 0]], dtype=float)
+    B = np.array([[0], [k], [0], [0]], dtype=float)
+    block = scipy.linalg.expm(np.block([[A, B], [np.zeros((1, 5))]]) * dt)
+    F, G = block[:4, :4], block[:4, 4:]
+    H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    Q = np.diag([1e-10, 1e-8, 1e-8, (0.02 * dt) ** 2])
+    R = np.diag([0.001**2, 0.015**2])
+    return FilterModel(lambda x, u: (F @ x + G @ u, F), None, H, Q, R)
+
+
+def test_delay_compensation_clearly_reduces_the_ball_position_error():
+    """Thesis 2.6.1: ball 3 frames late, robot 1 frame; the plate swings the ball about."""
+    dt, steps = 0.02, 500
+    model = _tilting_plate(dt)
+    rng = np.random.default_rng(21)
+    t = dt * np.arange(1, steps + 1)
+    inputs = (0.1 * np.sin(2 * np.pi * 0.5 * t))[:, None]
+    x = np.zeros(4)
+    truth, taken = [], []
+    Lq, Lr = matrix_sqrt(model.Q), matrix_sqrt(model.R)
+    for u in inputs:
+        x = model.transition(x, u)[0] + Lq @ rng.standard_normal(4)
+        truth.append(x)
+        taken.append(model.output(x) + Lr @ rng.standard_normal(2))
+    truth, taken = np.array(truth), np.array(taken)
+    rms = {}
+    for mode in ("replay", "augmented", "none"):
+        settings = EstimatorSettings(delay_compensation=mode, ball_delay_frames=3,
+                                     robot_delay_frames=1, d_max=0.04)
+        est = BallPlateEstimator(model, settings, np.zeros(4), np.diag([1e-4, 1e-2, 1e-2, 1e-2]),
+                                 robot_rows=slice(0, 1), ball_rows=slice(1, 2))
+        errors = []
+        for k in range(steps):
+            z_robot = taken[k - 1, :1] if k >= 1 else None
+            z_ball = taken[k - 3, 1:] if k >= 3 else None
+            errors.append(est.step(inputs[k], z_robot, z_ball).x[2] - truth[k, 2])
+        rms[mode] = float(np.sqrt(np.mean(np.square(errors[100:]))))
+    print("ball position RMS error (m):", {m: round(v, 5) for m, v in rms.items()})
+    assert rms["replay"] < 0.5 * rms["none"]
+    assert rms["augmented"] == pytest.approx(rms["replay"], rel=1e-6)
+    assert rms["replay"] < 0.006 < rms["none"]
+
+
+def test_augmented_state_layout():
+    model = constant_velocity()
+    channels = (Channel(ROBOT, 1), Channel(BALL, 3))
+    aug = Augmented(model, np.array([1.0, 2.0, 0.0, 0.0]), np.eye(4), channels)
+    assert aug.model.n_states == 4 + 2 * 1 + 2 * 3
+    np.testing.assert_allclose(aug.x[4:], [1, 2] + [3, -1] * 3)
+    replay = FifoReplay(model, np.zeros(4), np.eye(4), channels)
+    assert replay.present_state()[0].shape == (4,)
