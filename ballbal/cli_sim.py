@@ -1,0 +1,149 @@
+"""``ballbal simulate`` and ``ballbal batch``: the closed loop of an experiment, once or Monte Carlo."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from ballbal.cli_common import report_user_errors
+from ballbal.cli_core import load_experiment_or_default
+
+
+def _design(experiment: Any, design_path: Path | None):
+    from ballbal.control.design import DesignError, design_experiment
+    from ballbal.designs import check_design_matches, load_design
+    from ballbal.errors import UserError
+
+    if design_path is not None:
+        design = load_design(design_path)
+        check_design_matches(design, experiment.design_hash, design_path)
+        return design
+    try:
+        return design_experiment(experiment)
+    except DesignError as error:
+        raise UserError(f"{experiment.source}: controller: {error}") from None
+
+
+def _progress_bar(label: str):
+    """A rich progress bar on stderr and the callback that advances it."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(TextColumn(label), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                        TimeElapsedColumn(), transient=True, console=Console(stderr=True))
+    task = progress.add_task(label, total=1.0)
+    return progress, (lambda fraction: progress.update(task, completed=fraction))
+
+
+def summary(result: Any, directory: Path) -> str:
+    """The one-screen summary of a run."""
+    from ballbal.sim.output import ball_estimation_rms
+
+    m = result.metrics.to_dict()
+    e = result.experiment
+
+    def mm(value: float | None) -> str:
+        return "-" if value is None else f"{1000 * value:.2f} mm"
+
+    def s(value: float | None) -> str:
+        return "never (not inside the band at the end)" if value is None else f"{value:.2f} s"
+
+    over = "-" if m["overshoot_percent"] is None else f"{m['overshoot_percent']:.1f} %"
+    lines = [
+        f"{e.name}: {e.description.strip().splitlines()[0] if e.description.strip() else ''}",
+        f"  ball {e.ball.name} (r {e.ball.radius} m, m {e.ball.mass} kg, I {e.ball.inertia} kg m^2),"
+        f" model {e.model.variant}, plate {e.plate.shape}",
+        f"  {m['duration_s']:.2f} s simulated in {result.wall_time:.2f} s "
+        f"({result.t[-1] / max(result.wall_time, 1e-9):.0f}x real time); noise "
+        f"{1000 * e.noise.ball_std:.0f} mm, delay {e.delay.ball_frames}/{e.delay.robot_frames} "
+        f"frames, compensation {e.estimator.delay_compensation}",
+        "",
+        f"  ball on the plate      {'yes' if m['ball_on_plate'] else 'NO'}"
+        + ("" if result.completed else f"  (run stopped at t = {result.t[-1]:.2f} s: the ball "
+           "left the plate)"),
+        f"  settling time          {s(m['settling_time_s'])} (band {mm(m['band_m'])})",
+        f"  overshoot              {over}",
+        f"  steady-state error     {mm(m['steady_state_error_m'])} (last {m['steady_state_window_s']:g} s)",
+        f"  RMS tracking error     {mm(m['rms_error_m'])} (from {m['rms_from_s']:g} s)",
+        f"  max tilt               {m['max_tilt_rad']:.4f} rad; max plate acceleration "
+        f"{m['max_plate_acceleration_m_s2']:.2f} m/s^2",
+        f"  ball estimate RMS err  {mm(ball_estimation_rms(result))}",
+        f"  ball measurements      " + ", ".join(f"{k} {v}" for k, v in result.counters.items()),
+    ]
+    if result.linear_metrics is not None:
+        lin = result.linear_metrics.to_dict()
+        lines.append(f"  linearised twin        settling {s(lin['settling_time_s'])}, RMS "
+                     f"{mm(lin['rms_error_m'])}, on plate {'yes' if lin['ball_on_plate'] else 'NO'}")
+    lines += ["", f"  wrote {directory}/ (trajectory.csv, metrics.json, experiment.yaml, "
+              "design.json, *.png)"]
+    return "\n".join(lines)
+
+
+def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
+                 design_path: Path | None, progress: bool = True) -> Path:
+    """Simulate an experiment, write its run directory and print the summary."""
+    from ballbal.sim.closed_loop import simulate
+    from ballbal.sim.output import write_run
+
+    experiment = load_experiment_or_default(experiment_path, ball)
+    design = _design(experiment, design_path)
+    if progress:
+        bar, callback = _progress_bar(f"simulating {experiment.name}")
+        with bar:
+            result = simulate(experiment, design, progress=callback)
+    else:
+        result = simulate(experiment, design)
+    directory = write_run(result, out)
+    print(summary(result, directory))
+    return directory
+
+
+def run_batch(experiment_path: Path, runs: int, out: Path | None, workers: int) -> dict:
+    """Monte Carlo over seeds (and the experiment's initial-state spread); prints statistics."""
+    from ballbal.config import load_experiment
+    from ballbal.sim.batch import batch_summary, simulate_batch
+
+    experiment = load_experiment(experiment_path)
+    design = _design(experiment, None)
+    result = simulate_batch(experiment, design, runs=runs, workers=workers)
+    text, document = batch_summary(result)
+    print(text)
+    if out is not None:
+        import json
+
+        directory = out / f"{experiment.name}-batch"
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / "batch.json").write_text(json.dumps(document, indent=2) + "\n")
+        print(f"wrote {directory / 'batch.json'}", file=sys.stderr)
+    return document
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``simulate`` and ``batch`` to ``app``."""
+
+    @app.command()
+    @report_user_errors
+    def simulate(
+        experiment: Annotated[Optional[Path], typer.Argument(
+            exists=True, dir_okay=False, help="Experiment YAML (default: the embedded default).")] = None,
+        ball: Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")] = None,
+        out: Annotated[Path, typer.Option(help="Where to write the run.")] = Path("runs"),
+        design: Annotated[Optional[Path], typer.Option(
+            exists=True, dir_okay=False, help="Design file from `ballbal design` (default: design now).")] = None,
+    ) -> None:
+        """Simulate the closed loop of an experiment; write plots, metrics and the trajectory."""
+        run_simulate(experiment, ball, out, design)
+
+    @app.command()
+    @report_user_errors
+    def batch(
+        experiment: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Experiment YAML.")],
+        runs: Annotated[int, typer.Option(min=1, max=100000, help="Number of runs (seeds).")] = 100,
+        workers: Annotated[int, typer.Option(min=1, max=64, help="Processes to use.")] = 2,
+        out: Annotated[Optional[Path], typer.Option(help="Also write DIR/<name>-batch/batch.json.")] = None,
+    ) -> None:
+        """Monte Carlo: many seeded runs of an experiment; summary statistics of the metrics."""
+        run_batch(experiment, runs, out, workers)

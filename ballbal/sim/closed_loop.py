@@ -1,0 +1,307 @@
+"""The simulation of ``ballbal simulate``: the closed loop of one experiment, seeded and deterministic.
+
+The nonlinear plant (``model.plant``) is integrated with RK4 between the 50 Hz control instants
+at ``simulation.dt`` (1 ms by default) with the command held (zero-order hold). At every instant
+the simulated camera takes the ball position in P with Gaussian noise (``noise.ball_std``, the
+thesis' 1-2 cm), outliers (``noise.outlier_rate``: an error of ``noise.outlier_magnitude`` in a
+random direction, the thesis saw > 10 cm) and dropouts (``noise.dropout_rate``: no measurement);
+the robot reports the plate pose with noise ``noise.robot_std`` (< 0.1 mm). Ball measurements
+reach the estimator ``delay.ball_frames`` frames later, robot poses ``delay.robot_frames`` later.
+The EKF (with the delay compensation of ``estimator.delay_compensation``) gives the estimate the
+LQR acts on (``control.design``). Optionally the linearised plant runs beside it with the same
+controller, the same measurement errors and the same (linear) estimator: thesis ch. 4 compares
+both.
+
+Randomness: every measurement error is drawn up front from ``numpy.random.default_rng(seed)``
+in a fixed order, so a seed gives the same run bit for bit. The initial estimate is the true
+initial state: the rig starts balancing only after the ball has been seen near the centre for
+0.5 s (thesis 5.1), by when the filter has converged.
+
+The loop itself is compiled (``sim.loop_kernel``). Output samples are taken at an integer
+multiple of the control rate, at least ``simulation.sample_rate_hz``. A run stops early when the
+ball's centre passes the plate's edge (``plate.half_size``) or the state stops being finite;
+``completed`` is then False and the arrays end there.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ballbal.control.design import Design, design_experiment
+from ballbal.estimation import filter as est_filter
+from ballbal.estimation.gating import chi2_threshold
+from ballbal.model import plant
+from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
+from ballbal.sim import loop_kernel
+from ballbal.sim.metrics import Metrics, compute_metrics
+
+SUPPORTED_DELAY_MODES = ("replay", "none")
+
+
+@dataclass(frozen=True)
+class MeasurementErrors:
+    """The drawn measurement errors of one run, per frame (F frames).
+
+    Attributes
+    ----------
+    ball : (F, 2) camera error of x_B, y_B (noise plus outliers), m.
+    outlier : (F,) bool frames with an outlier.
+    dropout : (F,) bool frames without a ball measurement.
+    robot : (F, 5) error of the measured plate pose, m and rad.
+    """
+
+    ball: np.ndarray
+    outlier: np.ndarray
+    dropout: np.ndarray
+    robot: np.ndarray
+
+
+def draw_errors(noise: Any, n_frames: int, rng: np.random.Generator) -> MeasurementErrors:
+    """Measurement errors for ``n_frames`` frames from the ``noise`` settings, in a fixed order."""
+    ball = rng.normal(0.0, noise.ball_std, (n_frames, 2))
+    outlier = rng.random(n_frames) < noise.outlier_rate
+    angle = rng.uniform(0.0, 2 * np.pi, n_frames)
+    ball[outlier] += noise.outlier_magnitude * np.stack([np.cos(angle), np.sin(angle)], 1)[outlier]
+    dropout = rng.random(n_frames) < noise.dropout_rate
+    robot = rng.normal(0.0, noise.robot_std, (n_frames, 5))
+    return MeasurementErrors(ball, outlier, dropout, robot)
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """A simulated run. S samples at ``t``, F frames at ``frame_t``; n states (``state_names``).
+
+    Attributes
+    ----------
+    experiment, design : what was simulated.
+    t : (S,) sample times, s. states : (S, n) true state of the nonlinear plant (plate pose,
+        rates, accelerations, ball). reference : (S, n) reference state. linear_states : (S, n)
+        the linearised plant, or None.
+    frame_t : (F,) control instants, s. measurements : (F, 7) plate pose and ball position taken
+        at each instant (what the robot and camera saw, before the delay; NaN: dropped).
+    estimates : (F, n) the EKF's estimate at each instant. commands : (F, 5) the command u held
+        from each instant. command_reference : (F, 5) the reference plate pose r.
+    linear_estimates, linear_commands : the twin's, or None.
+    errors : the drawn measurement errors. status : (F,) ball measurement status codes
+        (``loop_kernel.STATUS_NAMES``). counters : status counts.
+    completed : False if the run stopped early (ball off the plate or non-finite state).
+    metrics, linear_metrics : ``sim.metrics`` of the nonlinear run and the twin.
+    wall_time : seconds the loop took.
+    """
+
+    experiment: Any
+    design: Design
+    t: np.ndarray
+    states: np.ndarray
+    reference: np.ndarray
+    linear_states: np.ndarray | None
+    frame_t: np.ndarray
+    measurements: np.ndarray
+    estimates: np.ndarray
+    commands: np.ndarray
+    command_reference: np.ndarray
+    linear_estimates: np.ndarray | None
+    linear_commands: np.ndarray | None
+    errors: MeasurementErrors
+    status: np.ndarray
+    counters: dict[str, int]
+    completed: bool
+    metrics: Metrics
+    linear_metrics: Metrics | None
+    wall_time: float
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """State names in column order."""
+        return state_names(self.states.shape[1] == 20)
+
+    def held(self, frame_values: np.ndarray) -> np.ndarray:
+        """Per-frame values (F, ...) held over each period, at the sample times: (S, ...)."""
+        period = self.design.sample_time
+        index = np.minimum(np.floor(self.t / period + 1e-9).astype(int), len(self.frame_t) - 1)
+        return frame_values[index]
+
+
+@dataclass(frozen=True)
+class LoopSetup:
+    """Everything the compiled loop needs, derived once from an experiment and a design."""
+
+    arrays: dict[str, Any]
+    n_frames: int
+    samples_per_frame: int
+    substeps_per_sample: int
+    period: float
+    x0: np.ndarray
+    P0: np.ndarray
+
+
+def initial_state(experiment: Any) -> np.ndarray:
+    """(n,) the experiment's initial state (``initial:`` by state name, zero elsewhere)."""
+    names = state_names(experiment.model_params.has_spin)
+    x0 = np.zeros(len(names))
+    for name, value in experiment.initial.items():
+        x0[names.index(name)] = value
+    return x0
+
+
+def loop_setup(experiment: Any, design: Design) -> LoopSetup:
+    """Matrices, timing and reference arrays of the loop (independent of the seed)."""
+    if experiment.estimator.delay_compensation not in SUPPORTED_DELAY_MODES:
+        from ballbal.errors import ConfigError
+        raise ConfigError(experiment.source, "estimator.delay_compensation",
+                          f"simulate supports {', '.join(SUPPORTED_DELAY_MODES)}, got "
+                          f"{experiment.estimator.delay_compensation!r}")
+    params = experiment.model_params
+    model = plant.compiled(params)
+    settings, sim = experiment.estimator, experiment.simulation
+    period = design.sample_time
+    n_frames = int(round(sim.duration / period))
+    spf = max(1, math.ceil(sim.sample_rate_hz * period - 1e-9))
+    sub = max(1, math.ceil(period / spf / sim.dt - 1e-9))
+    spin = params.has_spin
+    transition = est_filter.PlantTransition(params, period)
+    frame_t = np.arange(n_frames + 1) * period
+    reference = experiment.reference
+    a, b, _, _ = plant.linearize(params)
+    ad_s, bd_s = plant.discretize(a, b, period / spf)
+    ad_f, bd_f = plant.discretize(a, b, period)
+    R = est_filter.measurement_noise(settings)
+    compensate = settings.delay_compensation != "none"
+    ki = design.integral_gain if design.integral_gain is not None else np.zeros((5, 2))
+    arrays = dict(
+        gains=model.gains, code=model.code, prm=model.vector, K=np.ascontiguousarray(design.gain),
+        Ki=np.ascontiguousarray(ki),
+        x_ref=np.ascontiguousarray(reference.states(frame_t, spin)),
+        r_ref=np.ascontiguousarray(reference.command(frame_t)),
+        robot_delay=experiment.delay.robot_frames, ball_delay=experiment.delay.ball_frames,
+        comp_robot=experiment.delay.robot_frames if compensate else 0,
+        comp_ball=experiment.delay.ball_frames if compensate else 0,
+        targs=transition._args,
+        Q=est_filter.process_noise(settings, period, spin), H=plant.output_matrix(params.n_states),
+        R=R, R_ball=np.ascontiguousarray(R[5:7, 5:7]),
+        d_max=settings.d_max if settings.d_max is not None else -1.0,
+        nis_max=(chi2_threshold(settings.mahalanobis_gate, 2)
+                 if settings.mahalanobis_gate is not None else np.inf),
+        max_consecutive=settings.max_consecutive_rejections,
+        linear_twin=sim.linear, ad_sample=ad_s, bd_sample=bd_s, ad_frame=ad_f, bd_frame=bd_f,
+        stop_bound=experiment.plate.half_size)
+    return LoopSetup(arrays, n_frames, spf, sub, period, initial_state(experiment),
+                     est_filter.initial_covariance(settings, spin))
+
+
+def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | None = None,
+               progress: Callable[[float], None] | None = None, chunk: int = 50
+               ) -> dict[str, Any]:
+    """Run the compiled loop; returns the raw arrays and the number of frames completed.
+
+    ``progress(fraction)`` is called after every ``chunk`` frames (None: one call of the loop).
+    """
+    x0 = setup.x0 if x0 is None else np.asarray(x0, dtype=float)
+    n, f = len(x0), setup.n_frames + 1
+    s = setup.n_frames * setup.samples_per_frame + 1
+    delay = max(setup.arrays["comp_robot"], setup.arrays["comp_ball"])
+    out = dict(xs=np.full((s, n), np.nan), xls=np.full((s, n), np.nan),
+               meas=np.full((f, 7), np.nan), xhat=np.full((f, n), np.nan),
+               xhat_lin=np.full((f, n), np.nan), us=np.full((f, 5), np.nan),
+               us_lin=np.full((f, 5), np.nan), status=np.zeros(f, dtype=np.int64))
+    est = loop_kernel.new_estimator(x0, setup.P0, delay)
+    est_lin = loop_kernel.new_estimator(x0, setup.P0, delay)
+    out["xs"][0] = out["xls"][0] = x0
+    integ = np.zeros(4)
+    a = setup.arrays
+    total = setup.n_frames + 1
+    step = total if progress is None else chunk
+    stopped = -1
+    for k in range(0, total, step):
+        stopped = _call_loop(setup, errors, est, est_lin, integ, out, k, min(k + step, total))
+        if progress is not None:
+            progress(min(k + step, total) / total)
+        if stopped >= 0:
+            break
+    out["frames_done"] = setup.n_frames if stopped < 0 else int(stopped)
+    out["counters"] = dict(zip(loop_kernel.STATUS_NAMES, (int(c) for c in est[7])))
+    return out
+
+
+def _call_loop(setup: LoopSetup, errors: MeasurementErrors, est: tuple, est_lin: tuple,
+               integ: np.ndarray, out: dict[str, Any], k_start: int, k_stop: int) -> int:
+    a = setup.arrays
+    return loop_kernel.run_loop(
+        k_start, k_stop, setup.n_frames, setup.period, setup.samples_per_frame, setup.substeps_per_sample,
+        a["gains"], a["code"], a["prm"], a["K"], a["Ki"], a["x_ref"], a["r_ref"],
+        errors.ball, ~errors.dropout, errors.robot,
+        a["robot_delay"], a["ball_delay"], est, a["comp_robot"], a["comp_ball"], a["targs"],
+        a["Q"], a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
+        a["max_consecutive"], a["linear_twin"], a["ad_sample"], a["bd_sample"], a["ad_frame"],
+        a["bd_frame"], est_lin, a["stop_bound"], integ, out["xs"], out["xls"], out["meas"],
+        out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"])
+
+
+def simulate(experiment: Any, design: Design | None = None, seed: int | None = None,
+             progress: Callable[[float], None] | None = None) -> SimulationResult:
+    """Simulate an experiment's closed loop.
+
+    Parameters
+    ----------
+    experiment : a validated ``config.Experiment``.
+    design : the controller; None designs it from the experiment (``design_experiment``).
+    seed : overrides ``simulation.seed``.
+    progress : called with the fraction done (0..1] every simulated second.
+
+    Returns
+    -------
+    SimulationResult with the sampled true states, measurements, estimates, commands, metrics.
+    """
+    design = design_experiment(experiment) if design is None else design
+    setup = loop_setup(experiment, design)
+    rng = np.random.default_rng(experiment.simulation.seed if seed is None else seed)
+    errors = draw_errors(experiment.noise, setup.n_frames + 1, rng)
+    start = time.perf_counter()
+    raw = run_frames(setup, errors, progress=progress)
+    wall = time.perf_counter() - start
+    return assemble(experiment, design, setup, errors, raw, wall)
+
+
+def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: MeasurementErrors,
+             raw: dict[str, Any], wall: float) -> SimulationResult:
+    """Cut the raw arrays to the completed part, evaluate the reference, compute the metrics."""
+    done = raw["frames_done"]
+    completed = done == setup.n_frames
+    frames = done + 1
+    samples = done * setup.samples_per_frame + 1
+    if not completed:  # the loop stopped inside period `done - 1`: keep up to the last sample
+        finite = np.flatnonzero(np.isfinite(raw["xs"]).all(axis=1))
+        samples = int(finite[-1]) + 1
+    t = np.arange(samples) * (setup.period / setup.samples_per_frame)
+    spin = experiment.model_params.has_spin
+    reference = experiment.reference.states(t, spin)
+    linear = experiment.simulation.linear
+    xs = raw["xs"][:samples]
+    xls = raw["xls"][:samples] if linear else None
+    plate_ref = reference[:, POSE] if experiment.trajectory.plate else None
+    rejected = {name: raw["counters"][name] for name in ("jump", "innovation")}
+    spec = experiment.metrics
+
+    def metrics(states: np.ndarray) -> Metrics:
+        return compute_metrics(t, states[:, BALL_POS], reference[:, BALL_POS], states[:, POSE],
+                               states[:, ACCEL], spec, plate_reference=plate_ref,
+                               rejected=rejected)
+
+    frame_t = np.arange(frames) * setup.period
+    return SimulationResult(
+        experiment=experiment, design=design, t=t, states=xs, reference=reference,
+        linear_states=xls, frame_t=frame_t, measurements=raw["meas"][:frames],
+        estimates=raw["xhat"][:frames], commands=raw["us"][:frames],
+        command_reference=setup.arrays["r_ref"][:frames],
+        linear_estimates=raw["xhat_lin"][:frames] if linear else None,
+        linear_commands=raw["us_lin"][:frames] if linear else None,
+        errors=replace(errors, ball=errors.ball[:frames], outlier=errors.outlier[:frames],
+                       dropout=errors.dropout[:frames], robot=errors.robot[:frames]),
+        status=raw["status"][:frames], counters=raw["counters"], completed=completed,
+        metrics=metrics(xs), linear_metrics=metrics(xls) if linear else None, wall_time=wall)

@@ -1,0 +1,106 @@
+"""Writing a simulated run to ``DIR/<name>/`` (DESIGN.md sect. 8).
+
+Files:
+
+- ``experiment.yaml``: the fully resolved experiment (``config.dump_experiment``).
+- ``design.json``: the controller (``designs.save_design``).
+- ``trajectory.csv``: one row per output sample; columns
+
+  ``t`` (s); the true states by their names in ``model/state.py`` (``x_P .. alpha_y``, ``dx_P ..``,
+  ``ddx_P ..``, ``x_B, y_B, dx_B, dy_B`` (, ``sigma``)); the commands ``r_x_P .. r_alpha_y``;
+  the reference ``ref_`` + pose and ball names; the measurements ``meas_`` + output names (what
+  the robot and the camera saw at the last control instant, before the delay; empty: dropped);
+  the estimates ``est_`` + state names; the linearised twin ``lin_`` + state names and
+  ``lin_r_`` + pose names (when simulated); ``frame`` (the control instant the held columns
+  belong to) and ``ball_status`` (what the estimator did with the ball measurement that
+  arrived at that instant: fused, absent, too_old, jump, innovation).
+- ``metrics.json``: the nonlinear run's metrics (``sim.metrics``) at the top level, the twin's
+  under ``linear``, and under ``run``: completed, end time, estimator counts, the RMS ball
+  estimation error, the wall time and the real-time factor.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ballbal.config import dump_experiment
+from ballbal.designs import save_design
+from ballbal.model.state import BALL_POS, INPUT_NAMES, OUTPUT_NAMES, POSE_NAMES
+from ballbal.sim.closed_loop import SimulationResult
+from ballbal.sim.loop_kernel import STATUS_NAMES
+
+CSV_FLOAT_FORMAT = "%.9g"
+
+
+def trajectory_frame(result: SimulationResult) -> pd.DataFrame:
+    """The trajectory table (S rows), columns as in the module docstring."""
+    names = result.names
+    columns: dict[str, np.ndarray] = {"t": result.t}
+    columns.update({name: result.states[:, i] for i, name in enumerate(names)})
+    commands = result.held(result.commands)
+    columns.update({name: commands[:, i] for i, name in enumerate(INPUT_NAMES)})
+    ref_names = POSE_NAMES + ("x_B", "y_B")
+    ref_index = list(range(5)) + list(range(BALL_POS.start, BALL_POS.stop))
+    columns.update({f"ref_{name}": result.reference[:, j] for name, j in zip(ref_names, ref_index)})
+    meas = result.held(result.measurements)
+    columns.update({f"meas_{name}": meas[:, i] for i, name in enumerate(OUTPUT_NAMES)})
+    est = result.held(result.estimates)
+    columns.update({f"est_{name}": est[:, i] for i, name in enumerate(names)})
+    if result.linear_states is not None:
+        columns.update({f"lin_{name}": result.linear_states[:, i] for i, name in enumerate(names)})
+        lin_u = result.held(result.linear_commands)
+        columns.update({f"lin_{name}": lin_u[:, i] for i, name in enumerate(INPUT_NAMES)})
+    frame = result.held(np.arange(len(result.frame_t)))
+    columns["frame"] = frame
+    columns["ball_status"] = np.asarray(STATUS_NAMES, dtype=object)[result.status[frame]]
+    return pd.DataFrame(columns)
+
+
+def ball_estimation_rms(result: SimulationResult) -> float:
+    """RMS (m) of the estimate's ball position error at the control instants."""
+    index = np.round(result.frame_t / (result.t[1] - result.t[0])).astype(int)
+    index = index[index < len(result.t)]
+    error = result.estimates[:len(index), BALL_POS] - result.states[index][:, BALL_POS]
+    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+
+
+def metrics_document(result: SimulationResult) -> dict[str, Any]:
+    """metrics.json as a dict."""
+    doc: dict[str, Any] = dict(result.metrics.to_dict())
+    end = float(result.t[-1])
+    doc["run"] = {
+        "completed": result.completed,
+        "stopped_because": None if result.completed else "the ball left the plate",
+        "end_time_s": end,
+        "seed": result.experiment.simulation.seed,
+        "ball_measurements": dict(result.counters),
+        "outliers_injected": int(result.errors.outlier.sum()),
+        "dropouts_injected": int(result.errors.dropout.sum()),
+        "ball_estimation_rms_m": ball_estimation_rms(result),
+        "wall_time_s": result.wall_time,
+        "real_time_factor": end / result.wall_time if result.wall_time > 0 else None,
+    }
+    if result.linear_metrics is not None:
+        doc["linear"] = result.linear_metrics.to_dict()
+    return doc
+
+
+def write_run(result: SimulationResult, out: Path, figures: bool = True) -> Path:
+    """Write the run's files into ``out/<experiment name>/``; returns that directory."""
+    directory = Path(out) / result.experiment.name
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "experiment.yaml").write_text(dump_experiment(result.experiment))
+    save_design(result.design, directory / "design.json")
+    trajectory_frame(result).to_csv(directory / "trajectory.csv", index=False,
+                                    float_format=CSV_FLOAT_FORMAT)
+    (directory / "metrics.json").write_text(json.dumps(metrics_document(result), indent=2) + "\n")
+    if figures:
+        from ballbal.report.sim_plots import plot_run
+
+        plot_run(result, directory)
+    return directory
