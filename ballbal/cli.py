@@ -28,6 +28,7 @@ def _root() -> None:
 # One entry per command module; each module defines ``register(app: typer.Typer) -> None``.
 _COMMAND_MODULES = [
     "ballbal.cli_core",
+    "ballbal.cli_sim",
     "ballbal.cli_robot",
     "ballbal.cli_vision_calib",
     "ballbal.cli_vision_ball",
