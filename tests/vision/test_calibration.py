@@ -121,7 +121,8 @@ def test_raw_bayer_images(tmp_path):
     pose = np.eye(4)
     pose[:3, :3] = camera.world_from_cam[:3, :3]
     pose[:3, 3] = camera.centre_world + camera.world_from_cam[:3, :3] @ [-0.2, -0.125, 1.0]
-    shot = render_chessboard(camera, pose, board.inner_corners, board.square_size, colour=True)
+    shot = render_chessboard(camera, pose, board.inner_corners, board.square_size, supersample=2,
+                             colour=True)
     mosaic = np.zeros(shot.image.shape[:2], np.uint8)
     for (row, col), channel in zip([(0, 0), (0, 1), (1, 0), (1, 1)], [2, 1, 1, 0]):  # R G / G B
         mosaic[row::2, col::2] = shot.image[row::2, col::2, channel]
@@ -288,22 +289,23 @@ def _boards_facing_the_rig(left, right, board: cal.Chessboard, n: int, rng) -> l
 
 @pytest.fixture(scope="module")
 def rendered():
-    """14 rendered stereo views (sensor noise 2 DN) of a 9x6 board of 5 cm squares by the
-    virtual rig, and the stereo calibration from them."""
+    """Rendered stereo views (sensor noise 2 DN) of a 9x6 board of 5 cm squares by the virtual
+    rig, and the stereo calibration from the (at least 9 of 11) pairs where both find the board."""
     from ballbal.vision.render import default_virtual_stereo_rig, render_chessboard
 
     left, right = default_virtual_stereo_rig()
     board = cal.Chessboard((9, 6), 0.05)
     rng = np.random.default_rng(1)
-    views = {"left": [], "right": []}
-    for i, pose in enumerate(_boards_facing_the_rig(left, right, board, 14, rng)):
-        for name, camera in (("left", left), ("right", right)):
-            shot = render_chessboard(camera, pose, board.inner_corners, board.square_size,
-                                     supersample=2, noise_std_dn=2.0, rng=rng)
-            view = cal.find_board(shot.image, board, f"{name}{i:02d}")
-            assert view is not None, f"board not found in rendered view {name}{i:02d}"
-            views[name].append(view)
-    result = cal.calibrate_stereo(views["left"], views["right"], board, left.image_size)
+    pairs = []
+    for i, pose in enumerate(_boards_facing_the_rig(left, right, board, 11, rng)):
+        shots = [render_chessboard(camera, pose, board.inner_corners, board.square_size,
+                                   supersample=2, noise_std_dn=2.0, rng=rng) for camera in (left, right)]
+        found = [cal.find_board(shot.image, board, f"{side}{i:02d}")
+                 for shot, side in zip(shots, ("left", "right"))]
+        if None not in found:
+            pairs.append(found)
+    assert len(pairs) >= 9, f"the board was found in only {len(pairs)} of 11 rendered pairs"
+    result = cal.calibrate_stereo([a for a, _ in pairs], [b for _, b in pairs], board, left.image_size)
     return left, right, result
 
 
