@@ -92,7 +92,8 @@ def turnaround(seconds: float, load: str) -> None:
           f"(target p99 <= 1000 us)")
     print(f"  KRC: sent={counts.get('sent')} answered={counts.get('answered')} "
           f"missed={counts.get('missed')} late={counts.get('late')} faults={counts.get('faults')}"
-          f" overruns={counts.get('overruns')}; still in CMD at the end: "
+          f" overruns={counts.get('overruns')} worst tick lateness="
+          f"{counts.get('worst_tick_late_us')} us; still in CMD at the end: "
           f"{final.state == fp.FriState.CMD}")
     print(f"  client: rejected={stats.rejected} stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")
@@ -187,15 +188,19 @@ def fuzz(n: int) -> None:
     prev: np.ndarray | None = None
     u_prev = np.zeros(6)
     checked = broken = raised = 0
+    in_session = 0.0
     start = time.perf_counter()
     for k, data in enumerate(datagrams):
         if k % 10 == 0:
             session.set_target_pose(np.array([0.5, 0, 0.4, 0, 0]) + rng.uniform(-0.3, 0.3, 5))
+        t0 = time.perf_counter()
         try:
             answer = session.receive(data, k * 0.002)
         except Exception:  # noqa: BLE001 - counting what must never happen
             raised += 1
             continue
+        finally:
+            in_session += time.perf_counter() - t0
         if answer is None:
             continue  # rejected: the session's command run goes on
         if data[144] != 2 or data[180:182] == b"\0\0":
@@ -215,8 +220,9 @@ def fuzz(n: int) -> None:
     elapsed = time.perf_counter() - start
     stats = session.statistics()
     sure = sum(k in ("truncated", "oversized", "wrong_id") for k in kinds)
-    print(f"fuzz: {n} datagrams in {elapsed:.2f} s = {n / elapsed:,.0f} /s "
-          f"({elapsed / n * 1e6:.1f} us each, includes the limit step of commanding ones)")
+    print(f"fuzz: {n} datagrams, {n / in_session:,.0f} /s through the session "
+          f"({in_session / n * 1e6:.1f} us each, the limit step of commanding ones included; "
+          f"{elapsed:.1f} s with the checks)")
     print(f"  raised={raised} answered={stats.answered} rejected={stats.rejected} "
           f"(>= {sure} certainly bad) answered+rejected={stats.answered + stats.rejected}; "
           f"moving commands checked={checked}, failing the limit check={broken}")
@@ -231,9 +237,12 @@ def main() -> None:
     parser.add_argument("--load", choices=("process", "thread", "none"), default="process")
     args = parser.parse_args()
     print(f"host: {multiprocessing.cpu_count()} cores, python {sys.version.split()[0]}")
-    fuzz(args.fuzz)
-    scenario(args.scenario_seconds)
-    turnaround(args.seconds, args.load)
+    if args.fuzz:
+        fuzz(args.fuzz)
+    if args.scenario_seconds:
+        scenario(args.scenario_seconds)
+    if args.seconds:
+        turnaround(args.seconds, args.load)
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ from ballbal.robot import limits as lim
 
 KRL_REQUEST_INDEX = 15
 KRL_STATUS_INDEX = 15
-KRL_FAULT_INDEX = 14
+KRL_FAULT_INDEX = 14  # right before the status: feedback() reads both at once
 
 
 class KrlRequest(IntEnum):
@@ -393,21 +393,22 @@ class FriSession:
 
     # ---- read-outs (any thread) --------------------------------------------------------------
     def feedback(self) -> Feedback | None:
-        """The latest valid measurement and what was answered, or None before the first one."""
+        """The latest valid measurement and what was answered, or None before the first one.
+
+        Reads only the fields it reports (cheap enough for a 50 Hz controller)."""
         with self._lock:
             data, stamp, sent = self._latest, self._latest_time, self._sent.copy()
             commanding = self._commanding and not self._refused
         if data is None:
             return None
-        packet = fp.decode_measurement(data)
-        msr = packet.data.msr_cart_pos.astype(float)
-        return Feedback(time=stamp, state=fp.FriState(packet.intf.state),
-                        quality=fp.FriQuality(packet.intf.quality), power=packet.robot.power,
+        state, quality = struct.unpack_from("<2H", data, _O["intf.state"])
+        status, fault = struct.unpack_from("<2i", data, _O["krl.int_data"] + 4 * KRL_FAULT_INDEX)
+        msr = np.frombuffer(data, "<f4", 12, _O["data.msr_cart_pos"]).reshape(3, 4).astype(float)
+        return Feedback(time=stamp, state=fp.FriState(state), quality=fp.FriQuality(quality),
+                        power=_U16.unpack_from(data, _O["robot.power"])[0],
                         msr_frame=msr, msr_pose=lim.pose_from_frame(msr),
                         sent_frame=sent.view("<f4").reshape(3, 4).astype(float),
-                        commanding=commanding,
-                        krl_status=int(packet.krl.int_data[KRL_STATUS_INDEX]),
-                        fault=int(packet.krl.int_data[KRL_FAULT_INDEX]))
+                        commanding=commanding, krl_status=status, fault=fault)
 
     def latest_measurement(self) -> fp.MeasurementPacket | None:
         """The whole latest valid measurement packet, decoded."""

@@ -349,16 +349,17 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
 
     Sends each packet on its tick, takes answers as they arrive (waiting with ``select``), and
     returns the simulator's counters plus ``overruns`` (ticks a whole cycle late, after which
-    the cycle is stretched instead of sending a burst) and ``realtime`` (1 if the calling thread
+    the cycle is stretched instead of sending a burst), ``worst_tick_late_us`` and ``realtime`` (1 if the calling thread
     got SCHED_FIFO priority, asked for with ``realtime_priority``).
     """
     period = simulator.config.cycle_time
     realtime = raise_to_realtime(priority=20) if realtime_priority else False
     start = clock()
-    next_tick, overruns = start, 0
+    next_tick, overruns, worst_late = start, 0, 0.0
     while True:
         now = clock()
         if now >= next_tick:
+            worst_late = max(worst_late, now - next_tick)
             while (data := transport.recv(0.0)) is not None:  # answers already queued
                 simulator.receive(data, now)
             if now - start >= duration and not simulator.closing:
@@ -380,6 +381,7 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
                 simulator.receive(data, clock())
     counts = dict(simulator.counts)
     counts["overruns"] = overruns
+    counts["worst_tick_late_us"] = round(worst_late * 1e6)
     counts["realtime"] = int(realtime)
     counts["foreign"] = getattr(transport, "dropped_foreign", 0)
     return counts

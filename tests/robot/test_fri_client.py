@@ -6,6 +6,7 @@ import math
 import struct
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -93,18 +94,12 @@ def test_twist_is_integrated_every_cycle_even_from_a_50_hz_controller() -> None:
     x = frames[:, 0, 3]
     alpha_x = np.array([lim.pose_from_frame(f)[3] for f in frames])
     late = slice(250, 750)
-    assert np.polyfit(np.arange(500) * DT, x[late], 1)[0] == pytest_approx(v, 0.01)
-    assert np.polyfit(np.arange(500) * DT, alpha_x[late], 1)[0] == pytest_approx(w, 0.01)
+    assert np.polyfit(np.arange(500) * DT, x[late], 1)[0] == pytest.approx(v, rel=0.01)
+    assert np.polyfit(np.arange(500) * DT, alpha_x[late], 1)[0] == pytest.approx(w, rel=0.01)
     # the controller goes silent: after controller_timeout the pose is held
     frames = run_cmd(session, clock, 200, start_seq=750)
     assert np.ptp(frames[-50:, 0, 3]) < 1e-6
     assert session.statistics().late_controller_cycles > 100
-
-
-def pytest_approx(value: float, rel: float):
-    import pytest
-
-    return pytest.approx(value, rel=rel)
 
 
 def test_bad_targets_are_counted_and_the_last_good_one_is_held() -> None:
