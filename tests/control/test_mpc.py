@@ -1,0 +1,71 @@
+"""Constrained MPC: equals the LQR when no bound is active; respects bounds where a clipped LQR fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ballbal.config import default_experiment
+from ballbal.control import lqr
+from ballbal.control.design import weight_matrices
+from ballbal.control.mpc import ModelPredictiveController, MpcSettings
+from ballbal.model import plant
+
+
+@pytest.fixture(scope="module")
+def model():
+    experiment = default_experiment()
+    a, b, _, _ = plant.linearize(experiment.model_params)
+    ad, bd = plant.discretize(a[:19, :19], b[:19], 0.02)
+    q, r = weight_matrices(experiment.controller.state_weights, experiment.controller.input_weights)
+    k, s, _ = lqr.dlqr(ad, bd, q, r)
+    return ad, bd, q, r, s, k
+
+
+def test_without_active_bounds_the_first_move_is_the_lqr_move(model):
+    ad, bd, q, r, s, k = model
+    mpc = ModelPredictiveController(ad, bd, q, r, s, k, MpcSettings(horizon=20, max_tilt=10.0,
+                                                                    max_acceleration=1e3))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        x = np.zeros(19)
+        x[15:19] = rng.normal(scale=0.05, size=4)
+        assert np.allclose(mpc.move(x, np.zeros(5)), -k @ x, rtol=1e-4, atol=1e-6)
+
+
+def closed_loop(ad, bd, q, r, controller, steps=500):
+    x = np.zeros(19)
+    x[15], x[17] = 0.2, 0.3  # ball displaced and rolling outwards
+    cost, max_tilt_command = 0.0, 0.0
+    for _ in range(steps):
+        u = controller(x)
+        max_tilt_command = max(max_tilt_command, np.abs(u[3:5]).max())
+        cost += x @ q @ x + u @ r @ u
+        x = ad @ x + bd @ u
+    return cost, max_tilt_command, abs(x[15])
+
+
+def test_tilt_bound_respected_and_better_than_a_clipped_lqr(model):
+    ad, bd, q, r, s, k = model
+    bound = 0.02
+    mpc = ModelPredictiveController(ad, bd, q, r, s, k, MpcSettings(horizon=40, max_tilt=bound,
+                                                                    max_acceleration=1e3))
+    mpc_cost, mpc_tilt, mpc_final = closed_loop(ad, bd, q, r, lambda x: mpc.move(x, np.zeros(5)))
+
+    def clipped(x):
+        u = -k @ x
+        u[3:5] = np.clip(u[3:5], -bound, bound)
+        return u
+
+    lqr_cost, _, lqr_final = closed_loop(ad, bd, q, r, clipped)
+    assert mpc.failures == 0
+    assert mpc_tilt <= bound + 1e-4
+    assert mpc_final < 1e-3 < lqr_final  # MPC has settled after 10 s, the clipped LQR has not
+    assert mpc_cost < 0.97 * lqr_cost
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError, match="horizon"):
+        MpcSettings(horizon=0)
+    with pytest.raises(ValueError, match="max_tilt"):
+        MpcSettings(max_tilt=-1)
