@@ -6,10 +6,11 @@ Steps, in a region of interest around the predicted position (the whole image wh
 2. the largest connected blob above 0.5 is the ball candidate;
 3. sub-pixel silhouette points: along rays from the blob's centroid, where the probability
    falls through 0.5 (linear interpolation of bilinear samples);
-4. the points are undistorted into unit rays e_i; the sphere (radius R known) whose tangent cone
-   they lie on is fitted by Gauss-Newton on the residuals |c x e_i| - R (distance of the centre c
-   from each ray minus R), trimmed of points that do not fit (a silhouette cut by the plate edge
-   or the image border). The centre of a sphere's image is not the image of its centre; fitting
+4. the points are undistorted into unit rays e_i; the cone through them (axis a, half angle
+   theta: e_i . a = cos theta) is found by consensus of ray triplets, then by linear least
+   squares on the agreeing rays, trimmed of rays that do not fit (a silhouette cut by the plate
+   edge or the image border); the sphere of known radius R tangent to that cone has its centre
+   at c = a R / sin(theta). The centre of a sphere's image is not the image of its centre; fitting
    the cone gives the centre itself, the cone's axis, and a depth from the cone's opening angle.
 
 The result is the centre in the camera frame with a covariance (3, 3): narrow across the line of
@@ -19,6 +20,8 @@ sight, wide along it (the depth from one view rests on the apparent size).
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import functools
 
 import cv2
 import numpy as np
@@ -37,6 +40,8 @@ class DetectorParams:
     roi_margin_px : added to the half size.
     min_area_px : smallest blob that may be the ball.
     n_rays : silhouette points sampled around the blob.
+    edge_window_px : the fine edge lies half-way between the colours this far inside and
+        outside the coarse edge (wide enough for demosaicing blur and a coarse error).
     edge_noise_floor_px : lower bound on the silhouette noise used in the covariance.
     edge_bias_px : systematic silhouette shift (colour mixing at the edge) allowed for in the
         covariance along the line of sight.
@@ -47,10 +52,11 @@ class DetectorParams:
     depth_range_m : plausible distances of the ball from the camera.
     """
 
-    roi_scale: float = 1.8
-    roi_margin_px: float = 12.0
+    roi_scale: float = 1.4
+    roi_margin_px: float = 16.0
     min_area_px: int = 40
     n_rays: int = 64
+    edge_window_px: float = 4.0
     edge_noise_floor_px: float = 0.3
     edge_bias_px: float = 0.3
     max_rms_px: float = 0.8
@@ -144,24 +150,29 @@ def _first_drop(values: np.ndarray, level: float, start: np.ndarray, step: float
     return start + (idx - 1 + frac) * step, ok
 
 
-def silhouette_points(prob: np.ndarray, bgr: np.ndarray, centre: np.ndarray, radius: float,
-                      n_rays: int, min_contrast_dn: float = 12.0) -> np.ndarray:
+def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, centre: np.ndarray,
+                      radius: float, n_rays: int, window_px: float = 4.0,
+                      min_contrast_dn: float = 12.0) -> np.ndarray:
     """Sub-pixel silhouette points (k, 2) along ``n_rays`` rays from a blob's ``centre`` (2,).
 
-    Coarse: where the smoothed probability ``prob`` (h, w) first falls through one half. Fine:
-    where the colour of ``bgr`` (h, w, 3) is half-way between the colours 3 px inside and
-    3 px outside the coarse edge (projected on their difference) -- the 50 % coverage point, free
+    ``centre`` and ``radius`` are in full-resolution pixels of ``bgr``; ``prob_half`` is the
+    probability map at half resolution (see :func:`to_bgr`).
+    Coarse: where the smoothed probability first falls through one half. Fine:
+    where the colour of ``bgr`` (h, w, 3) is half-way between the colours ``window_px`` inside
+    and outside the coarse edge (projected on their difference) -- the 50 % coverage point, free
     of the colour model's threshold. Points near the map border (a cut silhouette) or with too
     little contrast are left out.
     """
     angles = np.arange(n_rays) * (2.0 * np.pi / n_rays)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    step = 0.5
-    radii = np.arange(0.2 * radius, 1.6 * radius + 4.0, step)
-    smooth = cv2.blur(prob, (5, 5)).astype(np.float32)
-    coarse, ok = _first_drop(_profiles(smooth, centre, dirs, radii), 127.5, radii[0], step)
+    step = 0.5  # half-resolution pixels
+    radii = np.arange(0.1 * radius, 0.8 * radius + 2.0, step)
+    smooth = cv2.blur(prob_half, (3, 3)).astype(np.float32)
+    coarse, ok = _first_drop(_profiles(smooth, (centre - 0.5) / 2.0, dirs, radii), 127.5,
+                             radii[0], step)
+    coarse = 2.0 * coarse
     fine_step = 0.25
-    offsets = np.arange(-3.0, 3.0 + 1e-9, fine_step)
+    offsets = np.arange(-window_px, window_px + 1e-9, fine_step)
     colours = _profiles(bgr, centre, dirs, coarse[:, None] + offsets[None, :])
     inner, outer = colours[:, :2].mean(axis=1), colours[:, -2:].mean(axis=1)
     diff = inner - outer
@@ -169,7 +180,7 @@ def silhouette_points(prob: np.ndarray, bgr: np.ndarray, centre: np.ndarray, rad
     share = np.einsum("ikj,ij->ik", colours - outer[:, None], diff) / np.maximum(contrast2, 1e-6)[:, None]
     fine, ok_fine = _first_drop(share, 0.5, coarse + offsets[0], fine_step)
     pts = centre + dirs * fine[:, None]
-    h, w = prob.shape
+    h, w = bgr.shape[:2]
     inside = (pts[:, 0] > 4) & (pts[:, 0] < w - 5) & (pts[:, 1] > 4) & (pts[:, 1] < h - 5)
     return pts[ok & ok_fine & inside & (contrast2 > min_contrast_dn**2)]
 
@@ -188,84 +199,97 @@ def cone_from_three(rays: np.ndarray, triplets: np.ndarray):
     return normal, np.arccos(np.clip(np.abs(cos_half), 0.0, 1.0))
 
 
-def consensus_cone(rays: np.ndarray, tol_rad: float) -> np.ndarray:
-    """Inlier mask (n,) of the cone most silhouette rays (n, 3), ordered around it, agree on.
+@functools.lru_cache(maxsize=64)
+def _triplets(n: int) -> np.ndarray:
+    """Evenly spread index triplets (k, 3) into n rays ordered around a silhouette."""
+    spacings = sorted({max(n // 8, 1), max(n // 5, 1), max(n // 3, 1)})
+    i = np.arange(n)
+    return np.concatenate([np.stack([i, (i + s) % n, (i + 2 * s) % n], axis=1) for s in spacings])
 
-    Hypotheses from evenly spread triplets; a ray inside a hypothesis' cone costs nothing (an
-    occluder or the image border may cut the silhouette), a ray outside it counts against it.
+
+def consensus_cone(rays: np.ndarray, tol_rad: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Inlier mask (n,), axis (3,) and half angle of the cone most rays (n, 3) agree on.
+
+    The rays are ordered around the silhouette. Hypotheses come from evenly spread triplets; a
+    ray inside a hypothesis' cone costs nothing (an occluder or the image border may cut the
+    silhouette), a ray outside it counts against it.
     """
-    n = len(rays)
-    triplets = np.array([(i, (i + s) % n, (i + 2 * s) % n)
-                         for s in {max(n // 8, 1), max(n // 5, 1), max(n // 3, 1)}
-                         for i in range(n)])
-    axes, half = cone_from_three(rays, triplets)
-    angle = np.arccos(np.clip(rays @ axes.T, -1.0, 1.0))  # (n, k)
-    offset = angle - half[None, :]
+    axes, half = cone_from_three(rays, _triplets(len(rays)))
+    offset = np.arccos(np.clip(rays @ axes.T, -1.0, 1.0)) - half  # (n, k)
     inliers = np.abs(offset) < tol_rad
     score = inliers.sum(axis=0) - 2 * (offset > tol_rad).sum(axis=0)
-    return inliers[:, int(np.argmax(score))]
+    best = int(np.argmax(score))
+    return inliers[:, best], axes[best], float(half[best])
 
 
-def fit_sphere_cone(rays: np.ndarray, radius_m: float, iterations: int = 10):
-    """Sphere centre (3,) whose tangent cone from the origin holds the unit ``rays`` (n, 3).
+def fit_cone(rays: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares cone (axis (3,), half angle) around the origin through unit rays (n, 3).
 
-    Gauss-Newton on r_i = |c x e_i| - R; the Jacobian row is the unit vector from the ray
-    towards c. Returns the centre, residuals (n,) in metres and the Jacobian (n, 3).
+    On a cone e . a = cos(theta) for every ray e, linear in w = a / cos(theta): solve
+    E w = 1 in the least-squares sense (the plane through the rays' tips on the unit sphere).
     """
-    axis = rays.sum(axis=0)
-    axis /= np.linalg.norm(axis)
-    half_angle = np.mean(np.arccos(np.clip(rays @ axis, -1.0, 1.0)))
-    c = axis * radius_m / max(np.sin(half_angle), 1e-6)
-    for _ in range(iterations):
-        res, jac = cone_residuals(c, rays, radius_m)
-        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
-        c = c + step
-        if np.linalg.norm(step) < 1e-10:
-            break
-    res, jac = cone_residuals(c, rays, radius_m)
-    return c, res, jac
+    w = np.linalg.solve(rays.T @ rays, rays.sum(axis=0))
+    norm = float(np.sqrt(w @ w))
+    return w / norm, float(np.arccos(min(1.0 / norm, 1.0)))
 
 
 def cone_residuals(c: np.ndarray, rays: np.ndarray, radius_m: float):
-    """Residuals (n,) |c x e_i| - R in metres and their Jacobian (n, 3) at a centre c (3,)."""
+    """Residuals (n,) |c x e_i| - R in metres and their Jacobian (n, 3) at a centre c (3,).
+
+    The Jacobian row is the unit vector from the ray towards c.
+    """
     perp = c - (rays @ c)[:, None] * rays
-    dist = np.linalg.norm(perp, axis=1)
+    dist = np.sqrt(np.einsum("ij,ij->i", perp, perp))
     return dist - radius_m, perp / np.maximum(dist, 1e-12)[:, None]
 
 
 def robust_sphere_fit(rays: np.ndarray, radius_m: float, tol_rad: float, trim_sigmas: float,
                       floor_rad: float):
-    """Consensus, then Gauss-Newton on the inliers, re-trimmed at ``trim_sigmas`` robust sigmas.
+    """Consensus cone, then least squares on its inliers, re-trimmed at ``trim_sigmas`` sigmas.
 
-    Returns centre (3,), inlier mask (n,), residuals (k,) and Jacobian (k, 3) of the inliers.
+    Returns the sphere centre (3,) (on the cone's axis, at R / sin(theta)), the inlier mask
+    (n,), and the residuals (k,) and Jacobian (k, 3) of :func:`cone_residuals` at the inliers;
+    None with fewer than 6 inliers.
     """
-    keep = consensus_cone(rays, tol_rad)
-    for _ in range(3):
+    keep, axis, half = consensus_cone(rays, tol_rad)
+    for _ in range(4):
         if keep.sum() < 6:
-            break
-        c, _, _ = fit_sphere_cone(rays[keep], radius_m)
-        res_all, _ = cone_residuals(c, rays, radius_m)
-        dist = np.linalg.norm(c)
-        sigma = max(1.4826 * np.median(np.abs(res_all[keep])), floor_rad * dist)
-        new_keep = np.abs(res_all) < trim_sigmas * sigma
+            return None
+        axis, half = fit_cone(rays[keep])
+        offset = np.arccos(np.clip(rays @ axis, -1.0, 1.0)) - half
+        sigma = max(1.4826 * float(np.median(np.abs(offset[keep]))), floor_rad)
+        new_keep = np.abs(offset) < trim_sigmas * sigma
         if np.array_equal(new_keep, keep):
             break
         keep = new_keep
     if keep.sum() < 6:
         return None
-    c, res, jac = fit_sphere_cone(rays[keep], radius_m)
+    c = axis * radius_m / max(np.sin(half), 1e-9)
+    res, jac = cone_residuals(c, rays[keep], radius_m)
     return c, keep, res, jac
 
 
-def to_bgr(image: np.ndarray, bayer: bool) -> np.ndarray:
-    """BGR (h, w, 3) of a raw RGGB mosaic (h, w) or of a BGR image (returned as is)."""
+def to_bgr(image: np.ndarray, bayer: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Full- and half-resolution BGR ((h, w, 3), (h / 2, w / 2, 3)) of a region of an image.
+
+    ``image`` is a raw RGGB mosaic (h, w) with even h, w and an even offset, or BGR (h, w, 3).
+    Half resolution takes one 2 x 2 Bayer cell per pixel (R, mean of the Gs, B), whose centre
+    is at full-resolution coordinate 2 i + 0.5.
+    """
     if bayer:
         if image.ndim != 2:
             raise ValueError(f"a Bayer image must be (h, w), got {image.shape}")
-        return cv2.cvtColor(image, cv2.COLOR_BayerRGGB2BGR)
+        h, w = image.shape[0] & ~1, image.shape[1] & ~1
+        image = image[:h, :w]
+        green = cv2.addWeighted(image[0::2, 1::2], 0.5, image[1::2, 0::2], 0.5, 0.0)
+        half = cv2.merge([np.ascontiguousarray(image[1::2, 1::2]), green,
+                          np.ascontiguousarray(image[0::2, 0::2])])
+        return cv2.cvtColor(image, cv2.COLOR_BayerRGGB2BGR), half
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"a BGR image must be (h, w, 3), got {image.shape}")
-    return image
+    h, w = image.shape[0] & ~1, image.shape[1] & ~1
+    image = image[:h, :w]
+    return image, cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
 
 
 def find_ball(
@@ -294,12 +318,13 @@ def find_ball(
     roi = None if predicted_world is None else region_of_interest(
         camera, predicted_world, radius_m, params)
     r0, r1, c0, c1 = (0, h, 0, w) if roi is None else roi
-    bgr = to_bgr(image[r0:r1, c0:c1], bayer)
-    prob = model.probability_map(bgr)
-    blob = _largest_blob(prob, params.min_area_px)
+    bgr, bgr_half = to_bgr(image[r0:r1, c0:c1], bayer)
+    prob_half = model.probability_map(bgr_half)
+    blob = _largest_blob(prob_half, max(params.min_area_px // 4, 1))
     if blob is None:
         return None
-    pts = silhouette_points(prob, bgr.astype(np.float32), blob[0], blob[1], params.n_rays)
+    pts = silhouette_points(prob_half, bgr.astype(np.float32), 2.0 * blob[0] + 0.5,
+                            2.0 * blob[1], params.n_rays, params.edge_window_px)
     if len(pts) < params.min_inlier_fraction * params.n_rays:
         return None
     rays = pixel_rays(camera, pts + np.array([c0, r0], dtype=float))

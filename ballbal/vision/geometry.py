@@ -94,12 +94,12 @@ def project(camera: PinholeCamera, p_world: np.ndarray) -> np.ndarray:
 
 
 def undistort_normalized(
-    xy_d: np.ndarray, dist_coeffs: np.ndarray, iterations: int = 6
+    xy_d: np.ndarray, dist_coeffs: np.ndarray, iterations: int = 4
 ) -> np.ndarray:
     """Inverse of :func:`distort_normalized`: distorted normalized points (n, 2) -> (n, 2).
 
     Newton's method on the 2x2 Jacobian of the distortion, starting from the distorted point;
-    for the mild lenses of machine-vision cameras six steps reach ~1e-12.
+    for the mild lenses of machine-vision cameras four steps reach ~1e-13.
     """
     k1, k2, p1, p2, k3 = dist_coeffs
     xy_d = np.asarray(xy_d, dtype=float)

@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from ballbal.vision.ball_model import load_colour_model
-from ballbal.vision.detect import DetectorParams, cone_from_three, find_ball, fit_sphere_cone
+from ballbal.vision.detect import (
+    DetectorParams,
+    cone_from_three,
+    cone_residuals,
+    find_ball,
+    fit_cone,
+)
 from ballbal.vision.geometry import project, transform_points
 from ballbal.vision.render import (
     BallScene,
@@ -119,8 +125,10 @@ def test_cone_fit_recovers_a_sphere_exactly():
     phi = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     rays = (np.cos(half) * axis + np.sin(half) * (np.cos(phi)[:, None] * u
                                                   + np.sin(phi)[:, None] * v))
-    c, res, _ = fit_sphere_cone(rays[:15], RADIUS)  # a third of the silhouette is enough
+    fitted_axis, fitted_half = fit_cone(rays[:15])  # a third of the silhouette is enough
+    c = fitted_axis * RADIUS / np.sin(fitted_half)
     np.testing.assert_allclose(c, centre, atol=1e-9)
+    res, _ = cone_residuals(c, rays, RADIUS)
     assert np.max(np.abs(res)) < 1e-12
     axes, halves = cone_from_three(rays, np.array([[0, 10, 20]]))
     np.testing.assert_allclose(axes[0], axis, atol=1e-12)
