@@ -104,6 +104,22 @@ class CartesianLimits:
                                  3))
 
 
+    @cached_property
+    def half_extent_list(self) -> tuple[float, ...]:
+        """``half_extent`` as plain floats."""
+        return tuple(self.half_extent.tolist())
+
+    @cached_property
+    def max_velocity_list(self) -> tuple[float, ...]:
+        """``max_velocity`` as plain floats."""
+        return tuple(self.max_velocity.tolist())
+
+    @cached_property
+    def max_acceleration_list(self) -> tuple[float, ...]:
+        """``max_acceleration`` as plain floats."""
+        return tuple(self.max_acceleration.tolist())
+
+
 def _frozen(values) -> np.ndarray:
     array = np.array(values, dtype=float)
     array.setflags(write=False)
@@ -178,10 +194,13 @@ def frame_from_relative(c: np.ndarray, start: np.ndarray) -> np.ndarray:
     return frame
 
 
-def _braking_step(distance: np.ndarray, eps: np.ndarray) -> np.ndarray:
+def _braking_step(distance: float, eps: float) -> float:
     """Largest step u >= 0 with u + u^2 / (2 eps) <= distance (distance clipped at 0)."""
-    d = np.maximum(distance, 0.0)
-    return np.sqrt(eps * eps + 2.0 * eps * d) - eps
+    return math.sqrt(eps * eps + 2.0 * eps * max(distance, 0.0)) - eps
+
+
+#: The bound group of each coordinate, for the ``shaped`` flags.
+_AXIS_GROUP = (Violation.WORKSPACE,) * 3 + (Violation.TILT,) * 2 + (Violation.YAW,)
 
 
 def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: float,
@@ -202,32 +221,35 @@ def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: f
     -------
     c : (6,) the new command, u : (6,) its step, shaped : which bounds were active
         (the target outside the box, or a step the velocity / acceleration bound cut).
+
+    Each coordinate is a 1-D problem, solved with plain floats (six of them: faster than numpy
+    on the FRI thread's hot path).
     """
-    h = limits.half_extent
-    v_step = limits.max_velocity * (dt * velocity_scale)
-    eps = limits.max_acceleration * (dt * dt)
-    shaped = Violation.NONE
-    clipped = np.clip(target, -h, h)
-    outside = clipped != target
-    if outside.any():
-        for flag, group in _GROUPS:
-            if outside[group].any():
-                shaped |= flag
-    wanted = clipped - c_prev
-    fast = np.abs(wanted) > v_step
-    if fast.any():
-        shaped |= Violation.VELOCITY
-        wanted_step = np.clip(wanted, -v_step, v_step)
-    else:
-        wanted_step = wanted
-    if (np.abs(wanted_step - u_prev) > eps).any():
-        shaped |= Violation.ACCELERATION
-    # arrive at the target without overshoot, then respect walls, velocity, acceleration
-    approach = np.sign(wanted) * _braking_step(np.abs(wanted), eps)
-    high = np.minimum(np.minimum(v_step, _braking_step(h - c_prev, eps)), u_prev + eps)
-    low = np.maximum(np.maximum(-v_step, -_braking_step(h + c_prev, eps)), u_prev - eps)
-    u = np.clip(approach, low, np.maximum(high, low))
-    return c_prev + u, u, shaped
+    shaped = 0
+    steps = []
+    dt2 = dt * dt
+    for h, v_max, a_max, c, u_last, t, group in zip(
+            limits.half_extent_list, limits.max_velocity_list, limits.max_acceleration_list,
+            c_prev.tolist(), u_prev.tolist(), target.tolist(), _AXIS_GROUP):
+        v_step, eps = v_max * dt * velocity_scale, a_max * dt2
+        if t > h or t < -h:
+            shaped |= group
+            t = h if t > h else -h
+        wanted = t - c
+        if abs(wanted) > v_step:
+            shaped |= Violation.VELOCITY
+            wanted_step = v_step if wanted > 0 else -v_step
+        else:
+            wanted_step = wanted
+        if abs(wanted_step - u_last) > eps:
+            shaped |= Violation.ACCELERATION
+        # arrive at the target without overshoot, then respect walls, velocity, acceleration
+        approach = math.copysign(_braking_step(abs(wanted), eps), wanted)
+        high = min(v_step, _braking_step(h - c, eps), u_last + eps)
+        low = max(-v_step, -_braking_step(h + c, eps), u_last - eps)
+        steps.append(min(max(approach, low), max(high, low)))
+    u = np.array(steps)
+    return c_prev + u, u, Violation(shaped)
 
 
 def check_step(c_prev: np.ndarray, u_prev: np.ndarray, c: np.ndarray, dt: float,
