@@ -80,7 +80,7 @@ def turnaround(seconds: float, load: str) -> None:
                                           0.03 * math.sin(2 * t), 0])
         time.sleep(0.02)
     final = session.feedback()
-    stats = session.statistics()
+    stats = client.statistics()
     out = krc.communicate(timeout=30)[0]
     client.stop()
     transport.close()
@@ -95,7 +95,8 @@ def turnaround(seconds: float, load: str) -> None:
           f" overruns={counts.get('overruns')} worst tick lateness="
           f"{counts.get('worst_tick_late_us')} us; still in CMD at the end: "
           f"{final.state == fp.FriState.CMD}")
-    print(f"  client: rejected={stats.rejected} stale={stats.stale} "
+    print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
+          f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")
 
 

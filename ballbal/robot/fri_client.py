@@ -39,6 +39,7 @@ once per cycle.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import struct
@@ -169,6 +170,8 @@ class Statistics:
     turnaround_max: float
     krc_answer_rate: float
     krc_miss_counter: int
+    dropped_foreign: int = 0
+    send_errors: int = 0
 
 
 _U16 = struct.Struct("<H")
@@ -294,6 +297,7 @@ class FriSession:
     def receive(self, data: bytes, now: float) -> bytearray | None:
         """Process one datagram; return the answer to send, or None if it was rejected.
 
+        The answer is the session's own preallocated buffer: send it before the next call.
         Never raises for bad input: rejections are counted by field in :meth:`statistics`.
         """
         counts = self._counts
@@ -466,7 +470,10 @@ class FriClient:
     ones are counted as stale) and records the receive -> send time. It tries to raise itself to
     real-time priority (SCHED_FIFO; ignored without the permission) and shortens the
     interpreter's thread switch interval so that a busy controller thread cannot hold it off
-    for the default 5 ms.
+    for the default 5 ms. Other threads of the process still share the interpreter lock: keep
+    their Python-level work between releases short (numpy and OpenCV calls release it), or a
+    thread preempted while holding it delays the answer; on an overloaded host, run the client
+    in a process of its own.
 
     Parameters
     ----------
@@ -511,6 +518,12 @@ class FriClient:
             if answer is not None:
                 transport.send(answer)
                 session.record_turnaround(clock() - t0)
+
+    def statistics(self) -> Statistics:
+        """The session's counters plus the transport's (foreign datagrams, send errors)."""
+        return dataclasses.replace(self.session.statistics(),
+                                   dropped_foreign=self.transport.dropped_foreign,
+                                   send_errors=self.transport.send_errors)
 
     def wait_for(self, predicate: Callable[[Feedback], bool], timeout: float) -> bool:
         """Poll the feedback every ms until ``predicate(feedback)`` or ``timeout`` s pass."""

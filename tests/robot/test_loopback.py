@@ -112,6 +112,7 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
         assert not_perfect <= allowed_not_perfect(in_cmd), (
             f"{not_perfect} of {in_cmd} packets in command mode were not PERFECT")
         assert stats.rejected == 0 and stats.turnaround_p99 < 1e-3
+        assert client.statistics().dropped_foreign == 0
         # kill the client: the KRC drops to MON
         client.stop()
         rig.client_transport.close()
