@@ -38,10 +38,12 @@ import yaml
 
 from ballbal.config_schema import build, construct, describe, join
 from ballbal.control import trajectory as traj
+from ballbal.control.mpc import MpcSettings
 from ballbal.errors import ConfigError
 from ballbal.estimation.filter import EstimatorSettings
 from ballbal.model.params import BallParams, ModelParams, PlateParams
 from ballbal.model.state import INPUT_NAMES, POSE_NAMES, state_names
+from ballbal.rig.settings import RigSettings
 from ballbal.sim.metrics import MetricsSpec
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -88,7 +90,9 @@ class ControllerSettings:
 
     ``q`` maps state names to weights (defaults ``DEFAULT_Q``); ``r`` is the input weight, one
     number for all five inputs or a mapping by input name (thesis: 0.3). ``integral`` adds
-    integral action on the ball position with weight ``integral_weight``.
+    integral action on the ball position with weight ``integral_weight``. ``mpc`` (horizon,
+    max_tilt, max_acceleration) replaces the LQR's move by a constrained MPC with the same
+    weights and the LQR's terminal cost.
     """
 
     rate_hz: float = 50.0
@@ -97,6 +101,7 @@ class ControllerSettings:
     r: float | dict[str, float] = 0.3
     integral: bool = False
     integral_weight: float = 10.0
+    mpc: MpcSettings | None = None
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -223,6 +228,7 @@ class Experiment:
     initial: dict[str, float] = field(default_factory=dict)
     trajectory: TrajectorySection = field(default_factory=TrajectorySection)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
+    rig: RigSettings = field(default_factory=RigSettings)
     source: str = "<defaults>"
 
     @property
@@ -378,7 +384,7 @@ def _initial(data: Any, file: str, spin: bool) -> dict[str, float]:
 _SECTIONS = {
     "plate": PlateParams, "model": ModelSection, "robot": RobotSection,
     "controller": ControllerSettings, "noise": NoiseSettings, "delay": DelaySettings,
-    "simulation": SimulationSettings, "metrics": MetricsSpec,
+    "simulation": SimulationSettings, "metrics": MetricsSpec, "rig": RigSettings,
 }
 _TOP_KEYS = ("name", "description", "ball", *_SECTIONS, "estimator", "initial", "trajectory")
 
