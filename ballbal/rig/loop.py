@@ -1,0 +1,458 @@
+"""The rig loop: camera frames -> ball -> plate frame -> EKF -> LQR -> supervisor -> limits -> FRI.
+
+Threads. The FRI session (``robot/fri_client.py``) answers every KRC packet in a thread of its
+own; this loop runs in the caller's thread, one :meth:`RigLoop.step` per stereo frame (50 Hz),
+and only hands the session a new target pose. Between them sits :class:`FriTap`, a transport
+wrapper in the FRI thread that stamps every answer (receive and send time) and keeps its
+``cartPos`` in a preallocated ring; the loop drains the ring into ``fri.csv`` once per frame, so
+every command the KRC received is journaled and both latencies of ``run`` are measured, not
+assumed: FRI answer turnaround (receive -> send) and frame arrival -> first FRI answer carrying
+the new target.
+
+Time. One monotonic clock (``time.monotonic`` unless injected) stamps everything: frame capture
+and publication (the camera link uses the same clock), frame arrival, FRI feedback, commands.
+
+One step, for a frame captured at ``t_c`` that arrives at ``t``:
+
+1. ball finding in both images (:func:`~ballbal.vision.detect.find_ball`), in a region of
+   interest around the predicted ball (the last sighting plus its last frame-to-frame motion;
+   the whole image when lost), then :func:`~ballbal.vision.triangulate.triangulate`;
+2. into the plate frame with the plate pose measured by the robot at ``t_c`` (interpolated in
+   the history of FRI feedback) -- the ball is seen where the plate was, not where it is;
+3. the EKF (:class:`~ballbal.estimation.filter.BallPlateEstimator`, delay compensation by
+   replay): the ball measurement counts as ``delay.ball_frames`` old, the robot pose is taken
+   from ``delay.robot_frames`` frames before ``t``;
+4. the LQR of the design file plus the experiment's trajectory, whose time starts when the
+   supervisor enters BALANCE;
+5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command; the step is
+   checked against the Cartesian limits at the frame rate (violations go to the supervisor);
+   the FRI session then shapes every 2 ms step with the same limits;
+6. one journal row.
+
+Coordinates. The robot commands poses in its base frame W; the model's plate pose is relative to
+the home pose (translation only; the home is level), so ``u_model = u_robot - home``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ballbal.control.design import Design, command
+from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
+from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
+from ballbal.rig.settings import RigSettings
+from ballbal.rig.supervisor import Observation, State, Supervisor
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot import limits as lim
+from ballbal.vision.detect import find_ball
+from ballbal.vision.triangulate import Quality, to_plate, triangulate
+
+_CART = fp.CMD_OFFSET["cmd.cart_pos"]
+_HISTORY = 256  # FRI feedback samples kept (one per step): 5 s at 50 Hz
+
+
+class StereoFrameLike(Protocol):
+    """What the loop reads from a frame (``rig/camera_link.StereoFrame``): ``left``/``right``
+    are frames with an ``image`` ((h, w) raw Bayer) or None (that camera dropped the frame)."""
+
+    left: Any
+    right: Any
+    capture_time: float
+    publish_time: float
+
+
+class FrameReader(Protocol):
+    """A source of stereo frames (``rig/camera_link.CameraLinkReader``)."""
+
+    def read(self, timeout: float | None) -> StereoFrameLike | None: ...
+
+    def latest(self) -> StereoFrameLike | None: ...
+
+
+class FriTap:
+    """Wraps the FRI transport inside the FRI thread: stamps and keeps every answer sent.
+
+    Parameters
+    ----------
+    transport : the FRI client's transport (``recv``, ``drain``, ``send``).
+    clock : the loop's monotonic clock, s.
+    size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
+    """
+
+    def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192) -> None:
+        self.transport = transport
+        self._clock = clock
+        self.size = size
+        self.recv_time = np.zeros(size)
+        self.send_time = np.zeros(size)
+        self.cart = np.zeros((size, 12))
+        self.written = 0  # answers recorded; rows below it (mod size) are complete
+        self._received = math.nan
+
+    def recv(self, timeout: float | None) -> bytes | None:
+        data = self.transport.recv(timeout)
+        if data is not None:
+            self._received = self._clock()
+        return data
+
+    def drain(self) -> tuple[bytes | None, int]:
+        newest, count = self.transport.drain()
+        if newest is not None:
+            self._received = self._clock()
+        return newest, count
+
+    def send(self, data: bytes | bytearray | memoryview) -> bool:
+        ok = self.transport.send(data)
+        i = self.written % self.size
+        self.send_time[i] = self._clock()
+        self.recv_time[i] = self._received
+        self.cart[i] = np.frombuffer(data, "<f4", 12, _CART)
+        self.written += 1
+        return ok
+
+    def close(self) -> None:
+        self.transport.close()
+
+    def rows(self, start: int) -> tuple[int, np.ndarray]:
+        """(end, rows) of answers ``start .. end - 1``: (k, 14) recv time, send time, cartPos."""
+        end = self.written
+        start = max(start, end - self.size)
+        index = np.arange(start, end) % self.size
+        return end, np.column_stack([self.recv_time[index], self.send_time[index],
+                                     self.cart[index]])
+
+
+FRI_COLUMNS = ("t_recv", "t_send") + tuple(f"cart_{r}{c}" for r in range(3) for c in range(4))
+
+
+@dataclass(frozen=True)
+class Vision:
+    """The vision stage: the calibrated pair, the ball's colour model and radius.
+
+    :meth:`see` is all the loop asks of it (tests put a fake in its place).
+    """
+
+    left_camera: Any
+    right_camera: Any
+    colour_model: Any
+    radius: float
+
+    def _find(self, view: Any, camera: Any, predicted: np.ndarray | None):
+        if view is None:
+            return None
+        found = find_ball(view.image, camera, self.colour_model, self.radius, predicted)
+        if found is None and predicted is not None:  # lost in the region of interest
+            found = find_ball(view.image, camera, self.colour_model, self.radius)
+        return found
+
+    def see(self, frame: StereoFrameLike, predicted_world: np.ndarray | None):
+        """(left view, right view, stereo measurement in W) of one frame; the views are None
+        where the ball was not found. ``predicted_world`` (3,) centres the regions of interest."""
+        left = self._find(frame.left, self.left_camera, predicted_world)
+        right = self._find(frame.right, self.right_camera, predicted_world)
+        return left, right, triangulate(left, right, self.left_camera, self.right_camera)
+
+
+class PoseHistory:
+    """The last :data:`_HISTORY` measured plate poses with their times, for interpolation."""
+
+    def __init__(self) -> None:
+        self.t = np.full(_HISTORY, -math.inf)
+        self.pose = np.zeros((_HISTORY, 5))
+        self._n = 0
+
+    def add(self, t: float, pose: np.ndarray) -> None:
+        if self._n and t <= self.t[(self._n - 1) % _HISTORY]:
+            return
+        self.t[self._n % _HISTORY], self.pose[self._n % _HISTORY] = t, pose
+        self._n += 1
+
+    def at(self, t: float) -> np.ndarray | None:
+        """(5,) pose at ``t`` (linear interpolation; the nearest end outside), None if empty."""
+        if not self._n:
+            return None
+        order = np.arange(self._n - min(self._n, _HISTORY), self._n) % _HISTORY
+        times, poses = self.t[order], self.pose[order]
+        return np.array([np.interp(t, times, poses[:, k]) for k in range(5)])
+
+
+def journal_columns(spin: bool) -> tuple[str, ...]:
+    """Columns of the step journal (``journal.csv``)."""
+    names = state_names(spin)
+    return (("t", "t_capture", "t_publish", "frame_ok", "seen_left", "seen_right",
+             "u_left_px", "v_left_px", "u_right_px", "v_right_px",
+             "p_world_x", "p_world_y", "p_world_z", "quality", "mahalanobis2",
+             "meas_x_B", "meas_y_B", "meas_z_B", "ball_status")
+            + tuple("hat_" + n for n in names) + ("ref_x_B", "ref_y_B")
+            + tuple("ref_" + n for n in POSE_NAMES) + tuple("ctrl_" + n for n in POSE_NAMES)
+            + tuple("cmd_" + n for n in POSE_NAMES) + tuple("msr_" + n for n in POSE_NAMES)
+            + ("state", "fri_quality", "commanding", "limit_violations", "t_ref",
+               "true_x_B", "true_y_B", "t_vision", "t_command"))
+
+
+class RigLoop:
+    """One :meth:`step` per stereo frame; see the module docstring.
+
+    Parameters
+    ----------
+    experiment : the validated experiment (model, estimator, delays, trajectory, metrics).
+    design : the controller (its ``sample_time`` is the frame period).
+    vision : cameras, colour model and ball radius.
+    fri : the FRI session (``set_target_pose``, ``feedback``).
+    settings : the rig settings (supervisor, limits, home pose).
+    journal : where each step's row goes (columns :func:`journal_columns`), or None.
+    events : the event log (transitions, notes), or None.
+    clock : the monotonic clock, s.
+    """
+
+    def __init__(self, experiment: Any, design: Design, vision: Vision, fri: Any,
+                 settings: RigSettings, journal: Any = None, events: Any = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.experiment, self.design, self.vision, self.fri = experiment, design, vision, fri
+        self.settings, self.journal, self.events, self._clock = settings, journal, events, clock
+        self.period = design.sample_time
+        self.spin = experiment.model_params.has_spin
+        self._model = plant_model(experiment.model_params, experiment.estimator, self.period)
+        self._reference = experiment.reference
+        self.history = PoseHistory()
+        feedback = fri.feedback()
+        if feedback is None:
+            raise RuntimeError("no FRI feedback yet: start the FRI client and wait for a packet")
+        start = np.asarray(feedback.msr_pose, dtype=float)
+        home = np.array(settings.home_pose if settings.home_pose is not None else start)
+        home[3:] = 0.0
+        self.home = home
+        moved = np.abs(start - home).max() > 1e-4
+        self.supervisor = Supervisor(settings.supervisor, home, start if moved else None)
+        self.history.add(feedback.time, start)
+        self._u_model = start - home  # the command held so far, model coordinates
+        self._sent = start.copy()
+        self._sent_step = np.zeros(6)
+        self._integral = np.zeros(2)
+        self._balance_since: float | None = None
+        self._last_seen: list[np.ndarray] = []  # recent sightings in W, for the ROI
+        self._lost = 0
+        self._restart_estimator(start - home, np.zeros(2))
+        self._warm_up()
+        self.steps = 0
+        self.counts = {"frames": 0, "missing_frames": 0, "seen": 0, "rejected": 0,
+                       "limit_violations": 0, "estimator_restarts": 0}
+        self.last: dict[str, Any] = {}
+
+    # -- pieces ---------------------------------------------------------------------------------
+
+    def _restart_estimator(self, pose_model: np.ndarray, ball: np.ndarray) -> None:
+        x0 = np.zeros(len(state_names(self.spin)))
+        x0[POSE], x0[BALL_POS] = pose_model, ball
+        P0 = initial_covariance(self.experiment.estimator, self.spin)
+        self.estimator = BallPlateEstimator(self._model, self.experiment.estimator, x0, P0)
+
+    def _warm_up(self) -> None:
+        """One step of a throwaway estimator, so that loading (or compiling) the estimator's
+        kernels happens now and not in the first step of the real-time loop."""
+        spare = BallPlateEstimator(self._model, self.experiment.estimator, self.estimator.x,
+                                   self.estimator.P)
+        for _ in range(self.experiment.delay.ball_frames + 2):
+            spare.step(self._u_model, self._u_model, np.zeros(2))
+
+    def _predicted_world(self) -> np.ndarray | None:
+        if not self._last_seen or self._lost > 2:
+            return None
+        if len(self._last_seen) == 2 and self._lost == 0:
+            return 2 * self._last_seen[1] - self._last_seen[0]
+        return self._last_seen[-1]
+
+    def _limit_violations(self, target: np.ndarray) -> int:
+        """How many position bounds (workspace, tilt, yaw) the controller's ``target`` breaks.
+
+        Rate bounds are not counted: a target further than one frame's worth of speed is
+        legitimate (the FRI session shapes every 2 ms step to the velocity and acceleration
+        bounds); a controller that keeps asking for poses outside the box is not.
+        """
+        start = lim.frame_from_pose(self.home)
+        c_prev = lim.relative_coordinates(lim.frame_from_pose(self._sent), start)
+        c = lim.relative_coordinates(lim.frame_from_pose(target), start)
+        broken = lim.check_step(c_prev, self._sent_step, c, self.period, self.settings.limits)
+        broken &= lim.Violation.WORKSPACE | lim.Violation.TILT | lim.Violation.YAW
+        return bin(int(broken)).count("1")
+
+    # -- one step -------------------------------------------------------------------------------
+
+    def step(self, frame: StereoFrameLike | None, t: float | None = None) -> State:
+        """Process one frame (None: none arrived in time) that arrived at ``t`` (default: now)."""
+        t = self._clock() if t is None else t
+        feedback = self.fri.feedback()
+        commanding = bool(feedback is not None and feedback.commanding)
+        quality = int(feedback.quality) if commanding else 0
+        if feedback is not None:
+            self.history.add(feedback.time, np.asarray(feedback.msr_pose, dtype=float))
+        self.counts["frames" if frame is not None else "missing_frames"] += 1
+        left = right = measurement = p_plate = None
+        z_ball = None
+        if frame is not None:
+            left, right, measurement = self.vision.see(frame, self._predicted_world())
+            plate_pose = self.history.at(frame.capture_time)
+            if measurement.quality is Quality.OK and plate_pose is not None:
+                p_plate, _ = to_plate(measurement, _homogeneous(plate_pose))
+                z_ball = p_plate[:2]
+        seen = z_ball is not None
+        if seen:
+            self._last_seen = (self._last_seen + [measurement.p_world])[-2:]
+            self.counts["seen"] += 1
+        t_vision = self._clock()
+        state = self.supervisor.state
+        if seen and state is State.WAIT and self._lost > self.settings.supervisor.max_lost_frames:
+            self._restart_estimator(self.estimator.x[POSE], z_ball)  # a ball put (back) on
+            self.counts["estimator_restarts"] += 1
+        self._lost = 0 if seen else self._lost + 1
+        robot_delay = self.experiment.delay.robot_frames * self.period
+        z_robot = self.history.at(t - robot_delay)
+        estimate = self.estimator.step(self._u_model, None if z_robot is None
+                                       else z_robot - self.home, z_ball)
+        if estimate.ball not in ("fused", "absent", "too_old"):
+            self.counts["rejected"] += 1
+        t_ref = 0.0 if self._balance_since is None else t - self._balance_since
+        x_ref = self._reference.states(np.array([t_ref]), self.spin)[0]
+        r = self._reference.command(np.array([t_ref]))[0]
+        u_ctrl = command(self.design, estimate.x, x_ref, r, self._integral) + self.home
+        violations = self._limit_violations(u_ctrl) if state is State.BALANCE else 0
+        self.counts["limit_violations"] += violations
+        finite = bool(np.isfinite(estimate.x).all())
+        decision = self.supervisor.step(t, Observation(
+            seen, estimate.x[BALL_POS], quality, finite,
+            u_ctrl if np.isfinite(u_ctrl).all() else np.full(5, np.nan), violations))
+        self.fri.set_target_pose(decision.command)
+        t_command = self._clock()
+        for transition in decision.transitions:
+            if self.events is not None:
+                self.events.write(transition.as_event())
+        if decision.state is State.BALANCE:
+            if self._balance_since is None:
+                self._balance_since = t
+            self._integral += self.period * (estimate.x[BALL_POS] - x_ref[BALL_POS])
+        else:
+            self._balance_since, self._integral = None, np.zeros(2)
+        self._sent_step = _coordinates_step(self.home, self._sent, decision.command)
+        self._sent = decision.command
+        self._u_model = decision.command - self.home
+        self.steps += 1
+        self.last = dict(t=t, state=decision.state, ball=estimate.x[BALL_POS].copy(),
+                         seen=seen, quality=quality, latency=t_command - t,
+                         frame_latency=(t - frame.capture_time) if frame is not None else math.nan)
+        if self.journal is not None:
+            self._journal_row(t, frame, left, right, measurement, p_plate, estimate, x_ref, r,
+                              u_ctrl, decision, feedback, quality, commanding, violations, t_ref,
+                              t_vision, t_command)
+        return decision.state
+
+    def _journal_row(self, t, frame, left, right, measurement, p_plate, estimate, x_ref, r,
+                     u_ctrl, decision, feedback, quality, commanding, violations, t_ref,
+                     t_vision, t_command) -> None:
+        nan3 = [math.nan] * 3
+        true_ball = _true_ball(frame)
+        msr = feedback.msr_pose.tolist() if feedback is not None else [math.nan] * 5
+        row = [t,
+               frame.capture_time if frame is not None else math.nan,
+               frame.publish_time if frame is not None else math.nan,
+               int(frame is not None), int(left is not None), int(right is not None),
+               *(left.centre_px.tolist() if left is not None else [math.nan] * 2),
+               *(right.centre_px.tolist() if right is not None else [math.nan] * 2),
+               *(measurement.p_world.tolist() if measurement is not None
+                 and measurement.p_world is not None else nan3),
+               measurement.quality.value if measurement is not None else "none",
+               float(measurement.mahalanobis2) if measurement is not None else math.nan,
+               *(p_plate.tolist() if p_plate is not None else nan3),
+               estimate.ball, *estimate.x.tolist(), *x_ref[BALL_POS].tolist(),
+               *r.tolist(), *u_ctrl.tolist(), *decision.command.tolist(), *msr,
+               decision.state.value, int(quality), int(commanding), int(violations),
+               float(t_ref), *true_ball, t_vision, t_command]
+        self.journal.append(row)
+
+
+def _homogeneous(pose: np.ndarray) -> np.ndarray:
+    """(4, 4) world_from_plate of a plate pose (5,)."""
+    out = np.eye(4)
+    out[:3] = lim.frame_from_pose(pose)
+    return out
+
+
+def _coordinates_step(home: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """(6,) the step of the limit coordinates (relative to ``home``) from ``before`` to ``after``."""
+    start = lim.frame_from_pose(home)
+    return (lim.relative_coordinates(lim.frame_from_pose(after), start)
+            - lim.relative_coordinates(lim.frame_from_pose(before), start))
+
+
+def _true_ball(frame: Any) -> list[float]:
+    """[x_B, y_B] in P of a frame's ground truth (virtual rig; journaled for the run's metrics,
+    never used by the loop), NaN when there is none."""
+    ball = getattr(frame, "ball_world", None)
+    plate = getattr(frame, "plate_pose", None)
+    if ball is None or plate is None:
+        return [math.nan, math.nan]
+    p_plate = lim.frame_from_pose(np.asarray(plate, dtype=float))
+    rel = p_plate[:, :3].T @ (np.asarray(ball, dtype=float) - p_plate[:, 3])
+    return rel[:2].tolist()
+
+
+@dataclass
+class DriveResult:
+    """How a drive ended: steps taken, wall time (s), whether the plate ended levelled
+    (STOPPED) and why the run ended."""
+
+    steps: int
+    duration: float
+    stopped_cleanly: bool
+    reason: str
+
+
+def drive(loop: RigLoop, reader: FrameReader, duration: float, *, tap: FriTap | None = None,
+          fri_journal: Any = None, status: Any = None,
+          should_stop: Callable[[], bool] = lambda: False,
+          on_step: Callable[[RigLoop], None] | None = None, stop_timeout: float = 15.0,
+          clock: Callable[[], float] = time.monotonic) -> DriveResult:
+    """Run ``loop`` on ``reader``'s frames for ``duration`` s or until ``should_stop()``, then
+    level the plate (supervisor stop) and return once it is STOPPED (or after ``stop_timeout``).
+
+    Each iteration takes the newest frame (older unread ones are skipped: they would only add
+    latency), or steps without one when none came within ``settings.frame_timeout``; then
+    appends the FRI answers of the tap to ``fri_journal`` and refreshes ``status``.
+    """
+    start = clock()
+    timeout = loop.settings.frame_timeout
+    tap_index = tap.written if tap is not None else 0
+    stopping_since: float | None = None
+    reason = "duration reached"
+    while True:
+        frame = reader.read(timeout)
+        if frame is not None:
+            frame = reader.latest() or frame
+        state = loop.step(frame)
+        if tap is not None and fri_journal is not None:
+            tap_index, rows = tap.rows(tap_index)
+            for row in rows.tolist():
+                fri_journal.append(row)
+        if status is not None:
+            status.update(loop.last, loop.counts, lambda: _turnaround(loop.fri))
+        if on_step is not None:
+            on_step(loop)
+        now = clock()
+        if stopping_since is None and (now - start >= duration or should_stop()):
+            if now - start < duration:
+                reason = "stop requested"
+            loop.supervisor.stop()
+            stopping_since = now
+        if stopping_since is not None and (state is State.STOPPED
+                                           or now - stopping_since > stop_timeout):
+            return DriveResult(loop.steps, now - start, state is State.STOPPED, reason)
+
+
+def _turnaround(fri: Any) -> tuple[float, float]:
+    stats = fri.statistics()
+    return stats.turnaround_p50, stats.turnaround_p99

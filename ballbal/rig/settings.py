@@ -1,0 +1,140 @@
+"""Settings of the rig loop (the experiment's ``rig:`` section): supervisor, limits, FRI, cameras.
+
+Everything ``ballbal run`` needs beyond the experiment's model, controller and estimator, as one
+frozen :class:`RigSettings`, built from a mapping with :func:`rig_settings_from_mapping` (strict:
+unknown keys and bad values are one-line ``ConfigError``\\ s naming the key path). Example::
+
+    rig:
+      supervisor: {catch_radius: 0.03, max_lost_frames: 5}
+      limits: {workspace_half_extent: [0.3, 0.3, 0.1], max_tilt: 0.26}
+      fri: {client_port: 49938, krc_port: 49939}
+      cameras: {left: "0", right: "1"}          # the real rig only
+      frame_timeout: 0.03
+
+The Cartesian workspace default is +-0.3 m in x and y about the start pose (the set-point step
+y_P 0 -> 0.2 m needs more than the FRI client's default of 0.15 m); the other limits are the FRI
+client's defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ballbal.config_schema import build
+from ballbal.rig.supervisor import SupervisorSettings
+from ballbal.robot.limits import CartesianLimits
+
+#: The calibration that ships for the virtual rig.
+VIRTUAL_RIG_CALIBRATION = Path(__file__).resolve().parents[2] / "calib" / "virtual-rig.yaml"
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: must be a positive number, got {value!r}")
+
+
+def _port(name: str, value: int) -> None:
+    if not 0 <= value <= 65535:
+        raise ValueError(f"{name}: a UDP port is 0..65535, got {value!r}")
+
+
+@dataclass(frozen=True)
+class FriSettings:
+    """``rig.fri``: addresses and ports of the FRI link (the PC binds ``client_*``).
+
+    Attributes
+    ----------
+    client_host, client_port : the PC's address and UDP port (the KRC sends to it).
+    krc_host : the KRC's address (datagrams from any other host are dropped).
+    krc_port : the KRC's UDP port, or None to accept any port of ``krc_host``.
+    ramp_time : s over which the velocity bound ramps up after entering command mode.
+    command_timeout : s to wait for the KRC to enter command mode.
+    """
+
+    client_host: str = "127.0.0.1"
+    client_port: int = 49938
+    krc_host: str = "127.0.0.1"
+    krc_port: int | None = None
+    ramp_time: float = 0.5
+    command_timeout: float = 5.0
+
+    def __post_init__(self) -> None:
+        _port("client_port", self.client_port)
+        if self.krc_port is not None:
+            _port("krc_port", self.krc_port)
+        _positive("ramp_time", self.ramp_time)
+        _positive("command_timeout", self.command_timeout)
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """``rig.cameras``: the real rig's camera sources (an OpenCV index or URL, a GenICam serial,
+    or a folder of images), None for the virtual rig, whose cameras arrive over the camera link.
+
+    Attributes
+    ----------
+    left, right : source specifications.
+    pair_tolerance : s within which a left and a right frame count as one stereo pair.
+    """
+
+    left: str | None = None
+    right: str | None = None
+    pair_tolerance: float = 0.005
+
+    def __post_init__(self) -> None:
+        _positive("pair_tolerance", self.pair_tolerance)
+        if (self.left is None) != (self.right is None):
+            raise ValueError("left: give both camera sources or neither")
+
+
+@dataclass(frozen=True)
+class RigLimits(CartesianLimits):
+    """The FRI client's Cartesian limits with the rig's larger workspace box (m, half sides about
+    the start pose), so that a ``limits:`` block that leaves it out keeps the rig's box."""
+
+    workspace_half_extent: tuple[float, float, float] = (0.3, 0.3, 0.1)
+
+
+@dataclass(frozen=True)
+class RigSettings:
+    """The experiment's ``rig:`` section.
+
+    Attributes
+    ----------
+    supervisor : safety thresholds and levelling rates.
+    limits : bounds every FRI command passes (relative to the start pose).
+    fri : the FRI link.
+    cameras : the real rig's camera sources.
+    virtual : settings passed to the virtual rig (its own section; see ``rig/virtual.py``).
+    home_pose : (5,) level home pose of the plate in the robot base frame, [m, m, m, rad, rad];
+        None: the measured pose at start with its tilts set to zero.
+    frame_timeout : s without a camera frame after which the loop steps on a missing frame
+        (about 1.5 frames: a lost frame must count as one for the supervisor).
+    status_rate_hz : refresh rate of the live status line.
+    """
+
+    supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
+    limits: RigLimits = field(default_factory=RigLimits)
+    fri: FriSettings = field(default_factory=FriSettings)
+    cameras: CameraSettings = field(default_factory=CameraSettings)
+    virtual: dict[str, Any] = field(default_factory=dict)
+    home_pose: tuple[float, float, float, float, float] | None = None
+    frame_timeout: float = 0.03
+    status_rate_hz: float = 5.0
+
+    def __post_init__(self) -> None:
+        _positive("frame_timeout", self.frame_timeout)
+        _positive("status_rate_hz", self.status_rate_hz)
+        if self.home_pose is not None and not all(map(math.isfinite, self.home_pose)):
+            raise ValueError(f"home_pose: must be 5 finite numbers, got {self.home_pose!r}")
+        if self.home_pose is not None and (self.home_pose[3] or self.home_pose[4]):
+            raise ValueError("home_pose: the home pose is level (alpha_x = alpha_y = 0)")
+
+
+def rig_settings_from_mapping(data: Any, file: str = "<defaults>", path: str = "rig"
+                              ) -> RigSettings:
+    """Validate a parsed ``rig:`` mapping (None: all defaults); ConfigError names the key path."""
+    return build(RigSettings, data, file, path)

@@ -1,0 +1,145 @@
+"""The rig loop on a deterministic one-thread rig (simulated KRC, FRI session, plant, fake vision).
+
+What could fail: the catch rule, the plate frame at capture time, the delay-compensated EKF and
+the LQR acting together on a ball that really rolls; a fault that must level the plate without
+a jump; the limits of every command the KRC received; the journal's columns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ballbal.config import default_experiment
+from ballbal.control.design import design_experiment
+from ballbal.rig.log import Journal, read_events, read_journal, EventLog
+from ballbal.rig.loop import FRI_COLUMNS, FriTap, PoseHistory, RigLoop, drive, journal_columns
+from ballbal.rig.settings import RigSettings
+from ballbal.robot import limits as lim
+from ballbal.robot.transport import memory_pair
+
+from sync_rig import CYCLE, HOME, FakeVision, RigReader, SyncRig, start_commanding
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    return default_experiment()
+
+
+@pytest.fixture(scope="module")
+def design(experiment):
+    return design_experiment(experiment)
+
+
+def run(experiment, design, tmp_path, seconds, ball=(0.01, -0.005), setup=None, vision=None,
+        settings=RigSettings(), on_step=None):
+    rig = SyncRig(experiment, settings.limits, ball=ball)
+    if setup is not None:
+        setup(rig)
+    assert start_commanding(rig)
+    journal = Journal(tmp_path / "journal.csv", journal_columns(True), fsync_interval=None)
+    events = EventLog(tmp_path / "events.jsonl", fsync_interval=None)
+    loop = RigLoop(experiment, design, vision or FakeVision(np.random.default_rng(3)),
+                   rig.session, settings, journal, events, clock=lambda: rig.t)
+    result = drive(loop, RigReader(rig), seconds, on_step=on_step, clock=lambda: rig.t)
+    journal.close()
+    events.close()
+    return rig, loop, result, read_journal(tmp_path / "journal.csv"), read_events(
+        tmp_path / "events.jsonl")
+
+
+def assert_commands_within_limits(rig, limits):
+    """Every cartPos the KRC received passes the limits at the 2 ms cycle, relative to the
+    session's start frame."""
+    start = rig.session.start_frame
+    c = np.array([lim.relative_coordinates(frame, start) for _, frame in rig.sent])
+    steps = np.diff(c, axis=0)
+    for k in range(2, len(c)):
+        assert lim.check_step(c[k - 1], steps[k - 2], c[k], CYCLE, limits, 1e-5) == 0, k
+
+
+def test_catches_the_ball_from_wait_and_holds_it(experiment, design, tmp_path):
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 6.0)
+    transitions = [e for e in events if e["kind"] == "transition"]
+    assert transitions[0]["from"] == "WAIT" and transitions[0]["to"] == "BALANCE"
+    caught = transitions[0]["t"]
+    assert 0.5 <= caught - rows["t"].iloc[0] < 1.0  # seen near the centre for 0.5 s
+    assert result.stopped_cleanly and rows["state"].iloc[-1] == "STOPPED"
+    balancing = rows[(rows["state"] == "BALANCE") & (rows["t"] > caught + 2.0)]
+    error = np.hypot(balancing["true_x_B"], balancing["true_y_B"])
+    assert len(balancing) > 100 and np.sqrt(np.mean(error**2)) < 0.003
+    # the estimate in P agrees with the truth, although the camera sees the ball 60 ms late
+    assert np.abs(balancing["hat_x_B"] - balancing["true_x_B"]).max() < 0.004
+    assert rig.krc.faults == [] and rig.krc.counts["missed"] == 0
+    assert_commands_within_limits(rig, RigSettings().limits)
+
+
+def test_blackout_faults_and_levels_the_plate_without_a_jump(experiment, design, tmp_path):
+    def blackout(rig):
+        rig.blackout = (2.5, 2.8)
+
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 6.0, setup=blackout)
+    transitions = [(e["from"], e["to"], e["cause"]) for e in events if e["kind"] == "transition"]
+    assert transitions[1][:2] == ("BALANCE", "FAULT") and "vision lost" in transitions[1][2]
+    assert ("FAULT", "LEVEL") in [t[:2] for t in transitions]
+    levelled = rows[rows["state"] == "LEVEL"]
+    assert len(levelled) > 0
+    last = rows.iloc[-1]
+    assert abs(last["cmd_alpha_x"]) < 1e-9 and abs(last["cmd_alpha_y"]) < 1e-9
+    assert rig.krc.faults == []  # no interpolation error: no jump anywhere
+    commands = rows[[f"cmd_{n}" for n in ("x_P", "y_P", "z_P", "alpha_x", "alpha_y")]].to_numpy()
+    assert np.abs(np.diff(commands[:, 3:], axis=0)).max() < 0.01  # rad per frame
+    assert_commands_within_limits(rig, RigSettings().limits)
+
+
+def test_dropouts_outliers_and_packet_loss_keep_the_ball_on(experiment, design, tmp_path):
+    def faults(rig):
+        rig.dropout_rate, rig.packet_loss = 0.10, 0.01
+
+    vision = FakeVision(np.random.default_rng(5), outlier_rate=0.05)
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 6.0, setup=faults,
+                                          vision=vision)
+    states = [e["to"] for e in events if e["kind"] == "transition"]
+    assert states[0] == "BALANCE" and "FAULT" not in states
+    assert rig.on_plate
+    balancing = rows[rows["state"] == "BALANCE"]
+    assert np.hypot(balancing["true_x_B"], balancing["true_y_B"]).max() < 0.03
+    assert loop.counts["rejected"] > 3  # the outliers were seen and gated
+    assert (rows["ball_status"] == "absent").sum() > 20  # dropped frames
+    assert rig.krc.faults == []
+
+
+def test_no_ball_keeps_the_plate_home(experiment, design, tmp_path):
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 1.5, ball=None)
+    assert set(rows["state"]) <= {"WAIT", "STOPPED"}
+    commands = rows[["cmd_x_P", "cmd_y_P", "cmd_z_P", "cmd_alpha_x", "cmd_alpha_y"]].to_numpy()
+    assert np.allclose(commands, HOME, atol=1e-4)
+    assert (rows["seen_left"] == 0).all()
+
+
+def test_journal_columns_and_fri_tap(experiment):
+    columns = journal_columns(True)
+    assert len(set(columns)) == len(columns)
+    assert "hat_sigma" in columns and "hat_x_B" in columns and "cmd_alpha_y" in columns
+    krc, client = memory_pair()
+    times = iter(np.arange(100) * 0.001)
+    tap = FriTap(client, lambda: next(times), size=4)
+    answer = bytearray(264)
+    frame = np.arange(12, dtype="<f4")
+    answer[172:172 + 48] = frame.tobytes()
+    for _ in range(6):
+        krc.send(b"x")
+        assert tap.recv(0.1) == b"x"
+        tap.send(answer)
+    end, rows = tap.rows(0)
+    assert end == 6 and rows.shape == (4, len(FRI_COLUMNS))  # the ring keeps the newest 4
+    assert np.all(rows[:, 1] > rows[:, 0]) and np.allclose(rows[:, 2:], frame)
+
+
+def test_pose_history_interpolates_and_holds_the_ends():
+    history = PoseHistory()
+    assert history.at(0.0) is None
+    history.add(1.0, np.zeros(5))
+    history.add(2.0, np.ones(5))
+    assert np.allclose(history.at(1.25), 0.25)
+    assert np.allclose(history.at(5.0), 1.0) and np.allclose(history.at(0.0), 0.0)
