@@ -51,6 +51,8 @@ class FilterModel:
     H : (m, n) measurement Jacobian, or a callable of x giving one.
     Q : (n, n) process noise covariance over one frame.
     R : (m, m) measurement noise covariance.
+    predict_update : optional ``(x, P, u, z) -> (x, P)`` doing ``ekf.predict`` then ``ekf.update``
+        (z (m,), NaN rows absent) in one compiled call; it must give the same result.
     """
 
     transition: Transition
@@ -58,6 +60,8 @@ class FilterModel:
     H: np.ndarray | Callable[[np.ndarray], np.ndarray]
     Q: np.ndarray
     R: np.ndarray
+    predict_update: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                             tuple[np.ndarray, np.ndarray]] | None = None
 
     @property
     def n_states(self) -> int:
@@ -168,11 +172,12 @@ class FifoReplay:
             frame.unjudged[c] = True
         complete = self.now - self._max_delay
         x, P = self.anchor_x, self.anchor_P
-        for frame in tuple(self.frames):
+        frames = self.frames
+        for frame in list(frames):
             x, P = advance(self.model, x, P, frame)
             if frame.time <= complete:
                 self.anchor_x, self.anchor_P = x, P
-                self.frames.popleft()
+                frames.popleft()
         self.x, self.P = x, P
         return x, P
 

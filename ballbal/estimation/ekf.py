@@ -15,7 +15,9 @@ this frame" (a dropped camera frame): ``update`` then returns the prior unchange
 (e.g. the robot pose arrived, the ball did not); non-finite entries of z count as absent.
 
 The matrix arithmetic runs in numba-compiled kernels: at n = 19 the per-call overhead of a dozen
-numpy operations would otherwise dominate the step.
+numpy operations would otherwise dominate the step. The kernels ``propagate_covariance_kernel``
+and ``masked_update_kernel`` are public so that a compiled model can fuse predict and update into
+one call (see ``FilterModel.predict_update``); ``predict``/``update`` are the reference.
 """
 
 from __future__ import annotations
@@ -68,7 +70,8 @@ class UpdateResult:
 
 
 @numba.njit(cache=True)
-def _propagate_covariance(F, P, Q):  # pragma: no cover - compiled
+def propagate_covariance_kernel(F, P, Q):  # pragma: no cover - compiled
+    """``F P F^T + Q`` (n, n), symmetrised."""
     P_next = F @ P @ F.T + Q
     return 0.5 * (P_next + P_next.T)
 
@@ -172,7 +175,9 @@ def predict(x: np.ndarray, P: np.ndarray, u: np.ndarray, transition: Transition,
     P_pred : (n, n) ``F P F^T + Q``, symmetrised.
     """
     x_next, F = transition(x, u)
-    return x_next, _propagate_covariance(F, P, Q)
+    return x_next, propagate_covariance_kernel(np.ascontiguousarray(F, dtype=float),
+                                               np.ascontiguousarray(P, dtype=float),
+                                               np.ascontiguousarray(Q, dtype=float))
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray | None, h: Measurement | None,
@@ -194,9 +199,9 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray | None, h: Measurement | 
     -------
     UpdateResult with the posterior, the innovation, S and the NIS on the rows used.
     """
-    x = np.asarray(x, dtype=float)
-    P = np.asarray(P, dtype=float)
-    R = np.asarray(R, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
+    P = np.ascontiguousarray(P, dtype=float)
+    R = np.ascontiguousarray(R, dtype=float)
     if z is None:
         return _unchanged(x, P, np.zeros(R.shape[0], dtype=bool))
     z = np.asarray(z, dtype=float)
@@ -205,14 +210,18 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray | None, h: Measurement | 
         present &= mask
     H_full = np.asarray(H(x) if callable(H) else H, dtype=float)
     predicted = H_full @ x if h is None else np.asarray(h(x), dtype=float)
-    x_post, P_post, y, S, nis, ok = _masked_update(x, P, z, predicted, H_full, R, present)
+    x_post, P_post, y, S, nis, ok = masked_update_kernel(x, P, z, predicted, H_full, R, present)
     if not ok:
         return UpdateResult(x, P, y, S, nis, present, False)
     return UpdateResult(x_post, P_post, y, S, nis, present, True)
 
 
 @numba.njit(cache=True)
-def _masked_update(x, P, z, predicted, H, R, present):  # pragma: no cover - compiled
+def masked_update_kernel(x, P, z, predicted, H, R, present):  # pragma: no cover - compiled
+    """Joseph update on the rows where ``present`` (m,) is True.
+
+    Returns x (n,), P (n, n), innovation (k,), S (k, k), nis and whether it was applied.
+    """
     rows = np.flatnonzero(present)
     k = rows.shape[0]
     if k == 0:

@@ -160,16 +160,29 @@ def _plant_step(x, u, dt, substeps, gains, code, prm, T_robot, F_robot):  # prag
     for k in range(2, 5):
         term = (term @ A) * (h / k)
         T_ball += term
-    T = np.zeros((n, n))
-    T[:r, :r] = T_robot
-    T[r:] = T_ball
     F_ball = T_ball
-    for _ in range(substeps - 1):
-        F_ball = F_ball @ T
+    if substeps > 1:
+        T = np.zeros((n, n))
+        T[:r, :r] = T_robot
+        T[r:] = T_ball
+        for _ in range(substeps - 1):
+            F_ball = F_ball @ T
     F = np.zeros((n, n))
     F[:r, :r] = F_robot
     F[r:] = F_ball
     return x_next, F
+
+
+@numba.njit(cache=True)
+def _plant_frame(x, P, u, z, Q, H, R, dt, substeps, gains, code, prm, T_robot,
+                 F_robot):  # pragma: no cover - compiled
+    x_pred, F = _plant_step(x, u, dt, substeps, gains, code, prm, T_robot, F_robot)
+    P_pred = ekf.propagate_covariance_kernel(F, P, Q)
+    x_post, P_post, _, _, _, ok = ekf.masked_update_kernel(x_pred, P_pred, z, H @ x_pred, H, R,
+                                                           np.isfinite(z))
+    if not ok:
+        return x_pred, P_pred
+    return x_post, P_post
 
 
 @dataclass(frozen=True)
@@ -212,13 +225,24 @@ class PlantTransition:
         """(x_next (n,), F (n, n)) for state x (n,) and input u (5,) held over the frame."""
         return _plant_step(x, u, *self._args)
 
+    def fused(self, Q: np.ndarray, H: np.ndarray, R: np.ndarray):
+        """``(x, P, u, z) -> (x, P)``: ``ekf.predict`` with this transition, then ``ekf.update``
+        with the linear output ``H`` (m, n), in one compiled call (NaN rows of z absent)."""
+        args = self._args
+
+        def predict_update(x, P, u, z):
+            return _plant_frame(x, P, u, z, Q, H, R, *args)
+        return predict_update
+
 
 def plant_model(params: ModelParams, settings: EstimatorSettings, dt: float,
                 substeps: int = 1) -> FilterModel:
     """The filter model of the combined plant at frame time ``dt`` (s) with the settings' noise."""
-    return FilterModel(PlantTransition(params, dt, substeps), None,
-                       plant.output_matrix(params.n_states),
-                       process_noise(settings, dt, params.has_spin), measurement_noise(settings))
+    transition = PlantTransition(params, dt, substeps)
+    H = plant.output_matrix(params.n_states)
+    Q = process_noise(settings, dt, params.has_spin)
+    R = measurement_noise(settings)
+    return FilterModel(transition, None, H, Q, R, transition.fused(Q, H, R))
 
 
 @dataclass(frozen=True, slots=True)
@@ -299,6 +323,7 @@ class BallPlateEstimator:
         self.counters = Counters()
         self._ball = ball_rows
         self._R_ball = np.ascontiguousarray(model.R[ball_rows, ball_rows])
+        self._no_measurement = np.full(model.n_outputs, np.nan)
         self._report: tuple[str, np.ndarray, float] = ("absent", _NO_INNOVATION, np.nan)
         self.x, self.P = self._strategy.present_state()
 
@@ -336,10 +361,17 @@ class BallPlateEstimator:
     def _advance(self, model: FilterModel, x: np.ndarray, P: np.ndarray,
                  frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """Predict over the frame, gate a newly arrived ball measurement, fuse what is left."""
-        x, P = ekf.predict(x, P, frame.u, model.transition, model.Q)
+        frame.unjudged[_ROBOT] = False
+        fused = model.predict_update
+        if not frame.unjudged[_BALL] and fused is not None:
+            return fused(x, P, frame.u, frame.z)
+        if fused is not None:
+            x, P = fused(x, P, frame.u, self._no_measurement)
+        else:
+            x, P = ekf.predict(x, P, frame.u, model.transition, model.Q)
         if frame.unjudged[_BALL]:
             self._judge_ball(model, x, P, frame)
-        frame.unjudged[_ROBOT] = frame.unjudged[_BALL] = False
+            frame.unjudged[_BALL] = False
         result = ekf.update(x, P, frame.z, model.h, model.H, model.R)
         return result.x, result.P
 

@@ -1,0 +1,147 @@
+"""EKF step time on the combined plant: ballbal vs filterpy's ExtendedKalmanFilter, same model.
+
+Both filters use the same discrete transition (``PlantTransition``: the plant's RK4 step and its
+Jacobian), the same Q, R, H and the same measurements. Measured:
+
+- plain step: one predict + one update with the 7 outputs;
+- delay-compensated step as the estimator runs it (ball 3 frames late, robot 1 frame, FIFO
+  replay: 4 predicts + 3 updates per frame). ballbal's step also gates the ball (jump test and
+  innovation gate); the filterpy loop replays the same frames without gating.
+
+    python benchmarks/bench_ekf.py [--steps N] [--variant physical|thesis]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import deque
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from ballbal.estimation import ekf
+from ballbal.estimation.filter import (BallPlateEstimator, EstimatorSettings, initial_covariance,
+                                       plant_model)
+from ballbal.model import state
+from ballbal.model.params import BallParams, ModelParams
+
+DT = 0.02
+
+
+class PlantEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the nonlinear transition plugged in (its documented override)."""
+
+    def __init__(self, transition, dim_x: int, dim_z: int) -> None:
+        super().__init__(dim_x, dim_z)
+        self._transition = transition
+
+    def predict_x(self, u=0):
+        x_next, self.F = self._transition(self.x[:, 0], u)
+        self.x = x_next[:, None]
+
+
+def _data(steps: int, n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    inputs = 0.02 * rng.standard_normal((steps, 5))
+    robot = 0.001 * rng.standard_normal((steps, 5))
+    ball = 0.01 * rng.standard_normal((steps, 2))
+    return inputs, robot, ball
+
+
+def _best_of(run, repeats: int = 5) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        steps = run()
+        times.append((time.perf_counter() - start) / steps)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--variant", default="physical", choices=("physical", "thesis"))
+    args = parser.parse_args()
+    params = ModelParams(BallParams("basketball", 0.122, 0.94, 0.0093), variant=args.variant)
+    settings = EstimatorSettings()
+    model = plant_model(params, settings, DT)
+    n, m = params.n_states, state.N_OUTPUTS
+    P0 = initial_covariance(settings, params.has_spin)
+    inputs, robot, ball = _data(args.steps, n)
+    z_all = np.hstack([robot, ball])
+    H = model.H
+
+    def ours_plain() -> int:
+        x, P = np.zeros(n), P0
+        for k in range(args.steps):
+            x, P = ekf.predict(x, P, inputs[k], model.transition, model.Q)
+            result = ekf.update(x, P, z_all[k], None, H, model.R)
+            x, P = result.x, result.P
+        return args.steps
+
+    def filterpy_plain() -> int:
+        f = PlantEKF(model.transition, n, m)
+        f.x, f.P, f.Q, f.R = np.zeros((n, 1)), P0.copy(), model.Q, model.R
+        for k in range(args.steps):
+            f.predict(u=inputs[k])
+            f.update(z_all[k][:, None], lambda x: H, lambda x: H @ x)
+        return args.steps
+
+    def ours_estimator(mode: str):
+        def run() -> int:
+            est = BallPlateEstimator(model, EstimatorSettings(delay_compensation=mode),
+                                     np.zeros(n), P0)
+            for k in range(args.steps):
+                est.step(inputs[k], robot[k], ball[k])
+            return args.steps
+        return run
+
+    def filterpy_replay() -> int:
+        """The same FIFO replay (ball 3, robot 1 frame late) driving filterpy's EKF."""
+        f = PlantEKF(model.transition, n, m)
+        f.Q, f.R = model.Q, model.R
+        anchor = (np.zeros((n, 1)), P0.copy())
+        frames: deque = deque()
+        for k in range(args.steps):
+            frames.append([inputs[k], None, None])
+            if len(frames) >= 2:
+                frames[-2][1] = robot[k]
+            if len(frames) >= 4:
+                frames[-4][2] = ball[k]
+            f.x, f.P = anchor
+            for i, (u, z_r, z_b) in enumerate(tuple(frames)):
+                f.predict(u=u)
+                rows = [r for r, z in ((range(0, 5), z_r), (range(5, 7), z_b)) if z is not None]
+                if rows:
+                    idx = np.concatenate([np.fromiter(r, int) for r in rows])
+                    z = np.concatenate([z for z in (z_r, z_b) if z is not None])[:, None]
+                    Hs = H[idx]
+                    f.update(z, lambda x, Hs=Hs: Hs, lambda x, Hs=Hs: Hs @ x,
+                             R=model.R[np.ix_(idx, idx)])
+                if i == 0 and len(frames) == 4:
+                    anchor = (f.x.copy(), f.P.copy())
+            if len(frames) == 4:
+                frames.popleft()
+        return args.steps
+
+    ours_plain()  # compile
+    ours_estimator("replay")()
+    rows = [
+        ("plain predict+update", _best_of(ours_plain), _best_of(filterpy_plain)),
+        ("replay (ball 3, robot 1 frame late)", _best_of(ours_estimator("replay")),
+         _best_of(filterpy_replay)),
+    ]
+    augmented = _best_of(ours_estimator("augmented"))
+    print(f"EKF on the combined plant ({args.variant}, {n} states, 7 outputs), "
+          f"{args.steps} frames, best of 5")
+    print(f"{'':40s} {'ballbal':>10s} {'filterpy':>10s} {'ratio':>7s}")
+    for name, ours, theirs in rows:
+        print(f"{name:40s} {ours * 1e6:8.1f}us {theirs * 1e6:8.1f}us {theirs / ours:6.2f}x")
+    print(f"{'augmented state (' + str(n + 11) + ' states)':40s} {augmented * 1e6:8.1f}us")
+    print(f"target: delay-compensated step <= 100 us: "
+          f"{'met' if rows[1][1] <= 100e-6 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
