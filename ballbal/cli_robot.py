@@ -58,7 +58,7 @@ def register(app: typer.Typer) -> None:
         duration: Annotated[float, typer.Option(help="Run this long, s, then friClose.")] = 60.0,
         seed: Annotated[int, typer.Option(help="Seed of the measurement noise.")] = 0,
     ) -> None:
-        """Simulate the KUKA KRC: send FRI measurement packets, grade the answers, move the plate."""
+        """Simulate the KUKA KRC: send FRI measurement packets, grade answers, move the plate."""
         counts = serve_virtual_krc(address, port, client_address, client_port, cycle_ms,
                                    duration, seed)
         print(" ".join(f"{key}={value}" for key, value in counts.items()))

@@ -428,5 +428,5 @@ class PacketBuffer:
 
 
 def read_header(data: bytes | bytearray | memoryview) -> tuple[int, int, int, int]:
-    """(send_seq_count, refl_seq_count, packet_size, datagram_id) of any FRI datagram (>= 8 bytes)."""
+    """(send_seq_count, refl_seq_count, packet_size, datagram_id) of a datagram (>= 8 bytes)."""
     return _HEAD.unpack_from(data, 0)

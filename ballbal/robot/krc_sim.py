@@ -26,6 +26,15 @@ What it does, per cycle (our design; KUKA's internals are not public):
   (``model/robot.py``: ``inner_loop_matrices``), discretised exactly (zero-order hold);
   ``msrCartPos`` is the plate frame plus Gaussian noise (``noise_std``, < 0.1 mm) from a
   seeded generator. In CMD ``cmdCartPosFriOffset`` = FRI command - KRL pose, elementwise.
+
+Embedding (the virtual rig)::
+
+    sim = KrcSimulator(KrcConfig(home_pose=home), np.random.default_rng(seed))
+    transport = UdpTransport(("127.0.0.1", 49939), peer=("127.0.0.1", 49938),
+                             reply_to_sender=False)
+    run_krc(sim, transport, duration, on_tick=lambda s: ball.advance(s.plate, s.config.cycle_time))
+
+or, without real time, call ``sim.tick(t)`` / ``sim.receive(answer, t)`` in lockstep.
 """
 
 from __future__ import annotations
@@ -149,7 +158,7 @@ class KrcSimulator:
         self._latency = np.zeros(w)
         self._n_window = 0
         self.counts = dict.fromkeys(("sent", "answered", "missed", "rejected", "late",
-                                     "foreign", "faults"), 0)
+                                     "faults"), 0)
         self.faults: list[tuple[float, KrcFault]] = []
 
     def _static_fields(self) -> None:
@@ -347,10 +356,11 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
             realtime_priority: bool = False) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
-    Sends each packet on its tick, takes answers as they arrive (waiting with ``select``), and
-    returns the simulator's counters plus ``overruns`` (ticks a whole cycle late, after which
-    the cycle is stretched instead of sending a burst), ``worst_tick_late_us`` and ``realtime`` (1 if the calling thread
-    got SCHED_FIFO priority, asked for with ``realtime_priority``).
+    Sends each packet on its tick, takes answers as they arrive (waiting with ``select``), calls
+    ``on_tick(simulator)`` after each tick. Returns the simulator's counters plus ``overruns``
+    (ticks a whole cycle late, after which the cycle is stretched instead of sending a burst),
+    ``worst_tick_late_us``, ``foreign`` (datagrams from other addresses) and ``realtime`` (1 if
+    the calling thread got the SCHED_FIFO priority asked for with ``realtime_priority``).
     """
     period = simulator.config.cycle_time
     realtime = raise_to_realtime(priority=20) if realtime_priority else False

@@ -172,8 +172,8 @@ def datagram_stream(draw):
             frame[:, 3] += offset
         target = None
         if draw(st.booleans()):
-            target = np.array(draw(st.lists(st.one_of(st.floats(-1.0, 1.0), st.just(math.nan)), min_size=5,
-                                            max_size=5))) + [0.5, 0, 0.4, 0, 0]
+            value = st.one_of(st.floats(-1.0, 1.0), st.just(math.nan))
+            target = np.array(draw(st.lists(value, min_size=5, max_size=5))) + [0.5, 0, 0.4, 0, 0]
         stream.append((_mutate(draw, measurement(seq, state=state, cmd_frame=frame)), target))
     return stream
 

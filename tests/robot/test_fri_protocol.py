@@ -1,4 +1,4 @@
-"""The FRI codec against bytes built by hand from the offsets in ``fri-protocol.md`` (sections 4-5)."""
+"""The FRI codec against bytes built by hand at the offsets of ``fri-protocol.md`` (4-5)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def golden_measurement() -> bytearray:
     struct.pack_into("<12f", b, 396, *[0.0] * 12)
     struct.pack_into("<7f", b, 444, *[1.5] * 7)                                   # msrJntTrq
     struct.pack_into("<7f", b, 472, *[-0.5] * 7)
-    struct.pack_into("<6f", b, 500, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)                 # Fx Fy Fz Tz Ty Tx
+    struct.pack_into("<6f", b, 500, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)             # Fx Fy Fz Tz Ty Tx
     struct.pack_into("<42f", b, 524, *[float(i) for i in range(42)])              # jacobian
     struct.pack_into("<49f", b, 692, *[float(100 + i) for i in range(49)])        # mass matrix
     struct.pack_into("<7f", b, 888, *[9.0 - i for i in range(7)])                 # gravity
