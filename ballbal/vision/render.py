@@ -306,6 +306,26 @@ def _coverage(signed: np.ndarray) -> np.ndarray:
     return np.clip(0.5 - signed / scale, 0.0, 1.0)
 
 
+def _plate_texture(look: SceneLook, texel_m: float = 0.002):
+    """Plate texture (h, w, 2) float32 (albedo * alpha, alpha) with a transparent 2-texel rim,
+    and the (3, 3) map from texel (col, row, 1) to plate (x, y, 1).
+
+    The rim makes bilinear sampling put alpha = 1/2 exactly on the plate's edge.
+    """
+    nx, ny = (int(round(s / texel_m)) for s in look.plate_size_m)
+    x = (np.arange(nx) + 0.5) * texel_m - look.plate_size_m[0] / 2
+    y = (np.arange(ny) + 0.5) * texel_m - look.plate_size_m[1] / 2
+    k = np.pi / look.plate_texture_m
+    checker = np.sign(np.sin(k * y)[:, None] * np.sin(k * x)[None, :])
+    texture = np.zeros((ny + 4, nx + 4, 2), np.float32)
+    texture[2:-2, 2:-2, 0] = look.plate_gray * (1.0 + 0.06 * checker)
+    texture[2:-2, 2:-2, 1] = 1.0
+    plate_from_texel = np.array([[texel_m, 0.0, -look.plate_size_m[0] / 2 + (0.5 - 2) * texel_m],
+                                 [0.0, texel_m, -look.plate_size_m[1] / 2 + (0.5 - 2) * texel_m],
+                                 [0.0, 0.0, 1.0]])
+    return texture, plate_from_texel
+
+
 @dataclass(frozen=True)
 class BallImage:
     """One rendered camera image of a ball scene, with its truth.
@@ -359,6 +379,13 @@ class BallScene:
         h, w = self.background.shape[:2]
         self.noise = rng.normal(0.0, look.noise_std_dn, (h + 16, w + 16)).astype(np.float32)
         del world_from_cam
+        # where each pixel would be without distortion: the plate is drawn there by a homography
+        k = camera.camera_matrix
+        z = self.rays[..., 2]
+        self.ideal = np.stack([k[0, 0] * self.rays[..., 0] / z + k[0, 1] * self.rays[..., 1] / z
+                               + k[0, 2], k[1, 1] * self.rays[..., 1] / z + k[1, 2]],
+                              axis=-1).astype(np.float32)
+        self.plate_texture, self.plate_from_texel = _plate_texture(look)
 
     def _roi(self, p_world: np.ndarray, reach_m: float) -> tuple[slice, slice] | None:
         """Pixel box (rows, cols) holding the images of points (n, 3) grown by ``reach_m``."""
@@ -377,56 +404,65 @@ class BallScene:
         return slice(r0, r1), slice(c0, c1)
 
     def _plate_layer(self, roi, world_from_plate, light_cam):
-        """Plate colour (h, w, 3), coverage (h, w) and depth (h, w) inside ``roi``."""
-        look = self.look
+        """Premultiplied plate colour (h, w) and coverage (h, w) inside ``roi``.
+
+        Each pixel's undistorted position goes through the homography undistorted pixel ->
+        texel, and the texture is sampled there: lens distortion without a ray per pixel,
+        anti-aliased by bilinear sampling of the texture's alpha.
+        """
         cam_from_plate = self.camera.cam_from_world @ world_from_plate
-        x, y, depth = plane_hits(self.rays[roi], cam_from_plate)
-        half_x, half_y = look.plate_size_m[0] / 2, look.plate_size_m[1] / 2
-        coverage = _coverage(np.maximum(np.abs(x) - half_x, np.abs(y) - half_y))
-        coverage[~np.isfinite(depth)] = 0.0
-        k = np.pi / look.plate_texture_m
-        texture = 1.0 + 0.06 * np.sign(np.sin(k * x) * np.sin(k * y))
-        normal_cam = cam_from_plate[:3, 2]
-        shade = look.ambient + look.diffuse * abs(float(normal_cam @ light_cam))
-        value = (look.plate_gray * shade) * texture
-        return np.repeat(value[..., None], 3, axis=2), coverage, depth
+        ideal_from_texel = (self.camera.camera_matrix @ cam_from_plate[:3][:, [0, 1, 3]]
+                            @ self.plate_from_texel)
+        ideal = self.ideal[roi]
+        texel = cv2.perspectiveTransform(ideal.reshape(-1, 1, 2), np.linalg.inv(ideal_from_texel))
+        layer = cv2.remap(self.plate_texture, texel.reshape(ideal.shape), None, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        shade = self.look.ambient + self.look.diffuse * abs(float(cam_from_plate[:3, 2] @ light_cam))
+        return layer[..., 0] * np.float32(shade), layer[..., 1]
 
     def _ball_layer(self, roi, centre_cam, radius_m, light_cam):
-        """Ball colour (h, w, 3), coverage (h, w) and depth (h, w) inside ``roi``."""
+        """Ball colour (h, w, 3) premultiplied by coverage, coverage (h, w), depth (h, w).
+
+        Per ray e: b = e . c, distance of the ray from the centre d = sqrt(|c|^2 - b^2), the hit
+        at depth b - sqrt(R^2 - d^2); rays that miss (the anti-aliased rim) use the closest
+        point. The normal (p - c) / max(d, R) never needs a 3-vector per pixel for Lambert:
+        n . l = (depth (e . l) - c . l) / max(d, R).
+        """
         rays = self.rays[roi]
-        b = rays @ centre_cam.astype(np.float32)
-        c2 = float(centre_cam @ centre_cam)
-        perp = np.sqrt(np.maximum(c2 - b * b, 0.0))
+        centre = centre_cam.astype(np.float32)
+        b = rays @ centre
+        perp = np.sqrt(np.maximum(float(centre @ centre) - b * b, 0.0))
         coverage = _coverage(perp - radius_m)
         depth = b - np.sqrt(np.maximum(radius_m * radius_m - perp * perp, 0.0))
-        normal = (depth[..., None] * rays - centre_cam.astype(np.float32))
-        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-9)
-        shade = self.look.ambient + self.look.diffuse * np.maximum(normal @ light_cam, 0.0)
-        colour = shade[..., None] * np.asarray(self.look.ball_bgr, np.float32)
-        return colour, coverage, depth
+        n_dot_l = (depth * (rays @ light_cam) - float(centre @ light_cam)) / np.maximum(perp, radius_m)
+        shade = coverage * (self.look.ambient + self.look.diffuse * np.maximum(n_dot_l, 0.0))
+        return shade[..., None] * np.asarray(self.look.ball_bgr, np.float32), coverage, depth
 
-    def _composite(self, frame, roi, world_from_plate, light_cam, ball=None):
-        """Shade ``roi`` of ``frame`` (h, w, 3): floor, then plate and ball in depth order."""
+    def _composite(self, frame, roi, plate, ball):
+        """Shade ``roi`` of ``frame`` (h, w, 3): the ball over or under the ``plate`` layer.
+
+        ``plate`` = (premultiplied colour (h, w), coverage (h, w), depth (h, w)) in ``roi``;
+        ``ball`` = (centres in the camera frame (n_sub, 3), radius, light in the camera frame).
+        """
         base = self.background[roi]
-        p_col, p_cov, p_depth = self._plate_layer(roi, world_from_plate, light_cam)
-        if ball is None:
-            frame[roi] = base + p_cov[..., None] * (p_col - base)
-            return
-        centre_cam, radius_m, n_sub = ball
+        p_col, p_cov, p_depth = (a[..., None] for a in plate)
+        centres, radius_m, light_cam = ball
         b_col = np.zeros_like(base)
-        b_cov = np.zeros(base.shape[:2], np.float32)
-        b_depth = np.zeros(base.shape[:2], np.float32)
-        for c in centre_cam:  # motion blur: average the ball over the exposure
+        b_cov = np.zeros(base.shape[:2] + (1,), np.float32)
+        b_depth = np.zeros(base.shape[:2] + (1,), np.float32)
+        for c in centres:  # motion blur: average the ball over the exposure
             col, cov, depth = self._ball_layer(roi, c, radius_m, light_cam)
-            b_col += cov[..., None] * col / n_sub
-            b_cov += cov / n_sub
-            b_depth += depth / n_sub
-        ball_front = (b_depth < p_depth)[..., None]
-        under_plate = base + p_cov[..., None] * (p_col - base)
-        ball_first = b_col + (1.0 - b_cov[..., None]) * under_plate
-        under_ball = b_col + (1.0 - b_cov[..., None]) * base
-        plate_first = under_ball + p_cov[..., None] * (p_col - under_ball)
-        frame[roi] = np.where(ball_front, ball_first, plate_first)
+            b_col += col / len(centres)
+            b_cov += cov[..., None] / len(centres)
+            b_depth += depth[..., None] / len(centres)
+        under_plate = base * (1.0 - p_cov) + p_col
+        plate_in_front = (b_depth > p_depth) & (p_cov > 0) & (b_cov > 0)
+        if not plate_in_front.any():
+            frame[roi] = b_col + (1.0 - b_cov) * under_plate
+            return
+        ball_first = b_col + (1.0 - b_cov) * under_plate
+        plate_first = (b_col + (1.0 - b_cov) * base) * (1.0 - p_cov) + p_col
+        frame[roi] = np.where(plate_in_front, plate_first, ball_first)
 
     def render(
         self,
@@ -457,12 +493,16 @@ class BallScene:
             np.asarray(light_dir_world, float) / np.linalg.norm(light_dir_world))
         light_cam = (self.camera.cam_from_world[:3, :3] @ light).astype(np.float32)
         frame = self.background.copy()
+        w, h = self.camera.image_size
+        plate_col = np.zeros((h, w), np.float32)
+        plate_cov = np.zeros((h, w), np.float32)
         hx, hy = self.look.plate_size_m[0] / 2, self.look.plate_size_m[1] / 2
         corners = transform_points(world_from_plate, np.array(
             [[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]]))
         roi = self._roi(corners, 0.0)
         if roi is not None:
-            self._composite(frame, roi, world_from_plate, light_cam)
+            plate_col[roi], plate_cov[roi] = self._plate_layer(roi, world_from_plate, light_cam)
+            frame[roi] = frame[roi] * (1.0 - plate_cov[roi][..., None]) + plate_col[roi][..., None]
         if ball_world is not None:
             ball_world = np.asarray(ball_world, dtype=float)
             n_sub = 8 if (velocity_world is not None and exposure_s > 0) else 1
@@ -471,9 +511,10 @@ class BallScene:
             path = ball_world + offsets
             roi = self._roi(path, radius_m)
             if roi is not None:
+                _, _, depth = plane_hits(self.rays[roi], self.camera.cam_from_world @ world_from_plate)
                 centres = transform_points(self.camera.cam_from_world, path)
-                self._composite(frame, roi, world_from_plate, light_cam,
-                                (centres, radius_m, n_sub))
+                self._composite(frame, roi, (plate_col[roi], plate_cov[roi], depth),
+                                (centres, radius_m, light_cam))
         image = self._expose(frame, brightness, bayer)
         return BallImage(image, ball_world, radius_m, np.array(world_from_plate, float),
                          self.camera)
@@ -499,16 +540,19 @@ def random_placement(rng: np.random.Generator, radius_m: float, occluded: bool,
                      max_tilt_rad: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """A random plate pose near home and a ball on it, or falling past its far edge.
 
-    Returns ``ball_world`` (3,) and ``world_from_plate`` (4, 4). With ``occluded`` the ball hangs
-    0-10 cm beyond the plate's -x edge (the edge away from the cameras) and up to 10 cm below its
-    surface, so the plate hides part of it from the cameras; otherwise it rests on the plate.
+    Returns ``ball_world`` (3,) and ``world_from_plate`` (4, 4). With ``occluded`` the ball is
+    falling past the plate's -x edge (the edge away from the cameras): it touches the edge line
+    (or is up to 3 cm clear of it) at 20-70 degrees below the plate's surface, so the plate hides
+    part of it from the cameras; otherwise it rests on the plate.
     """
     world_from_plate = world_from_plate_home()
     world_from_plate[:3, :3] = cv2.Rodrigues(np.append(rng.uniform(-max_tilt_rad, max_tilt_rad, 2),
                                                        0.0))[0]
     if occluded:
-        p_plate = np.array([-0.3 - rng.uniform(0.0, 0.1), rng.uniform(-0.25, 0.25),
-                            rng.uniform(-0.1, 0.0)])
+        below = np.deg2rad(rng.uniform(20.0, 70.0))
+        reach = radius_m + rng.uniform(0.0, 0.03)
+        p_plate = np.array([-0.3 - reach * np.cos(below), rng.uniform(-0.25, 0.25),
+                            -reach * np.sin(below)])
     else:
         p_plate = np.append(rng.uniform(-0.3 + radius_m, 0.3 - radius_m, 2), radius_m)
     return transform_points(world_from_plate, p_plate[None])[0], world_from_plate
