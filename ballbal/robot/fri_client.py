@@ -493,6 +493,7 @@ class FriClient:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.realtime = False
+        self.error: Exception | None = None
 
     def start(self) -> FriClient:
         """Start the FRI thread."""
@@ -504,6 +505,12 @@ class FriClient:
 
     def _run(self) -> None:
         self.realtime = raise_to_realtime()
+        try:
+            self._serve()
+        except Exception as error:  # noqa: BLE001 - a fault of ours or of the socket:
+            self.error = error       # stop answering (the KRC brakes and drops to MON)
+
+    def _serve(self) -> None:
         session, transport, clock = self.session, self.transport, self._clock
         while not self._stop.is_set():
             data = transport.recv(0.05)
@@ -518,6 +525,11 @@ class FriClient:
             if answer is not None:
                 transport.send(answer)
                 session.record_turnaround(clock() - t0)
+
+    @property
+    def running(self) -> bool:
+        """True while the FRI thread answers (False after ``stop`` or an error, see ``error``)."""
+        return self._thread is not None and self._thread.is_alive()
 
     def statistics(self) -> Statistics:
         """The session's counters plus the transport's (foreign datagrams, send errors)."""

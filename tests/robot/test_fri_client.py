@@ -247,3 +247,27 @@ def test_long_seeded_stream_keeps_the_limits_while_moving() -> None:
             target = np.array([0.5, 0, 0.4, 0, 0]) + rng.uniform(-0.3, 0.3, 5)
         stream.append((bytes(data), target))
     assert feed_and_check(stream) > 1000
+
+
+def test_client_thread_answers_over_the_memory_pair_and_stops_on_a_socket_error() -> None:
+    from ballbal.robot.fri_client import FriClient
+    from ballbal.robot.transport import memory_pair
+
+    krc, pc = memory_pair()
+    with FriClient(pc) as client:
+        for seq in range(5):
+            krc.send(measurement(seq))
+            answer = krc.recv(1.0)
+            assert answer is not None and struct.unpack_from("<H", answer, 2)[0] == seq
+        assert client.wait_for(lambda f: f.state == 1, 1.0) and client.running
+    assert client.statistics().answered == 5 and not client.running
+
+    class Broken:
+        dropped_foreign = send_errors = 0
+
+        def recv(self, timeout):
+            raise OSError("socket closed")
+
+    broken = FriClient(Broken()).start()
+    broken.stop()
+    assert isinstance(broken.error, OSError) and not broken.running
