@@ -15,9 +15,9 @@ this frame" (a dropped camera frame): ``update`` then returns the prior unchange
 (e.g. the robot pose arrived, the ball did not); non-finite entries of z count as absent.
 
 The matrix arithmetic runs in numba-compiled kernels: at n = 19 the per-call overhead of a dozen
-numpy operations would otherwise dominate the step. The kernels ``propagate_covariance_kernel``
-and ``masked_update_kernel`` are public so that a compiled model can fuse predict and update into
-one call (see ``FilterModel.predict_update``); ``predict``/``update`` are the reference.
+numpy operations would otherwise dominate the step. The kernels ``propagate_covariance_kernel``,
+``masked_update_kernel`` and ``innovation_kernel`` are public so that compiled code can fuse the
+steps (see ``FilterModel.predict_update``); ``predict``/``update`` are the reference.
 """
 
 from __future__ import annotations
@@ -257,13 +257,14 @@ def innovation(P: np.ndarray, z: np.ndarray, z_predicted: np.ndarray, H: np.ndar
     innovation (k,), S (k, k), nis (float, squared Mahalanobis distance).
     """
     y = np.asarray(z, dtype=float) - z_predicted
-    S, nis = _innovation_kernel(np.asarray(P, dtype=float), y, np.asarray(H, dtype=float),
+    S, nis = innovation_kernel(np.asarray(P, dtype=float), y, np.asarray(H, dtype=float),
                                 np.asarray(R, dtype=float))
     return y, S, nis
 
 
 @numba.njit(cache=True)
-def _innovation_kernel(P, y, H, R):  # pragma: no cover - compiled
+def innovation_kernel(P, y, H, R):  # pragma: no cover - compiled
+    """S = H P H^T + R (k, k) and the NIS of innovation y (k,); NIS = inf if S is not PD."""
     S = H @ P @ H.T + R
     S = 0.5 * (S + S.T)
     L, ok = _cholesky(S)

@@ -26,6 +26,7 @@ Read as variances instead, 0.05 would be a 22 cm camera noise; every number is o
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,6 +40,8 @@ from ballbal.model import plant, state
 from ballbal.model.params import ModelParams
 
 DELAY_MODES = ("replay", "augmented", "none")
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -384,4 +387,6 @@ class BallPlateEstimator:
         reason = self.gate.check(z_ball, frame.time, nis)
         if reason is not None:
             frame.z[ball] = np.nan
+            logger.debug("ball measurement of frame %d rejected (%s): z=%s, nis=%.3g",
+                         frame.time, reason.value, z_ball, nis)
         self._report = ("fused" if reason is None else reason.value, innovation, nis)

@@ -160,3 +160,20 @@ def test_delay_compensation_on_the_combined_plant(params):
     assert errors["replay"] < 0.5 * errors["none"]
     assert errors["augmented"] < 0.5 * errors["none"]
     assert errors["replay"] < 0.005
+
+
+def test_covariance_stays_symmetric_positive_definite_on_the_plant(params):
+    """Thesis noise: 1 mm robot poses against a wide prior, dropouts, all three modes."""
+    inputs, truth, taken = _rolling_ball_run(params, seed=6, frames=200)
+    rng = np.random.default_rng(6)
+    for mode in ("replay", "augmented", "none"):
+        settings = EstimatorSettings(delay_compensation=mode, initial_std_robot=1.0)
+        estimator = BallPlateEstimator(plant_model(params, settings, DT), settings,
+                                       np.zeros(params.n_states),
+                                       initial_covariance(settings, params.has_spin))
+        for k in range(len(inputs)):
+            z_robot = taken[k - 1, state.OUT_POSE] if k >= 1 and rng.random() > 0.2 else None
+            z_ball = taken[k - 3, state.OUT_BALL] if k >= 3 and rng.random() > 0.2 else None
+            P = estimator.step(inputs[k], z_robot, z_ball).P
+            np.testing.assert_array_equal(P, P.T)
+            assert np.linalg.eigvalsh(P).min() > 0, (mode, k)
