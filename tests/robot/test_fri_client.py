@@ -269,5 +269,5 @@ def test_client_thread_answers_over_the_memory_pair_and_stops_on_a_socket_error(
             raise OSError("socket closed")
 
     broken = FriClient(Broken()).start()
-    broken.stop()
+    broken._thread.join(timeout=1.0)      # the thread ends by itself
     assert isinstance(broken.error, OSError) and not broken.running
