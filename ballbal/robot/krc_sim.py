@@ -64,7 +64,8 @@ class KrcConfig:
     ----------
     cycle_time : FRI period T, s (``friOpen(T_ms)``).
     home_pose : (5,) plate pose held in MON at start, [m, m, m, rad, rad].
-    poles : (3,) closed-loop poles of the inner loop, rad/s, the same for all five axes.
+    poles : closed-loop poles of the inner loop, rad/s: (3,) for all five axes alike, or
+        (5, 3) per axis (real, or complex-conjugate pairs), stored as (5, 3).
     noise_std : (2,) std of the measured position (m) and angles (rad).
     window : packets in the statistics window.
     krl_poll_time : s between KRL handshake polls. open_delay : s from start to ``friOpen``.
@@ -76,7 +77,7 @@ class KrcConfig:
 
     cycle_time: float = 0.002
     home_pose: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    poles: tuple[float, float, float] = (-30.0, -40.0, -50.0)
+    poles: tuple = (-30.0, -40.0, -50.0)
     noise_std: tuple[float, float] = (3e-5, 3e-5)
     window: int = 100
     krl_poll_time: float = 0.012
@@ -92,8 +93,11 @@ class KrcConfig:
             raise ValueError(f"cycle_time must be 1..100 ms, got {self.cycle_time!r} s")
         if len(self.home_pose) != N_AXES or not all(map(math.isfinite, self.home_pose)):
             raise ValueError(f"home_pose must be 5 finite numbers, got {self.home_pose!r}")
-        if not all(p < 0 for p in self.poles) or len(self.poles) != 3:
-            raise ValueError(f"poles must be 3 negative rates, got {self.poles!r}")
+        poles = np.asarray(self.poles)
+        if poles.shape not in ((3,), (N_AXES, 3)) or not np.all(np.real(poles) < 0):
+            raise ValueError(f"poles must be (3,) or (5, 3) with negative real parts, got "
+                             f"{self.poles!r}")
+        object.__setattr__(self, "poles", tuple(map(tuple, np.broadcast_to(poles, (N_AXES, 3)))))
         if max(self.noise_std) >= 1e-4 or min(self.noise_std) < 0:
             raise ValueError("noise_std must be in [0, 1e-4) (the LWR measures below 0.1 mm)")
         if self.window < 10 or self.max_consecutive_misses < 1:
@@ -128,7 +132,7 @@ class KrcSimulator:
         self.config = config
         self._rng = rng if rng is not None else np.random.default_rng(0)
         t = config.cycle_time
-        a, b = inner_loop_matrices(gains(np.tile(config.poles, (N_AXES, 1))))
+        a, b = inner_loop_matrices(gains(np.array(config.poles)))
         block = np.zeros((N_ROBOT + N_AXES, N_ROBOT + N_AXES))
         block[:N_ROBOT, :N_ROBOT], block[:N_ROBOT, N_ROBOT:] = a, b
         zoh = expm(block * t)

@@ -165,3 +165,18 @@ def test_config_is_validated() -> None:
         KrcConfig(noise_std=(2e-4, 0.0))
     with pytest.raises(ValueError, match="cycle_time"):
         KrcConfig(cycle_time=0.0005)
+
+
+def test_per_axis_poles_set_each_axis_speed() -> None:
+    slow_z = np.tile([-30.0, -40.0, -50.0], (5, 1))
+    slow_z[2] = [-3.0, -4.0, -5.0]
+    rig = Lockstep(poles=tuple(map(tuple, slow_z)))
+    assert np.array(rig.sim.config.poles).shape == (5, 3)
+    rig.enter_command_mode()
+    target = np.array(HOME) + [0.02, 0.0, 0.02, 0.0, 0.0]
+    rig.run(0.4, each=lambda: rig.session.set_target_pose(target))
+    error = np.abs(rig.sim.plate.pose - target)
+    assert error[0] < 1e-4 < 1e-3 < error[2]          # x has settled, the slow z has not
+    assert KrcConfig(poles=(-1 + 1j, -1 - 1j, -2)).poles[4][2] == -2
+    with pytest.raises(ValueError, match="poles"):
+        KrcConfig(poles=(-1.0, 2.0, -3.0))
