@@ -14,6 +14,7 @@ Jacobian), the same Q, R, H and the same measurements. Measured:
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections import deque
 
@@ -50,11 +51,12 @@ def _data(steps: int, n: int, seed: int = 0):
 
 
 def _best_of(run, repeats: int = 5) -> float:
+    """Best per-step CPU time (process time: less disturbed by other processes than wall time)."""
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()
         steps = run()
-        times.append((time.perf_counter() - start) / steps)
+        times.append((time.process_time() - start) / steps)
     return min(times)
 
 
@@ -133,12 +135,22 @@ def main() -> None:
          _best_of(filterpy_replay)),
     ]
     augmented = _best_of(ours_estimator("augmented"))
+
+    def transition_only() -> int:
+        x = np.zeros(n)
+        for k in range(args.steps):
+            model.transition(x, inputs[k])
+        return args.steps
+
+    shared = _best_of(transition_only)
     print(f"EKF on the combined plant ({args.variant}, {n} states, 7 outputs), "
-          f"{args.steps} frames, best of 5")
+          f"{args.steps} frames, best of 5, CPU time per frame; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'':40s} {'ballbal':>10s} {'filterpy':>10s} {'ratio':>7s}")
     for name, ours, theirs in rows:
         print(f"{name:40s} {ours * 1e6:8.1f}us {theirs * 1e6:8.1f}us {theirs / ours:6.2f}x")
     print(f"{'augmented state (' + str(n + 11) + ' states)':40s} {augmented * 1e6:8.1f}us")
+    print(f"{'(the shared transition x_next, F alone)':40s} {shared * 1e6:8.1f}us")
     print(f"target: delay-compensated step <= 100 us: "
           f"{'met' if rows[1][1] <= 100e-6 else 'NOT met'}")
 

@@ -216,8 +216,15 @@ class Augmented:
         n_aug = start
         Q = np.zeros((n_aug, n_aug))
         Q[:n, :n] = model.Q
-        self.model = FilterModel(self._transition, self._output, self._output_jacobian, Q,
-                                 model.R)
+        # A linear output makes the copies' part of the transition and the output constant.
+        self._linear = model.h is None and not callable(model.H)
+        if self._linear:
+            self._template = self._jacobian_template(np.asarray(model.H, dtype=float), n_aug)
+            H_aug = self._output_jacobian(np.zeros(n_aug))
+            self.model = FilterModel(self._transition, None, H_aug, Q, model.R)
+        else:
+            self.model = FilterModel(self._transition, self._output, self._output_jacobian, Q,
+                                     model.R)
         x0 = np.asarray(x0, dtype=float)
         J = self._copy_map(model.jacobian(x0))
         self.x = self._fill_copies(np.concatenate([x0, np.zeros(n_aug - n)]),
@@ -273,16 +280,10 @@ class Augmented:
                 x_aug[start:start + k] = y[rows]
         return x_aug
 
-    def _transition(self, x_aug: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _jacobian_template(self, H: np.ndarray, n_aug: int) -> np.ndarray:
+        """(n_aug, n_aug) transition Jacobian without its plant block: copies and shifts."""
         n = self._n
-        x = x_aug[:n]
-        x_next, F = self.base.transition(x, u)
-        H = self.base.jacobian(x)
-        nxt = x_aug.copy()
-        nxt[:n] = x_next
-        nxt = self._fill_copies(nxt, self.base.output(x), lags_all=False)
-        F_aug = np.zeros((x_aug.shape[0], x_aug.shape[0]))
-        F_aug[:n, :n] = F
+        F_aug = np.zeros((n_aug, n_aug))
         for rows, delay, start in self._blocks:
             k = rows.stop - rows.start
             if delay == 0:
@@ -290,6 +291,22 @@ class Augmented:
             F_aug[start:start + k, :n] = H[rows]
             idx = np.arange(start + k, start + k * delay)
             F_aug[idx, idx - k] = 1.0
+        return F_aug
+
+    def _transition(self, x_aug: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = self._n
+        x = x_aug[:n]
+        x_next, F = self.base.transition(x, u)
+        nxt = np.empty_like(x_aug)
+        nxt[:n] = x_next
+        if self._linear:
+            F_aug = self._template.copy()
+            nxt[n:] = F_aug[n:] @ x_aug
+        else:
+            F_aug = self._jacobian_template(self.base.jacobian(x), x_aug.shape[0])
+            nxt[n:] = x_aug[n:]
+            nxt = self._fill_copies(nxt, self.base.output(x), lags_all=False)
+        F_aug[:n, :n] = F
         return nxt, F_aug
 
     def _output(self, x_aug: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-from estimation_models import constant_velocity, matrix_sqrt
+from estimation_models import constant_velocity, matrix_sqrt, pendulum, simulate
 
 from ballbal.estimation import ekf
 from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel
@@ -143,3 +143,23 @@ def test_augmented_state_layout():
     np.testing.assert_allclose(aug.x[4:], [1, 2] + [3, -1] * 3)
     replay = FifoReplay(model, np.zeros(4), np.eye(4), channels)
     assert replay.present_state()[0].shape == (4,)
+
+
+def test_augmented_state_with_a_nonlinear_output_tracks_like_the_replay():
+    """Pendulum measured as (sin, cos), 1 and 3 frames late: first order vs exact relinearised."""
+    model = pendulum()
+    rng = np.random.default_rng(17)
+    inputs = np.zeros((300, 1))
+    truth, taken = simulate(model, np.array([0.8, 0.0]), inputs, rng)
+    estimates = {}
+    for mode in ("replay", "augmented"):
+        settings = EstimatorSettings(delay_compensation=mode, robot_delay_frames=1,
+                                     ball_delay_frames=3, **NO_GATE)
+        est = BallPlateEstimator(model, settings, np.array([0.7, 0.0]), 0.05 * np.eye(2),
+                                 robot_rows=slice(0, 1), ball_rows=slice(1, 2))
+        estimates[mode] = np.array([
+            est.step(inputs[k], taken[k - 1, :1] if k >= 1 else None,
+                     taken[k - 3, 1:] if k >= 3 else None).x for k in range(300)])
+    for mode, x in estimates.items():
+        assert np.sqrt(np.mean((x[50:, 0] - truth[50:, 0]) ** 2)) < 0.02, mode
+    assert np.abs(estimates["augmented"][50:] - estimates["replay"][50:]).max() < 0.02
