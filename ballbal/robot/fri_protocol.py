@@ -23,6 +23,7 @@ encoding on a hot path without allocation.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
@@ -121,26 +122,38 @@ def _wire(code: str, shape: tuple[int, ...] = ()) -> Any:
     return field(default=0.0 if code == "f4" else 0, metadata={"code": code, "shape": ()})
 
 
+@functools.cache
+def _wire_fields(block: type) -> tuple[tuple[str, str, tuple[int, ...]], ...]:
+    """(name, code, shape) of a block's fields, in wire order."""
+    return tuple((f.name, f.metadata["code"], f.metadata["shape"])
+                 for f in dataclasses.fields(block))
+
+
 class _Block:
-    """Validates and freezes wire fields: arrays become read-only, scalars plain Python numbers."""
+    """Validates and freezes wire fields: arrays become read-only, scalars plain Python numbers.
+
+    A read-only array of the right dtype and shape (a view of a received packet) is kept as is.
+    """
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            code, shape = f.metadata["code"], f.metadata["shape"]
-            value = getattr(self, f.name)
+        for name, code, shape in _wire_fields(type(self)):
+            value = getattr(self, name)
             if shape:
+                if (isinstance(value, np.ndarray) and not value.flags.writeable
+                        and value.shape == shape and value.dtype == np.dtype("<" + code)):
+                    continue
                 array = np.array(value, dtype="<" + code)
                 if array.shape != shape:
-                    raise LocalProtocolError(f.name, f"shape {array.shape}, expected {shape}")
+                    raise LocalProtocolError(name, f"shape {array.shape}, expected {shape}")
                 array.setflags(write=False)
-                object.__setattr__(self, f.name, array)
+                object.__setattr__(self, name, array)
             elif code == "f4":
-                object.__setattr__(self, f.name, float(value))
+                object.__setattr__(self, name, float(value))
             else:
                 low, high = _RANGES[code]
                 if not low <= int(value) <= high:
-                    raise LocalProtocolError(f.name, f"{value} outside [{low}, {high}]")
-                object.__setattr__(self, f.name, int(value))
+                    raise LocalProtocolError(name, f"{value} outside [{low}, {high}]")
+                object.__setattr__(self, name, int(value))
 
 
 @dataclass(frozen=True, eq=False)
@@ -355,11 +368,10 @@ def validate_command(data: bytes | bytearray | memoryview) -> None:
 
 def _decode(data: bytes | bytearray | memoryview, packet_type: type, layout: list,
             dtype: np.dtype) -> Any:
-    record = np.frombuffer(bytes(data), dtype=dtype)[0]
+    record = np.frombuffer(bytes(data), dtype=dtype)[0]  # read-only: the arrays are its views
     groups: dict[str, dict[str, Any]] = {}
-    for group, _, name, _, shape in layout:
-        value = record[f"{group}.{name}"]
-        groups.setdefault(group, {})[name] = value if shape else value.item()
+    for (group, _, name, _, shape), value in zip(layout, record.item()):
+        groups.setdefault(group, {})[name] = record[f"{group}.{name}"] if shape else value
     blocks = {g.name: g.default_factory(**groups[g.name])  # type: ignore[misc]
               for g in dataclasses.fields(packet_type)}
     return packet_type(**blocks)
