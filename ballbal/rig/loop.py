@@ -182,6 +182,19 @@ class PoseHistory:
         return np.array([np.interp(t, times, poses[:, k]) for k in range(5)])
 
 
+def warm_up(experiment: Any, period: float) -> None:
+    """A few steps of a throwaway estimator, so that loading (or compiling) the estimator's
+    kernels happens now and not in the first step of the real-time loop (a compile holds the
+    interpreter lock for seconds, which would starve the FRI thread)."""
+    settings = experiment.estimator
+    spin = experiment.model_params.has_spin
+    x0 = np.zeros(len(state_names(spin)))
+    spare = BallPlateEstimator(plant_model(experiment.model_params, settings, period), settings,
+                               x0, initial_covariance(settings, spin))
+    for _ in range(experiment.delay.ball_frames + 2):
+        spare.step(np.zeros(5), np.zeros(5), np.zeros(2))
+
+
 def journal_columns(spin: bool) -> tuple[str, ...]:
     """Columns of the step journal (``journal.csv``)."""
     names = state_names(spin)
@@ -239,7 +252,10 @@ class RigLoop:
         self._last_seen: list[np.ndarray] = []  # recent sightings in W, for the ROI
         self._lost = 0
         self._restart_estimator(start - home, np.zeros(2))
-        self._warm_up()
+        warm_up(experiment, self.period)
+        if events is not None:
+            events.note(clock(), "loop start", home=home, start_pose=start,
+                        period=self.period)
         self.steps = 0
         self.counts = {"frames": 0, "missing_frames": 0, "seen": 0, "rejected": 0,
                        "limit_violations": 0, "estimator_restarts": 0}
@@ -252,14 +268,6 @@ class RigLoop:
         x0[POSE], x0[BALL_POS] = pose_model, ball
         P0 = initial_covariance(self.experiment.estimator, self.spin)
         self.estimator = BallPlateEstimator(self._model, self.experiment.estimator, x0, P0)
-
-    def _warm_up(self) -> None:
-        """One step of a throwaway estimator, so that loading (or compiling) the estimator's
-        kernels happens now and not in the first step of the real-time loop."""
-        spare = BallPlateEstimator(self._model, self.experiment.estimator, self.estimator.x,
-                                   self.estimator.P)
-        for _ in range(self.experiment.delay.ball_frames + 2):
-            spare.step(self._u_model, self._u_model, np.zeros(2))
 
     def _predicted_world(self) -> np.ndarray | None:
         if not self._last_seen or self._lost > 2:
