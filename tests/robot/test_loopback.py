@@ -58,9 +58,10 @@ class Rig:
 
 def allowed_not_perfect(packets: int) -> int:
     """Packets in command mode that may grade below PERFECT: none, unless the host is overloaded
-    (load average above its core count: no real-time scheduling to be had), then 2 %."""
+    (load average above its core count: no real-time scheduling to be had), then 10 % (two
+    answers lost to one stall of the host grade the next 100 packets OK)."""
     overloaded = os.getloadavg()[0] > (os.cpu_count() or 1)
-    return int(0.02 * packets) if overloaded else 0
+    return int(0.1 * packets) if overloaded else 0
 
 
 def hold(client: FriClient, pose: np.ndarray, seconds: float) -> None:
