@@ -42,6 +42,59 @@ from ballbal.sim import loop_kernel
 from ballbal.sim.metrics import Metrics, compute_metrics
 
 SUPPORTED_DELAY_MODES = ("replay", "none")
+#: RK4 steps per frame of the EKF's prediction (as ``estimation.filter.plant_model``'s default).
+EKF_SUBSTEPS = 1
+#: Static friction coefficient ball/plate assumed by the rolling-contact check (rubber or
+#: leather on a coated plate: 0.5-0.8; the lower end, so the check warns early).
+FRICTION_COEFFICIENT = 0.6
+
+
+@dataclass(frozen=True)
+class ContactCheck:
+    """Whether the model's rolling contact could hold along a run (it is assumed, not enforced).
+
+    From the ball centre's acceleration in W (second differences of the sampled positions),
+    the contact force per unit mass is ``f = a + g e_z``; its component along the plate normal
+    ``N`` must stay > 0 (else the ball lifts off), and the tangential part must stay within
+    ``FRICTION_COEFFICIENT * N`` (else it slips).
+
+    Attributes
+    ----------
+    min_normal : smallest normal force per unit mass, m/s^2.
+    max_friction_ratio : largest |f_t| / N (the friction coefficient the rolling needs).
+    holds : N > 0 and the ratio <= FRICTION_COEFFICIENT throughout.
+    first_violation : time (s) of the first sample breaking either, or None.
+    """
+
+    min_normal: float
+    max_friction_ratio: float
+    holds: bool
+    first_violation: float | None
+
+
+def contact_check(t: np.ndarray, states: np.ndarray, params: Any) -> ContactCheck:
+    """Rolling-contact check for sampled states (S, n) at times t (S,) (see ``ContactCheck``)."""
+    from ballbal.model.ball import centre_and_normal, rotation
+
+    if len(t) < 3:
+        return ContactCheck(float(params.gravity), 0.0, True, None)
+    pos = np.empty((len(t), 3))
+    normal = np.empty((len(t), 3))
+    for i, x in enumerate(states):
+        centre, n_plate = centre_and_normal(x[15], x[16], params)
+        rot = rotation(x[3], x[4])
+        pos[i] = x[:3] + rot @ centre
+        normal[i] = rot @ n_plate
+    dt = np.diff(t)
+    acc = 2 * ((pos[2:] - pos[1:-1]) / dt[1:, None] - (pos[1:-1] - pos[:-2]) / dt[:-1, None]) / (
+        dt[1:, None] + dt[:-1, None])
+    force = acc + np.array([0.0, 0.0, params.gravity])
+    n = np.sum(force * normal[1:-1], axis=1)
+    tangential = np.linalg.norm(force - n[:, None] * normal[1:-1], axis=1)
+    ratio = tangential / np.maximum(n, 1e-12)
+    bad = (n <= 0) | (ratio > FRICTION_COEFFICIENT)
+    first = float(t[1:-1][bad][0]) if bad.any() else None
+    return ContactCheck(float(n.min()), float(ratio.max()), not bad.any(), first)
 
 
 @dataclass(frozen=True)
@@ -92,6 +145,7 @@ class SimulationResult:
         (``loop_kernel.STATUS_NAMES``). counters : status counts.
     completed : False if the run stopped early (ball off the plate or non-finite state).
     metrics, linear_metrics : ``sim.metrics`` of the nonlinear run and the twin.
+    contact : the rolling-contact check of the nonlinear run.
     wall_time : seconds the loop took.
     """
 
@@ -114,6 +168,7 @@ class SimulationResult:
     completed: bool
     metrics: Metrics
     linear_metrics: Metrics | None
+    contact: ContactCheck
     wall_time: float
 
     @property
@@ -165,7 +220,7 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
     spf = max(1, math.ceil(sim.sample_rate_hz * period - 1e-9))
     sub = max(1, math.ceil(period / spf / sim.dt - 1e-9))
     spin = params.has_spin
-    transition = est_filter.PlantTransition(params, period)
+    transition = est_filter.PlantTransition(params, period, EKF_SUBSTEPS)
     frame_t = np.arange(n_frames + 1) * period
     reference = experiment.reference
     a, b, _, _ = plant.linearize(params)
@@ -304,4 +359,5 @@ def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: Measurem
         errors=replace(errors, ball=errors.ball[:frames], outlier=errors.outlier[:frames],
                        dropout=errors.dropout[:frames], robot=errors.robot[:frames]),
         status=raw["status"][:frames], counters=raw["counters"], completed=completed,
-        metrics=metrics(xs), linear_metrics=metrics(xls) if linear else None, wall_time=wall)
+        metrics=metrics(xs), linear_metrics=metrics(xls) if linear else None,
+        contact=contact_check(t, xs, experiment.model_params), wall_time=wall)

@@ -26,11 +26,24 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ballbal.estimation.ekf import _innovation_kernel, _masked_update, _propagate_covariance
+from ballbal.estimation import ekf
 from ballbal.estimation.filter import _plant_step
 from ballbal.model.plant import rk4
 
 _jit = numba.njit(cache=True)
+
+
+def _kernel(*names: str):
+    """The estimator's compiled kernel under the first of ``names`` that exists."""
+    for name in names:
+        if hasattr(ekf, name):
+            return getattr(ekf, name)
+    raise ImportError(f"ballbal.estimation.ekf has none of {names}")
+
+
+_propagate_covariance = _kernel("propagate_covariance_kernel", "_propagate_covariance")
+_masked_update = _kernel("masked_update_kernel", "_masked_update")
+_innovation_kernel = _kernel("innovation_kernel", "_innovation_kernel")
 
 #: Ball measurement status per frame (what happened to the ball measurement that arrived).
 STATUS_NAMES = ("absent", "fused", "too_old", "jump", "innovation")

@@ -14,9 +14,11 @@ Files:
   ``lin_r_`` + pose names (when simulated); ``frame`` (the control instant the held columns
   belong to) and ``ball_status`` (what the estimator did with the ball measurement that
   arrived at that instant: fused, absent, too_old, jump, innovation).
-- ``metrics.json``: the nonlinear run's metrics (``sim.metrics``) at the top level, the twin's
-  under ``linear``, and under ``run``: completed, end time, estimator counts, the RMS ball
-  estimation error, the wall time and the real-time factor.
+- ``metrics.json``: the nonlinear run's metrics (``sim.metrics``) at the top level, plus
+  ``rolling_contact_holds`` (``closed_loop.ContactCheck``) and ``stable`` (the run completed,
+  the ball stayed on the plate and its rolling contact could hold); the twin's metrics under
+  ``linear``; under ``run``: completed, end time, estimator counts, the RMS ball estimation
+  error, the contact check's numbers, the wall time and the real-time factor.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import pandas as pd
 from ballbal.config import dump_experiment
 from ballbal.designs import save_design
 from ballbal.model.state import BALL_POS, INPUT_NAMES, OUTPUT_NAMES, POSE_NAMES
-from ballbal.sim.closed_loop import SimulationResult
+from ballbal.sim.closed_loop import FRICTION_COEFFICIENT, SimulationResult
 from ballbal.sim.loop_kernel import STATUS_NAMES
 
 CSV_FLOAT_FORMAT = "%.9g"
@@ -73,6 +75,9 @@ def metrics_document(result: SimulationResult) -> dict[str, Any]:
     """metrics.json as a dict."""
     doc: dict[str, Any] = dict(result.metrics.to_dict())
     end = float(result.t[-1])
+    contact = result.contact
+    doc["rolling_contact_holds"] = contact.holds
+    doc["stable"] = bool(result.completed and result.metrics.ball_on_plate and contact.holds)
     doc["run"] = {
         "completed": result.completed,
         "stopped_because": None if result.completed else "the ball left the plate",
@@ -82,6 +87,10 @@ def metrics_document(result: SimulationResult) -> dict[str, Any]:
         "outliers_injected": int(result.errors.outlier.sum()),
         "dropouts_injected": int(result.errors.dropout.sum()),
         "ball_estimation_rms_m": ball_estimation_rms(result),
+        "min_normal_force_per_mass_m_s2": contact.min_normal,
+        "max_friction_ratio": contact.max_friction_ratio,
+        "friction_coefficient_assumed": FRICTION_COEFFICIENT,
+        "contact_first_violated_at_s": contact.first_violation,
         "wall_time_s": result.wall_time,
         "real_time_factor": end / result.wall_time if result.wall_time > 0 else None,
     }

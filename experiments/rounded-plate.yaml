@@ -1,0 +1,19 @@
+name: rounded-plate
+description: |
+  Thesis 4.3 (fig. 4.9): rolling ball (dx_B = dy_B = 0.1 m/s) on a displaced (x_P = y_P =
+  0.05 m) convex plate of radius r_P = 0.4 m, with the rig's delays compensated. On the
+  rounded plate the ball is unstable by itself; the thesis sees larger oscillations and a
+  settling time of ~10 s instead of ~5 s. No noise.
+ball: basketball
+# LQR weights: DEFAULT_Q with ten times the weight on the plate's x/y rate and acceleration, so
+# the controller moves the ball mostly by tilting and little by jerking the plate sideways:
+# with the default weights the first second of a 0.1 m displacement needs plate accelerations
+# of ~16 m/s^2 and a ball/plate friction coefficient of ~0.8 to keep the ball rolling.
+controller:
+  q: {dx_P: 1.0, dy_P: 1.0, ddx_P: 0.01, ddy_P: 0.01}
+plate: {shape: rounded, radius: 0.4}
+noise: {ball_std: 0.0, robot_std: 0.0}
+delay: {ball_frames: 3, robot_frames: 1}
+simulation: {duration: 15}
+initial: {dx_B: 0.1, dy_B: 0.1, x_P: 0.05, y_P: 0.05}
+metrics: {band_m: 0.002}
