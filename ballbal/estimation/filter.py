@@ -27,7 +27,6 @@ Read as variances instead, 0.05 would be a 22 cm camera noise; every number is o
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -90,7 +89,7 @@ class EstimatorSettings:
                      "initial_std_ball_position", "initial_std_ball_velocity",
                      "initial_std_spin"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
+            if not (_is_number(value) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         if self.delay_compensation not in DELAY_MODES:
             raise ValueError(f"delay_compensation must be one of {', '.join(DELAY_MODES)}, "
@@ -99,14 +98,21 @@ class EstimatorSettings:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{name} must be a whole number of frames >= 0, got {value!r}")
-        if self.d_max is not None and not (np.isfinite(self.d_max) and self.d_max > 0):
+        if self.d_max is not None and not (_is_number(self.d_max) and np.isfinite(self.d_max)
+                                           and self.d_max > 0):
             raise ValueError(f"d_max must be a positive distance in m, got {self.d_max!r}")
-        if self.mahalanobis_gate is not None and not 0.0 < self.mahalanobis_gate < 1.0:
+        if self.mahalanobis_gate is not None and not (_is_number(self.mahalanobis_gate)
+                                                      and 0.0 < self.mahalanobis_gate < 1.0):
             raise ValueError(f"mahalanobis_gate must be a probability in (0, 1), got "
                              f"{self.mahalanobis_gate!r}")
-        if self.max_consecutive_rejections < 1:
+        if not (isinstance(self.max_consecutive_rejections, int)
+                and self.max_consecutive_rejections >= 1):
             raise ValueError("max_consecutive_rejections must be >= 1, got "
                              f"{self.max_consecutive_rejections!r}")
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def process_noise(settings: EstimatorSettings, dt: float, spin: bool) -> np.ndarray:

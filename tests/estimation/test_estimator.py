@@ -39,6 +39,8 @@ def test_defaults_are_the_thesis_values_as_standard_deviations():
     ("robot_delay_frames", -1, "whole number"),
     ("d_max", 0.0, "d_max"),
     ("mahalanobis_gate", 1.0, "probability"),
+    ("measurement_noise_ball", "0.05", "positive"),
+    ("max_consecutive_rejections", 0, "max_consecutive"),
 ])
 def test_settings_reject_bad_values(field, value, match):
     with pytest.raises(ValueError, match=match):
