@@ -1,0 +1,93 @@
+"""Run analysis on journals with a known truth: the vision delay, the latencies, the metrics."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ballbal.errors import UserError
+from ballbal.model.state import POSE_NAMES, state_names
+from ballbal.rig.analyze import analyze_run, latencies, load_run, report_run, vision_delay
+from ballbal.rig.loop import FRI_COLUMNS, journal_columns
+
+HOME = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
+
+
+def write_run(directory, delay=0.06, n=600, period=0.02, seed=0):
+    """A run directory whose plate moves in x and y (a smooth random path) and whose camera
+    sees a ball resting at the plate centre ``delay`` s late, with 1 mm noise."""
+    rng = np.random.default_rng(seed)
+    (directory / "experiment.yaml").write_text("name: synthetic\nball: basketball\n")
+    t = 100.0 + period * np.arange(n)
+    knots = np.linspace(t[0] - 1, t[-1] + 1, 30)
+    path_x, path_y = (rng.normal(0, 0.03, knots.size) for _ in range(2))
+
+    def plate(times):
+        return np.column_stack([HOME[0] + np.interp(times, knots, path_x),
+                                HOME[1] + np.interp(times, knots, path_y),
+                                np.full(len(times), HOME[2])])
+
+    columns = journal_columns(True)
+    frame = pd.DataFrame(np.nan, index=range(n), columns=columns)
+    frame["t"] = t
+    frame["t_capture"] = t - delay
+    frame["t_publish"] = t - 0.0005
+    frame["t_vision"] = t + 0.003
+    frame["t_command"] = t + 0.004
+    frame["frame_ok"] = 1
+    frame["quality"] = "ok"
+    frame["ball_status"] = "fused"
+    frame["state"] = "BALANCE"
+    frame["t_ref"] = t - t[0]
+    frame["fri_quality"] = 3
+    ball = plate(t - delay) + np.array([0, 0, 0.122]) + rng.normal(0, 0.001, (n, 3))
+    frame[["p_world_x", "p_world_y", "p_world_z"]] = ball
+    frame[[f"msr_{p}" for p in POSE_NAMES]] = np.column_stack([plate(t), np.zeros((n, 2))])
+    frame[[f"cmd_{p}" for p in POSE_NAMES]] = frame[[f"msr_{p}" for p in POSE_NAMES]].to_numpy()
+    frame[[f"hat_{s}" for s in state_names(True)]] = 0.0
+    frame[["true_x_B", "true_y_B", "meas_x_B", "meas_y_B", "ref_x_B", "ref_y_B"]] = 0.0
+    frame.to_csv(directory / "journal.csv", index=False)
+    send = np.arange(t[0], t[-1] + 0.01, 0.002)  # an FRI answer every 2 ms, 0.1 ms after receipt
+    fri = pd.DataFrame(0.0, index=range(len(send)), columns=FRI_COLUMNS)
+    fri["t_send"], fri["t_recv"] = send, send - 1e-4
+    fri.to_csv(directory / "fri.csv", index=False)
+    events = [{"t": t[0], "kind": "note", "message": "loop start", "home": HOME.tolist()},
+              {"t": t[0], "kind": "note", "message": "virtual rig started",
+               "settings": {"latency": delay}}]
+    (directory / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    return directory
+
+
+@pytest.mark.parametrize("delay", [0.04, 0.06, 0.1])
+def test_vision_delay_is_recovered_within_a_frame(tmp_path, delay):
+    run = load_run(write_run(tmp_path, delay=delay))
+    found = vision_delay(run)
+    assert abs(found["delay_s"] - delay) < 0.005  # a quarter of a frame
+    assert found["plate_speed_rms_m_s"] > 0.01
+
+
+def test_latencies_from_the_two_journals(tmp_path):
+    lat = latencies(load_run(write_run(tmp_path)))
+    assert np.allclose(lat["fri_answer"], 1e-4)
+    # command at t + 4 ms, next answer on the 2 ms grid, arrival at t - 0.5 ms
+    assert np.all((lat["frame_to_fri"] >= 0.0045 - 1e-9) & (lat["frame_to_fri"] <= 0.0065 + 1e-9))
+
+
+def test_report_and_analysis_files(tmp_path):
+    directory = write_run(tmp_path, n=150)
+    doc = report_run(directory, figures=False, echo=False)
+    assert doc["run"]["latency"]["fri_answer"]["p99_ms"] == pytest.approx(0.1, abs=1e-6)
+    assert doc["ball_on_plate"] and doc["run"]["ball_source"] == "truth"
+    assert json.loads((directory / "metrics.json").read_text())["run"]["steps"] == 150
+    result = analyze_run(directory, figures=False)
+    assert result["configured_delay_s"] == 0.06
+    assert abs(result["vision_delay_s"] - 0.06) < 0.01
+    assert (directory / "analysis.json").is_file()
+
+
+def test_not_a_run_directory_is_one_clear_error(tmp_path):
+    with pytest.raises(UserError, match="not a run directory"):
+        load_run(tmp_path)
