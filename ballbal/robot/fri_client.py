@@ -181,6 +181,7 @@ _MIRROR = slice(_O["data.cmd_cart_pos"], _O["data.cmd_cart_pos"] + 48)
 _CART = slice(fp.CMD_OFFSET["cmd.cart_pos"], fp.CMD_OFFSET["cmd.cart_pos"] + 48)
 _REQUEST = fp.CMD_OFFSET["krl.int_data"] + 4 * KRL_REQUEST_INDEX
 _VIOLATION_NAMES = [v for v in lim.Violation if v]
+_VIOLATION_BITS = [(int(v), v.name) for v in _VIOLATION_NAMES]
 
 
 class FriSession:
@@ -382,9 +383,10 @@ class FriSession:
         self._c, self._u, shaped = lim.limit_step(self._c, self._u, self._target_c, dt,
                                                   self.config.limits, scale)
         if shaped:
-            for flag in _VIOLATION_NAMES:
-                if shaped & flag:
-                    self._shaped[flag.name] += 1
+            bits = int(shaped)
+            for bit, name in _VIOLATION_BITS:
+                if bits & bit:
+                    self._shaped[name] += 1
         self._cart[...] = lim.frame_from_relative(self._c, self.start_frame)
 
     def _integrate_twist(self, twist: np.ndarray, dt: float) -> None:

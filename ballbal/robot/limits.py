@@ -194,13 +194,10 @@ def frame_from_relative(c: np.ndarray, start: np.ndarray) -> np.ndarray:
     return frame
 
 
-def _braking_step(distance: float, eps: float) -> float:
-    """Largest step u >= 0 with u + u^2 / (2 eps) <= distance (distance clipped at 0)."""
-    return math.sqrt(eps * eps + 2.0 * eps * max(distance, 0.0)) - eps
-
-
-#: The bound group of each coordinate, for the ``shaped`` flags.
-_AXIS_GROUP = (Violation.WORKSPACE,) * 3 + (Violation.TILT,) * 2 + (Violation.YAW,)
+#: The bound group of each coordinate, for the ``shaped`` flags (plain ints: enum arithmetic
+#: is slow on the hot path).
+_AXIS_GROUP = (int(Violation.WORKSPACE),) * 3 + (int(Violation.TILT),) * 2 + (int(Violation.YAW),)
+_VELOCITY, _ACCELERATION = int(Violation.VELOCITY), int(Violation.ACCELERATION)
 
 
 def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: float,
@@ -237,17 +234,23 @@ def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: f
             t = h if t > h else -h
         wanted = t - c
         if abs(wanted) > v_step:
-            shaped |= Violation.VELOCITY
+            shaped |= _VELOCITY
             wanted_step = v_step if wanted > 0 else -v_step
         else:
             wanted_step = wanted
         if abs(wanted_step - u_last) > eps:
-            shaped |= Violation.ACCELERATION
-        # arrive at the target without overshoot, then respect walls, velocity, acceleration
-        approach = math.copysign(_braking_step(abs(wanted), eps), wanted)
-        high = min(v_step, _braking_step(h - c, eps), u_last + eps)
-        low = max(-v_step, -_braking_step(h + c, eps), u_last - eps)
-        steps.append(min(max(approach, low), max(high, low)))
+            shaped |= _ACCELERATION
+        # arrive at the target without overshoot, then respect walls, velocity, acceleration;
+        # the largest step u that can still brake within D: sqrt(eps^2 + 2 eps D) - eps
+        e2 = eps * eps
+        approach = math.copysign(math.sqrt(e2 + 2.0 * eps * abs(wanted)) - eps, wanted)
+        wall_high = math.sqrt(e2 + 2.0 * eps * (h - c if c < h else 0.0)) - eps
+        wall_low = math.sqrt(e2 + 2.0 * eps * (h + c if c > -h else 0.0)) - eps
+        high = min(v_step, wall_high, u_last + eps)
+        low = max(-v_step, -wall_low, u_last - eps)
+        if high < low:
+            high = low
+        steps.append(low if approach < low else high if approach > high else approach)
     u = np.array(steps)
     return c_prev + u, u, Violation(shaped)
 
