@@ -1,9 +1,13 @@
-"""Synthetic camera images with known truth: chessboards for calibration, the default virtual rig.
+"""Synthetic camera images with known truth: ball scenes, chessboards, the default virtual rig.
 
-Every image is rendered by inverse mapping: each (super-)sample of a pixel is undistorted into a
-ray (OpenCV's lens model, :func:`ballbal.vision.geometry.pixel_rays`), the ray is intersected with
-the scene and coloured; supersampling averages the samples of a pixel (anti-aliasing). Pixel
-centres sit at integer coordinates, as in OpenCV.
+Images are rendered by inverse mapping: each pixel is undistorted into a ray (OpenCV's lens
+model, :mod:`ballbal.vision.raycast`), the ray is intersected with the scene and coloured.
+Chessboards (:mod:`ballbal.vision.chessboard_render`, re-exported here) are anti-aliased by
+supersampling. Ball scenes are anti-aliased analytically: the ball's silhouette and the plate's
+edges get the area coverage of a one-pixel box filter from their signed distance
+(:func:`~ballbal.vision.raycast.edge_coverage`), which costs one sample per pixel, so a 659 x 493
+frame takes a few milliseconds; the floor with its clutter is cached, per frame only the plate
+and the ball's region of interest are shaded. Pixel centres sit at integer coordinates.
 
 The virtual rig (:func:`default_virtual_stereo_rig`) fixes the frames used by tests and the
 virtual cameras: W is the robot base frame, z up; the plate's home pose is
@@ -18,7 +22,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ballbal.vision.geometry import PinholeCamera, look_at, pixel_rays, project, transform_points
+from ballbal.vision.ball_model import chroma_rg
+from ballbal.vision.chessboard_render import (  # noqa: F401  (re-exported: part of this interface)
+    ChessboardImage,
+    chessboard_points,
+    render_chessboard,
+)
+from ballbal.vision.geometry import PinholeCamera, look_at, project, transform_points
+from ballbal.vision.raycast import downsample, edge_coverage, plane_hits, sample_rays  # noqa: F401
+
 
 #: Centre of the plate's top surface at the home pose, in W (m).
 PLATE_HOME_WORLD = (0.6, 0.0, 0.5)
@@ -54,154 +66,6 @@ def default_virtual_stereo_rig() -> tuple[PinholeCamera, PinholeCamera]:
         cam_from_world=look_at([1.6, 0.225, 1.6], target),
     )
     return left, right
-
-
-_RAY_CACHE: dict[tuple, np.ndarray] = {}
-
-
-def sample_rays(camera: PinholeCamera, supersample: int) -> np.ndarray:
-    """Unit rays (height * s, width * s, 3) float32 in the camera frame, s = ``supersample``.
-
-    Sample (i, j) of pixel (u, v) lies at (u + (j + 0.5) / s - 0.5, v + (i + 0.5) / s - 0.5).
-    Cached per intrinsics, so repeated renders of one camera only pay for the scene.
-    """
-    key = (camera.camera_matrix.tobytes(), camera.dist_coeffs.tobytes(), camera.image_size,
-           supersample)
-    if key not in _RAY_CACHE:
-        width, height = camera.image_size
-        offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
-        us = (np.arange(width)[:, None] + offsets[None, :]).reshape(-1)
-        vs = (np.arange(height)[:, None] + offsets[None, :]).reshape(-1)
-        uu, vv = np.meshgrid(us, vs)
-        rays = pixel_rays(camera, np.stack([uu.ravel(), vv.ravel()], axis=1))
-        if len(_RAY_CACHE) >= 4:
-            _RAY_CACHE.pop(next(iter(_RAY_CACHE)))
-        _RAY_CACHE[key] = rays.astype(np.float32).reshape(len(vs), len(us), 3)
-    return _RAY_CACHE[key]
-
-
-def downsample(samples: np.ndarray, supersample: int) -> np.ndarray:
-    """Box-average supersampled values (h * s, w * s, ...) to pixels (h, w, ...)."""
-    h, w = samples.shape[0] // supersample, samples.shape[1] // supersample
-    shaped = samples.reshape(h, supersample, w, supersample, *samples.shape[2:])
-    return shaped.mean(axis=(1, 3))
-
-
-def plane_hits(rays_cam: np.ndarray, cam_from_plane: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Where rays (..., 3) from the camera centre meet the z = 0 plane of a frame.
-
-    Returns
-    -------
-    x, y : (...) plane coordinates of the hits, metres.
-    depth : (...) ray parameter t of the hit (distance, the rays being unit); inf when the
-        plane is behind the camera or parallel to the ray.
-    """
-    rot, origin = cam_from_plane[:3, :3].astype(np.float32), cam_from_plane[:3, 3]
-    along = rays_cam @ rot  # components of each ray along the plane's axes
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = np.float32(origin @ rot[:, 2]) / along[..., 2]
-    depth = np.where(depth > 0, depth, np.inf).astype(np.float32)
-    finite = np.where(np.isfinite(depth), depth, 0.0)
-    o = origin @ rot
-    return finite * along[..., 0] - o[0], finite * along[..., 1] - o[1], depth
-
-
-@dataclass(frozen=True)
-class ChessboardImage:
-    """A rendered chessboard view and its truth.
-
-    Attributes
-    ----------
-    image : (height, width) uint8 gray, or (height, width, 3) BGR.
-    corners_px : (cols * rows, 2) inner corners, row by row along the board's x axis.
-    board_points : (cols * rows, 3) the same corners in the board frame (z = 0), metres.
-    world_from_board : (4, 4) board pose.
-    camera : the camera that took the view.
-    """
-
-    image: np.ndarray
-    corners_px: np.ndarray
-    board_points: np.ndarray
-    world_from_board: np.ndarray
-    camera: PinholeCamera
-
-
-def chessboard_points(pattern: tuple[int, int], square_size_m: float) -> np.ndarray:
-    """Inner corners (cols * rows, 3) in the board frame: (i s, j s, 0), i fastest."""
-    cols, rows = pattern
-    jj, ii = np.mgrid[0:rows, 0:cols]
-    return np.stack([ii.ravel(), jj.ravel(), np.zeros(cols * rows)], axis=1) * square_size_m
-
-
-def render_chessboard(
-    camera: PinholeCamera,
-    world_from_board: np.ndarray,
-    pattern: tuple[int, int] = (9, 6),
-    square_size_m: float = 0.03,
-    *,
-    margin_squares: float = 1.0,
-    supersample: int = 3,
-    black: float = 0.08,
-    white: float = 0.92,
-    background: float = 0.4,
-    brightness: float = 1.0,
-    noise_std_dn: float = 0.0,
-    blur_sigma_px: float = 0.0,
-    colour: bool = False,
-    rng: np.random.Generator | None = None,
-) -> ChessboardImage:
-    """Render a flat chessboard seen by ``camera``.
-
-    The board has ``pattern`` = (cols, rows) inner corners, so (cols + 1) x (rows + 1) squares of
-    ``square_size_m``, framed by a white margin of ``margin_squares`` squares. The board frame has
-    its origin at the first inner corner, x along a row, y along a column, z the board normal; the
-    square touching the origin at +x, +y is black.
-
-    Parameters
-    ----------
-    camera : the camera (intrinsics, distortion, ``cam_from_world``).
-    world_from_board : (4, 4) board pose in W.
-    pattern : inner corners (cols, rows).
-    square_size_m : edge of a square, metres.
-    margin_squares : white border width, in squares.
-    supersample : samples per pixel along each axis (anti-aliasing).
-    black, white, background : reflectances in [0, 1] of the squares and of the space behind.
-    brightness : factor on all reflectances (lighting).
-    noise_std_dn : Gaussian sensor noise, digital numbers (0..255); needs ``rng``.
-    blur_sigma_px : Gaussian blur (defocus), pixels; 0 for none.
-    colour : BGR (three equal channels) instead of gray.
-    rng : seeded generator for the noise.
-    """
-    if square_size_m <= 0:
-        raise ValueError(f"square_size_m must be > 0, got {square_size_m}")
-    if noise_std_dn > 0 and rng is None:
-        raise ValueError("noise_std_dn > 0 needs a seeded rng")
-    cols, rows = pattern
-    rays = sample_rays(camera, supersample)
-    cam_from_board = camera.cam_from_world @ world_from_board
-    x, y, depth = plane_hits(rays, cam_from_board)
-    i = np.floor(x / square_size_m)
-    j = np.floor(y / square_size_m)
-    on_squares = (i >= -1) & (i <= cols - 1) & (j >= -1) & (j <= rows - 1)
-    m = margin_squares * square_size_m
-    on_board = (
-        np.isfinite(depth)
-        & (x >= -square_size_m - m) & (x <= cols * square_size_m + m)
-        & (y >= -square_size_m - m) & (y <= rows * square_size_m + m)
-    )
-    black_square = on_squares & ((i + j) % 2 == 0)
-    value = np.where(on_board, np.where(black_square, black, white), background)
-    image = downsample(value.astype(np.float32), supersample) * (255.0 * brightness)
-    if blur_sigma_px > 0:
-        image = cv2.GaussianBlur(image, (0, 0), blur_sigma_px)
-    if noise_std_dn > 0:
-        image = image + rng.normal(0.0, noise_std_dn, image.shape).astype(np.float32)
-    image = np.clip(np.rint(image), 0, 255).astype(np.uint8)
-    if colour:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    board_points = chessboard_points(pattern, square_size_m)
-    corners = project(camera, transform_points(world_from_board, board_points))
-    return ChessboardImage(image, corners, board_points, np.array(world_from_board, float), camera)
 
 
 # --- ball scenes -----------------------------------------------------------------------------
@@ -256,13 +120,6 @@ class SceneLook:
         return v / np.linalg.norm(v)
 
 
-def rg_chroma(bgr: np.ndarray) -> np.ndarray:
-    """Normalized (r, g) chromaticity (..., 2) of BGR colours (..., 3)."""
-    bgr = np.asarray(bgr, dtype=float)
-    total = np.maximum(bgr.sum(axis=-1, keepdims=True), 1e-9)
-    return np.concatenate([bgr[..., 2:3], bgr[..., 1:2]], axis=-1) / total
-
-
 def clutter_texture(look: SceneLook, rng: np.random.Generator, texel_m: float = 0.004,
                     extent_m: tuple[float, float, float, float] = (-1.0, 3.0, -2.0, 2.0)):
     """Floor texture (h, w, 3) float32 BGR of random discs, boxes and triangles, seeded.
@@ -274,11 +131,11 @@ def clutter_texture(look: SceneLook, rng: np.random.Generator, texel_m: float = 
     w, h = int((x1 - x0) / texel_m), int((y1 - y0) / texel_m)
     texture = np.empty((h, w, 3), np.float32)
     texture[:] = (0.35, 0.38, 0.40)
-    ball_rg = rg_chroma(look.ball_bgr)
+    ball_rg = chroma_rg(np.asarray(look.ball_bgr))[0]
     drawn = 0
     while drawn < look.clutter_count:
         colour = rng.uniform(0.05, 0.95, 3)
-        if np.linalg.norm(rg_chroma(colour) - ball_rg) < look.clutter_min_chroma_distance:
+        if np.linalg.norm(chroma_rg(colour)[0] - ball_rg) < look.clutter_min_chroma_distance:
             continue
         drawn += 1
         centre = rng.uniform((0, 0), (w, h))
@@ -293,17 +150,6 @@ def clutter_texture(look: SceneLook, rng: np.random.Generator, texel_m: float = 
             pts = centre + 0.5 * size * np.stack([np.cos(angles), np.sin(angles)], axis=1)
             cv2.fillPoly(texture, [np.rint(pts).astype(np.int32)], c, cv2.LINE_AA)
     return texture, (x0, y0, texel_m)
-
-
-def _coverage(signed: np.ndarray) -> np.ndarray:
-    """Analytic anti-aliasing: area fraction (h, w) inside an edge from its signed function.
-
-    ``signed`` (h, w) is negative inside; divided by its gradient per pixel it becomes the signed
-    distance in pixels, and a box filter of one pixel over a straight edge gives the ramp below.
-    """
-    gy, gx = np.gradient(signed)
-    scale = np.maximum(np.hypot(gx, gy), 1e-12)
-    return np.clip(0.5 - signed / scale, 0.0, 1.0)
 
 
 def _plate_texture(look: SceneLook, texel_m: float = 0.002):
@@ -348,9 +194,6 @@ class BallImage:
 
 class BallScene:
     """One camera's view of a floor with clutter, a plate and a ball; the floor is cached.
-
-    Per frame only the plate's and the ball's regions of interest are shaded, over the cached
-    floor, so one 659 x 493 frame takes a few milliseconds.
 
     Parameters
     ----------
@@ -432,7 +275,7 @@ class BallScene:
         centre = centre_cam.astype(np.float32)
         b = rays @ centre
         perp = np.sqrt(np.maximum(float(centre @ centre) - b * b, 0.0))
-        coverage = _coverage(perp - radius_m)
+        coverage = edge_coverage(perp - radius_m)
         depth = b - np.sqrt(np.maximum(radius_m * radius_m - perp * perp, 0.0))
         n_dot_l = (depth * (rays @ light_cam) - float(centre @ light_cam)) / np.maximum(perp, radius_m)
         shade = coverage * (self.look.ambient + self.look.diffuse * np.maximum(n_dot_l, 0.0))
