@@ -354,15 +354,16 @@ class BallPlateEstimator:
         self._report = ("absent", _NO_INNOVATION, np.nan)
         frame = self.counters.frames + 1
         if z_ball is not None:
-            z_ball = np.asarray(z_ball, dtype=float)
+            z_ball = np.ascontiguousarray(z_ball, dtype=float)
             if frame - self._channels[_BALL].delay <= 0:
                 self._report = ("too_old", _NO_INNOVATION, np.nan)
             elif not np.isfinite(z_ball).all():
                 self._report = (self.gate.check(z_ball, frame).value, _NO_INNOVATION, np.nan)
                 z_ball = None
         if z_robot is not None:
-            z_robot = np.asarray(z_robot, dtype=float)
-        self._strategy.step(np.asarray(u, dtype=float), (z_robot, z_ball), self._advance)
+            z_robot = np.ascontiguousarray(z_robot, dtype=float)
+        self._strategy.step(np.ascontiguousarray(u, dtype=float), (z_robot, z_ball),
+                            self._advance)
         self.x, self.P = self._strategy.present_state()
         self.counters.count(self._report[0])
         return Estimate(self.x, self.P, *self._report)
