@@ -304,15 +304,21 @@ class _WireSpec:
 
     def __init__(self, kind: str, dtype: np.dtype, size: int, datagram_id: int) -> None:
         self.kind, self.dtype, self.size, self.datagram_id = kind, dtype, size, datagram_id
-        words, names = [], []
+        # a float32 is NaN or infinite when its exponent bits are all set; ``_exponent`` masks
+        # them at the float words, and ``_all_set`` is what they read then (elsewhere a value
+        # the zero mask can never produce)
+        self._exponent = np.zeros(size // 4, dtype="<u4")
+        self._all_set = np.full(size // 4, 0xFFFFFFFF, dtype="<u4")
+        self._names: dict[int, str] = {}
         for name in dtype.names:
             sub, offset = dtype.fields[name][:2]
             if sub.base.kind == "f":
                 count = sub.itemsize // 4
-                words.extend(range(offset // 4, offset // 4 + count))
-                names.extend(f"{name}[{i}]" if count > 1 else name for i in range(count))
-        self.float_words = np.array(words, dtype=np.intp)
-        self.float_names = names
+                first = offset // 4
+                self._exponent[first:first + count] = 0x7F800000
+                self._all_set[first:first + count] = 0x7F800000
+                for i in range(count):
+                    self._names[first + i] = f"{name}[{i}]" if count > 1 else name
 
     def validate(self, data: bytes | bytearray | memoryview) -> None:
         """Raise :class:`RemoteProtocolError` unless ``data`` is a well-formed packet."""
@@ -325,10 +331,9 @@ class _WireSpec:
                                       f"packet has 0x{self.datagram_id:04x}")
         if packet_size != self.size:
             raise RemoteProtocolError("head.packet_size", f"{packet_size}, expected {self.size}")
-        words = np.frombuffer(data, dtype="<u4")[self.float_words]
-        bad = np.flatnonzero((words & 0x7F800000) == 0x7F800000)
-        if bad.size:
-            raise RemoteProtocolError(self.float_names[bad[0]], "not a finite number")
+        bad = (np.frombuffer(data, dtype="<u4") & self._exponent) == self._all_set
+        if bad.any():
+            raise RemoteProtocolError(self._names[int(np.argmax(bad))], "not a finite number")
 
 
 _HEAD = struct.Struct("<4H")

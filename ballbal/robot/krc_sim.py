@@ -17,8 +17,9 @@ What it does, per cycle (our design; KUKA's internals are not public):
   waits for PERFECT (reporting START_REFUSED meanwhile); after a fault a new START needs a
   different request first;
 * in CMD: the first command must equal the KRL pose (else INTERPOLATION error), each command
-  may move at most ``max_linear_velocity * cycle`` / ``max_angular_velocity * cycle`` from the
-  previous one (else INTERPOLATION error: a jump), and may deviate at most ``max_deviation``
+  may move at most ``max_linear_velocity`` / ``max_angular_velocity`` times the time since the
+  last command it accepted (one cycle, or more after missing answers) from that one (else
+  INTERPOLATION error: a jump), and may deviate at most ``max_deviation``
   from the measured pose (else LIMIT). A single missing answer holds the last command;
   ``max_consecutive_misses`` in a row or UNACCEPTABLE quality is a QUALITY fault. A fault
   brakes (rate and acceleration zeroed, the KRL pose set to where the plate is) and goes to MON;
@@ -156,6 +157,7 @@ class KrcSimulator:
         self._armed = True
         self._next_poll = config.open_delay
         self._command_frame: np.ndarray | None = None
+        self._cycles_held = 0
         self._misses_in_row = 0
         w = config.window
         self._answered = np.zeros(w, dtype=bool)
@@ -258,6 +260,7 @@ class KrcSimulator:
                 self.quality == fp.FriQuality.UNACCEPTABLE):
             self._brake(KrcFault.QUALITY)
             return
+        self._cycles_held += 1
         if self._answer is None:
             return  # hold the last command across a missing answer
         flags = struct.unpack_from("<I", self._answer, _O["cmd.cmd_flags"])[0]
@@ -274,8 +277,9 @@ class KrcSimulator:
         if entering:
             bad = step > cfg.entry_tolerance[0] or angle > cfg.entry_tolerance[1]
         else:
-            bad = (step > cfg.max_linear_velocity * cfg.cycle_time
-                   or angle > cfg.max_angular_velocity * cfg.cycle_time)
+            span = self._cycles_held * cfg.cycle_time  # a held command may be caught up with
+            bad = (step > cfg.max_linear_velocity * span
+                   or angle > cfg.max_angular_velocity * span)
         if bad:
             self._brake(KrcFault.INTERPOLATION)
             return
@@ -283,7 +287,7 @@ class KrcSimulator:
         if deviation > cfg.max_deviation[0] or tilt > cfg.max_deviation[1]:
             self._brake(KrcFault.LIMIT)
             return
-        self._command_frame = frame
+        self._command_frame, self._cycles_held = frame, 0
 
     def _target(self) -> np.ndarray:
         """(5,) the pose the inner loop follows this cycle."""

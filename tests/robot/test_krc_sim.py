@@ -10,7 +10,7 @@ import pytest
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import FriSession, KrcFault, KrlStatus
+from ballbal.robot.fri_client import ClientConfig, FriSession, KrcFault, KrlStatus
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 
 HOME = (0.5, 0.0, 0.4, 0.0, 0.0)
@@ -20,10 +20,11 @@ T = 0.002
 class Lockstep:
     """A simulator and a session wired together; ``answer`` may be replaced to misbehave."""
 
-    def __init__(self, seed: int = 0, latency: float = 1e-4, **config) -> None:
+    def __init__(self, seed: int = 0, latency: float = 1e-4,
+                 client: ClientConfig = ClientConfig(), **config) -> None:
         self.sim = KrcSimulator(KrcConfig(home_pose=HOME, **config), np.random.default_rng(seed))
         self.clock = 0.0
-        self.session = FriSession(clock=lambda: self.clock)
+        self.session = FriSession(client, clock=lambda: self.clock)
         self.latency = latency
         self.answer = lambda packet, now: self.session.receive(packet, now)
         self.packets: list[bytes] = []
@@ -180,3 +181,22 @@ def test_per_axis_poles_set_each_axis_speed() -> None:
     assert KrcConfig(poles=(-1 + 1j, -1 - 1j, -2)).poles[4][2] == -2
     with pytest.raises(ValueError, match="poles"):
         KrcConfig(poles=(-1.0, 2.0, -3.0))
+
+
+def test_missing_answers_during_a_fast_move_are_caught_up_without_a_fault() -> None:
+    fast = lim.CartesianLimits(max_linear_velocity=0.8)     # 1.6 mm per cycle; the KRC: 2 mm
+    rig = Lockstep(client=ClientConfig(limits=fast))
+    rig.enter_command_mode()
+    count = [0]
+    inner = rig.answer
+
+    def lossy(packet, now):   # the answer is computed (the client steps) but one in 50 is lost
+        answer = inner(packet, now)
+        count[0] += 1
+        return None if count[0] % 50 == 0 else answer
+
+    rig.answer = lossy
+    target = np.array(HOME) + [0.1, 0.0, 0.0, 0.0, 0.0]
+    rig.run(1.0, each=lambda: rig.session.set_target_pose(target))
+    assert rig.sim.faults == [] and rig.sim.state == fp.FriState.CMD
+    np.testing.assert_allclose(rig.sim.plate.pose, target, atol=1e-4)
