@@ -32,6 +32,8 @@ _COMMAND_MODULES = [
     "ballbal.cli_robot",
     "ballbal.cli_vision_calib",
     "ballbal.cli_vision_ball",
+    "ballbal.cli_virtual_rig",
+    "ballbal.cli_rig",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -1,0 +1,254 @@
+"""The virtual rig: its renderer against the reference, its ball against physics, and the
+process against an FRI client, the vision pipeline and its faults."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from ballbal.config import default_experiment
+from ballbal.errors import ConfigError
+from ballbal.rig.camera_link import CameraLinkReader, FrameFlag
+from ballbal.rig.virtual import VirtualBall, VirtualRigSettings, settings_from_mapping
+from ballbal.rig.virtual_camera import VirtualCamera
+from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot.fri_client import FriClient
+from ballbal.robot.transport import UdpTransport
+from ballbal.vision.ball_model import load_colour_model
+from ballbal.vision.calib_file import load_stereo_rig
+from ballbal.vision.detect import find_ball
+from ballbal.vision.render import BallScene, SceneLook, clutter_texture, world_from_plate_home
+from ballbal.vision.triangulate import Quality, triangulate
+
+COLOUR_MODEL = Path(__file__).parents[2] / "balls" / "basketball.colour.yaml"
+EXPERIMENT = default_experiment()
+RADIUS = EXPERIMENT.ball.radius
+
+
+# --- parts, in this process ---------------------------------------------------------------------
+
+def test_fast_camera_matches_the_reference_renderer():
+    left, _ = load_stereo_rig(VIRTUAL_CALIBRATION)
+    look = SceneLook(noise_std_dn=0.0)
+    floor = clutter_texture(look, np.random.default_rng(1))
+    reference = BallScene(left, look, floor, np.random.default_rng(2))
+    fast = VirtualCamera(left, look, floor, np.random.default_rng(2))
+    plate = world_from_plate_home()
+    tilt = np.array([0.05, -0.08])
+    c, s = np.cos(tilt), np.sin(tilt)
+    plate[:3, :3] = np.array([[c[1], 0, s[1]], [0, 1, 0], [-s[1], 0, c[1]]]) @ np.array(
+        [[1, 0, 0], [0, c[0], -s[0]], [0, s[0], c[0]]])
+    ball = plate[:3, :3] @ np.array([0.1, -0.05, RADIUS]) + plate[:3, 3]
+    model = load_colour_model(COLOUR_MODEL)
+    for shown in (ball, None):
+        ours = fast.render(shown, plate, RADIUS)
+        theirs = reference.render(shown, plate, RADIUS).image
+        diff = np.abs(ours.astype(int) - theirs)
+        assert np.mean(diff > 2) < 0.02, f"{np.mean(diff > 2):.2%} of pixels differ by > 2 DN"
+        assert np.mean(diff) < 0.2
+        # texture edges may be sampled differently; over 5 x 5 pixels the images agree
+        blurred = [cv2.blur(im.astype(np.float32), (5, 5)) for im in (ours, theirs)]
+        assert np.abs(blurred[0] - blurred[1]).max() <= 3.0
+        views = [find_ball(im, left, model, RADIUS) for im in (ours, theirs)]
+        if shown is None:
+            assert views == [None, None]
+        else:
+            assert np.linalg.norm(views[0].centre_px - views[1].centre_px) < 0.02
+
+
+def test_ball_on_a_tilted_plate_rolls_with_zeta_g_sin_alpha():
+    """Fixed tilt: x_B(t) = zeta g sin(alpha) t^2 / 2 (physical model, flat plate)."""
+    ball = VirtualBall(EXPERIMENT.model_params, substeps=2)
+    plate = np.zeros(15)
+    plate[4] = alpha = 0.05
+    ball.place(0.0, 0.0, plate)
+    for _ in range(250):  # 0.5 s at 2 ms
+        ball.step(plate, plate, 0.002)
+    expected = 0.5 * EXPERIMENT.ball.zeta * 9.81 * math.sin(alpha) * 0.5**2
+    assert ball.state[0] == pytest.approx(expected, rel=1e-6)
+    assert abs(ball.state[1]) < 1e-12
+    ball.push((0.0, 3.0))
+    for _ in range(100):
+        ball.step(plate, plate, 0.002)
+    assert ball.state is None and ball.gone_reason == "fell off"
+
+
+def test_settings_from_mapping_validates_and_names_the_key():
+    settings = settings_from_mapping({"latency": 0.05, "blackouts": [[1.0, 0.3]],
+                                      "pushes": [[2.0, 0.1, 0.0]]})
+    assert settings.blackouts == ((1.0, 0.3),) and settings.pushes == ((2.0, 0.1, 0.0),)
+    with pytest.raises(ConfigError, match=r"rig\.virtual\.dropout_rate: .*\[0, 1\]"):
+        settings_from_mapping({"dropout_rate": 1.5}, "exp.yaml")
+    with pytest.raises(ConfigError, match=r"rig\.virtual\.latncy: unknown key"):
+        settings_from_mapping({"latncy": 0.05}, "exp.yaml")
+    with pytest.raises(ValueError, match="physics_rate_hz"):
+        VirtualRigSettings(physics_rate_hz=500)
+
+
+# --- the process ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def rig():
+    transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", None))
+    settings = VirtualRigSettings(ball_start=(0.05, -0.03), seed=4)
+    handle = start_virtual_rig(EXPERIMENT, settings,
+                               client_port=transport.local_address[1], duration=120.0)
+    reader = CameraLinkReader(handle.camera_link_name)
+    client = FriClient(transport).start()
+    yield handle, client, reader
+    client.stop()
+    reader.close()
+    handle.stop()
+    transport.close()
+
+
+def _frames(reader, seconds):
+    out, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        frame = reader.read(0.2)
+        if frame is not None:
+            out.append(frame)
+    return out
+
+
+def test_fri_command_mode_is_perfect_and_the_plate_follows(rig):
+    handle, client, _ = rig
+    session = client.session
+    assert client.wait_for(lambda f: f.state == fp.FriState.MON, 10.0)
+    home = session.feedback().msr_pose
+    np.testing.assert_allclose(home, [0.6, 0.0, 0.5, 0.0, 0.0], atol=1e-3)
+    session.request_command_mode()
+    assert client.wait_for(lambda f: f.state == fp.FriState.CMD, 10.0)
+    assert session.feedback().quality == fp.FriQuality.PERFECT
+    before = session.statistics().quality_seen
+    target = home + np.array([0.02, 0.0, 0.0, 0.0, math.radians(1.0)])
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        session.set_target_pose(target)
+        time.sleep(0.02)
+    np.testing.assert_allclose(session.feedback().msr_pose, target, atol=1e-3)
+    status = handle.status()
+    assert status["krc_state"] == "CMD" and status["krc_quality"] == "PERFECT"
+    assert status["krc_faults"] == []
+    # on a loaded machine a late cycle may cost a few answers; the link stays above OK and the
+    # KRC never leaves command mode (benchmarks/bench_virtual_rig.py measures the jitter)
+    after = session.statistics().quality_seen
+    assert after["BAD"] == before["BAD"] and after["UNACCEPTABLE"] == before["UNACCEPTABLE"]
+    assert after["PERFECT"] - before["PERFECT"] >= 0.8 * sum(after[q] - before[q] for q in after)
+    # the ball rolls towards +x on a plate tilted by alpha_y > 0
+    assert status["ball"][0] > 0.05 + 0.005
+    session.set_target_pose(home)
+    print("KRC cycle jitter with rendering on:", status["cycle_jitter"])
+
+
+def test_frames_at_50_hz_with_the_configured_latency(rig):
+    _, _, reader = rig
+    handle = rig[0]
+    frames = _frames(reader, 1.0)
+    assert len(frames) >= 40, handle.status()["camera_counts"]
+    captures = np.array([f.capture_time for f in frames])
+    assert np.median(np.diff(captures)) == pytest.approx(0.02, abs=1e-3)
+    # captured on the 20 ms grid from t0 (at the last KRC tick before each grid time)
+    phase = (captures - handle.t0) / 0.02
+    assert np.all(np.abs(phase - np.round(phase)) * 0.02 < 0.004)
+    latency = np.array([f.publish_time - f.capture_time for f in frames])
+    assert np.median(latency) == pytest.approx(0.060, abs=0.003), latency
+    assert np.percentile(latency, 90) < 0.060 + 0.01
+    arrival = time.monotonic() - frames[-1].publish_time
+    assert arrival < 1.0
+
+
+def test_rendered_ball_found_within_a_few_mm_of_the_truth(rig):
+    handle, client, reader = rig
+    client.session.set_target_pose([0.6, 0.0, 0.5, 0.0, 0.0])
+    time.sleep(0.3)  # the plate levels (the ball of the FRI test rolled off meanwhile)
+    placed = handle.control({"place_ball": [-0.08, 0.1]})
+    assert placed["ok"]
+    left, right = load_stereo_rig(VIRTUAL_CALIBRATION)
+    model = load_colour_model(COLOUR_MODEL)
+    errors = []
+    for frame in _frames(reader, 0.4):
+        if frame.capture_time < handle.t0 + placed["t"] + 0.01:
+            continue
+        assert frame.ball_world is not None and not frame.flags & FrameFlag.NO_BALL
+        views = [find_ball(f.image, cam, model, RADIUS) for f, cam in
+                 ((frame.left, left), (frame.right, right))]
+        measurement = triangulate(*views, left, right)
+        assert measurement.quality == Quality.OK
+        errors.append(np.linalg.norm(measurement.p_world - frame.ball_world))
+    assert len(errors) >= 10 and max(errors) < 0.005, errors
+
+
+def test_blackout_and_removed_ball(rig):
+    handle, _, reader = rig
+    _frames(reader, 0.1)
+    answer = handle.control({"fault": "blackout", "duration": 0.3})
+    assert answer["ok"]
+    frames = _frames(reader, 0.8)
+    captures = np.array([f.capture_time for f in frames]) - handle.t0
+    gap = np.diff(captures).max()
+    assert 0.3 - 0.021 <= gap <= 0.3 + 0.045, gap  # (+ a frame skipped on a busy machine)
+    inside = (captures >= answer["start"]) & (captures < answer["start"] + 0.3)
+    assert not inside.any()
+    assert handle.control({"remove_ball": True})["ok"]
+    removed = handle.t0 + handle.status()["t"]
+    left, right = load_stereo_rig(VIRTUAL_CALIBRATION)
+    model = load_colour_model(COLOUR_MODEL)
+    frames = [f for f in _frames(reader, 0.3) if f.capture_time > removed + 0.01]
+    assert frames and all(f.flags & FrameFlag.NO_BALL and f.ball_world is None for f in frames)
+    assert find_ball(frames[-1].left.image, left, model, RADIUS) is None
+    assert find_ball(frames[-1].right.image, right, model, RADIUS) is None
+    assert handle.status()["ball_gone"] == "taken off"
+    assert not handle.control({"fault": "nonsense"})["ok"]
+
+
+def test_rig_stops_after_its_duration():
+    t0 = time.monotonic()
+    handle = start_virtual_rig(EXPERIMENT, duration=1.0, client_port=0)
+    assert handle.process.wait(10.0) == 0
+    assert time.monotonic() - t0 < 15.0
+    assert any(line.startswith("virtual rig stopped") and '"duration"' in line
+               for line in handle.output)
+    with pytest.raises(FileNotFoundError):
+        CameraLinkReader(handle.camera_link_name)
+
+
+def test_rig_stops_when_its_parent_dies():
+    parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
+        import time
+        from ballbal.rig.virtual_process import start_virtual_rig
+        handle = start_virtual_rig(duration=60.0, client_port=0)
+        print(handle.pid, handle.camera_link_name, flush=True)
+        time.sleep(60)
+        """)], stdout=subprocess.PIPE, text=True)
+    try:
+        pid, name = parent.stdout.readline().split()
+        pid = int(pid)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and _alive(pid):
+            time.sleep(0.05)
+        assert not _alive(pid), "the rig outlived its parent"
+        assert not os.path.exists(f"/dev/shm/{name}")
+    finally:
+        parent.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
