@@ -40,6 +40,7 @@ def _progress_bar(label: str):
 
 def summary(result: Any, directory: Path) -> str:
     """The one-screen summary of a run."""
+    from ballbal.sim.closed_loop import FRICTION_COEFFICIENT
     from ballbal.sim.output import ball_estimation_rms
 
     m = result.metrics.to_dict()
@@ -71,6 +72,8 @@ def summary(result: Any, directory: Path) -> str:
         f"  max tilt               {m['max_tilt_rad']:.4f} rad; max plate acceleration "
         f"{m['max_plate_acceleration_m_s2']:.2f} m/s^2",
         f"  ball estimate RMS err  {mm(ball_estimation_rms(result))}",
+        f"  rolling contact        {'holds' if result.contact.holds else 'FAILS'} (needs friction "
+        f"{result.contact.max_friction_ratio:.2f}, assumed {FRICTION_COEFFICIENT})",
         f"  ball measurements      " + ", ".join(f"{k} {v}" for k, v in result.counters.items()),
     ]
     if result.linear_metrics is not None:
