@@ -1,8 +1,9 @@
 """Ball finding + triangulation of one 659x493 Bayer stereo pair: ballbal vs HSV + HoughCircles.
 
 Both run on one core on the same rendered pairs (virtual rig, ball at ~1.5 m, brightness
-0.7..1.3, a quarter of the placements cut by the plate edge). Printed: median time per pair,
-3-D error (RMS, and the share of pairs found), and the ratios.
+0.7..1.3, a quarter of the placements cut by the plate edge). Printed: median CPU time per pair
+(one thread: OpenCV and BLAS limited to one), 3-D error (RMS, 95th percentile, the share of
+pairs found), and the ratios.
 
     python benchmarks/bench_vision.py [--pairs N]
 
@@ -76,9 +77,11 @@ def ours_stereo(raw_l, raw_r, left, right, model, predicted):
 
 
 def _timed(fn, *args):
-    start = time.perf_counter()
+    """Result and CPU time of ``fn(*args)``: single-threaded, so on an idle core the wall time,
+    and unlike the wall time not inflated by other processes on a shared machine."""
+    start = time.process_time()
     out = fn(*args)
-    return out, time.perf_counter() - start
+    return out, time.process_time() - start
 
 
 def main() -> None:

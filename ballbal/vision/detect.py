@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from ballbal.vision.ball_model import ColourModel
-from ballbal.vision.geometry import PinholeCamera, pixel_rays, project, transform_points
+from ballbal.vision.geometry import PinholeCamera
 
 
 @dataclass(frozen=True)
@@ -94,16 +94,34 @@ class BallView:
     n_inliers: int
 
 
+def _project_cam(camera: PinholeCamera, p_cam: np.ndarray) -> np.ndarray:
+    """Pixel (2,) of a camera-frame point (3,): OpenCV's C projection (the per-frame hot path;
+    it equals :func:`ballbal.vision.geometry.project`)."""
+    uv, _ = cv2.projectPoints(p_cam.reshape(1, 1, 3), np.zeros(3), np.zeros(3),
+                              camera.camera_matrix, camera.dist_coeffs)
+    return uv.reshape(2)
+
+
+def _pixel_rays(camera: PinholeCamera, uv_px: np.ndarray) -> np.ndarray:
+    """Unit rays (n, 3) through pixels (n, 2): OpenCV's C undistortion (the per-frame hot path;
+    it agrees with :func:`ballbal.vision.geometry.pixel_rays` to ~1e-6 px)."""
+    xy = cv2.undistortPoints(uv_px.reshape(-1, 1, 2), camera.camera_matrix,
+                             camera.dist_coeffs).reshape(-1, 2)
+    rays = np.empty((len(xy), 3))
+    rays[:, :2], rays[:, 2] = xy, 1.0
+    return rays / np.sqrt(np.einsum("ij,ij->i", rays, rays))[:, None]
+
+
 def region_of_interest(camera: PinholeCamera, p_world: np.ndarray, radius_m: float,
                        params: DetectorParams) -> tuple[int, int, int, int] | None:
     """(row0, row1, col0, col1) around the image of a ball at ``p_world`` (3,), even corners.
 
     None when the ball would be behind the camera or outside the image.
     """
-    p_cam = transform_points(camera.cam_from_world, np.atleast_2d(p_world))[0]
+    p_cam = camera.cam_from_world[:3, :3] @ np.asarray(p_world, float) + camera.cam_from_world[:3, 3]
     if p_cam[2] <= radius_m:
         return None
-    u, v = project(camera, np.atleast_2d(p_world))[0]
+    u, v = _project_cam(camera, p_cam)
     half = params.roi_scale * camera.camera_matrix[0, 0] * radius_m / p_cam[2] + params.roi_margin_px
     w, h = camera.image_size
     c0, c1 = max(int(u - half) & ~1, 0), min(int(u + half + 2) & ~1, w)
@@ -115,7 +133,7 @@ def region_of_interest(camera: PinholeCamera, p_world: np.ndarray, radius_m: flo
 
 def _largest_blob(prob: np.ndarray, min_area: int):
     """Centroid (2,) and equivalent radius of the largest blob of ``prob`` (h, w) > 127."""
-    mask = (prob > 127).astype(np.uint8)
+    _, mask = cv2.threshold(prob, 127, 1, cv2.THRESH_BINARY)
     n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n < 2:
         return None
@@ -131,7 +149,8 @@ def _profiles(image: np.ndarray, centre: np.ndarray, dirs: np.ndarray, radii: np
     """Bilinear samples (n_rays, m, ...) of ``image`` at centre + r * dir, r (m,) or (n_rays, m)."""
     map_x = (centre[0] + dirs[:, 0:1] * radii).astype(np.float32)
     map_y = (centre[1] + dirs[:, 1:2] * radii).astype(np.float32)
-    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.astype(np.float32)
 
 
 def _first_drop(values: np.ndarray, level: float, start: np.ndarray, step: float):
@@ -150,6 +169,13 @@ def _first_drop(values: np.ndarray, level: float, start: np.ndarray, step: float
     return start + (idx - 1 + frac) * step, ok
 
 
+@functools.lru_cache(maxsize=8)
+def _directions(n: int) -> np.ndarray:
+    """Unit image directions (n, 2) evenly around a circle."""
+    angles = np.arange(n) * (2.0 * np.pi / n)
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
 def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, centre: np.ndarray,
                       radius: float, n_rays: int, window_px: float = 4.0,
                       min_contrast_dn: float = 12.0) -> np.ndarray:
@@ -163,18 +189,18 @@ def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, centre: np.ndarray
     of the colour model's threshold. Points near the map border (a cut silhouette) or with too
     little contrast are left out.
     """
-    angles = np.arange(n_rays) * (2.0 * np.pi / n_rays)
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    dirs = _directions(n_rays)
     step = 0.5  # half-resolution pixels
     radii = np.arange(0.1 * radius, 0.8 * radius + 2.0, step)
-    smooth = cv2.blur(prob_half, (3, 3)).astype(np.float32)
+    smooth = cv2.blur(prob_half, (3, 3))
     coarse, ok = _first_drop(_profiles(smooth, (centre - 0.5) / 2.0, dirs, radii), 127.5,
                              radii[0], step)
     coarse = 2.0 * coarse
     fine_step = 0.25
     offsets = np.arange(-window_px, window_px + 1e-9, fine_step)
     colours = _profiles(bgr, centre, dirs, coarse[:, None] + offsets[None, :])
-    inner, outer = colours[:, :2].mean(axis=1), colours[:, -2:].mean(axis=1)
+    inner = 0.5 * (colours[:, 0] + colours[:, 1])
+    outer = 0.5 * (colours[:, -1] + colours[:, -2])
     diff = inner - outer
     contrast2 = np.einsum("ij,ij->i", diff, diff)
     share = np.einsum("ikj,ij->ik", colours - outer[:, None], diff) / np.maximum(contrast2, 1e-6)[:, None]
@@ -192,8 +218,10 @@ def cone_from_three(rays: np.ndarray, triplets: np.ndarray):
     axis and its distance from the origin the cosine of the half angle.
     """
     a, b, c = rays[triplets[:, 0]], rays[triplets[:, 1]], rays[triplets[:, 2]]
-    normal = np.cross(b - a, c - a)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    p, q = (b - a).T, (c - a).T
+    normal = np.stack([p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2],
+                       p[0] * q[1] - p[1] * q[0]], axis=1)
+    normal /= np.maximum(np.sqrt(np.einsum("ij,ij->i", normal, normal)), 1e-12)[:, None]
     cos_half = np.einsum("ij,ij->i", normal, a)
     normal *= np.sign(cos_half)[:, None]
     return normal, np.arccos(np.clip(np.abs(cos_half), 0.0, 1.0))
@@ -323,11 +351,11 @@ def find_ball(
     blob = _largest_blob(prob_half, max(params.min_area_px // 4, 1))
     if blob is None:
         return None
-    pts = silhouette_points(prob_half, bgr.astype(np.float32), 2.0 * blob[0] + 0.5,
+    pts = silhouette_points(prob_half, bgr, 2.0 * blob[0] + 0.5,
                             2.0 * blob[1], params.n_rays, params.edge_window_px)
     if len(pts) < params.min_inlier_fraction * params.n_rays:
         return None
-    rays = pixel_rays(camera, pts + np.array([c0, r0], dtype=float))
+    rays = _pixel_rays(camera, pts + np.array([c0, r0], dtype=float))
     f = camera.camera_matrix[0, 0]
     fit = robust_sphere_fit(rays, radius_m, params.consensus_tol_px / f, params.trim_sigmas,
                             params.edge_noise_floor_px / f)
@@ -348,5 +376,5 @@ def find_ball(
     axis = c / dist
     shift = dist**2 * np.cos(half_angle) / radius_m * (params.edge_bias_px / f)
     cov = cov + shift**2 * np.outer(axis, axis)
-    centre_px = project(camera, transform_points(camera.world_from_cam, c[None]))[0]
+    centre_px = _project_cam(camera, c)
     return BallView(c, cov, centre_px, float(f * half_angle), rms_px, int(keep.sum()))
