@@ -175,6 +175,7 @@ class Statistics:
 
 
 _U16 = struct.Struct("<H")
+_STATE_QUALITY = struct.Struct("<2H")
 _F32 = struct.Struct("<f")
 _O = fp.OFFSET
 _MIRROR = slice(_O["data.cmd_cart_pos"], _O["data.cmd_cart_pos"] + 48)
@@ -291,28 +292,38 @@ class FriSession:
         self._n_turnaround += 1
 
     def count_stale(self, n: int) -> None:
-        """Count measurement packets skipped because a newer one was queued."""
+        """Count valid measurement packets skipped because a newer one was queued."""
         self._counts["stale"] += n
 
     # ---- FRI side (one thread) ---------------------------------------------------------------
-    def receive(self, data: bytes, now: float) -> bytearray | None:
-        """Process one datagram; return the answer to send, or None if it was rejected.
-
-        The answer is the session's own preallocated buffer: send it before the next call.
-        Never raises for bad input: rejections are counted by field in :meth:`statistics`.
-        """
-        counts = self._counts
-        counts["received"] += 1
+    def screen(self, data: bytes) -> bool:
+        """Count a datagram as received; True if it is a valid measurement packet, else count
+        the rejection by field. Never raises for bad input."""
+        self._counts["received"] += 1
         try:
-            state, quality = fp.validate_measurement(data)
+            fp.validate_measurement(data)
             period = _F32.unpack_from(data, _O["intf.desired_cmd_sample_time"])[0]
             if not 0.0 < period <= self.config.max_sample_time:
                 raise fp.RemoteProtocolError("intf.desired_cmd_sample_time",
                                              f"{period} s outside (0, max_sample_time]")
         except fp.RemoteProtocolError as error:
-            counts["rejected"] += 1
+            self._counts["rejected"] += 1
             self._rejected_by_field[error.field] = self._rejected_by_field.get(error.field, 0) + 1
+            return False
+        return True
+
+    def receive(self, data: bytes, now: float, screened: bool = False) -> bytearray | None:
+        """Process one datagram; return the answer to send, or None if it was rejected.
+
+        ``screened``: :meth:`screen` has already accepted (and counted) it. The answer is the
+        session's own preallocated buffer: send it before the next call. Never raises for bad
+        input: rejections are counted by field in :meth:`statistics`.
+        """
+        if not screened and not self.screen(data):
             return None
+        counts = self._counts
+        state, quality = _STATE_QUALITY.unpack_from(data, _O["intf.state"])
+        period = _F32.unpack_from(data, _O["intf.desired_cmd_sample_time"])[0]
         seq = _U16.unpack_from(data, 0)[0]
         if self._last_seq is not None:
             counts["missed_sequence"] += (seq - self._last_seq - 1) % fp.SEQ_MODULUS
@@ -468,8 +479,9 @@ def raise_to_realtime(priority: int = 10) -> bool:
 class FriClient:
     """Runs a :class:`FriSession` on a transport in a thread of its own (named ``"fri"``).
 
-    The thread blocks on receive, answers the newest queued measurement at once (older queued
-    ones are counted as stale) and records the receive -> send time. It tries to raise itself to
+    The thread blocks on receive, answers the newest valid queued measurement at once (older
+    valid ones are counted as stale, so received = answered + rejected + stale) and records the
+    receive -> send time. It tries to raise itself to
     real-time priority (SCHED_FIFO; ignored without the permission) and shortens the
     interpreter's thread switch interval so that a busy controller thread cannot hold it off
     for the default 5 ms. Other threads of the process still share the interpreter lock: keep
@@ -519,11 +531,15 @@ class FriClient:
             if data is None:
                 continue
             t0 = clock()
-            newer, stale = transport.drain()
-            if newer is not None:
-                data = newer
-                session.count_stale(stale)
-            answer = session.receive(data, t0)
+            queued = transport.drain()
+            if queued:  # answer the newest valid packet; older valid ones are stale
+                valid = [d for d in (data, *queued) if session.screen(d)]
+                if not valid:
+                    continue
+                session.count_stale(len(valid) - 1)
+                answer = session.receive(valid[-1], t0, screened=True)
+            else:
+                answer = session.receive(data, t0)
             if answer is not None:
                 transport.send(answer)
                 session.record_turnaround(clock() - t0)

@@ -7,7 +7,7 @@ Both have the same small interface, used by the client (PC side) and the simulat
 * ``send(data)``: one datagram to the peer. With ``reply_to_sender=True`` (the PC side, as every
   FRI client does) it goes to the source address of the last accepted datagram; otherwise to the
   configured peer address.
-* ``drain() -> int``: discard datagrams already queued (stale ones), return how many.
+* ``drain() -> list[bytes]``: the datagrams already queued, without waiting.
 
 The peer filter: a peer given as ``(host, port)`` accepts only that address; ``(host, None)``
 accepts any port of that host (the KRC's own port is configured on the KRC, so the PC may not
@@ -102,14 +102,12 @@ class UdpTransport:
         """The socket's file descriptor (for ``select``)."""
         return self._socket.fileno()
 
-    def drain(self) -> tuple[bytes | None, int]:
-        """Read what is already queued without waiting: (newest datagram or None, count read)."""
-        newest, count = None, 0
-        while True:
-            data = self.recv(0.0)
-            if data is None:
-                return newest, count
-            newest, count = data, count + 1
+    def drain(self) -> list[bytes]:
+        """The datagrams from the peer already queued, oldest first, without waiting."""
+        queued = []
+        while (data := self.recv(0.0)) is not None:
+            queued.append(data)
+        return queued
 
     def send(self, data: bytes | bytearray | memoryview) -> bool:
         """Send one datagram to the peer; False (and counted) if there is nowhere to send or
@@ -170,12 +168,12 @@ class MemoryTransport:
                     return data
                 self.dropped_foreign += 1
 
-    def drain(self) -> tuple[bytes | None, int]:
-        """Read what is already queued: (newest datagram or None, count read)."""
-        newest, count = None, 0
+    def drain(self) -> list[bytes]:
+        """The datagrams from the peer already queued, oldest first."""
+        queued = []
         while (data := self.recv(0.0)) is not None:
-            newest, count = data, count + 1
-        return newest, count
+            queued.append(data)
+        return queued
 
     def send(self, data: bytes | bytearray | memoryview) -> bool:
         """Deliver one datagram to the other end."""

@@ -139,3 +139,38 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
         raw.close()
     finally:
         rig.close()
+
+
+def test_garbage_over_udp_is_counted_and_valid_packets_still_answered() -> None:
+    import sys
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from fri_helpers import measurement
+
+    rng = np.random.default_rng(2)
+    krc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    krc.bind((LOOPBACK, 0))
+    stranger.bind((LOOPBACK, 0))
+    krc.settimeout(1.0)
+    with UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, krc.getsockname()[1])) as transport:
+        with FriClient(transport) as client:
+            answered = 0
+            for k in range(300):
+                if k % 3 == 0:
+                    krc.sendto(measurement(k), transport.local_address)
+                    answer = krc.recv(2048)
+                    assert struct.unpack_from("<H", answer, 2)[0] == k
+                    answered += 1
+                else:
+                    junk = rng.bytes(int(rng.integers(0, 1500)))
+                    krc.sendto(junk, transport.local_address)
+                    stranger.sendto(measurement(k), transport.local_address)
+            assert client.wait_for(lambda f: True, 1.0)
+            time.sleep(0.05)
+            stats = client.statistics()
+    assert client.running is False and client.error is None
+    assert stats.answered == answered == 100 and stats.rejected == 200 and stats.stale == 0
+    assert stats.received == 300 and stats.dropped_foreign == 200
+    krc.close()
+    stranger.close()

@@ -26,11 +26,12 @@ def test_udp_accepts_only_the_configured_peer_and_replies_to_it() -> None:
             krc.sendto(bytes([n]), pc.local_address)
         first = pc.recv(1.0)
         assert first == b"\x00"
+        queued: list[bytes] = []
         for _ in range(100):  # loopback delivery is quick but not instantaneous
-            newest, count = pc.drain()
-            if newest is not None:
+            queued += pc.drain()
+            if len(queued) == 2:
                 break
-        assert newest == b"\x02"
+        assert queued == [b"\x01", b"\x02"]
     krc.close()
     stranger.close()
 
