@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import pytest
+from fri_helpers import measurement
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_client import FriClient, KrcFault
@@ -142,11 +143,6 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
 
 
 def test_garbage_over_udp_is_counted_and_valid_packets_still_answered() -> None:
-    import sys
-
-    sys.path.insert(0, os.path.dirname(__file__))
-    from fri_helpers import measurement
-
     rng = np.random.default_rng(2)
     krc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
