@@ -4,7 +4,8 @@ Measurements arrive late: a ball position measured at frame t reaches the filter
 ``t + ball_delay`` (3 frames = 60 ms on the rig), a robot pose at ``t + robot_delay`` (1 frame).
 The measurement vector (m,) is split into *channels*, each a set of output rows with one delay.
 
-Three strategies, one interface (``step(u, z, advance) -> (x, P)`` at the present frame):
+Three strategies, one interface (``step(u, arrivals, advance) -> (x, P)`` at the present frame;
+``arrivals`` holds per channel the values (k,) that arrived this frame, or None):
 
 ``FifoReplay`` (``'replay'``, the thesis' method)
     Keeps an *anchor*: the estimate at the newest frame for which every channel has arrived, and a
@@ -13,7 +14,8 @@ Three strategies, one interface (``step(u, z, advance) -> (x, P)`` at the presen
     that became complete, and replays predict/update from the anchor to the present with the
     buffered inputs and robot poses. The result equals a filter that had every measurement on time
     except those not yet arrived. The thesis delays the robot pose to the ball's time; replaying
-    the robot poses that have arrived also uses them for the present estimate.
+    the robot poses that have arrived also uses them for the present estimate. Cost per frame
+    with delays (1, 3): 4 predicts and 3 updates.
     With all delays 0 this is the ordinary filter; ``'none'`` uses exactly that while fed the
     delayed data, i.e. it fuses late measurements as if current (to show the error it makes).
 ``Augmented`` (``'augmented'``)
