@@ -121,3 +121,16 @@ def test_design_lqr_rejects_an_unknown_kind():
     with pytest.raises(ValueError, match="kind"):
         design_lqr(experiment.model_params, experiment.controller.state_weights,
                    experiment.controller.input_weights, 0.02, kind="hybrid")
+
+
+def test_every_shipped_experiment_has_a_stable_closed_loop():
+    from ballbal.config import EXPERIMENTS_DIR, load_experiment
+
+    paths = sorted(EXPERIMENTS_DIR.glob("*.yaml"))
+    assert len(paths) >= 10
+    for path in paths:
+        design = design_experiment(load_experiment(path))
+        radius = np.abs(design.poles) if design.kind == "discrete" else None
+        assert design.stable(), path.name
+        if radius is not None:
+            assert radius.max() < 1.0, path.name
