@@ -399,3 +399,22 @@ def random_placement(rng: np.random.Generator, radius_m: float, occluded: bool,
     else:
         p_plate = np.append(rng.uniform(-0.3 + radius_m, 0.3 - radius_m, 2), radius_m)
     return transform_points(world_from_plate, p_plate[None])[0], world_from_plate
+
+
+def marked_views(scenes: list[BallScene], rng: np.random.Generator, n_views: int,
+                 radius_m: float) -> tuple[list[np.ndarray], list[tuple[float, float, float]]]:
+    """Raw Bayer views of a resting ball with the circle a user would mark, for ``train-ball``.
+
+    Views cycle through ``scenes`` with brightness from 0.7 to 1.3. Returns the images
+    ((h, w) uint8 each) and the marks (x, y, r) px: the projected centre and f R / depth.
+    """
+    images, marks = [], []
+    for i in range(n_views):
+        scene = scenes[i % len(scenes)]
+        ball, plate = random_placement(rng, radius_m, occluded=False)
+        brightness = 0.7 + 0.6 * i / max(n_views - 1, 1)
+        images.append(scene.render(ball, plate, radius_m, brightness=brightness).image)
+        u, v = project(scene.camera, ball[None])[0]
+        depth = transform_points(scene.camera.cam_from_world, ball[None])[0, 2]
+        marks.append((float(u), float(v), float(scene.camera.camera_matrix[0, 0] * radius_m / depth)))
+    return images, marks

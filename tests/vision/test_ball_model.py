@@ -18,13 +18,12 @@ from ballbal.vision.ball_model import (
     save_colour_model,
     separation_report,
 )
-from ballbal.vision.geometry import project, transform_points
 from ballbal.vision.render import (
     BallScene,
     SceneLook,
     clutter_texture,
     default_virtual_stereo_rig,
-    random_placement,
+    marked_views,
 )
 
 RADIUS = 0.122
@@ -37,16 +36,8 @@ def marked():
     look = SceneLook()
     scene = BallScene(camera, look, clutter_texture(look, np.random.default_rng(1)),
                       np.random.default_rng(2))
-    rng = np.random.default_rng(3)
-    images, marks = [], []
-    for brightness in (0.7, 0.9, 1.1, 1.3):
-        ball, plate = random_placement(rng, RADIUS, occluded=False)
-        raw = scene.render(ball, plate, RADIUS, brightness=brightness).image
-        images.append(cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR))
-        u, v = project(camera, ball[None])[0]
-        depth = transform_points(camera.cam_from_world, ball[None])[0, 2]
-        marks.append((u, v, camera.camera_matrix[0, 0] * RADIUS / depth))
-    return images, marks
+    raws, marks = marked_views([scene], np.random.default_rng(3), 4, RADIUS)
+    return [cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR) for raw in raws], marks
 
 
 def test_model_separates_ball_from_background(marked):
