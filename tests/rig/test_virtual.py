@@ -18,8 +18,9 @@ import pytest
 
 from ballbal.config import default_experiment
 from ballbal.errors import ConfigError
-from ballbal.rig.camera_link import CameraLinkReader, FrameFlag
-from ballbal.rig.virtual import VirtualBall, VirtualRigSettings, settings_from_mapping
+from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
+from ballbal.rig.virtual import (Snapshot, VirtualBall, VirtualRig, VirtualRigSettings,
+                                 settings_from_mapping)
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
 from ballbal.robot import fri_protocol as fp
@@ -94,6 +95,92 @@ def test_settings_from_mapping_validates_and_names_the_key():
         settings_from_mapping({"latncy": 0.05}, "exp.yaml")
     with pytest.raises(ValueError, match="physics_rate_hz"):
         VirtualRigSettings(physics_rate_hz=500)
+
+
+# --- faults, on a rig built in this process (no threads, no clock) -----------------------------
+
+@pytest.fixture(scope="module")
+def local_rig():
+    cameras = load_stereo_rig(VIRTUAL_CALIBRATION)
+    transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", 9), reply_to_sender=False)
+    link = CameraLinkWriter(f"ballbal-test-local-{os.getpid()}")
+    settings = VirtualRigSettings(latency=0.06, blackouts=((1.0, 0.5),), ball_start=(0.1, 0.05))
+    rig = VirtualRig(EXPERIMENT, settings, cameras, transport, link)
+    rig._on_tick(rig.krc)  # places the ball
+    yield rig
+    link.close()
+    transport.close()
+
+
+def _snapshot(rig, t):
+    snap = rig.snapshot
+    return Snapshot(rig.t0 + t, snap.pose, snap.rate, snap.ball)
+
+
+def test_dropouts_lose_single_images_at_their_rate(local_rig):
+    rig = local_rig
+    rig.faults.dropout_rate = 0.3
+    try:
+        frames = [rig._render_frame(k, _snapshot(rig, 0.02 * k)) for k in range(60)]
+    finally:
+        rig.faults.dropout_rate = 0.0
+    arrived = [f for f in frames if f is not None]
+    lost = sum(img is None for _, payload in arrived for img in payload[2:4])
+    lost += 2 * (len(frames) - len(arrived))  # both images of a frame lost: nothing arrives
+    assert 0.15 < lost / 120 < 0.45
+    assert any(f is None for f in frames) or lost < 20
+
+
+def test_outliers_show_the_ball_5_to_15_cm_away(local_rig):
+    rig = local_rig
+    left, right = rig.cameras[0].camera, rig.cameras[1].camera
+    model = load_colour_model(COLOUR_MODEL)
+    rig.faults.outlier_rate = 1.0
+    try:
+        due, payload = rig._render_frame(0, _snapshot(rig, 0.0))
+    finally:
+        rig.faults.outlier_rate = 0.0
+    _, _, image_l, image_r, flags, truth, _ = payload
+    assert flags & FrameFlag.OUTLIER
+    measured = triangulate(find_ball(image_l, left, model, RADIUS),
+                           find_ball(image_r, right, model, RADIUS), left, right)
+    assert 0.045 < np.linalg.norm(measured.p_world - truth) < 0.155
+
+
+def test_latency_jitter_and_scheduled_blackout(local_rig):
+    rig = local_rig
+    rig.faults.latency_jitter = 0.01
+    try:
+        delays = [rig._render_frame(k, _snapshot(rig, 0.02 * k))[0] - (rig.t0 + 0.02 * k)
+                  for k in range(20)]
+    finally:
+        rig.faults.latency_jitter = 0.0
+    assert min(delays) >= 0.05 - 1e-9 and max(delays) <= 0.07 + 1e-9
+    assert np.std(delays) > 0.002
+    assert rig._render_frame(0, _snapshot(rig, 1.2)) is None  # inside the blackout 1.0..1.5 s
+    assert rig._render_frame(0, _snapshot(rig, 1.6)) is not None
+
+
+def test_fri_loss_push_place_and_remove(local_rig):
+    rig = local_rig
+    rig.faults.fri_loss_rate = 0.2
+    try:
+        for _ in range(1000):
+            rig.transport.send(b"x")
+    finally:
+        rig.faults.fri_loss_rate = 0.0
+    assert 150 < rig.transport.lost < 250
+    assert rig.command({"push": [0.1, -0.2]})["ok"]
+    before = rig.ball.state[2:4].copy()
+    rig._on_tick(rig.krc)
+    np.testing.assert_allclose(rig.ball.state[2:4] - before, [0.1, -0.2], atol=1e-3)
+    assert rig.command({"remove_ball": True})["ok"]
+    rig._on_tick(rig.krc)
+    assert rig.ball.state is None and rig.snapshot.ball is None
+    assert rig.command({"place_ball": [0.0, 0.1]})["ok"]
+    rig._on_tick(rig.krc)
+    np.testing.assert_allclose(rig.ball.state[:2], [0.0, 0.1], atol=1e-6)
+    assert not rig.command({"fault": "dropout", "rate": 2})["ok"]
 
 
 # --- the process ----------------------------------------------------------------------------------
