@@ -48,12 +48,10 @@ from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, pl
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
 from ballbal.rig.settings import RigSettings
 from ballbal.rig.supervisor import Observation, State, Supervisor
-from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 from ballbal.vision.detect import find_ball
 from ballbal.vision.triangulate import Quality, to_plate, triangulate
 
-_CART = fp.CMD_OFFSET["cmd.cart_pos"]
 _HISTORY = 256  # FRI feedback samples kept (one per step): 5 s at 50 Hz
 
 
@@ -75,59 +73,7 @@ class FrameReader(Protocol):
     def latest(self) -> StereoFrameLike | None: ...
 
 
-class FriTap:
-    """Wraps the FRI transport inside the FRI thread: stamps and keeps every answer sent.
-
-    Parameters
-    ----------
-    transport : the FRI client's transport (``recv``, ``drain``, ``send``).
-    clock : the loop's monotonic clock, s.
-    size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
-    """
-
-    def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192) -> None:
-        self.transport = transport
-        self._clock = clock
-        self.size = size
-        self.recv_time = np.zeros(size)
-        self.send_time = np.zeros(size)
-        self.cart = np.zeros((size, 12))
-        self.written = 0  # answers recorded; rows below it (mod size) are complete
-        self._received = math.nan
-
-    def recv(self, timeout: float | None) -> bytes | None:
-        data = self.transport.recv(timeout)
-        if data is not None:
-            self._received = self._clock()
-        return data
-
-    def drain(self) -> tuple[bytes | None, int]:
-        newest, count = self.transport.drain()
-        if newest is not None:
-            self._received = self._clock()
-        return newest, count
-
-    def send(self, data: bytes | bytearray | memoryview) -> bool:
-        ok = self.transport.send(data)
-        i = self.written % self.size
-        self.send_time[i] = self._clock()
-        self.recv_time[i] = self._received
-        self.cart[i] = np.frombuffer(data, "<f4", 12, _CART)
-        self.written += 1
-        return ok
-
-    def close(self) -> None:
-        self.transport.close()
-
-    def rows(self, start: int) -> tuple[int, np.ndarray]:
-        """(end, rows) of answers ``start .. end - 1``: (k, 14) recv time, send time, cartPos."""
-        end = self.written
-        start = max(start, end - self.size)
-        index = np.arange(start, end) % self.size
-        return end, np.column_stack([self.recv_time[index], self.send_time[index],
-                                     self.cart[index]])
-
-
+#: Columns of the FRI journal (``fri.csv``): one row per answer, see ``rig/fri_process.FriTap``.
 FRI_COLUMNS = ("t_recv", "t_send") + tuple(f"cart_{r}{c}" for r in range(3) for c in range(4))
 
 
@@ -420,7 +366,7 @@ class DriveResult:
     reason: str
 
 
-def drive(loop: RigLoop, reader: FrameReader, duration: float, *, tap: FriTap | None = None,
+def drive(loop: RigLoop, reader: FrameReader, duration: float, *, tap: Any = None,
           fri_journal: Any = None, status: Any = None,
           should_stop: Callable[[], bool] = lambda: False,
           on_step: Callable[[RigLoop], None] | None = None, stop_timeout: float = 15.0,
@@ -430,7 +376,8 @@ def drive(loop: RigLoop, reader: FrameReader, duration: float, *, tap: FriTap | 
 
     Each iteration takes the newest frame (older unread ones are skipped: they would only add
     latency), or steps without one when none came within ``settings.frame_timeout``; then
-    appends the FRI answers of the tap to ``fri_journal`` and refreshes ``status``.
+    appends the FRI answers of the tap (``rows(start) -> (end, rows)``, see
+    ``rig/fri_process``) to ``fri_journal`` and refreshes ``status``.
     """
     start = clock()
     timeout = loop.settings.frame_timeout
@@ -463,4 +410,5 @@ def drive(loop: RigLoop, reader: FrameReader, duration: float, *, tap: FriTap | 
 
 def _turnaround(fri: Any) -> tuple[float, float]:
     stats = fri.statistics()
-    return stats.turnaround_p50, stats.turnaround_p99
+    return (math.nan, math.nan) if stats is None else (stats.turnaround_p50,
+                                                       stats.turnaround_p99)

@@ -13,7 +13,8 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
 from ballbal.rig.log import Journal, read_events, read_journal, EventLog
-from ballbal.rig.loop import FRI_COLUMNS, FriTap, PoseHistory, RigLoop, drive, journal_columns
+from ballbal.rig.fri_process import FriTap
+from ballbal.rig.loop import FRI_COLUMNS, PoseHistory, RigLoop, drive, journal_columns
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
 from ballbal.robot.transport import memory_pair
@@ -143,3 +144,39 @@ def test_pose_history_interpolates_and_holds_the_ends():
     history.add(2.0, np.ones(5))
     assert np.allclose(history.at(1.25), 0.25)
     assert np.allclose(history.at(5.0), 1.0) and np.allclose(history.at(0.0), 0.0)
+
+
+def test_fri_process_relays_targets_feedback_and_answers():
+    """The FRI client in its own process, against a simulated KRC on UDP in this one."""
+    import threading
+
+    from ballbal.rig.fri_process import FriProcess, turnaround
+    from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+    from ballbal.robot.transport import UdpTransport
+
+    settings = RigSettings()
+    fri = FriProcess(("127.0.0.1", 0), ("127.0.0.1", None), settings.limits)
+    try:
+        krc_transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", fri.port),
+                                     reply_to_sender=False)
+        krc = KrcSimulator(KrcConfig(home_pose=tuple(HOME)))
+        thread = threading.Thread(target=run_krc, args=(krc, krc_transport, 3.0), daemon=True)
+        thread.start()
+        assert fri.wait_for(lambda f: True, 5.0)
+        fri.request_command_mode()
+        assert fri.wait_for(lambda f: f.commanding and fri.start_frame is not None, 5.0)
+        assert np.allclose(fri.start_frame[:, 3], HOME[:3], atol=1e-6)
+        target = HOME + np.array([0.0, 0.01, 0.0, 0.02, 0.0])
+        assert fri.set_target_pose(target) and not fri.set_target_pose(np.full(5, np.nan))
+        assert fri.wait_for(lambda f: np.allclose(f.msr_pose, target, atol=5e-4), 2.0)
+        end, rows = fri.tap.rows(0)
+        assert end > 200 and np.all(rows[:, 1] >= rows[:, 0])
+        assert np.isfinite(turnaround(rows)).all()
+        stats = fri.statistics()
+        assert stats is not None and stats.answered >= end - 5
+        thread.join(5.0)
+        krc_transport.close()
+        assert krc.faults == []
+    finally:
+        fri.stop()
+    assert not fri.process.is_alive()

@@ -1,0 +1,349 @@
+"""The FRI client in a process of its own, for ``ballbal run``: no interpreter lock shared with vision.
+
+Why a process: in one Python process the FRI thread needs the interpreter lock to answer, and
+the loop thread holds it for the pure-Python parts of vision and estimation. On a busy machine
+the operating system preempts the loop thread *while it holds the lock*, and the FRI thread,
+although real-time, waits: answers come late, the KRC's quality drops. In a process of its own
+the FRI thread (SCHED_FIFO when permitted, as in :class:`~ballbal.robot.fri_client.FriClient`)
+shares the lock only with this module's small relay thread, also real-time and asleep but for a
+few microseconds per millisecond.
+
+The two processes share one block of memory (:class:`_Block`, float64 words):
+
+- the target pose, written by the loop under a sequence word (odd while writing), relayed to
+  the session within ``relay_period``;
+- the latest feedback (time, state, quality, power, commanding, KRL slots, measured and sent
+  frames), written by the relay under a sequence word, read by the loop without locks;
+- requests (command mode, monitor mode, stop) as counters;
+- the :class:`FriTap` ring of every answer (receive time, send time, cartPos),
+  drained by the loop into ``fri.csv``.
+
+:class:`FriProcess` is the loop's side: ``set_target_pose``, ``feedback``, ``statistics``,
+``request_command_mode``/``request_monitor_mode``, ``wait_for``, ``stop``, and ``tap`` (the
+ring's reader). The child watches its parent and stops when the parent dies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from ballbal.robot import fri_protocol as fp
+from ballbal.robot.fri_client import Feedback, Statistics
+
+RING = 8192
+_CART = fp.CMD_OFFSET["cmd.cart_pos"]
+# word offsets in the control block
+_TARGET_SEQ, _TARGET = 0, slice(1, 6)
+_REQUEST_START, _REQUEST_STOP, _STOP = 6, 7, 8
+_FB_SEQ, _FB_TIME, _FB_STATE, _FB_QUALITY, _FB_POWER, _FB_COMMANDING = 10, 11, 12, 13, 14, 15
+_FB_STATUS, _FB_FAULT, _FB_VALID = 16, 17, 18
+_FB_MSR, _FB_SENT, _START_FRAME = slice(20, 32), slice(32, 44), slice(44, 56)
+_START_VALID, _REALTIME, _COUNT = 56, 57, 58
+_CONTROL_WORDS = 64
+
+
+class _Block:
+    """Views of the shared block: control words (64,), the tap ring (RING, 14), its counter."""
+
+    def __init__(self, shm: shared_memory.SharedMemory) -> None:
+        self.shm = shm
+        self.control = np.ndarray((_CONTROL_WORDS,), np.float64, shm.buf, 0)
+        self.count = np.ndarray((1,), np.int64, shm.buf, 8 * _COUNT)
+        self.ring = np.ndarray((RING, 14), np.float64, shm.buf, 8 * _CONTROL_WORDS)
+
+    @staticmethod
+    def size() -> int:
+        return 8 * (_CONTROL_WORDS + RING * 14)
+
+
+class FriTap:
+    """Wraps the FRI transport inside the FRI thread: stamps and keeps every answer sent.
+
+    Each answer is one row of ``ring`` (size, 14): receive time, send time, ``cartPos`` (12).
+    ``count`` (1,) counts the rows written; rows below it (mod size) are complete. Both arrays
+    may be given, e.g. views of shared memory read by another process.
+
+    Parameters
+    ----------
+    transport : the FRI client's transport (``recv``, ``drain``, ``send``).
+    clock : the loop's monotonic clock, s.
+    size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
+    ring, count : the (size, 14) float64 ring and the (1,) int64 counter to write into.
+    """
+
+    def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192,
+                 ring: np.ndarray | None = None, count: np.ndarray | None = None) -> None:
+        self.transport = transport
+        self._clock = clock
+        self.ring = np.zeros((size, 14)) if ring is None else ring
+        self.size = len(self.ring)
+        self.count = np.zeros(1, dtype=np.int64) if count is None else count
+        self._received = math.nan
+
+    @property
+    def written(self) -> int:
+        """Answers recorded so far."""
+        return int(self.count[0])
+
+    def recv(self, timeout: float | None) -> bytes | None:
+        data = self.transport.recv(timeout)
+        if data is not None:
+            self._received = self._clock()
+        return data
+
+    def drain(self) -> Any:
+        queued = self.transport.drain()
+        if queued:
+            self._received = self._clock()
+        return queued
+
+    @property
+    def dropped_foreign(self) -> int:
+        return self.transport.dropped_foreign
+
+    @property
+    def send_errors(self) -> int:
+        return self.transport.send_errors
+
+    def send(self, data: bytes | bytearray | memoryview) -> bool:
+        ok = self.transport.send(data)
+        row = self.ring[int(self.count[0]) % self.size]
+        row[1] = self._clock()
+        row[0] = self._received
+        row[2:] = np.frombuffer(data, "<f4", 12, _CART)
+        self.count[0] += 1
+        return ok
+
+    def close(self) -> None:
+        self.transport.close()
+
+    def rows(self, start: int) -> tuple[int, np.ndarray]:
+        """(end, rows) of answers ``start .. end - 1``: (k, 14) recv time, send time, cartPos."""
+        end = self.written
+        start = max(start, end - self.size)
+        return end, self.ring[np.arange(start, end) % self.size]
+
+
+def _read_consistent(control: np.ndarray, seq: int, part: slice | int) -> Any:
+    """A copy of ``control[part]`` written under the sequence word ``seq`` (retried if torn)."""
+    while True:
+        before = control[seq]
+        value = control[part].copy() if isinstance(part, slice) else control[part]
+        if before == control[seq] and int(before) % 2 == 0:
+            return value
+
+
+def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limits: dict,
+           ramp_time: float, relay_period: float, parent: int, conn) -> None:
+    """The child: the FRI client on a UDP transport, and the relay to the shared block."""
+    from ballbal.robot.fri_client import ClientConfig, FriClient, raise_to_realtime
+    from ballbal.robot.limits import CartesianLimits
+    from ballbal.robot.transport import UdpTransport
+
+    shm = shared_memory.SharedMemory(name)  # the parent's resource tracker owns it (spawn)
+    block = _Block(shm)
+    c = block.control
+    try:
+        transport = UdpTransport(local, peer=peer)
+    except OSError as error:
+        conn.send(("error", str(error)))
+        return
+    conn.send(("port", transport.local_address[1]))
+    tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count)
+    config = ClientConfig(limits=CartesianLimits(**limits), ramp_time=ramp_time)
+    client = FriClient(tap, config, clock=time.monotonic).start()
+    session = client.session
+    raise_to_realtime(priority=9)  # the relay: never preempted while it holds the lock
+    seen = {"target": 0.0, "start": 0.0, "stop": 0.0}
+    try:
+        while c[_STOP] == 0 and os.getppid() == parent:
+            time.sleep(relay_period)
+            if c[_TARGET_SEQ] != seen["target"]:
+                seen["target"] = c[_TARGET_SEQ]
+                session.set_target_pose(_read_consistent(c, _TARGET_SEQ, _TARGET))
+            for key, word, request in (("start", _REQUEST_START, session.request_command_mode),
+                                       ("stop", _REQUEST_STOP, session.request_monitor_mode)):
+                if c[word] != seen[key]:
+                    seen[key] = c[word]
+                    request()
+            feedback = session.feedback()  # before the start frame: it is set on entry
+            _publish(c, feedback, session.start_frame, client.realtime)
+            if conn.poll():
+                conn.recv()
+                conn.send(("statistics", dataclasses.asdict(session.statistics())))
+    finally:
+        client.stop()
+        transport.close()
+        del block, c
+        shm.close()
+
+
+def _publish(c: np.ndarray, feedback: Feedback | None, start_frame: Any, realtime: bool) -> None:
+    c[_REALTIME] = float(realtime)
+    if start_frame is not None and c[_START_VALID] == 0:
+        c[_START_FRAME] = np.asarray(start_frame).ravel()
+        c[_START_VALID] = 1.0
+    if feedback is None:
+        return
+    c[_FB_SEQ] += 1
+    c[_FB_TIME], c[_FB_STATE], c[_FB_QUALITY] = feedback.time, feedback.state, feedback.quality
+    c[_FB_POWER], c[_FB_COMMANDING] = feedback.power, float(feedback.commanding)
+    c[_FB_STATUS], c[_FB_FAULT] = feedback.krl_status, feedback.fault
+    c[_FB_MSR], c[_FB_SENT] = feedback.msr_frame.ravel(), feedback.sent_frame.ravel()
+    c[_FB_VALID] = 1.0
+    c[_FB_SEQ] += 1
+
+
+class FriProcess:
+    """The FRI client running in a child process (see the module docstring).
+
+    Parameters
+    ----------
+    local : (host, port) the client binds (port 0: any free one, see ``port``).
+    peer : (host, port or None) of the KRC.
+    limits : the Cartesian limits every command passes.
+    ramp_time : s of the velocity ramp after entering command mode.
+    relay_period : s between relays of target, requests and feedback (adds up to this much to
+        the frame -> command latency).
+    timeout : s to wait for the child to bind its port.
+    """
+
+    def __init__(self, local: tuple[str, int], peer: tuple[str, int | None], limits: Any,
+                 ramp_time: float = 0.5, relay_period: float = 0.0005,
+                 timeout: float = 30.0) -> None:
+        self._shm = shared_memory.SharedMemory(create=True, size=_Block.size())
+        self._block = _Block(self._shm)
+        self._block.control[:] = 0.0
+        self._block.count[0] = 0
+        context = multiprocessing.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self.process = context.Process(
+            target=_serve, name="ballbal-fri", daemon=True,
+            args=(self._shm.name, local, peer, dataclasses.asdict(limits), ramp_time,
+                  relay_period, os.getpid(), child))
+        self.process.start()
+        if not self._conn.poll(timeout):
+            self.stop()
+            raise RuntimeError(f"the FRI process did not start within {timeout} s")
+        kind, value = self._conn.recv()
+        if kind == "error":
+            self.stop()
+            raise OSError(value)
+        self.port = int(value)
+        self.tap = _RingReader(self._block)
+
+    # -- the loop's side --------------------------------------------------------------------------
+
+    def set_target_pose(self, pose: np.ndarray) -> bool:
+        """Hand the session a target plate pose (5,); False (not sent) if not finite."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (5,) or not np.isfinite(pose).all():
+            return False
+        c = self._block.control
+        c[_TARGET_SEQ] += 1
+        c[_TARGET] = pose
+        c[_TARGET_SEQ] += 1
+        return True
+
+    def feedback(self) -> Feedback | None:
+        """The latest feedback the relay published, or None before the first packet."""
+        from ballbal.robot import limits as lim
+
+        c = self._block.control
+        if c[_FB_VALID] == 0:
+            return None
+        words = _read_consistent(c, _FB_SEQ, slice(_FB_TIME, _FB_SENT.stop))
+        get = lambda index: words[index - _FB_TIME]  # noqa: E731
+        msr = words[_FB_MSR.start - _FB_TIME:_FB_MSR.stop - _FB_TIME].reshape(3, 4)
+        sent = words[_FB_SENT.start - _FB_TIME:_FB_SENT.stop - _FB_TIME].reshape(3, 4)
+        return Feedback(time=float(get(_FB_TIME)), state=fp.FriState(int(get(_FB_STATE))),
+                        quality=fp.FriQuality(int(get(_FB_QUALITY))), power=int(get(_FB_POWER)),
+                        msr_frame=msr, msr_pose=lim.pose_from_frame(msr), sent_frame=sent,
+                        commanding=bool(get(_FB_COMMANDING)), krl_status=int(get(_FB_STATUS)),
+                        fault=int(get(_FB_FAULT)))
+
+    @property
+    def start_frame(self) -> np.ndarray | None:
+        """(3, 4) the commanded pose at the first entry into command mode, or None."""
+        c = self._block.control
+        return c[_START_FRAME].reshape(3, 4).copy() if c[_START_VALID] else None
+
+    @property
+    def realtime(self) -> bool:
+        """The FRI thread runs SCHED_FIFO."""
+        return bool(self._block.control[_REALTIME])
+
+    def request_command_mode(self) -> None:
+        self._block.control[_REQUEST_START] += 1
+
+    def request_monitor_mode(self) -> None:
+        self._block.control[_REQUEST_STOP] += 1
+
+    def statistics(self, timeout: float = 1.0) -> Statistics | None:
+        """The session's counters (asked of the child), or None if it does not answer."""
+        if not self.process.is_alive():
+            return None
+        self._conn.send("statistics")
+        if not self._conn.poll(timeout):
+            return None
+        return Statistics(**self._conn.recv()[1])
+
+    def wait_for(self, predicate: Callable[[Feedback], bool], timeout: float) -> bool:
+        """Poll the feedback every ms until ``predicate(feedback)`` or ``timeout`` s pass."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            feedback = self.feedback()
+            if feedback is not None and predicate(feedback):
+                return True
+            if not self.process.is_alive():
+                return False
+            time.sleep(0.001)
+        return False
+
+    def stop(self, timeout: float = 3.0) -> None:
+        """Stop the child (it stops its FRI thread and closes the socket), free the block."""
+        if self._shm is None:
+            return
+        self._block.control[_STOP] = 1.0
+        self.process.join(timeout)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout)
+        self.tap = None
+        del self._block
+        self._shm.close()
+        self._shm.unlink()
+        self._shm = None
+
+
+class _RingReader:
+    """The loop's view of the child's :class:`FriTap` ring (``rows``)."""
+
+    def __init__(self, block: _Block) -> None:
+        self._ring, self._count = block.ring, block.count
+
+    @property
+    def written(self) -> int:
+        return int(self._count[0])
+
+    def rows(self, start: int) -> tuple[int, np.ndarray]:
+        end = self.written
+        start = max(start, end - RING)
+        return end, self._ring[np.arange(start, end) % RING].copy()
+
+
+def turnaround(rows: np.ndarray) -> tuple[float, float]:
+    """p50 and p99 (s) of receive -> send over tap rows (k, 14); NaN without rows."""
+    if not len(rows):
+        return math.nan, math.nan
+    p50, p99 = np.percentile(rows[:, 1] - rows[:, 0], [50, 99])
+    return float(p50), float(p99)
