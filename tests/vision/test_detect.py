@@ -82,14 +82,17 @@ def test_bgr_input_works_too(scene):
 def test_ball_cut_by_the_plate_edge_is_still_found(scene):
     camera, render = scene
     rng = np.random.default_rng(8)
-    errors = []
+    errors, inliers = [], []
     for _ in range(10):
         ball, plate = random_placement(rng, RADIUS, occluded=True)
         view = find_ball(render.render(ball, plate, RADIUS).image, camera, MODEL, RADIUS, ball)
         if view is not None:
             errors.append(np.linalg.norm(view.centre_px - project(camera, ball[None])[0]))
+            inliers.append(view.n_inliers)
     assert len(errors) >= 8
     assert np.median(errors) < 0.3
+    # the plate really hides a good part of the silhouette
+    assert np.median(inliers) < 0.8 * DetectorParams().n_rays
 
 
 def test_no_ball_no_detection(scene):

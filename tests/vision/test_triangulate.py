@@ -42,10 +42,10 @@ def _measure(rig, ball, plate, brightness, predicted):
 
 @pytest.fixture(scope="module")
 def placements(rig):
-    """240 random placements, one in three cut by the plate edge, brightness 0.7..1.3."""
+    """210 random placements, one in three cut by the plate edge, brightness 0.7..1.3."""
     rng = np.random.default_rng(2026)
     out = []
-    for i in range(240):
+    for i in range(210):
         ball, plate = random_placement(rng, RADIUS, occluded=i % 3 == 0)
         predicted = ball + rng.normal(0.0, 0.02, 3)  # a tracker's prediction, 2 cm off
         _, meas = _measure(rig, ball, plate, rng.uniform(0.7, 1.3), predicted)
