@@ -1,0 +1,70 @@
+"""Rig commands: ``run`` (the real-time loop on the virtual or the real rig) and ``analyze``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ballbal.cli_common import report_user_errors
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``run`` and ``analyze`` to ``app``."""
+
+    @app.command()
+    @report_user_errors
+    def run(
+        experiment: Annotated[Optional[Path], typer.Argument(
+            exists=True, dir_okay=False, help="Experiment YAML (default: the basketball).")] = None,
+        rig: Annotated[str, typer.Option(help="virtual (starts the virtual rig) or real.")] = "virtual",
+        duration: Annotated[Optional[float], typer.Option(
+            help="Run this long, s (default: the experiment's simulation.duration).")] = None,
+        out: Annotated[Path, typer.Option(help="Where run directories go.")] = Path("runs"),
+        design: Annotated[Optional[Path], typer.Option(
+            exists=True, dir_okay=False,
+            help="Design file from `ballbal design` (default: design now).")] = None,
+        calibration: Annotated[Optional[Path], typer.Option(
+            exists=True, dir_okay=False,
+            help="Stereo calibration in the robot's frame (default: the virtual rig's).")] = None,
+        krc_address: Annotated[Optional[str], typer.Option(help="The KRC's IP (real rig).")] = None,
+        camera_left: Annotated[Optional[str], typer.Option(
+            help="Left camera: OpenCV index/URL or an image folder (real rig).")] = None,
+        camera_right: Annotated[Optional[str], typer.Option(help="Right camera (real rig).")] = None,
+        i_understand_the_robot_moves: Annotated[bool, typer.Option(
+            "--i-understand-the-robot-moves", help="Required for --rig real.")] = False,
+        status: Annotated[bool, typer.Option(help="Live status line on stderr.")] = True,
+        figures: Annotated[bool, typer.Option(help="Write the figures at the end.")] = True,
+    ) -> None:
+        """Balance the ball: camera -> EKF -> LQR -> supervisor -> FRI, journaled; Ctrl-C levels
+        the plate and stops. Prints the latencies and writes metrics and figures at the end."""
+        from ballbal.rig.run import execute_run
+
+        try:
+            outcome = execute_run(experiment, rig=rig, duration=duration, out=out,
+                                  design_path=design, calibration_path=calibration,
+                                  krc_address=krc_address, camera_left=camera_left,
+                                  camera_right=camera_right,
+                                  confirm=i_understand_the_robot_moves, status=status,
+                                  figures=figures)
+        except KeyboardInterrupt:  # before the loop ran: nothing was commanded yet
+            print("error: interrupted while starting the run", file=sys.stderr)
+            raise typer.Exit(code=130) from None
+        ending = "plate levelled" if outcome.stopped_cleanly else "NOT levelled in time"
+        print(f"run ended ({outcome.reason}, {ending}); wrote {outcome.directory}")
+
+    @app.command()
+    @report_user_errors
+    def analyze(
+        run_dir: Annotated[Path, typer.Argument(
+            exists=True, file_okay=False, help="A run directory written by `ballbal run`.")],
+        figures: Annotated[bool, typer.Option(help="Write delay.png and overlay.png.")] = True,
+    ) -> None:
+        """Vision delay (ball in W vs the plate, thesis 5.3.2) and simulation vs experiment."""
+        from ballbal.rig.analyze import analyze_run
+
+        doc = analyze_run(run_dir, figures=figures)
+        for key, value in doc.items():
+            print(f"{key}: {value if value is None or isinstance(value, str) else f'{value:.4g}'}")

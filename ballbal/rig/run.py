@@ -1,0 +1,305 @@
+"""``ballbal run``: set up a rig (virtual or real), run the loop, journal it, report it.
+
+:func:`execute_run` is everything ``run`` does, with keyword arguments (the CLI only parses):
+
+1. load the experiment, the design (``--design`` must match the experiment: refused otherwise)
+   or design it now, the stereo calibration (located in the robot's frame), the ball's colour;
+2. create the run directory (``runs/<name>-<UTC>/``) with copies of the experiment, calibration
+   and design; open the step journal, the FRI journal and the event log;
+3. bind the FRI client's UDP port; for the virtual rig start its process
+   (:func:`~ballbal.rig.virtual_process.start_virtual_rig`) sending to that port, and read its
+   camera link; for the real rig, the KRC at ``krc_address`` and the two camera sources;
+4. start the FRI thread (tapped, see :class:`~ballbal.rig.loop.FriTap`), wait for command mode,
+   run the loop (:func:`~ballbal.rig.loop.drive`) with the live status line; Ctrl-C (SIGINT) or
+   SIGTERM asks the supervisor to level the plate and stop;
+5. always, also after an error: back to monitor mode, FRI thread stopped, journals closed, the
+   virtual rig stopped; then the report (:func:`ballbal.rig.analyze.report_run`).
+
+The real rig needs ``confirm=True`` (``--i-understand-the-robot-moves``) and refuses the virtual
+rig's calibration: a real KRC is never commanded from a calibration of cameras that do not exist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import threading
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from ballbal.errors import UserError
+from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
+
+RIGS = ("virtual", "real")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunInputs:
+    """What a run was started with (paths resolved, the experiment loaded)."""
+
+    experiment: Any
+    experiment_path: Path | None
+    design: Any
+    design_path: Path | None
+    calibration_path: Path
+    cameras: tuple[Any, Any]
+    colour_model: Any
+
+
+def load_inputs(experiment_path: Path | None, design_path: Path | None,
+                calibration_path: Path | None, rig: str) -> RunInputs:
+    """Load and cross-check experiment, design, calibration and colour model (UserError)."""
+    from ballbal.config import BALLS_DIR, default_experiment, load_experiment
+    from ballbal.control.design import DesignError, design_experiment
+    from ballbal.designs import check_design_matches, load_design
+    from ballbal.vision.ball_model import colour_model_path, load_colour_model
+    from ballbal.vision.calib_file import load_calibration, load_stereo_rig
+
+    if rig not in RIGS:
+        raise UserError(f"--rig: {rig!r}; allowed: {', '.join(RIGS)}")
+    experiment = load_experiment(experiment_path) if experiment_path else default_experiment()
+    if design_path is not None:
+        design = load_design(design_path)
+        check_design_matches(design, experiment.design_hash, design_path)
+    else:
+        try:
+            design = design_experiment(experiment)
+        except DesignError as error:
+            raise UserError(f"{experiment.source}: controller: {error}") from None
+    calibration = Path(calibration_path or VIRTUAL_RIG_CALIBRATION)
+    cameras = load_stereo_rig(calibration)
+    if rig == "real":
+        command = str(load_calibration(calibration).provenance.get("command", ""))
+        if calibration.resolve() == VIRTUAL_RIG_CALIBRATION.resolve() or "virtual rig" in command:
+            raise UserError(f"{calibration}: this is the virtual rig's calibration; the real rig "
+                            f"needs --calibration from `ballbal calibrate system`")
+    colour_file = colour_model_path(BALLS_DIR / f"{experiment.ball.name}.yaml")
+    if not colour_file.is_file():
+        raise UserError(f"{colour_file}: no colour model for the ball {experiment.ball.name!r}; "
+                        f"run `ballbal train-ball` first")
+    return RunInputs(experiment, Path(experiment_path) if experiment_path else None, design,
+                     Path(design_path) if design_path else None, calibration, cameras,
+                     load_colour_model(colour_file))
+
+
+class _CameraPairReader:
+    """The real rig's two camera sources as a frame reader: a thread pairs their frames by
+    timestamp and keeps the newest pair; ``read(timeout)`` waits for one not read yet."""
+
+    def __init__(self, left: Any, right: Any, tolerance: float,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        from ballbal.vision.sources import StereoPairer
+
+        self._sources, self._clock = (left, right), clock
+        self._pairer = StereoPairer(tolerance)
+        self._newest: Any = None
+        self._ready = threading.Condition()
+        self._thread = threading.Thread(target=self._run, name="cameras", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from ballbal.vision.sources import stereo_pairs
+
+        for pair in stereo_pairs(*self._sources, self._pairer):
+            frame = _PairFrame(pair.left, pair.right, pair.timestamp, self._clock())
+            with self._ready:
+                self._newest = frame
+                self._ready.notify()
+
+    def read(self, timeout: float | None) -> Any:
+        with self._ready:
+            if self._newest is None:
+                self._ready.wait(timeout)
+            frame, self._newest = self._newest, None
+        return frame
+
+    def latest(self) -> Any:
+        return None  # read() already hands out the newest pair
+
+    def close(self) -> None:
+        for source in self._sources:
+            source.close()
+
+
+@dataclasses.dataclass(frozen=True)
+class _PairFrame:
+    left: Any
+    right: Any
+    capture_time: float
+    publish_time: float
+
+
+def _open_camera(spec: str) -> Any:
+    from ballbal.vision.sources import ImageFolderSource, VideoCaptureSource
+
+    if Path(spec).is_dir():
+        return ImageFolderSource(spec)
+    return VideoCaptureSource(int(spec) if spec.isdigit() else spec)
+
+
+@dataclasses.dataclass
+class RunOutcome:
+    """Where the run went and how it ended."""
+
+    directory: Path
+    reason: str
+    stopped_cleanly: bool
+    report: dict[str, Any]
+
+
+def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
+                duration: float | None = None, out: Path = Path("runs"),
+                design_path: Path | None = None, calibration_path: Path | None = None,
+                krc_address: str | None = None, camera_left: str | None = None,
+                camera_right: str | None = None, confirm: bool = False,
+                status: bool = True, figures: bool = True,
+                on_step: Callable[[Any], None] | None = None,
+                on_rig_ready: Callable[[Any], None] | None = None) -> RunOutcome:
+    """Run the loop on a rig and write the run directory; see the module docstring.
+
+    ``on_rig_ready(handle)`` is called with the virtual rig's handle once it runs, and
+    ``on_step(loop)`` after every step (tests inject faults with them).
+    """
+    from ballbal.rig import analyze
+    from ballbal.rig.log import Journal, RunDirectory
+    from ballbal.rig.fri_process import FriProcess
+    from ballbal.rig.loop import FRI_COLUMNS, RigLoop, Vision, drive, journal_columns, warm_up
+    from ballbal.rig.status import StatusLine
+    from ballbal.robot.fri_client import raise_to_realtime
+
+    if rig == "real":
+        if not confirm:
+            raise UserError("--rig real moves the robot: add --i-understand-the-robot-moves")
+        if not krc_address:
+            raise UserError("--rig real needs --krc-address (the KRC's IP address)")
+    inputs = load_inputs(experiment_path, design_path, calibration_path, rig)
+    experiment = inputs.experiment
+    settings = experiment.rig
+    if rig == "real":
+        camera_left = camera_left or settings.cameras.left
+        camera_right = camera_right or settings.cameras.right
+        if not (camera_left and camera_right):
+            raise UserError("--rig real needs --camera-left and --camera-right (or rig.cameras)")
+    virtual_settings = _virtual_settings(experiment) if rig == "virtual" else None
+    duration = experiment.simulation.duration if duration is None else duration
+    if not duration > 0:
+        raise UserError(f"--duration: {duration} s; must be > 0")
+    warm_up(experiment, inputs.design.sample_time)  # compile before anything runs in real time
+    files = {"experiment": inputs.experiment_path, "calibration": inputs.calibration_path,
+             "design": inputs.design_path}
+    run_dir = RunDirectory(out, experiment.name, {k: v for k, v in files.items() if v})
+    if inputs.experiment_path is None:  # the embedded default, as the file that makes it
+        (run_dir.path / "experiment.yaml").write_text(
+            f"name: {experiment.name}\nball: {experiment.ball.name}\n")
+    if inputs.design_path is None:
+        from ballbal.designs import save_design
+        save_design(inputs.design, run_dir.path / "design.json")
+    fri = settings.fri
+    host = fri.client_host if rig == "real" else "127.0.0.1"
+    port = fri.client_port if rig == "real" else 0
+    stop_requested = threading.Event()
+    result = None
+    with ExitStack() as stack:
+        try:
+            client = FriProcess((host, port), (krc_address or fri.krc_host, fri.krc_port),
+                                settings.limits, ramp_time=fri.ramp_time)
+        except OSError as error:
+            raise UserError(f"rig.fri.client_port: cannot bind {host}:{port}: {error}") from None
+        stack.callback(client.stop)
+        events = stack.enter_context(run_dir.open_events())
+        journal = stack.enter_context(run_dir.open_journal(journal_columns(
+            experiment.model_params.has_spin)))
+        fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS))
+        if rig == "virtual":
+            from ballbal.rig.camera_link import CameraLinkReader
+            from ballbal.rig.virtual_process import start_virtual_rig
+
+            handle = start_virtual_rig(experiment, virtual_settings,
+                                       client_port=client.port,
+                                       duration=duration + 120.0)
+            stack.callback(handle.stop)
+            reader = CameraLinkReader(handle.camera_link_name)
+            stack.callback(reader.close)
+            events.note(time.monotonic(), "virtual rig started", pid=handle.pid,
+                        fri_port=handle.fri_port, t0=handle.t0,
+                        settings=dataclasses.asdict(virtual_settings))
+            if on_rig_ready is not None:
+                on_rig_ready(handle)
+        else:
+            reader = _CameraPairReader(_open_camera(camera_left), _open_camera(camera_right),
+                                       settings.cameras.pair_tolerance)
+            stack.callback(reader.close)
+        if not client.wait_for(lambda f: True, fri.command_timeout):
+            raise UserError(f"no FRI packet from the KRC within {fri.command_timeout:g} s")
+        vision = Vision(*inputs.cameras, inputs.colour_model, experiment.ball.radius)
+        first = reader.read(2.0)
+        if first is not None:  # the first calls of the vision stage are slow: not in the loop
+            vision.see(first, None)
+        loop = RigLoop(experiment, inputs.design, vision, client, settings, journal,
+                       events, clock=time.monotonic)
+        client.request_command_mode()
+        stack.callback(_leave_command_mode, client)
+        if not client.wait_for(lambda f: f.commanding and client.start_frame is not None,
+                               fri.command_timeout):
+            raise UserError(f"the KRC did not enter command mode within "
+                            f"{fri.command_timeout:g} s (FRI quality must be PERFECT)")
+        events.note(time.monotonic(), "command mode", start_frame=client.start_frame)
+        line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
+        previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+        realtime = raise_to_realtime(priority=5)  # below the FRI thread's 10; see _normal()
+        events.note(time.monotonic(), "priorities", loop_realtime=realtime,
+                    fri_realtime=client.realtime)
+        try:
+            result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
+                           status=line, should_stop=stop_requested.is_set, on_step=on_step)
+        finally:
+            _normal()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            if line is not None:
+                line.close()
+            stats = client.statistics()
+            events.write({"t": time.monotonic(), "kind": "end",
+                          "reason": result.reason if result else "error",
+                          "counts": loop.counts,
+                          "fri": dataclasses.asdict(stats) if stats is not None else None,
+                          "rig": _rig_status(handle) if rig == "virtual" else None})
+    report = analyze.report_run(run_dir.path, figures=figures)
+    return RunOutcome(run_dir.path, result.reason, result.stopped_cleanly, report)
+
+
+def _leave_command_mode(client: Any) -> None:
+    """Ask the KRC for monitor mode and give it half a second to get there."""
+    client.request_monitor_mode()
+    client.wait_for(lambda feedback: not feedback.commanding, 0.5)
+
+
+def _normal() -> None:
+    """Back to normal scheduling (the loop thread runs SCHED_FIFO while it drives: otherwise a
+    busy machine preempts it while it holds the interpreter lock, and the FRI thread, although
+    real-time itself, waits for the lock and misses its cycle)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
+
+
+def _rig_status(handle: Any) -> dict[str, Any] | None:
+    try:
+        return handle.status()
+    except (OSError, TimeoutError, ValueError):
+        return None
+
+
+def _virtual_settings(experiment: Any) -> Any:
+    """The experiment's ``rig.virtual`` section as the virtual rig's settings (ConfigError)."""
+    from ballbal.rig.virtual import settings_from_mapping
+
+    return settings_from_mapping(experiment.rig.virtual or None, experiment.source,
+                                 "rig.virtual")
