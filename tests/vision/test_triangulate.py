@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -108,3 +109,14 @@ def test_fuse_is_information_addition():
     np.testing.assert_allclose(cov, np.diag([0.8, 0.8, 4.5]))
     np.testing.assert_allclose(p, [0.2, 0.8, 1.5])
     assert d2 == pytest.approx(1 / 5 + 1 / 5 + 9 / 18)
+
+
+def test_views_that_disagree_are_flagged(rig):
+    left, right, scenes, model = rig
+    ball, plate = random_placement(np.random.default_rng(11), RADIUS, occluded=False)
+    views, meas = _measure(rig, ball, plate, 1.0, ball)
+    assert meas.quality is Quality.OK
+    moved = replace(views[1], centre_cam=views[1].centre_cam + [0.03, 0.0, 0.0])  # 3 cm off
+    bad = triangulate(views[0], moved, left, right)
+    assert bad.quality is Quality.DISAGREE
+    assert bad.mahalanobis2 > 100 * max(meas.mahalanobis2, 1.0)
