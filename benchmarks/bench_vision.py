@@ -27,7 +27,6 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballbal.vision.ball_model import load_colour_model  # noqa: E402
-from ballbal.vision.detect import find_ball  # noqa: E402
 from ballbal.vision.render import (  # noqa: E402
     BallScene,
     SceneLook,
@@ -35,7 +34,7 @@ from ballbal.vision.render import (  # noqa: E402
     default_virtual_stereo_rig,
     random_placement,
 )
-from ballbal.vision.triangulate import triangulate  # noqa: E402
+from ballbal.vision.triangulate import StereoBallFinder  # noqa: E402
 
 RADIUS = 0.122
 MODEL_PATH = Path(__file__).parents[1] / "balls" / "basketball.colour.yaml"
@@ -69,11 +68,9 @@ def hough_stereo(raw_l, raw_r, left, right, look):
     return (p4[:3] / p4[3]).ravel()
 
 
-def ours_stereo(raw_l, raw_r, left, right, model, predicted):
+def ours_stereo(raw_l, raw_r, finder, predicted):
     """ballbal, both cameras: centre (3,) in W, or None."""
-    meas = triangulate(find_ball(raw_l, left, model, RADIUS, predicted),
-                       find_ball(raw_r, right, model, RADIUS, predicted), left, right)
-    return meas.p_world
+    return finder.measure(raw_l, raw_r, predicted).p_world
 
 
 def _timed(fn, *args):
@@ -94,7 +91,7 @@ def main() -> None:
     floor = clutter_texture(look, np.random.default_rng(1))
     scenes = (BallScene(left, look, floor, np.random.default_rng(2)),
               BallScene(right, look, floor, np.random.default_rng(3)))
-    model = load_colour_model(MODEL_PATH)
+    finder = StereoBallFinder(left, right, load_colour_model(MODEL_PATH), RADIUS)
     rng = np.random.default_rng(4)
     rows = {"ours (tracking ROI)": [], "ours (lost: whole image)": [], "HSV + HoughCircles": []}
     render_s = []
@@ -106,8 +103,8 @@ def main() -> None:
         render_s.append(dt / 2)
         predicted = ball + rng.normal(0.0, 0.02, 3)
         for name, fn, args in (
-            ("ours (tracking ROI)", ours_stereo, (raw_l, raw_r, left, right, model, predicted)),
-            ("ours (lost: whole image)", ours_stereo, (raw_l, raw_r, left, right, model, None)),
+            ("ours (tracking ROI)", ours_stereo, (raw_l, raw_r, finder, predicted)),
+            ("ours (lost: whole image)", ours_stereo, (raw_l, raw_r, finder, None)),
             ("HSV + HoughCircles", hough_stereo, (raw_l, raw_r, left, right, look)),
         ):
             p, dt = _timed(fn, *args)

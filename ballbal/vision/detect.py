@@ -38,7 +38,7 @@ class DetectorParams:
     ----------
     roi_scale : half size of the region of interest in predicted image radii.
     roi_margin_px : added to the half size.
-    min_area_px : smallest blob that may be the ball.
+    min_area_px : smallest blob that may be the ball, full-resolution pixels.
     n_rays : silhouette points sampled around the blob.
     edge_window_px : the fine edge lies half-way between the colours this far inside and
         outside the coarse edge (wide enough for demosaicing blur and a coarse error).
@@ -338,7 +338,16 @@ def find_ball(
     camera : the camera that took it.
     model : the ball's colour.
     radius_m : the ball's radius.
-    predicted_world : (3,) where the ball is expected, W; None searches the whole image.
+    predicted_world : (3,) where the ball is expected, W; the search covers a region of
+        interest around its image (``params.roi_scale`` apparent radii). None, or a prediction
+        outside the image, searches the whole image.
+    bayer : ``image`` is raw RGGB (:data:`ballbal.vision.render.BAYER_PATTERN`); only the
+        region of interest is demosaiced.
+    params : tuning.
+
+    Raises
+    ------
+    ValueError : the image's size is not the camera's, or its channels do not match ``bayer``.
     """
     w, h = camera.image_size
     if image.shape[:2] != (h, w):

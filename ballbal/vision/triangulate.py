@@ -19,7 +19,8 @@ from enum import Enum
 
 import numpy as np
 
-from ballbal.vision.detect import BallView
+from ballbal.vision.ball_model import ColourModel
+from ballbal.vision.detect import BallView, DetectorParams, find_ball
 from ballbal.vision.geometry import PinholeCamera, transform_points
 
 #: chi-square, 3 degrees of freedom, 99.9 %.
@@ -104,3 +105,38 @@ def to_plate(measurement: BallMeasurement, world_from_plate: np.ndarray):
     rot = world_from_plate[:3, :3]
     p_plate = rot.T @ (measurement.p_world - world_from_plate[:3, 3])
     return p_plate, rot.T @ measurement.cov_world @ rot
+
+
+@dataclass(frozen=True)
+class StereoBallFinder:
+    """Ball finding in both cameras and triangulation: one call per stereo pair.
+
+    Attributes
+    ----------
+    left_camera, right_camera : the calibrated pair.
+    model : the ball's colour.
+    radius_m : the ball's radius.
+    params : detector tuning.
+    bayer : frames are raw RGGB Bayer (else BGR).
+    """
+
+    left_camera: PinholeCamera
+    right_camera: PinholeCamera
+    model: ColourModel
+    radius_m: float
+    params: DetectorParams = DetectorParams()
+    bayer: bool = True
+
+    def __post_init__(self) -> None:
+        if self.radius_m <= 0:
+            raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
+
+    def measure(self, left_image: np.ndarray, right_image: np.ndarray,
+                predicted_world: np.ndarray | None = None) -> BallMeasurement:
+        """The ball in a stereo pair ((h, w) raw or (h, w, 3) BGR each); ``predicted_world``
+        (3,), e.g. the estimator's prediction, narrows the search; None searches everywhere."""
+        views = [find_ball(image, camera, self.model, self.radius_m, predicted_world,
+                           bayer=self.bayer, params=self.params)
+                 for image, camera in ((left_image, self.left_camera),
+                                       (right_image, self.right_camera))]
+        return triangulate(views[0], views[1], self.left_camera, self.right_camera)

@@ -18,7 +18,7 @@ from ballbal.vision.render import (
     default_virtual_stereo_rig,
     random_placement,
 )
-from ballbal.vision.triangulate import Quality, fuse, to_plate, triangulate
+from ballbal.vision.triangulate import Quality, StereoBallFinder, fuse, to_plate, triangulate
 
 RADIUS = 0.122
 MODEL = Path(__file__).parents[2] / "balls" / "basketball.colour.yaml"
@@ -39,6 +39,20 @@ def _measure(rig, ball, plate, brightness, predicted):
     views = [find_ball(s.render(ball, plate, RADIUS, brightness=brightness).image, cam, model,
                        RADIUS, predicted) for s, cam in zip(scenes, (left, right))]
     return views, triangulate(views[0], views[1], left, right)
+
+
+def test_stereo_finder_is_find_ball_then_triangulate(rig):
+    left, right, scenes, model = rig
+    ball, plate = random_placement(np.random.default_rng(12), RADIUS, occluded=False)
+    images = [s.render(ball, plate, RADIUS).image for s in scenes]
+    finder = StereoBallFinder(left, right, model, RADIUS)
+    for predicted in (None, ball + 0.02):
+        meas = finder.measure(*images, predicted)
+        views = [find_ball(im, cam, model, RADIUS, predicted) for im, cam in zip(images, (left, right))]
+        np.testing.assert_array_equal(meas.p_world, triangulate(*views, left, right).p_world)
+        assert np.linalg.norm(meas.p_world - ball) < 2e-3
+    with pytest.raises(ValueError, match="radius_m"):
+        StereoBallFinder(left, right, model, 0.0)
 
 
 @pytest.fixture(scope="module")
