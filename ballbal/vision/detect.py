@@ -243,9 +243,12 @@ def consensus_cone(rays: np.ndarray, tol_rad: float) -> tuple[np.ndarray, np.nda
     silhouette), a ray outside it counts against it.
     """
     axes, half = cone_from_three(rays, _triplets(len(rays)))
-    offset = np.arccos(np.clip(rays @ axes.T, -1.0, 1.0)) - half  # (n, k)
-    inliers = np.abs(offset) < tol_rad
-    score = inliers.sum(axis=0) - 2 * (offset > tol_rad).sum(axis=0)
+    # (n, k); |angle - half| < tol  <=>  cos(half + tol) < cosine < cos(half - tol)
+    cosines = rays @ axes.T
+    outer, inner = np.cos(half + tol_rad), np.cos(np.maximum(half - tol_rad, 0.0))
+    outside = cosines < outer
+    inliers = ~outside & (cosines < inner)
+    score = inliers.sum(axis=0) - 2 * outside.sum(axis=0)
     best = int(np.argmax(score))
     return inliers[:, best], axes[best], float(half[best])
 
