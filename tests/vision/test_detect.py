@@ -136,3 +136,19 @@ def test_cone_fit_recovers_a_sphere_exactly():
     axes, halves = cone_from_three(rays, np.array([[0, 10, 20]]))
     np.testing.assert_allclose(axes[0], axis, atol=1e-12)
     assert halves[0] == pytest.approx(half)
+
+
+def test_pixel_rays_undo_projection_and_match_opencv():
+    from ballbal.vision import detect
+    from ballbal.vision.geometry import pixel_rays, undistort_normalized
+
+    camera = default_virtual_stereo_rig()[1]
+    uv = np.random.default_rng(0).uniform((0, 0), camera.image_size, (200, 2))
+    rays = pixel_rays(camera, uv)
+    assert rays.shape == (200, 3)
+    np.testing.assert_allclose(np.linalg.norm(rays, axis=1), 1.0)
+    back = project(camera, transform_points(camera.world_from_cam, 1.7 * rays))
+    np.testing.assert_allclose(back, uv, atol=1e-9)
+    np.testing.assert_allclose(detect._pixel_rays(camera, uv), rays, atol=1e-8)
+    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.camera_matrix, np.zeros(5)).reshape(-1, 2)
+    np.testing.assert_allclose(undistort_normalized(xy, np.zeros(5)), xy)
