@@ -419,7 +419,7 @@ class FriSession:
         if data is None:
             return None
         state, quality = struct.unpack_from("<2H", data, _O["intf.state"])
-        status, fault = struct.unpack_from("<2i", data, _O["krl.int_data"] + 4 * KRL_FAULT_INDEX)
+        fault, status = struct.unpack_from("<2i", data, _O["krl.int_data"] + 4 * KRL_FAULT_INDEX)
         msr = np.frombuffer(data, "<f4", 12, _O["data.msr_cart_pos"]).reshape(3, 4).astype(float)
         return Feedback(time=stamp, state=fp.FriState(state), quality=fp.FriQuality(quality),
                         power=_U16.unpack_from(data, _O["robot.power"])[0],

@@ -271,3 +271,17 @@ def test_client_thread_answers_over_the_memory_pair_and_stops_on_a_socket_error(
     broken = FriClient(Broken()).start()
     broken._thread.join(timeout=1.0)      # the thread ends by itself
     assert isinstance(broken.error, OSError) and not broken.running
+
+
+def test_feedback_reports_the_krl_slots_and_the_measured_pose() -> None:
+    session = FriSession()
+    assert session.feedback() is None
+    msr = HOME.copy()
+    msr[2, 3] = 0.375
+    session.receive(measurement(4, state=1, quality=2, msr_frame=msr, krl_status=10, fault=3),
+                    1.5)
+    feedback = session.feedback()
+    assert (feedback.krl_status, feedback.fault, feedback.time) == (10, 3, 1.5)
+    assert feedback.quality == 2 and feedback.state == 1 and not feedback.commanding
+    np.testing.assert_allclose(feedback.msr_pose, [0.5, 0.0, 0.375, 0.0, 0.0], atol=1e-7)
+    np.testing.assert_allclose(feedback.sent_frame, HOME, atol=1e-7)

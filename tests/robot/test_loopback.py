@@ -1,9 +1,11 @@
-"""Client against the simulated KRC over real UDP on 127.0.0.1 (free ports), both in threads.
+"""Client against the simulated KRC over real UDP on 127.0.0.1 (free ports).
 
-The issue asks for 30 s of loopback; this CI test keeps it to about 5 s, and
-``benchmarks/bench_fri.py`` runs the full 30 s scenario (and the 60 s turnaround measurement).
-Both threads ask for real-time priority (granted where permitted). "PERFECT throughout" is
-asserted strictly unless the host is overloaded (see ``allowed_not_perfect``).
+The KRC runs as ``ballbal virtual-krc`` in a process of its own (as on the rig: no interpreter
+lock shared with the client); the test reads its state from the packets it sends. The issue
+asks for 30 s of loopback at the KRC's cycle; this CI test keeps it to about 5 s at a 10 ms
+cycle (robust on a busy CI host), and ``benchmarks/bench_fri.py`` runs the full 30 s scenario
+and the 60 s turnaround measurement at 2 ms. "PERFECT throughout" is asserted strictly unless
+the host is overloaded (see ``allowed_not_perfect``).
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ import math
 import os
 import socket
 import struct
-import threading
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -20,41 +23,12 @@ import pytest
 from fri_helpers import measurement
 
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.fri_client import FriClient, KrcFault
-from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+from ballbal.robot.fri_client import FriClient, KrcFault, raise_to_realtime
 from ballbal.robot.transport import UdpTransport
 
-HOME = np.array([0.5, 0.0, 0.4, 0.0, 0.0])
+HOME = np.zeros(5)  # the virtual KRC's default home pose
+CYCLE_MS = 10
 LOOPBACK = "127.0.0.1"
-
-
-class Rig:
-    """A KRC simulator thread and a client thread on two free UDP ports."""
-
-    def __init__(self) -> None:
-        self.client_transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
-        self.client_address = self.client_transport.local_address
-        self.krc_transport = UdpTransport((LOOPBACK, 0), peer=self.client_address,
-                                          reply_to_sender=False)
-        self.sim = KrcSimulator(KrcConfig(home_pose=tuple(HOME)), np.random.default_rng(3))
-        self.counts: dict[str, int] = {}
-        self.krc_thread = threading.Thread(
-            target=lambda: self.counts.update(run_krc(self.sim, self.krc_transport, 60.0,
-                                                      realtime_priority=True)),
-            name="krc", daemon=True)
-        self.client = FriClient(self.client_transport)
-
-    def start(self) -> Rig:
-        self.client.start()
-        self.krc_thread.start()
-        return self
-
-    def close(self) -> None:
-        self.client.stop()
-        self.sim.close()
-        self.krc_thread.join(timeout=2.0)
-        self.client_transport.close()
-        self.krc_transport.close()
 
 
 def allowed_not_perfect(packets: int) -> int:
@@ -86,28 +60,43 @@ def answer_raw(sock: socket.socket, packet: bytes, request: int, dx: float = 0.0
     sock.send(out)
 
 
+def state_and_fault(packet: bytes) -> tuple[int, int]:
+    """``intf.state`` and the KRL fault slot ``$FRI_TO_INT[15]`` of a measurement packet."""
+    return struct.unpack_from("<H", packet, 144)[0], struct.unpack_from("<i", packet, 72 + 56)[0]
+
+
 @pytest.mark.slow
 def test_loopback_handshake_move_jump_and_kill() -> None:
-    rig = Rig().start()
+    transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
+    address = transport.local_address
+    krc = subprocess.Popen(
+        [sys.executable, "-m", "ballbal", "virtual-krc", "--port", "0", "--client-port",
+         str(address[1]), "--duration", "30", "--seed", "3", "--cycle-ms", str(CYCLE_MS)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # the test thread plays the controller: at (lower) real-time priority too, so that the host
+    # never preempts it while it holds the interpreter lock the FRI thread needs
+    controller_realtime = raise_to_realtime(priority=5)
+    client = FriClient(transport).start()
     try:
-        client, session, sim = rig.client, rig.client.session, rig.sim
+        session = client.session
         # MON -> CMD handshake
-        assert client.wait_for(lambda f: f.state == fp.FriState.MON, 2.0), "KRC never opened"
+        assert client.wait_for(lambda f: f.state == fp.FriState.MON, 10.0), "KRC never opened"
         session.request_command_mode()
-        assert client.wait_for(lambda f: f.state == fp.FriState.CMD, 3.0), (
-            f"no command mode: quality {sim.quality.name}, fault {sim.fault.name}")
+        assert client.wait_for(lambda f: f.state == fp.FriState.CMD, 5.0), (
+            f"no command mode: {session.feedback()}")
         before = session.statistics().quality_seen
         # a 5 cm / 5 deg move
         target = HOME + [0.05, 0.0, 0.0, 0.0, math.radians(5)]
         hold(client, target, 1.5)
-        assert sim.state == fp.FriState.CMD and sim.faults == []
-        np.testing.assert_allclose(sim.plate.pose, target, atol=2e-4)
-        np.testing.assert_allclose(session.feedback().msr_pose, target, atol=5e-4)
+        feedback = session.feedback()
+        assert feedback.state == fp.FriState.CMD and feedback.fault == KrcFault.NONE
+        np.testing.assert_allclose(feedback.msr_pose, target, atol=3e-4)  # noise < 0.1 mm
         # a forced jump of 0.5 m: the client's limits clip it into the box, no KRC fault
         hold(client, target + [0.5, 0, 0, 0, 0], 1.0)
-        stats = session.statistics()
-        assert stats.shaped["WORKSPACE"] > 0 and sim.faults == []
-        assert sim.plate.pose[0] <= HOME[0] + 0.15 + 1e-3
+        stats, feedback = session.statistics(), session.feedback()
+        assert stats.shaped["WORKSPACE"] > 0
+        assert feedback.state == fp.FriState.CMD and feedback.fault == KrcFault.NONE
+        assert feedback.msr_pose[0] == pytest.approx(HOME[0] + 0.15, abs=3e-4)
         after = stats.quality_seen
         in_cmd = sum(after.values()) - sum(before.values())
         not_perfect = in_cmd - (after["PERFECT"] - before["PERFECT"])
@@ -115,31 +104,37 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
             f"{not_perfect} of {in_cmd} packets in command mode were not PERFECT")
         assert stats.rejected == 0 and stats.turnaround_p99 < 1e-3
         assert client.statistics().dropped_foreign == 0
-        # kill the client: the KRC drops to MON
+        # kill the client: the KRC drops to MON; a raw client on the same address sees it
         client.stop()
-        rig.client_transport.close()
-        deadline = time.monotonic() + 1.0
-        while sim.state == fp.FriState.CMD and time.monotonic() < deadline:
-            time.sleep(0.005)
-        assert sim.state == fp.FriState.MON and sim.fault == KrcFault.QUALITY
-        # a raw client on the same address: back to CMD, then a 1 cm jump in one cycle
+        transport.close()
         raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        raw.bind(rig.client_address)
-        raw.connect(rig.krc_transport.local_address)
+        raw.bind(address)
         raw.settimeout(1.0)
-        for k in range(2000):
+        packet, krc_address = raw.recvfrom(2048)
+        raw.connect(krc_address)
+        killed_at = time.monotonic()
+        while state_and_fault(packet)[0] == fp.FriState.CMD and time.monotonic() < killed_at + 1:
+            packet = raw.recv(2048)           # listen only: the client is gone
+        assert state_and_fault(packet) == (fp.FriState.MON, KrcFault.QUALITY)
+        # back to CMD by hand, then a 5 cm jump in one cycle
+        for k in range(1000):
             packet = raw.recv(2048)
-            state = struct.unpack_from("<H", packet, 144)[0]
-            if state == fp.FriState.CMD and k > 100:
-                answer_raw(raw, packet, 10, dx=0.01)
+            if state_and_fault(packet)[0] == fp.FriState.CMD and k > 10:
+                answer_raw(raw, packet, 10, dx=0.05)
                 break
-            answer_raw(raw, packet, 10 if k > 20 else 20)   # STOP first: re-arms the latch
-        for _ in range(20):
-            answer_raw(raw, raw.recv(2048), 10)
-        assert sim.state == fp.FriState.MON and sim.fault == KrcFault.INTERPOLATION
+            answer_raw(raw, packet, 10 if k > 5 else 20)   # STOP first: re-arms the latch
+        for _ in range(5):
+            packet = raw.recv(2048)
+            answer_raw(raw, packet, 10)
+        assert state_and_fault(packet) == (fp.FriState.MON, KrcFault.INTERPOLATION)
         raw.close()
     finally:
-        rig.close()
+        client.stop()
+        transport.close()
+        krc.kill()
+        krc.communicate(timeout=5)
+        if controller_realtime:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def test_garbage_over_udp_is_counted_and_valid_packets_still_answered() -> None:
