@@ -30,7 +30,21 @@ _MAX_DATAGRAM = 65536
 Address = tuple[str, int]
 
 
-class UdpTransport:
+class _Endpoint:
+    """What both transports share: ``drain`` on top of their ``recv``."""
+
+    def recv(self, timeout: float | None) -> bytes | None:
+        raise NotImplementedError
+
+    def drain(self) -> list[bytes]:
+        """The datagrams from the peer already queued, oldest first, without waiting."""
+        queued = []
+        while (data := self.recv(0.0)) is not None:
+            queued.append(data)
+        return queued
+
+
+class UdpTransport(_Endpoint):
     """A UDP socket bound to ``local`` that talks to one peer.
 
     Parameters
@@ -102,13 +116,6 @@ class UdpTransport:
         """The socket's file descriptor (for ``select``)."""
         return self._socket.fileno()
 
-    def drain(self) -> list[bytes]:
-        """The datagrams from the peer already queued, oldest first, without waiting."""
-        queued = []
-        while (data := self.recv(0.0)) is not None:
-            queued.append(data)
-        return queued
-
     def send(self, data: bytes | bytearray | memoryview) -> bool:
         """Send one datagram to the peer; False (and counted) if there is nowhere to send or
         the network refused it."""
@@ -133,7 +140,7 @@ class UdpTransport:
         self.close()
 
 
-class MemoryTransport:
+class MemoryTransport(_Endpoint):
     """One end of an in-memory datagram pair (see :func:`memory_pair`); thread-safe.
 
     ``inject(data, source)`` delivers a datagram as if it came from ``source``, for tests of the
@@ -167,13 +174,6 @@ class MemoryTransport:
                 if source == self.peer_address:
                     return data
                 self.dropped_foreign += 1
-
-    def drain(self) -> list[bytes]:
-        """The datagrams from the peer already queued, oldest first."""
-        queued = []
-        while (data := self.recv(0.0)) is not None:
-            queued.append(data)
-        return queued
 
     def send(self, data: bytes | bytearray | memoryview) -> bool:
         """Deliver one datagram to the other end."""
