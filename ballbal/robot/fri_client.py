@@ -176,6 +176,7 @@ class Statistics:
 
 _U16 = struct.Struct("<H")
 _STATE_QUALITY = struct.Struct("<2H")
+_QUALITY_NAMES = tuple(q.name for q in fp.FriQuality)
 _F32 = struct.Struct("<f")
 _O = fp.OFFSET
 _MIRROR = slice(_O["data.cmd_cart_pos"], _O["data.cmd_cart_pos"] + 48)
@@ -328,7 +329,7 @@ class FriSession:
         if self._last_seq is not None:
             counts["missed_sequence"] += (seq - self._last_seq - 1) % fp.SEQ_MODULUS
         self._last_seq = seq
-        self._quality[fp.FriQuality(quality).name] += 1
+        self._quality[_QUALITY_NAMES[quality]] += 1
         power = _U16.unpack_from(data, _O["robot.power"])[0]
         if state == fp.FriState.CMD and power != 0:
             if not self._commanding:
