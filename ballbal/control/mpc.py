@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
 import scipy.sparse as sparse
 
 from ballbal.model.state import ACCEL, POSE
@@ -60,6 +59,8 @@ class ModelPredictiveController:
 
     def __init__(self, a_d: np.ndarray, b_d: np.ndarray, q: np.ndarray, r: np.ndarray,
                  s: np.ndarray, gain: np.ndarray, settings: MpcSettings) -> None:
+        import osqp  # imported here: configs name MpcSettings without needing the solver
+
         n, m = b_d.shape
         horizon = settings.horizon
         self.n, self.m, self.horizon, self.settings = n, m, horizon, settings

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 
 class Reason(str, enum.Enum):
@@ -42,7 +42,9 @@ def chi2_threshold(probability: float, dof: int) -> float:
         raise ValueError(f"gate probability must lie in (0, 1), got {probability}")
     if dof < 1:
         raise ValueError(f"degrees of freedom must be >= 1, got {dof}")
-    return float(chi2.ppf(probability, dof))
+    # chi-square quantile through the regularised incomplete gamma function: scipy.special
+    # imports in a fraction of the time scipy.stats takes
+    return float(2.0 * gammaincinv(dof / 2.0, probability))
 
 
 def jump_exceeds(z: np.ndarray, z_last: np.ndarray, frames_elapsed: int, d_max: float) -> bool:
