@@ -28,7 +28,7 @@ import numpy as np
 
 from ballbal.estimation import ekf
 from ballbal.estimation.filter import _plant_step
-from ballbal.model.plant import rk4
+from ballbal.model.plant import rhs
 
 _jit = numba.njit(cache=True)
 
@@ -58,6 +58,26 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int) -> tuple:
     return (np.array(x0, dtype=float), np.array(P0, dtype=float), np.zeros((b, 5)),
             np.full((b, 7), np.nan), np.zeros(b, dtype=np.bool_), np.zeros(4, dtype=np.int64),
             np.zeros(2), np.zeros(N_COUNTERS, dtype=np.int64))
+
+
+@_jit
+def _rk4_inplace(x, u, h, steps, gains, code, prm, k1, k2, k3, k4, y):
+    """``plant.rk4`` for ``steps`` steps of ``h`` s each (not in total), updating x (n,) in place
+    with the caller's stage buffers (each (n,)): the same arithmetic, no allocation per stage."""
+    n = x.shape[0]
+    for _ in range(steps):
+        rhs(x, u, gains, code, prm, k1)
+        for i in range(n):
+            y[i] = x[i] + 0.5 * h * k1[i]
+        rhs(y, u, gains, code, prm, k2)
+        for i in range(n):
+            y[i] = x[i] + 0.5 * h * k2[i]
+        rhs(y, u, gains, code, prm, k3)
+        for i in range(n):
+            y[i] = x[i] + h * k3[i]
+        rhs(y, u, gains, code, prm, k4)
+        for i in range(n):
+            x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 @_jit
@@ -191,6 +211,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     zb = np.zeros(2)
     empty = np.zeros((n, n))
     empty_b = np.zeros((n, 5))
+    k1, k2, k3, k4, y = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for k in range(k_start, min(k_stop, n_frames + 1)):
         x = xs[k * samples_per_frame].copy()
         xl = xls[k * samples_per_frame].copy()
@@ -235,7 +256,8 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
             return -1
         # the plant over the period, zero-order hold
         for j in range(samples_per_frame):
-            x = rk4(x, us[k], h_sample, substeps_per_sample, gains, code, prm)
+            _rk4_inplace(x, us[k], h_sample / substeps_per_sample, substeps_per_sample, gains,
+                         code, prm, k1, k2, k3, k4, y)
             i = k * samples_per_frame + j + 1
             xs[i] = x
             if linear_twin:

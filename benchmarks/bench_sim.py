@@ -1,0 +1,169 @@
+"""Closed-loop simulation speed: ballbal's compiled loop vs the same loop on python-control.
+
+The case: the README's ``experiments/basketball.yaml`` for 20 s -- nonlinear plant, EKF with the
+rig's delays (ball 3 frames, robot 1) compensated by replay, camera noise, LQR at 50 Hz; the
+linearised twin off. Measured in one run and printed as ratios:
+
+1. ballbal: ``sim.closed_loop`` (plant RK4 at 1 kHz between the control instants, the EKF and
+   the controller in one compiled kernel). Best of ``--repeat``.
+2. python-control: the plant as ``control.NonlinearIOSystem`` (its update function is
+   ``model.plant.f``, the compiled right-hand side), advanced by ``control.input_output_response``
+   from one 50 Hz instant to the next with the command held (python-control cannot mix a
+   continuous plant with a discrete controller), the same measurements, ballbal's
+   ``BallPlateEstimator`` (replay) and the same LQR; ``--peer-seconds`` simulated, the rate scaled.
+3. where the time of one 20 ms control step goes (each kernel timed alone from Python).
+4. batch: ``sim.batch.simulate_batch`` over ``--runs`` seeds on ``--workers`` processes,
+   simulated seconds per wall second.
+
+    python benchmarks/bench_sim.py [--repeat 3] [--peer-seconds 2] [--runs 40] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import control
+import numpy as np
+
+from ballbal.config import EXPERIMENTS_DIR, load_experiment
+from ballbal.control.design import design_experiment
+from ballbal.estimation import filter as est_filter
+from ballbal.model import plant
+from ballbal.sim import closed_loop, loop_kernel
+from ballbal.sim.batch import simulate_batch
+
+
+def experiment(seconds: float):
+    e = load_experiment(EXPERIMENTS_DIR / "basketball.yaml")
+    sim = dataclasses.replace(e.simulation, duration=seconds, linear=False)
+    return dataclasses.replace(e, simulation=sim)
+
+
+def ballbal_loop(e, design, repeat: int) -> float:
+    """Best wall time (s) of the compiled closed loop."""
+    closed_loop.simulate(e, design)  # load the compiled kernel
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        closed_loop.simulate(e, design)
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def python_control_loop(e, design) -> float:
+    """Wall time (s) of the same loop built on python-control's input_output_response."""
+    params = e.model_params
+    model = plant.compiled(params)
+    period = design.sample_time
+    n = params.n_states
+    sys = control.NonlinearIOSystem(lambda t, x, u, p: plant.f(x, u, model), None,
+                                    inputs=5, outputs=n, states=n, name="plant")
+    settings = e.estimator
+    est = est_filter.BallPlateEstimator(
+        est_filter.plant_model(params, settings, period), settings,
+        closed_loop.initial_state(e), est_filter.initial_covariance(settings, params.has_spin))
+    frames = int(round(e.simulation.duration / period))
+    errors = closed_loop.draw_errors(e.noise, frames + 1, np.random.default_rng(0))
+    t_frames = np.arange(frames + 1) * period
+    x_ref = e.reference.states(t_frames, params.has_spin)
+    r_ref = e.reference.command(t_frames)
+    substeps = int(round(period / e.simulation.dt))
+    t_local = np.linspace(0.0, period, substeps + 1)
+    x = closed_loop.initial_state(e)
+    meas = np.zeros((frames + 1, 7))
+    u_prev = np.zeros(5)
+    db, dr = e.delay.ball_frames, e.delay.robot_frames
+    start = time.perf_counter()
+    for k in range(frames + 1):
+        meas[k, :5] = x[:5] + errors.robot[k]
+        meas[k, 5:] = x[15:17] + errors.ball[k]
+        if k > 0:
+            z_robot = meas[k - dr, :5] if k >= dr else None
+            z_ball = meas[k - db, 5:] if k >= db and not errors.dropout[k - db] else None
+            x_hat = est.step(u_prev, z_robot, z_ball).x
+        else:
+            x_hat = est.x
+        u = r_ref[k] - design.gain @ (x_hat - x_ref[k])
+        if k == frames:
+            break
+        response = control.input_output_response(sys, t_local, np.tile(u, (substeps + 1, 1)).T,
+                                                  x, solve_ivp_method="RK45")
+        x = response.states[:, -1]
+        u_prev = u
+    return time.perf_counter() - start
+
+
+def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
+    """Microseconds per call of the pieces of one control step (timed from Python)."""
+    setup = closed_loop.loop_setup(e, design)
+    a = setup.arrays
+    x = setup.x0.copy()
+    u = np.zeros(5)
+    spf, sub = setup.samples_per_frame, setup.substeps_per_sample
+
+    def timed(fn) -> float:
+        fn()
+        start = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        return (time.perf_counter() - start) / reps * 1e6
+
+    h = setup.period / spf / sub
+    buffers = [np.empty(len(x)) for _ in range(5)]
+    x_plant = x.copy()
+    plant_us = timed(lambda: loop_kernel._rk4_inplace(x_plant, u, h, sub * spf, a["gains"],
+                                                      a["code"], a["prm"], *buffers))
+    est = loop_kernel.new_estimator(x, setup.P0, max(a["comp_robot"], a["comp_ball"]))
+    z = np.zeros(2)
+    frame = [0]
+    empty = np.zeros((len(x), len(x)))
+    empty_b = np.zeros((len(x), 5))
+
+    def estimator():
+        frame[0] += 1
+        loop_kernel.estimator_step(est, u, x[:5], True, z, True, frame[0], a["comp_robot"],
+                                   a["comp_ball"], False, empty, empty_b, a["targs"], a["Q"],
+                                   a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
+                                   a["max_consecutive"])
+
+    est_us = timed(estimator)
+    transition = est_filter.PlantTransition(e.model_params, setup.period)
+    step_us = timed(lambda: transition(x, u))
+    return {"plant over one period (RK4, 1 kHz)": plant_us,
+            "estimator step (replay: 4 predicts, 3 updates)": est_us,
+            "  of which one EKF transition (RK4 + Jacobian)": step_us}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--peer-seconds", type=float, default=2.0)
+    parser.add_argument("--runs", type=int, default=40)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+
+    e20 = experiment(20.0)
+    design = design_experiment(e20)
+    ours = ballbal_loop(e20, design, args.repeat)
+    e_peer = experiment(args.peer_seconds)
+    peer = python_control_loop(e_peer, design) * 20.0 / args.peer_seconds
+    print("20 s nonlinear closed loop, EKF (replay) + delay, noise, LQR at 50 Hz:")
+    print(f"  ballbal compiled loop      {ours * 1e3:9.1f} ms   {20.0 / ours:8.0f}x real time")
+    print(f"  python-control loop        {peer * 1e3:9.1f} ms   {20.0 / peer:8.1f}x real time "
+          f"(measured over {args.peer_seconds:g} s, scaled)")
+    print(f"  ratio python-control / ballbal: {peer / ours:.1f}x   (target >= 20x); "
+          f"real-time factor {20.0 / ours:.0f}x (target >= 400x)")
+    print(f"  per 20 ms control step: {ours / 1000 * 1e6:.1f} us")
+    print("where the time of one control step goes (each piece timed alone, incl. call overhead):")
+    for name, us in breakdown(e20, design).items():
+        print(f"  {name:<50} {us:8.1f} us")
+    result = simulate_batch(e20, design, runs=args.runs, workers=args.workers)
+    rate = result.simulated_seconds / result.wall_time
+    print(f"batch: {args.runs} runs x 20 s on {result.workers} processes in {result.wall_time:.2f} s:"
+          f" {rate:.0f} simulated s per wall s (target >= 20,000)")
+
+
+if __name__ == "__main__":
+    main()
