@@ -45,6 +45,7 @@ from ballbal.model.params import BallParams, ModelParams, PlateParams
 from ballbal.model.state import INPUT_NAMES, POSE_NAMES, state_names
 from ballbal.rig.settings import RigSettings
 from ballbal.sim.metrics import MetricsSpec
+from ballbal.yaml_files import read_yaml
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 BALLS_DIR = REPO_ROOT / "balls"
@@ -289,26 +290,6 @@ def _spec_to_dict(spec: Any) -> dict[str, Any]:
 def ball_presets() -> list[str]:
     """Names of the ball presets shipped in ``balls/``."""
     return sorted(p.stem for p in BALLS_DIR.glob("*.yaml") if "." not in p.stem)
-
-
-def read_yaml(path: Path) -> Any:
-    """Parse a YAML file; unreadable files, syntax errors and empty files are ConfigErrors."""
-    try:
-        text = Path(path).read_text()
-    except FileNotFoundError:
-        raise ConfigError(path, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(path, "", f"cannot read: {error}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
-        raise ConfigError(path, "", f"YAML syntax error at {where}{problem}") from None
-    if data is None:
-        raise ConfigError(path, "", "the file is empty")
-    return data
 
 
 def load_ball(spec: Any, file: str = "<defaults>", path: str = "ball") -> BallParams:

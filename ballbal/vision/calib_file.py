@@ -39,6 +39,7 @@ import yaml
 from ballbal import __version__
 from ballbal.errors import ConfigError
 from ballbal.vision.geometry import PinholeCamera, invert_rigid
+from ballbal.yaml_files import read_yaml
 
 FORMAT_VERSION = 1
 WORLD_FRAMES = ("robot", "camera")
@@ -265,17 +266,7 @@ def calibration_from_dict(doc: Any, file: str | Path = "<calibration>") -> Calib
 def load_calibration(path: str | Path) -> Calibration:
     """Read and validate a calibration file; ``ConfigError`` (one line) on any mistake."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(path, "", f"cannot read the calibration file ({error.__class__.__name__})") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(path, "", f"not valid YAML{where}") from None
-    return calibration_from_dict(doc, path)
+    return calibration_from_dict(read_yaml(path), path)
 
 
 def load_stereo_rig(path: str | Path, in_robot_frame: bool = True) -> tuple[PinholeCamera, PinholeCamera]:

@@ -133,15 +133,15 @@ def test_malformed_fields_give_one_line(tmp_path, rig, what, change, key, words)
 
 
 def test_unreadable_and_invalid_files(tmp_path):
-    with pytest.raises(ConfigError, match="cannot read the calibration file"):
+    with pytest.raises(ConfigError, match="no such file"):
         load_calibration(tmp_path / "missing.yaml")
     broken = tmp_path / "broken.yaml"
     broken.write_text("version: 1\ncameras: [unclosed\n")
-    with pytest.raises(ConfigError, match="not valid YAML at line"):
+    with pytest.raises(ConfigError, match=r"YAML syntax error at line \d+, column \d+"):
         load_calibration(broken)
     empty = tmp_path / "empty.yaml"
     empty.write_text("")
-    with pytest.raises(ConfigError, match="must be a mapping"):
+    with pytest.raises(ConfigError, match="the file is empty"):
         load_calibration(empty)
 
 
