@@ -6,7 +6,8 @@
    image-processing work (Bayer demosaicing, blur, HSV threshold, moments on 659 x 493 frames).
    Prints receive -> send p50 / p99 / max and the answers the KRC missed (target: p99 <= 1 ms,
    0 missed).
-2. The issue's 30 s loopback scenario (the CI test runs a ~5 s version): handshake, PERFECT
+2. The issue's 30 s loopback scenario against ``ballbal virtual-krc`` in its own process (the
+   CI test runs a ~5 s version at 10 ms): handshake, PERFECT
    throughout, 5 cm / 5 deg moves back and forth without an interpolation error, a 0.5 m jump
    clipped by the client's limits, a killed client dropping the KRC to MON.
 3. Fuzz: >= 1e5 corrupted / random / valid datagrams through the session: throughput, nothing
@@ -20,7 +21,9 @@ from __future__ import annotations
 import argparse
 import math
 import multiprocessing
+import os
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -31,7 +34,6 @@ import numpy as np
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import ClientConfig, FriClient, FriSession, KrcFault
-from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
 from ballbal.robot.transport import UdpTransport
 
 LOOPBACK = "127.0.0.1"
@@ -52,12 +54,32 @@ def image_work(stop: threading.Event | None = None, seconds: float = 1e9) -> Non
         np.percentile(hsv[..., 2], 90)
 
 
+def start_krc(client_port: int, seconds: float) -> subprocess.Popen:
+    """``ballbal virtual-krc`` at 2 ms in a process of its own, talking to ``client_port``."""
+    return subprocess.Popen([sys.executable, "-m", "ballbal", "virtual-krc", "--port", "0",
+                             "--client-port", str(client_port), "--duration", str(seconds)],
+                            stdout=subprocess.PIPE, text=True)
+
+
+def host_load() -> str:
+    """Load average and the share of CPU time taken by the hypervisor (steal) over 1 s."""
+    def cpu() -> list[int]:
+        with open("/proc/stat") as stat:
+            return [int(v) for v in stat.readline().split()[1:9]]
+    try:
+        a = cpu()
+        time.sleep(1.0)
+        d = [y - x for x, y in zip(a, cpu())]
+        busy = 1 - d[3] / max(sum(d), 1)
+        return (f"load average {os.getloadavg()[0]:.1f}, CPU busy {busy:.0%}, "
+                f"steal {d[7] / max(sum(d), 1):.0%}")
+    except OSError:
+        return f"load average {os.getloadavg()[0]:.1f}"
+
+
 def turnaround(seconds: float, load: str) -> None:
     transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
-    port = transport.local_address[1]
-    krc = subprocess.Popen([sys.executable, "-m", "ballbal", "virtual-krc", "--port", "0",
-                            "--client-port", str(port), "--duration", str(seconds + 3)],
-                           stdout=subprocess.PIPE, text=True)
+    krc = start_krc(transport.local_address[1], seconds + 3)
     stop = threading.Event()
     loader: multiprocessing.Process | threading.Thread | None = None
     if load == "process":
@@ -108,50 +130,53 @@ def hold(session: FriSession, pose: np.ndarray, seconds: float) -> None:
 
 
 def scenario(seconds: float) -> None:
-    home = np.array([0.5, 0.0, 0.4, 0.0, 0.0])
-    client_transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
-    krc_transport = UdpTransport((LOOPBACK, 0), peer=client_transport.local_address,
-                                 reply_to_sender=False)
-    sim = KrcSimulator(KrcConfig(home_pose=tuple(home)), np.random.default_rng(5))
-    thread = threading.Thread(target=run_krc, args=(sim, krc_transport, seconds + 30),
-                              kwargs={"realtime_priority": True}, daemon=True)
-    client = FriClient(client_transport).start()
-    thread.start()
+    home = np.zeros(5)  # the virtual KRC's default home pose
+    transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
+    address = transport.local_address
+    krc = start_krc(address[1], seconds + 20)
+    client = FriClient(transport).start()
     session = client.session
-    client.wait_for(lambda f: f.state == fp.FriState.MON, 2.0)
+    client.wait_for(lambda f: f.state == fp.FriState.MON, 10.0)
     session.request_command_mode()
-    entered = client.wait_for(lambda f: f.state == fp.FriState.CMD, 3.0)
+    entered = client.wait_for(lambda f: f.state == fp.FriState.CMD, 5.0)
     before = session.statistics().quality_seen
     move = home + [0.05, 0.0, 0.0, 0.0, math.radians(5)]
-    errors = []
+    errors, faults = [], set()
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds - 2:
         for pose in (move, home):
             hold(session, pose, 1.0)
-            errors.append(np.abs(sim.plate.pose - pose).max())
+            feedback = session.feedback()
+            errors.append(np.abs(feedback.msr_pose - pose).max())
+            if feedback.state != fp.FriState.CMD or feedback.fault:
+                faults.add(KrcFault(feedback.fault).name)
     hold(session, move + [0.5, 0, 0, 0, 0], 1.0)
-    stats = session.statistics()
-    faults_before_kill = list(sim.faults)
+    stats, feedback = session.statistics(), session.feedback()
     after = stats.quality_seen
     client.stop()
-    client_transport.close()
+    transport.close()
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # listens where the client was
+    raw.bind(address)
+    raw.settimeout(1.0)
     t_kill = time.monotonic()
-    while sim.state == fp.FriState.CMD and time.monotonic() - t_kill < 1.0:
-        time.sleep(0.001)
+    state = fp.FriState.CMD
+    while state == fp.FriState.CMD and time.monotonic() - t_kill < 1.0:
+        packet = raw.recv(2048)
+        state, fault = fp.FriState(packet[144]), KrcFault(packet[72 + 56])
     dropped = time.monotonic() - t_kill
-    state, fault, plate_x = sim.state, KrcFault(sim.fault), sim.plate.pose[0]
-    sim.close()
-    thread.join(2.0)
-    krc_transport.close()
+    raw.close()
+    krc.kill()
+    krc.communicate()
     not_perfect = sum(after[q] - before[q] for q in after if q != "PERFECT")
-    print(f"scenario ({seconds:g} s loopback): CMD entered={entered}, "
-          f"non-PERFECT packets in CMD={not_perfect}, faults before the kill={faults_before_kill}")
-    print(f"  {len(errors)} moves of 5 cm / 5 deg: worst settle error after 1 s "
-          f"{max(errors) * 1e6:.1f} (um or urad); 0.5 m jump clipped "
-          f"{stats.shaped['WORKSPACE']} cycles, plate x {plate_x - home[0]:.3f} m "
-          f"from home (box 0.15 m)")
-    print(f"  killed client: KRC in {state.name} with fault {fault.name} "
-          f"after {dropped * 1e3:.0f} ms")
+    print(f"scenario ({seconds:g} s loopback at 2 ms, KRC in its own process): CMD entered="
+          f"{entered}, non-PERFECT packets in CMD={not_perfect} of "
+          f"{sum(after.values()) - sum(before.values())}, faults={sorted(faults) or 'none'}")
+    print(f"  {len(errors)} moves of 5 cm / 5 deg: worst |measured - target| after 1 s "
+          f"{max(errors) * 1e6:.0f} (um or urad, noise included); 0.5 m jump clipped "
+          f"{stats.shaped['WORKSPACE']} cycles, plate x {feedback.msr_pose[0] - home[0]:.4f} m "
+          f"from home (box 0.15 m), still in {feedback.state.name}")
+    print(f"  killed client: KRC in {state.name} with fault {fault.name} after "
+          f"{dropped * 1e3:.0f} ms")
 
 
 def fuzz(n: int) -> None:
@@ -237,7 +262,8 @@ def main() -> None:
     parser.add_argument("--fuzz", type=int, default=100_000, help="datagrams")
     parser.add_argument("--load", choices=("process", "thread", "none"), default="process")
     args = parser.parse_args()
-    print(f"host: {multiprocessing.cpu_count()} cores, python {sys.version.split()[0]}")
+    print(f"host: {multiprocessing.cpu_count()} cores, python {sys.version.split()[0]}, "
+          f"{host_load()}")
     if args.fuzz:
         fuzz(args.fuzz)
     if args.scenario_seconds:
