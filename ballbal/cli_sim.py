@@ -52,9 +52,11 @@ def summary(result: Any, directory: Path) -> str:
     def s(value: float | None) -> str:
         return "never (not inside the band at the end)" if value is None else f"{value:.2f} s"
 
+    text = " ".join(e.description.split())
+    headline = text.split(". ")[0][:110] if text else ""
     over = "-" if m["overshoot_percent"] is None else f"{m['overshoot_percent']:.1f} %"
     lines = [
-        f"{e.name}: {e.description.strip().splitlines()[0] if e.description.strip() else ''}",
+        f"{e.name}: {headline}",
         f"  ball {e.ball.name} (r {e.ball.radius} m, m {e.ball.mass} kg, I {e.ball.inertia} kg m^2),"
         f" model {e.model.variant}, plate {e.plate.shape}",
         f"  {m['duration_s']:.2f} s simulated in {result.wall_time:.2f} s "

@@ -1,6 +1,6 @@
 name: basketball
 description: |
-  The README's example: the thesis' basketball displaced by 0.1 m in x and y and rolling at
+  The thesis' basketball displaced by 0.1 m in x and y and rolling at
   0.1 m/s, camera noise of 1.5 cm, ball measurements 3 frames and robot poses 1 frame late,
   compensated by the EKF's replay; the linearised model runs beside the nonlinear one.
   Settling is judged against a 1 cm band (the camera noise is 1.5 cm).

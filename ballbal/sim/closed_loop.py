@@ -284,6 +284,16 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     return out
 
 
+def _warm_up_state(setup: LoopSetup) -> tuple:
+    n = len(setup.x0)
+    f, s = setup.n_frames + 1, setup.n_frames * setup.samples_per_frame + 1
+    est = loop_kernel.new_estimator(setup.x0, setup.P0, 0)
+    out = dict(xs=np.zeros((s, n)), xls=np.zeros((s, n)), meas=np.zeros((f, 7)),
+               xhat=np.zeros((f, n)), xhat_lin=np.zeros((f, n)), us=np.zeros((f, 5)),
+               us_lin=np.zeros((f, 5)), status=np.zeros(f, dtype=np.int64))
+    return est, est, np.zeros(4), out
+
+
 def _call_loop(setup: LoopSetup, errors: MeasurementErrors, est: tuple, est_lin: tuple,
                integ: np.ndarray, out: dict[str, Any], k_start: int, k_stop: int) -> int:
     a = setup.arrays
@@ -317,6 +327,7 @@ def simulate(experiment: Any, design: Design | None = None, seed: int | None = N
     setup = loop_setup(experiment, design)
     rng = np.random.default_rng(experiment.simulation.seed if seed is None else seed)
     errors = draw_errors(experiment.noise, setup.n_frames + 1, rng)
+    _call_loop(setup, errors, *_warm_up_state(setup), 0, 0)  # load the compiled kernel, untimed
     start = time.perf_counter()
     raw = run_frames(setup, errors, progress=progress)
     wall = time.perf_counter() - start
