@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import functools
 
 import cv2
+import numba
 import numpy as np
 
 from ballbal.vision.ball_model import ColourModel
@@ -145,28 +146,79 @@ def _largest_blob(prob: np.ndarray, min_area: int):
     return centroids[best], max(np.sqrt(area / np.pi), extent)
 
 
-def _profiles(image: np.ndarray, centre: np.ndarray, dirs: np.ndarray, radii: np.ndarray):
-    """Bilinear samples (n_rays, m, ...) of ``image`` at centre + r * dir, r (m,) or (n_rays, m)."""
-    map_x = (centre[0] + dirs[:, 0:1] * radii).astype(np.float32)
-    map_y = (centre[1] + dirs[:, 1:2] * radii).astype(np.float32)
-    out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.astype(np.float32)
+@numba.njit(cache=True, nogil=True)
+def _bilinear(image, x, y, channel):
+    """Bilinear sample of ``image`` (h, w) or (h, w, c) at (x, y), clamped to the border."""
+    h, w = image.shape[0], image.shape[1]
+    x = min(max(x, 0.0), w - 1.001)
+    y = min(max(y, 0.0), h - 1.001)
+    i, j = int(y), int(x)
+    fy, fx = y - i, x - j
+    if image.ndim == 2:
+        a, b = image[i, j], image[i, j + 1]
+        c, d = image[i + 1, j], image[i + 1, j + 1]
+    else:
+        a, b = image[i, j, channel], image[i, j + 1, channel]
+        c, d = image[i + 1, j, channel], image[i + 1, j + 1, channel]
+    return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
 
 
-def _first_drop(values: np.ndarray, level: float, start: np.ndarray, step: float):
-    """Per row of ``values`` (n, m): sub-sample position of the first fall through ``level``.
-
-    Returns the offsets (n,) from the first sample, in units of ``step`` times samples, and a
-    validity mask (n,): the row starts above the level and falls below it.
-    """
-    n = len(values)
-    below = values < level
-    first = np.argmax(below, axis=1)
-    ok = (~below[:, 0]) & below[np.arange(n), first]
-    idx = np.maximum(first, 1)
-    v0, v1 = values[np.arange(n), idx - 1], values[np.arange(n), idx]
-    frac = (v0 - level) / np.maximum(v0 - v1, 1e-6)
-    return start + (idx - 1 + frac) * step, ok
+@numba.njit(cache=True, nogil=True)
+def _silhouette_kernel(smooth_half, bgr, cx, cy, radius, dirs, window_px, min_contrast_dn, out):
+    """Fills ``out`` (n, 3) with x, y, valid (1/0) per ray; see :func:`silhouette_points`."""
+    hx, hy = (cx - 0.5) / 2.0, (cy - 0.5) / 2.0  # centre in half-resolution pixels
+    step, fine_step = 0.5, 0.25
+    n_coarse = int((0.7 * radius + 2.0) / step)  # 0.2 to 1.6 radii, in half-resolution pixels
+    n_fine = int(2.0 * window_px / fine_step) + 1
+    h, w = bgr.shape[0], bgr.shape[1]
+    colours = np.empty((n_fine, 3))
+    for k in range(dirs.shape[0]):
+        dx, dy = dirs[k, 0], dirs[k, 1]
+        out[k, 2] = 0.0
+        # coarse: the smoothed probability falls through one half
+        r = 0.1 * radius
+        previous = _bilinear(smooth_half, hx + dx * r, hy + dy * r, 0)
+        if previous < 127.5:
+            continue
+        coarse = -1.0
+        for _ in range(n_coarse):
+            value = _bilinear(smooth_half, hx + dx * (r + step), hy + dy * (r + step), 0)
+            if value < 127.5:
+                coarse = 2.0 * (r + step * (previous - 127.5) / max(previous - value, 1e-6))
+                break
+            previous, r = value, r + step
+        if coarse < 0:
+            continue
+        # fine: the colour half-way between inside and outside
+        for m in range(n_fine):
+            rr = coarse - window_px + m * fine_step
+            for ch in range(3):
+                colours[m, ch] = _bilinear(bgr, cx + dx * rr, cy + dy * rr, ch)
+        contrast2 = 0.0
+        diff = np.empty(3)
+        for ch in range(3):
+            diff[ch] = 0.5 * (colours[0, ch] + colours[1, ch] - colours[-1, ch] - colours[-2, ch])
+            contrast2 += diff[ch] * diff[ch]
+        if contrast2 < min_contrast_dn * min_contrast_dn:
+            continue
+        share_prev = 0.0
+        for m in range(n_fine):
+            share = 0.0
+            for ch in range(3):
+                outer = 0.5 * (colours[-1, ch] + colours[-2, ch])
+                share += (colours[m, ch] - outer) * diff[ch]
+            share /= contrast2
+            if m == 0:
+                if share < 0.5:
+                    break
+            elif share < 0.5:
+                frac = (share_prev - 0.5) / max(share_prev - share, 1e-9)
+                fine = coarse - window_px + (m - 1 + frac) * fine_step
+                x, y = cx + dx * fine, cy + dy * fine
+                if 4.0 < x < w - 5.0 and 4.0 < y < h - 5.0:
+                    out[k, 0], out[k, 1], out[k, 2] = x, y, 1.0
+                break
+            share_prev = share
 
 
 @functools.lru_cache(maxsize=8)
@@ -183,32 +235,18 @@ def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, centre: np.ndarray
 
     ``centre`` and ``radius`` are in full-resolution pixels of ``bgr``; ``prob_half`` is the
     probability map at half resolution (see :func:`to_bgr`).
-    Coarse: where the smoothed probability first falls through one half. Fine:
-    where the colour of ``bgr`` (h, w, 3) is half-way between the colours ``window_px`` inside
-    and outside the coarse edge (projected on their difference) -- the 50 % coverage point, free
-    of the colour model's threshold. Points near the map border (a cut silhouette) or with too
-    little contrast are left out.
+    Coarse: where the smoothed probability first falls through one half (bilinear samples
+    every pixel from 0.2 to 1.6 radii). Fine: where the colour of ``bgr`` (h, w, 3) is
+    half-way between the colours ``window_px`` inside and outside the coarse edge (projected on
+    their difference; samples every quarter pixel) -- the 50 % coverage point, free of the
+    colour model's threshold. Points near the border (a cut silhouette) or with too little
+    contrast are left out. Compiled: this walk along the rays is the detector's inner loop.
     """
-    dirs = _directions(n_rays)
-    step = 0.5  # half-resolution pixels
-    radii = np.arange(0.1 * radius, 0.8 * radius + 2.0, step)
-    smooth = cv2.blur(prob_half, (3, 3))
-    coarse, ok = _first_drop(_profiles(smooth, (centre - 0.5) / 2.0, dirs, radii), 127.5,
-                             radii[0], step)
-    coarse = 2.0 * coarse
-    fine_step = 0.25
-    offsets = np.arange(-window_px, window_px + 1e-9, fine_step)
-    colours = _profiles(bgr, centre, dirs, coarse[:, None] + offsets[None, :])
-    inner = 0.5 * (colours[:, 0] + colours[:, 1])
-    outer = 0.5 * (colours[:, -1] + colours[:, -2])
-    diff = inner - outer
-    contrast2 = np.einsum("ij,ij->i", diff, diff)
-    share = np.einsum("ikj,ij->ik", colours - outer[:, None], diff) / np.maximum(contrast2, 1e-6)[:, None]
-    fine, ok_fine = _first_drop(share, 0.5, coarse + offsets[0], fine_step)
-    pts = centre + dirs * fine[:, None]
-    h, w = bgr.shape[:2]
-    inside = (pts[:, 0] > 4) & (pts[:, 0] < w - 5) & (pts[:, 1] > 4) & (pts[:, 1] < h - 5)
-    return pts[ok & ok_fine & inside & (contrast2 > min_contrast_dn**2)]
+    out = np.empty((n_rays, 3))
+    _silhouette_kernel(cv2.blur(prob_half, (3, 3)), bgr, float(centre[0]), float(centre[1]),
+                       float(radius), _directions(n_rays), float(window_px),
+                       float(min_contrast_dn), out)
+    return out[out[:, 2] > 0, :2]
 
 
 def cone_from_three(rays: np.ndarray, triplets: np.ndarray):
