@@ -54,6 +54,10 @@ def summary(result: Any, directory: Path) -> str:
 
     text = " ".join(e.description.split())
     headline = text.split(". ")[0][:110] if text else ""
+    if m["band_m"] == 0:
+        settle = "- (nothing to settle: no step and no initial error; set metrics.band_m)"
+    else:
+        settle = f"{s(m['settling_time_s'])} (band {mm(m['band_m'])})"
     over = "-" if m["overshoot_percent"] is None else f"{m['overshoot_percent']:.1f} %"
     lines = [
         f"{e.name}: {headline}",
@@ -67,7 +71,7 @@ def summary(result: Any, directory: Path) -> str:
         f"  ball on the plate      {'yes' if m['ball_on_plate'] else 'NO'}"
         + ("" if result.completed else f"  (run stopped at t = {result.t[-1]:.2f} s: the ball "
            "left the plate)"),
-        f"  settling time          {s(m['settling_time_s'])} (band {mm(m['band_m'])})",
+        f"  settling time          {settle}",
         f"  overshoot              {over}",
         f"  steady-state error     {mm(m['steady_state_error_m'])} (last {m['steady_state_window_s']:g} s)",
         f"  RMS tracking error     {mm(m['rms_error_m'])} (from {m['rms_from_s']:g} s)",
