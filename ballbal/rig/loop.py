@@ -203,8 +203,9 @@ class RigLoop:
             events.note(clock(), "loop start", home=home, start_pose=start,
                         period=self.period)
         self.steps = 0
-        self.counts = {"frames": 0, "missing_frames": 0, "seen": 0, "rejected": 0,
-                       "limit_violations": 0, "estimator_restarts": 0}
+        self.counts = {"frames": 0, "missing_frames": 0, "late_frames": 0, "seen": 0,
+                       "rejected": 0, "limit_violations": 0, "estimator_restarts": 0}
+        self._late = (experiment.delay.ball_frames + 1.0) * self.period
         self.last: dict[str, Any] = {}
 
     # -- pieces ---------------------------------------------------------------------------------
@@ -250,6 +251,8 @@ class RigLoop:
         left = right = measurement = p_plate = None
         z_ball = None
         if frame is not None:
+            if t - frame.capture_time > self._late:  # older than the EKF assumes, by a frame
+                self.counts["late_frames"] += 1
             left, right, measurement = self.vision.see(frame, self._predicted_world())
             plate_pose = self.history.at(frame.capture_time)
             if measurement.quality is Quality.OK and plate_pose is not None:

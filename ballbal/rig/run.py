@@ -168,7 +168,6 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     from ballbal.rig.fri_process import FriProcess
     from ballbal.rig.loop import FRI_COLUMNS, RigLoop, Vision, drive, journal_columns, warm_up
     from ballbal.rig.status import StatusLine
-    from ballbal.robot.fri_client import raise_to_realtime
 
     if rig == "real":
         if not confirm:
@@ -250,14 +249,12 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
-        realtime = raise_to_realtime(priority=5)  # below the FRI thread's 10; see _normal()
-        events.note(time.monotonic(), "priorities", loop_realtime=realtime,
-                    fri_realtime=client.realtime)
+        events.note(time.monotonic(), "priorities", fri_realtime=client.realtime,
+                    loop_nice=_raise_priority())
         try:
             result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
                            status=line, should_stop=stop_requested.is_set, on_step=on_step)
         finally:
-            _normal()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             if line is not None:
@@ -278,16 +275,18 @@ def _leave_command_mode(client: Any) -> None:
     client.wait_for(lambda feedback: not feedback.commanding, 0.5)
 
 
-def _normal() -> None:
-    """Back to normal scheduling (the loop thread runs SCHED_FIFO while it drives: otherwise a
-    busy machine preempts it while it holds the interpreter lock, and the FRI thread, although
-    real-time itself, waits for the lock and misses its cycle)."""
+def _raise_priority(nice: int = -10) -> int | None:
+    """Give the loop thread a larger share of a busy machine (nice -10 when permitted; not
+    SCHED_FIFO: a real-time loop would starve the virtual rig's threads that hold its
+    interpreter lock, and with them its KRC). Returns the niceness now, or None."""
     import os
 
     try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+        return os.getpriority(os.PRIO_PROCESS, tid)
     except (OSError, AttributeError):
-        pass
+        return None
 
 
 def _rig_status(handle: Any) -> dict[str, Any] | None:

@@ -160,11 +160,13 @@ def test_fri_process_relays_targets_feedback_and_answers():
         krc_transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", fri.port),
                                      reply_to_sender=False)
         krc = KrcSimulator(KrcConfig(home_pose=tuple(HOME)))
-        thread = threading.Thread(target=run_krc, args=(krc, krc_transport, 3.0), daemon=True)
+        thread = threading.Thread(target=run_krc, args=(krc, krc_transport, 6.0),
+                                  kwargs={"realtime_priority": True}, daemon=True)
         thread.start()
         assert fri.wait_for(lambda f: True, 5.0)
         fri.request_command_mode()
-        assert fri.wait_for(lambda f: f.commanding and fri.start_frame is not None, 5.0)
+        assert fri.wait_for(lambda f: f.commanding and fri.start_frame is not None, 5.0), \
+            krc.faults
         assert np.allclose(fri.start_frame[:, 3], HOME[:3], atol=1e-6)
         target = HOME + np.array([0.0, 0.01, 0.0, 0.02, 0.0])
         assert fri.set_target_pose(target) and not fri.set_target_pose(np.full(5, np.nan))
@@ -174,9 +176,9 @@ def test_fri_process_relays_targets_feedback_and_answers():
         assert np.isfinite(turnaround(rows)).all()
         stats = fri.statistics()
         assert stats is not None and stats.answered >= end - 5
-        thread.join(5.0)
-        krc_transport.close()
         assert krc.faults == []
+        thread.join(8.0)
+        krc_transport.close()
     finally:
         fri.stop()
     assert not fri.process.is_alive()

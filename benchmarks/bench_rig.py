@@ -1,0 +1,82 @@
+"""Rig loop benchmark: ``ballbal run`` on the virtual rig, the two latencies of the issue.
+
+Runs the loop (vision, EKF, LQR, supervisor in this process; the FRI client in its own process;
+the virtual rig -- simulated KRC, ball, two rendered Bayer cameras -- in a third) for
+``--seconds`` with the basketball held at the centre, then reads the run directory and prints
+
+- frame arrival -> FRI command (frame published on the camera link -> the first FRI answer that
+  carries the frame's command), p50 / p99 / max; target p99 <= 5 ms (the thesis' vision delay,
+  for scale: 60 ms);
+- FRI answer turnaround (KRC packet received -> answer sent, every packet at the 2 ms cycle
+  while vision runs), p50 / p99 / max; target p99 <= 1 ms; and what the KRC saw: answers
+  missed, quality;
+- the parts of a step (vision, estimator + controller), frames processed vs published, and the
+  machine's load average, which decides much of the rest on a shared 2-core host.
+
+    python benchmarks/bench_rig.py [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ballbal.rig.analyze import latencies, load_run
+from ballbal.rig.run import execute_run
+
+TARGETS_MS = {"frame_to_fri": 5.0, "fri_answer": 1.0}
+
+
+def _stats(values: np.ndarray) -> str:
+    values = 1e3 * values[np.isfinite(values)]
+    p50, p99 = np.percentile(values, [50, 99])
+    return f"p50 {p50:6.2f} ms  p99 {p99:6.2f} ms  max {values.max():6.2f} ms  (n {values.size})"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0)
+    args = parser.parse_args()
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        experiment = Path(tmp) / "bench-rig.yaml"
+        experiment.write_text("name: bench-rig\nball: basketball\n")
+        outcome = execute_run(experiment, duration=args.seconds, out=Path(tmp) / "runs",
+                              status=False, figures=False)
+        run = load_run(outcome.directory)
+        lat = latencies(run)
+        steps = run.steps
+        end = [e for e in run.events if e.get("kind") == "end"][0]
+    rig = end.get("rig") or {}
+    krc = rig.get("krc_counts", {})
+    camera = rig.get("camera_counts", {})
+    print(f"ballbal run on the virtual rig, {args.seconds:g} s "
+          f"(load average before {load_before[0]:.2f}, after {os.getloadavg()[0]:.2f}, "
+          f"{os.cpu_count()} cores)")
+    for key, label in (("frame_to_fri", "frame arrival -> FRI command"),
+                       ("fri_answer", "FRI answer turnaround")):
+        values = lat[key]
+        p99 = 1e3 * float(np.nanpercentile(values, 99))
+        print(f"{label:30s} {_stats(values)}   p99 / target {p99 / TARGETS_MS[key]:.2f} "
+              f"(target {TARGETS_MS[key]:g} ms)")
+    vision = (steps["t_vision"] - steps["t"]).to_numpy(float)
+    control = (steps["t_command"] - steps["t_vision"]).to_numpy(float)
+    print(f"{'  vision (find + triangulate)':30s} {_stats(vision)}")
+    print(f"{'  estimator + controller + send':30s} {_stats(control)}")
+    frame_latency = (steps["t"] - steps["t_capture"]).to_numpy(float)
+    print(f"{'capture -> arrival (rig: 60 ms)':30s} {_stats(frame_latency)}")
+    print(f"frames: processed {int((steps['frame_ok'] == 1).sum())}, published by the rig "
+          f"{camera.get('published')}, skipped by the rig's renderer {camera.get('skipped_frames')}")
+    print(f"KRC: sent {krc.get('sent')}, answered {krc.get('answered')}, missed "
+          f"{krc.get('missed')}, late {krc.get('late')}, faults {rig.get('krc_faults')}; "
+          f"FRI quality per step {json.dumps(dict(steps['fri_quality'].value_counts()), default=int)}")
+    print(f"states per step {json.dumps(dict(steps['state'].value_counts()), default=int)}")
+
+
+if __name__ == "__main__":
+    main()
