@@ -249,20 +249,42 @@ def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, centre: np.ndarray
     return out[out[:, 2] > 0, :2]
 
 
-def cone_from_three(rays: np.ndarray, triplets: np.ndarray):
-    """Cone axes (k, 3) and half angles (k,) through unit ray triplets (k, 3) of ``rays`` (n, 3).
+@numba.njit(cache=True, nogil=True)
+def _consensus_kernel(rays, triplets, tol_rad, inliers):
+    """Best hypothesis of :func:`consensus_cone`: fills ``inliers`` (n,), returns axis, half.
 
-    The tips of unit rays on a cone around the origin lie on a circle; its plane's normal is the
-    axis and its distance from the origin the cosine of the half angle.
+    The tips of unit rays on a cone around the origin lie on a circle: the normal of the plane
+    through three tips is the axis, its distance from the origin the cosine of the half angle.
     """
-    a, b, c = rays[triplets[:, 0]], rays[triplets[:, 1]], rays[triplets[:, 2]]
-    p, q = (b - a).T, (c - a).T
-    normal = np.stack([p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2],
-                       p[0] * q[1] - p[1] * q[0]], axis=1)
-    normal /= np.maximum(np.sqrt(np.einsum("ij,ij->i", normal, normal)), 1e-12)[:, None]
-    cos_half = np.einsum("ij,ij->i", normal, a)
-    normal *= np.sign(cos_half)[:, None]
-    return normal, np.arccos(np.clip(np.abs(cos_half), 0.0, 1.0))
+    n = rays.shape[0]
+    best_score, best = -(10**9), np.zeros(4)  # axis x, y, z, half angle
+    for t in range(triplets.shape[0]):
+        i0, i1, i2 = triplets[t, 0], triplets[t, 1], triplets[t, 2]
+        px, py, pz = rays[i1, 0] - rays[i0, 0], rays[i1, 1] - rays[i0, 1], rays[i1, 2] - rays[i0, 2]
+        qx, qy, qz = rays[i2, 0] - rays[i0, 0], rays[i2, 1] - rays[i0, 1], rays[i2, 2] - rays[i0, 2]
+        ax, ay, az = py * qz - pz * qy, pz * qx - px * qz, px * qy - py * qx
+        norm = max(np.sqrt(ax * ax + ay * ay + az * az), 1e-12)
+        ax, ay, az = ax / norm, ay / norm, az / norm
+        cos_half = ax * rays[i0, 0] + ay * rays[i0, 1] + az * rays[i0, 2]
+        if cos_half < 0:
+            ax, ay, az, cos_half = -ax, -ay, -az, -cos_half
+        half = np.arccos(min(cos_half, 1.0))
+        outer, inner = np.cos(half + tol_rad), np.cos(max(half - tol_rad, 0.0))
+        score = 0
+        for i in range(n):
+            cosine = rays[i, 0] * ax + rays[i, 1] * ay + rays[i, 2] * az
+            if cosine < outer:
+                score -= 2
+            elif cosine < inner:
+                score += 1
+        if score > best_score:
+            best_score = score
+            best[0], best[1], best[2], best[3] = ax, ay, az, half
+    outer, inner = np.cos(best[3] + tol_rad), np.cos(max(best[3] - tol_rad, 0.0))
+    for i in range(n):
+        cosine = rays[i, 0] * best[0] + rays[i, 1] * best[1] + rays[i, 2] * best[2]
+        inliers[i] = outer <= cosine < inner
+    return best
 
 
 @functools.lru_cache(maxsize=64)
@@ -276,19 +298,16 @@ def _triplets(n: int) -> np.ndarray:
 def consensus_cone(rays: np.ndarray, tol_rad: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Inlier mask (n,), axis (3,) and half angle of the cone most rays (n, 3) agree on.
 
-    The rays are ordered around the silhouette. Hypotheses come from evenly spread triplets; a
-    ray inside a hypothesis' cone costs nothing (an occluder or the image border may cut the
-    silhouette), a ray outside it counts against it.
+    The rays are ordered around the silhouette. Hypotheses come from evenly spread triplets of
+    rays (the cone through three rays is exact); a ray within ``tol_rad`` of a hypothesis' cone
+    supports it, a ray inside it costs nothing (an occluder or the image border may cut the
+    silhouette), a ray outside it counts twice against it. Compiled: every hypothesis meets
+    every ray.
     """
-    axes, half = cone_from_three(rays, _triplets(len(rays)))
-    # (n, k); |angle - half| < tol  <=>  cos(half + tol) < cosine < cos(half - tol)
-    cosines = rays @ axes.T
-    outer, inner = np.cos(half + tol_rad), np.cos(np.maximum(half - tol_rad, 0.0))
-    outside = cosines < outer
-    inliers = ~outside & (cosines < inner)
-    score = inliers.sum(axis=0) - 2 * outside.sum(axis=0)
-    best = int(np.argmax(score))
-    return inliers[:, best], axes[best], float(half[best])
+    inliers = np.empty(len(rays), np.bool_)
+    best = _consensus_kernel(np.ascontiguousarray(rays, dtype=np.float64),
+                             _triplets(len(rays)), float(tol_rad), inliers)
+    return inliers, best[:3], float(best[3])
 
 
 def fit_cone(rays: np.ndarray) -> tuple[np.ndarray, float]:

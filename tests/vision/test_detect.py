@@ -11,7 +11,7 @@ import pytest
 from ballbal.vision.ball_model import load_colour_model
 from ballbal.vision.detect import (
     DetectorParams,
-    cone_from_three,
+    consensus_cone,
     cone_residuals,
     find_ball,
     fit_cone,
@@ -133,9 +133,10 @@ def test_cone_fit_recovers_a_sphere_exactly():
     np.testing.assert_allclose(c, centre, atol=1e-9)
     res, _ = cone_residuals(c, rays, RADIUS)
     assert np.max(np.abs(res)) < 1e-12
-    axes, halves = cone_from_three(rays, np.array([[0, 10, 20]]))
-    np.testing.assert_allclose(axes[0], axis, atol=1e-12)
-    assert halves[0] == pytest.approx(half)
+    inliers, found_axis, found_half = consensus_cone(rays, 1e-6)
+    assert inliers.all()
+    np.testing.assert_allclose(found_axis, axis, atol=1e-12)
+    assert found_half == pytest.approx(half)
 
 
 def test_pixel_rays_undo_projection_and_match_opencv():
