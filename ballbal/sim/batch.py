@@ -3,7 +3,7 @@
 Each run is the closed loop of :mod:`ballbal.sim.closed_loop` (same compiled kernel, same
 estimator) with its own seed ``simulation.seed + i`` and, if asked, an initial state drawn around
 the experiment's (Gaussian, std per state name). Runs are split into one contiguous block per
-worker process (the compiled kernel is loaded from numba's cache in each); the linearised twin
+worker process (forked after the compiled kernel is loaded, so each inherits it); the linearised twin
 is off and the output is sampled at the control rate, since only the metrics are kept.
 
 ``simulate_batch`` returns a :class:`BatchResult` (per-run metrics as arrays);
@@ -24,7 +24,7 @@ import numpy as np
 from ballbal.control.design import Design
 from ballbal.model.state import state_names
 from ballbal.sim.closed_loop import (assemble, draw_errors, initial_state, loop_setup,
-                                     run_frames)
+                                     run_frames, warm_up)
 
 #: Per-run quantities kept (metrics.json keys, plus the estimator's ball error).
 KEYS = ("settling_time_s", "overshoot_percent", "steady_state_error_m", "rms_error_m",
@@ -108,6 +108,7 @@ def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
     _JOB.update(experiment=experiment, design=design, seeds=seeds, initial=initial)
     workers = max(1, min(workers, runs))
     bounds = np.linspace(0, runs, workers + 1).astype(int)
+    warm_up(loop_setup(experiment, design))  # forked workers inherit the loaded kernel
     start = time.perf_counter()
     if workers == 1:
         rows = _run_block(0, runs)

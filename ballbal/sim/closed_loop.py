@@ -284,6 +284,15 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     return out
 
 
+def warm_up(setup: LoopSetup) -> None:
+    """Load (or compile) the loop's kernel for this setup's types without simulating."""
+    errors = MeasurementErrors(np.zeros((setup.n_frames + 1, 2)),
+                               np.zeros(setup.n_frames + 1, dtype=bool),
+                               np.zeros(setup.n_frames + 1, dtype=bool),
+                               np.zeros((setup.n_frames + 1, 5)))
+    _call_loop(setup, errors, *_warm_up_state(setup), 0, 0)
+
+
 def _warm_up_state(setup: LoopSetup) -> tuple:
     n = len(setup.x0)
     f, s = setup.n_frames + 1, setup.n_frames * setup.samples_per_frame + 1
@@ -327,7 +336,7 @@ def simulate(experiment: Any, design: Design | None = None, seed: int | None = N
     setup = loop_setup(experiment, design)
     rng = np.random.default_rng(experiment.simulation.seed if seed is None else seed)
     errors = draw_errors(experiment.noise, setup.n_frames + 1, rng)
-    _call_loop(setup, errors, *_warm_up_state(setup), 0, 0)  # load the compiled kernel, untimed
+    warm_up(setup)
     start = time.perf_counter()
     raw = run_frames(setup, errors, progress=progress)
     wall = time.perf_counter() - start
