@@ -5,7 +5,7 @@ lock shared with the client); the test reads its state from the packets it sends
 asks for 30 s of loopback at the KRC's cycle; this CI test keeps it to about 5 s at a 10 ms
 cycle (robust on a busy CI host), and ``benchmarks/bench_fri.py`` runs the full 30 s scenario
 and the 60 s turnaround measurement at 2 ms. "PERFECT throughout" is asserted strictly unless
-the host is overloaded (see ``allowed_not_perfect``).
+the host is overloaded (see ``overloaded``), and so is the 1 ms turnaround p99.
 """
 
 from __future__ import annotations
@@ -31,12 +31,15 @@ CYCLE_MS = 10
 LOOPBACK = "127.0.0.1"
 
 
+def overloaded() -> bool:
+    """Load average above the core count: no real-time scheduling to be had on this host."""
+    return os.getloadavg()[0] > (os.cpu_count() or 1)
+
+
 def allowed_not_perfect(packets: int) -> int:
-    """Packets in command mode that may grade below PERFECT: none, unless the host is overloaded
-    (load average above its core count: no real-time scheduling to be had), then 10 % (two
-    answers lost to one stall of the host grade the next 100 packets OK)."""
-    overloaded = os.getloadavg()[0] > (os.cpu_count() or 1)
-    return int(0.1 * packets) if overloaded else 0
+    """Packets in command mode that may grade below PERFECT: none, unless the host is overloaded,
+    then 10 % (two answers lost to one stall of the host grade the next 100 packets OK)."""
+    return int(0.1 * packets) if overloaded() else 0
 
 
 def hold(client: FriClient, pose: np.ndarray, seconds: float) -> None:
@@ -102,7 +105,8 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
         not_perfect = in_cmd - (after["PERFECT"] - before["PERFECT"])
         assert not_perfect <= allowed_not_perfect(in_cmd), (
             f"{not_perfect} of {in_cmd} packets in command mode were not PERFECT")
-        assert stats.rejected == 0 and stats.turnaround_p99 < 1e-3
+        assert stats.rejected == 0
+        assert stats.turnaround_p99 < (5e-3 if overloaded() else 1e-3)
         assert client.statistics().dropped_foreign == 0
         # kill the client: the KRC drops to MON; a raw client on the same address sees it
         client.stop()
