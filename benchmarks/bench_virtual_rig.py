@@ -22,7 +22,8 @@ import numpy as np
 from ballbal.config import default_experiment
 from ballbal.model.ball import ball_derivative
 from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter
-from ballbal.rig.virtual import VirtualBall, VirtualRigSettings, world_from_plate_surface
+from ballbal.rig.virtual import VirtualBall, VirtualRigSettings
+from ballbal.rig.virtual_cameras import surface_frame
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
 from ballbal.robot import fri_protocol as fp
@@ -48,7 +49,7 @@ def bench_render() -> None:
     params = default_experiment().model_params
     rng = np.random.default_rng(3)
     poses = [np.array([0.6, 0.0, 0.5, *rng.uniform(-0.05, 0.05, 2)]) for _ in range(40)]
-    plates = [world_from_plate_surface(q, params) for q in poses]
+    plates = [surface_frame(q, params.plate.pivot_depth) for q in poses]
     balls = [p[:3, :3] @ np.array([*rng.uniform(-0.2, 0.2, 2), 0.122]) + p[:3, 3] for p in plates]
 
     def pair_times(render, n):

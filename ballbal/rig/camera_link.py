@@ -212,6 +212,17 @@ class CameraLinkWriter:
         self.close()
 
 
+def attach_shared_memory(name: str) -> shared_memory.SharedMemory:
+    """Attach to an existing segment without owning it: Python < 3.13 registers an attached
+    segment with this process' resource tracker, which would remove it when this process ends."""
+    shm = shared_memory.SharedMemory(name)
+    try:
+        resource_tracker.unregister(shm._name, "shared_memory")
+    except Exception:  # the tracker's internals differ between versions
+        pass
+    return shm
+
+
 class CameraLinkReader:
     """Attaches to the link ``name`` and reads its frames in order (the loop's side).
 
@@ -228,11 +239,7 @@ class CameraLinkReader:
 
     def __init__(self, name: str, clock=time.monotonic) -> None:
         self.name, self._clock = name, clock
-        self._shm = shared_memory.SharedMemory(name)
-        try:  # attaching must not make this process the segment's owner (Python < 3.13)
-            resource_tracker.unregister(self._shm._name, "shared_memory")
-        except Exception:
-            pass
+        self._shm = attach_shared_memory(name)
         magic, version, self.n_slots, width, height, port, self.writer_pid, _ = _LINK.unpack_from(
             self._shm.buf, 0)
         if magic != MAGIC or version != VERSION:

@@ -1,6 +1,6 @@
-"""The virtual rig: simulated KRC + ball physics + two virtual cameras, in one process of its own.
+"""The virtual rig: simulated KRC + ball physics + two virtual cameras, apart from the loop.
 
-What runs inside (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_virtual_rig`):
+What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_virtual_rig`):
 
 * **KRC** (thread ``krc``, SCHED_FIFO when permitted): :class:`~ballbal.robot.krc_sim.KrcSimulator`
   paced by :func:`~ballbal.robot.krc_sim.run_krc` on UDP 127.0.0.1, every FRI cycle. Its
@@ -10,10 +10,11 @@ What runs inside (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process
   and plate, integrated by RK4 at ``physics_rate_hz`` (>= 1 kHz) from the plate's actual pose,
   rate and acceleration (linear between two ticks). The ball state is in the plate frame P,
   relative to the plate the KRC moves. Off the plate (|x_B| or |y_B| > half size) it is gone.
-* **Cameras** (thread ``camera``): at ``frame_rate_hz`` a snapshot of plate and ball is rendered
-  into two Bayer frames with the shipped virtual-rig calibration (:mod:`virtual_camera`), and
-  handed to thread ``publish``, which puts it on the camera link (:mod:`camera_link`) at capture
-  time + ``latency`` (+ jitter). Rendering runs without the GIL, so the KRC keeps its cycle.
+* **Cameras** (:mod:`virtual_cameras`, a child process, so that rendering never holds the KRC's
+  interpreter lock): after every tick the KRC thread writes the plate pose and the ball's centre
+  into a shared snapshot block; at ``frame_rate_hz`` the camera process renders the newest into
+  two Bayer frames with the shipped virtual-rig calibration (:mod:`virtual_camera`) and puts
+  them on the camera link (:mod:`camera_link`) at capture time + ``latency`` (+ jitter).
 * **Faults**: scheduled in :class:`VirtualRigSettings` or sent at run time as JSON lines to the
   control socket (UDP 127.0.0.1), one object per datagram, each answered with a JSON object::
 
@@ -41,7 +42,7 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numba
@@ -51,11 +52,10 @@ from ballbal.config import Experiment
 from ballbal.config_schema import build
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
-from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag
-from ballbal.rig.virtual_camera import VirtualCamera
+from ballbal.rig.virtual_cameras import SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
-from ballbal.vision.render import PLATE_HOME_WORLD, SceneLook, clutter_texture
+from ballbal.vision.render import PLATE_HOME_WORLD
 
 
 @dataclass(frozen=True)
@@ -131,14 +131,6 @@ def home_pose(params: ModelParams) -> tuple[float, ...]:
     """(5,) the KRC's home pose: the pivot below the plate surface at PLATE_HOME_WORLD, level."""
     x, y, z = PLATE_HOME_WORLD
     return (x, y, z - params.plate.pivot_depth, 0.0, 0.0)
-
-
-def world_from_plate_surface(pose: np.ndarray, params: ModelParams) -> np.ndarray:
-    """(4, 4) the plate's top surface (z = 0 of the rendered plate) for a pivot pose q (5,)."""
-    out = np.eye(4)
-    out[:3, :3] = ball_model.rotation(pose[3], pose[4])
-    out[:3, 3] = pose[:3] + out[:3, :3] @ np.array([0.0, 0.0, params.plate.pivot_depth])
-    return out
 
 
 # --- the ball ----------------------------------------------------------------------------------
@@ -220,27 +212,6 @@ class VirtualBall:
 
 # --- the rig -----------------------------------------------------------------------------------
 
-def _percentiles(values) -> dict[str, float]:
-    """p50, p99, max (NaN when empty) and count of some durations, s."""
-    values = np.asarray(values, dtype=float)
-    if values.size == 0:
-        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
-    p50, p99 = np.percentile(values, [50, 99])
-    return {"p50": float(p50), "p99": float(p99), "max": float(values.max()), "n": values.size}
-
-
-def _raise_priority(realtime: int | None = None, nice: int | None = None) -> bool:
-    """SCHED_FIFO ``realtime`` priority or a lower ``nice`` for the calling thread, if permitted."""
-    try:
-        if realtime is not None:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-        if nice is not None:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (OSError, AttributeError):
-        return False
-    return True
-
-
 @dataclass(frozen=True)
 class Snapshot:
     """Plate and ball at one KRC tick: time (s, monotonic), pose q (5,), rate (5,), ball (5,)."""
@@ -254,15 +225,15 @@ class Snapshot:
 class _LossyTransport:
     """A transport whose sends are lost with a probability (FRI packet loss)."""
 
-    def __init__(self, transport, faults: "_Faults") -> None:
-        self._transport, self._faults = transport, faults
+    def __init__(self, transport, rng: np.random.Generator, rate: float) -> None:
+        self._transport, self._rng, self.rate = transport, rng, rate
         self.lost = 0
 
     def recv(self, timeout):
         return self._transport.recv(timeout)
 
     def send(self, data) -> bool:
-        if self._faults.draw(self._faults.fri_loss_rate):
+        if self.rate > 0 and self._rng.random() < self.rate:
             self.lost += 1
             return True
         return self._transport.send(data)
@@ -272,83 +243,53 @@ class _LossyTransport:
         return self._transport.dropped_foreign
 
 
-@dataclass
-class _Faults:
-    """The faults in force (mutable: the control socket changes them)."""
-
-    rng: np.random.Generator
-    dropout_rate: float = 0.0
-    outlier_rate: float = 0.0
-    fri_loss_rate: float = 0.0
-    latency_jitter: float = 0.0
-    blackouts: list[tuple[float, float]] = field(default_factory=list)
-    events: list[tuple[float, str, Any]] = field(default_factory=list)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def draw(self, rate: float) -> bool:
-        """True with probability ``rate``."""
-        if rate <= 0:
-            return False
-        with self.lock:
-            return bool(self.rng.random() < rate)
-
-    def in_blackout(self, t: float) -> bool:
-        return any(start <= t < start + duration for start, duration in self.blackouts)
-
-
 class VirtualRig:
-    """The rig's parts and threads (see the module docstring); ``run()`` blocks until stopped.
+    """The KRC, the ball and the control of the rig; the cameras run in :class:`CameraProcess`.
+
+    ``run()`` blocks until stopped.
 
     Parameters
     ----------
     experiment : ball, plate and robot poles come from it (the ball model is ``physical``).
     settings : rates, latency, faults.
-    cameras : (left, right) cameras of the shipped virtual-rig calibration.
     transport : the KRC's UDP transport (bound; peer = the FRI client's address).
-    link : the camera link to publish on.
+    cameras : factory ``cameras(snapshot_block_name)`` of the camera side (a
+        :class:`CameraProcess`, or anything with ``command(dict) -> dict`` and ``stop()``).
     clock : monotonic clock, s.
     """
 
-    def __init__(self, experiment: Experiment, settings: VirtualRigSettings, cameras,
-                 transport, link: CameraLinkWriter, clock=time.monotonic) -> None:
-        self.settings, self.link, self._clock = settings, link, clock
-        seeds = np.random.SeedSequence(settings.seed).spawn(5)
-        rngs = [np.random.default_rng(s) for s in seeds]
+    def __init__(self, experiment: Experiment, settings: VirtualRigSettings, transport,
+                 cameras, clock=time.monotonic) -> None:
+        self.settings, self._clock = settings, clock
+        seeds = np.random.SeedSequence(settings.seed).spawn(6)
         params = experiment.model_params
         self.krc = KrcSimulator(KrcConfig(cycle_time=settings.cycle_time,
                                           home_pose=home_pose(params),
-                                          poles=tuple(experiment.robot.poles)), rngs[0])
+                                          poles=tuple(experiment.robot.poles)),
+                                np.random.default_rng(seeds[0]))
         substeps = max(1, math.ceil(settings.cycle_time * settings.physics_rate_hz - 1e-9))
         self.ball = VirtualBall(params, substeps)
-        self.radius = params.ball.radius
-        look = SceneLook()
-        floor = clutter_texture(look, rngs[1])
-        self.cameras = tuple(VirtualCamera(cam, look, floor, rng)
-                             for cam, rng in zip(cameras, rngs[2:4]))
-        self.faults = _Faults(rngs[4], settings.dropout_rate, settings.outlier_rate,
-                              settings.fri_loss_rate, settings.latency_jitter,
-                              list(settings.blackouts))
-        self.faults.events = sorted(
+        self.transport = _LossyTransport(transport, np.random.default_rng(seeds[5]),
+                                         settings.fri_loss_rate)
+        self._lock = threading.Lock()
+        self.events = sorted(
             [(t, "push", (dvx, dvy)) for t, dvx, dvy in settings.pushes]
             + ([(settings.remove_ball_at, "remove", None)] if settings.remove_ball_at is not None
                else []))
-        self.transport = _LossyTransport(transport, self.faults)
         self.stop_event = threading.Event()
         self.t0 = clock()  # reset when run() starts
         self._place_at = settings.place_ball_at if settings.place_ball_at is not None else 0.0
         self._plate_before = self._plate_vector()
         self.snapshot = Snapshot(self.t0, self._plate_before[:5].copy(),
                                  self._plate_before[5:10].copy(), None)
-        self._ticks = deque(maxlen=1 << 16)
-        self._render_times = deque(maxlen=1 << 12)
-        self._pending: deque = deque()
-        self._pending_ready = threading.Condition()
-        self.counts = dict.fromkeys(("frames", "published", "dropped_images", "blackout_frames",
-                                     "outliers", "late_publish", "skipped_frames"), 0)
+        self._ticks: deque = deque(maxlen=1 << 16)
         self.krc_counts: dict[str, int] = {}
-        for camera in self.cameras:  # compile and warm the renderer before the clock starts
-            camera.render(None, world_from_plate_surface(self.snapshot.pose, self.ball.params),
-                          self.radius)
+        self.block = SnapshotBlock()
+        try:
+            self.cameras = cameras(self.block.name)
+        except BaseException:
+            self.block.close()
+            raise
 
     def _plate_vector(self) -> np.ndarray:
         plate = self.krc.plate
@@ -365,10 +306,9 @@ class VirtualRig:
         if self._place_at is not None and t >= self._place_at:
             self._place_at = None
             self.ball.place(*self.settings.ball_start, plate)
-        events = self.faults.events
-        while events and events[0][0] <= t:
-            with self.faults.lock:
-                _, kind, value = events.pop(0)
+        while self.events and self.events[0][0] <= t:
+            with self._lock:
+                _, kind, value = self.events.pop(0)
             if kind == "push":
                 self.ball.push(value)
             elif kind == "remove":
@@ -377,6 +317,7 @@ class VirtualRig:
                 self.ball.place(value[0], value[1], plate)
         ball = None if self.ball.state is None else self.ball.state.copy()
         self.snapshot = Snapshot(now, plate[:5], plate[5:10], ball)
+        self.block.write(now, plate[:5], self.ball.world_position(plate[:5]))
 
     def _run_krc(self) -> None:
         self.krc_counts = run_krc(self.krc, self.transport, math.inf, clock=self._clock,
@@ -385,132 +326,39 @@ class VirtualRig:
     def cycle_jitter(self) -> dict[str, float]:
         """KRC tick intervals vs the cycle: p50, p99 and max of |interval - cycle|, s."""
         ticks = np.array(self._ticks)
-        return _percentiles(np.abs(np.diff(ticks) - self.settings.cycle_time) if len(ticks) > 1
-                            else [])
-
-    # ---- camera threads -----------------------------------------------------------------------
-    def _render_frame(self, index: int, snap: Snapshot) -> tuple | None:
-        """Render one frame from a snapshot; None when it never arrives (blackout, both lost)."""
-        faults, params = self.faults, self.ball.params
-        self.counts["frames"] += 1
-        if faults.in_blackout(snap.time - self.t0):
-            self.counts["blackout_frames"] += 1
-            return None
-        lost = [faults.draw(faults.dropout_rate) for _ in self.cameras]
-        self.counts["dropped_images"] += sum(lost)
-        if all(lost):
-            return None
-        flags = FrameFlag.NONE
-        truth = None if snap.ball is None else ball_model.ball_world_position(snap.ball, snap.pose,
-                                                                              params)
-        shown = truth
-        surface = world_from_plate_surface(snap.pose, params)
-        if truth is None:
-            flags |= FrameFlag.NO_BALL
-        elif faults.draw(faults.outlier_rate):
-            with faults.lock:
-                angle, distance = faults.rng.uniform(0, 2 * np.pi), faults.rng.uniform(0.05, 0.15)
-            shown = truth + surface[:3, :2] @ (distance * np.array([np.cos(angle), np.sin(angle)]))
-            flags |= FrameFlag.OUTLIER
-            self.counts["outliers"] += 1
-        images = [None if miss else camera.render(shown, surface, self.radius)
-                  for camera, miss in zip(self.cameras, lost)]
-        with faults.lock:
-            jitter = faults.rng.uniform(-1, 1) * faults.latency_jitter
-        due = snap.time + self.settings.latency + jitter
-        return due, (index, snap.time, images[0], images[1], flags, truth, snap.pose)
-
-    def _camera_loop(self) -> None:
-        _raise_priority(nice=-10)
-        period = 1.0 / self.settings.frame_rate_hz
-        index = 0
-        while not self.stop_event.is_set():
-            capture = self.t0 + index * period
-            wait = capture - self._clock()
-            if wait > 0 and self.stop_event.wait(wait):
-                break
-            if wait < -period:  # rendering fell behind: those frames were never taken
-                skipped = int(-wait / period)
-                self.counts["skipped_frames"] += skipped
-                index += skipped
-            started = time.perf_counter()
-            frame = self._render_frame(index, self.snapshot)
-            self._render_times.append(time.perf_counter() - started)
-            index += 1
-            if frame is not None:
-                with self._pending_ready:
-                    last = self._pending[-1][0] if self._pending else -math.inf
-                    self._pending.append((max(frame[0], last), frame[1]))
-                    self._pending_ready.notify()
-        with self._pending_ready:
-            self._pending_ready.notify()
-
-    def _publish_loop(self) -> None:
-        _raise_priority(realtime=10)  # short work, but on time: below the KRC's 20
-        while not self.stop_event.is_set():
-            with self._pending_ready:
-                if not self._pending:
-                    self._pending_ready.wait(0.1)
-                    continue
-                due, frame = self._pending[0]
-            wait = due - self._clock()
-            if wait > 0:
-                time.sleep(min(wait, 0.05))
-                continue
-            with self._pending_ready:
-                self._pending.popleft()
-            self.link.publish(*frame)
-            self.counts["published"] += 1
-            if -wait > 0.002:
-                self.counts["late_publish"] += 1
+        return percentiles(np.abs(np.diff(ticks) - self.settings.cycle_time) if len(ticks) > 1
+                           else [])
 
     # ---- control --------------------------------------------------------------------------------
     def command(self, message: dict[str, Any]) -> dict[str, Any]:
         """Apply one control message (see the module docstring); returns the answer."""
         t = self._clock() - self.t0
-        faults = self.faults
         if message.get("stop"):
             self.stop_event.set()
             return {"ok": True}
         if message.get("status"):
             return {"ok": True, **self.status()}
-        if "push" in message:
-            dvx, dvy = (float(v) for v in message["push"])
-            with faults.lock:
-                faults.events.insert(0, (t, "push", (dvx, dvy)))
-            return {"ok": True, "t": t}
-        if message.get("remove_ball"):
-            with faults.lock:
-                faults.events.insert(0, (t, "remove", None))
-            return {"ok": True, "t": t}
-        if "place_ball" in message:
-            x, y = (float(v) for v in message["place_ball"])
-            with faults.lock:
-                faults.events.insert(0, (t, "place", (x, y)))
-            return {"ok": True, "t": t}
-        kind = message.get("fault")
-        if kind == "blackout":
-            duration = float(message.get("duration", 0.3))
-            start = t + float(message.get("delay", 0.0))
-            faults.blackouts.append((start, duration))
-            return {"ok": True, "start": start, "duration": duration}
-        rates = {"dropout": "dropout_rate", "outlier": "outlier_rate", "fri_loss": "fri_loss_rate"}
-        if kind in rates:
+        ball_events = {"push": "push", "remove_ball": "remove", "place_ball": "place"}
+        for key, kind in ball_events.items():
+            if message.get(key) is not None and message.get(key) is not False:
+                value = None if kind == "remove" else tuple(float(v) for v in message[key])
+                if value is not None and len(value) != 2:
+                    return {"ok": False, "error": f"{key}: two numbers, got {message[key]!r}"}
+                with self._lock:
+                    self.events.insert(0, (t, kind, value))
+                return {"ok": True, "t": t}
+        if message.get("fault") == "fri_loss":
             rate = float(message.get("rate", 0.0))
             if not 0 <= rate <= 1:
                 return {"ok": False, "error": f"rate: a probability in [0, 1], got {rate}"}
-            setattr(faults, rates[kind], rate)
+            self.transport.rate = rate
             return {"ok": True, "t": t}
-        if kind == "jitter":
-            faults.latency_jitter = min(max(float(message.get("latency_jitter", 0.0)), 0.0),
-                                        self.settings.latency)
-            return {"ok": True, "t": t}
-        return {"ok": False, "error": f"unknown command {json.dumps(message)[:80]}; see "
-                                      "ballbal.rig.virtual for the commands"}
+        return self.cameras.command(message)
 
     def status(self) -> dict[str, Any]:
-        """Time, ball, KRC state and counters, KRC cycle jitter (JSON-ready)."""
+        """Time, ball, KRC state and counters, KRC cycle jitter, cameras (JSON-ready)."""
         snap = self.snapshot
+        cameras = self.cameras.command({"status": True})
         return {
             "t": self._clock() - self.t0,
             "ball": None if snap.ball is None else snap.ball.tolist(),
@@ -520,8 +368,8 @@ class VirtualRig:
             "krc_quality": fp.FriQuality(self.krc.quality).name,
             "krc_faults": [f.name for _, f in self.krc.faults],
             "krc_counts": dict(self.krc.counts), "fri_lost": self.transport.lost,
-            "camera_counts": dict(self.counts), "cycle_jitter": self.cycle_jitter(),
-            "render_time": _percentiles(self._render_times),
+            "camera_counts": cameras.get("camera_counts"), "cycle_jitter": self.cycle_jitter(),
+            "render_time": cameras.get("render_time"),
         }
 
     def _control_loop(self, sock: socket.socket) -> None:
@@ -549,19 +397,16 @@ class VirtualRig:
     # ---- lifetime -------------------------------------------------------------------------------
     def run(self, duration: float, control: socket.socket | None = None,
             parent_pid: int | None = None, on_ready=None) -> dict[str, Any]:
-        """Run the threads until ``stop``, ``duration`` s, or the death of the process
-        ``parent_pid`` (checked as a change of this process' parent); ``on_ready(rig)`` is
-        called once the rig's clock starts (``t0``), before the threads do."""
-        # a thread holding the GIL in Python code must not keep the KRC waiting for the default
-        # 5 ms switch interval (rendering itself runs without the GIL)
-        sys.setswitchinterval(2e-4)
+        """Run until ``stop``, ``duration`` s, or the death of the process ``parent_pid``
+        (checked as a change of this process' parent); ``on_ready(rig)`` is called once the
+        rig's clock starts (``t0``), before the threads do. Stops the cameras at the end."""
+        sys.setswitchinterval(2e-4)  # the control thread must not hold up the KRC for 5 ms
         self.t0 = self._clock()
         self.snapshot = Snapshot(self.t0, self.snapshot.pose, self.snapshot.rate, None)
+        self.cameras.command({"start": self.t0})
         if on_ready is not None:
             on_ready(self)
-        threads = [threading.Thread(target=self._run_krc, name="krc", daemon=True),
-                   threading.Thread(target=self._camera_loop, name="camera", daemon=True),
-                   threading.Thread(target=self._publish_loop, name="publish", daemon=True)]
+        threads = [threading.Thread(target=self._run_krc, name="krc", daemon=True)]
         if control is not None:
             threads.append(threading.Thread(target=self._control_loop, args=(control,),
                                             name="control", daemon=True))
@@ -582,4 +427,11 @@ class VirtualRig:
         self.krc.close()
         for thread in threads:
             thread.join(timeout=2.0)
-        return {"reason": reason, **self.status()}
+        result = {"reason": reason, **self.status()}
+        self.close()
+        return result
+
+    def close(self) -> None:
+        """Stop the cameras and remove the snapshot block."""
+        self.cameras.stop()
+        self.block.close()

@@ -17,6 +17,7 @@ import collections
 import dataclasses
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -29,6 +30,7 @@ from typing import Any
 from ballbal.config import REPO_ROOT, Experiment
 from ballbal.errors import UserError
 from ballbal.rig.virtual import VirtualRig, VirtualRigSettings
+from ballbal.vision.calib_file import load_stereo_rig
 
 #: The shipped calibration of the virtual cameras.
 VIRTUAL_CALIBRATION = REPO_ROOT / "calib" / "virtual-rig.yaml"
@@ -45,13 +47,11 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
     Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.
     """
-    from ballbal.rig.camera_link import CameraLinkWriter
+    from ballbal.rig.virtual_cameras import CameraProcess
     from ballbal.robot.transport import UdpTransport
-    from ballbal.vision.calib_file import load_stereo_rig
 
     if not duration > 0:
         raise UserError(f"--duration: {duration} s; must be > 0")
-    cameras = load_stereo_rig(calibration)
     name = camera_link or f"ballbal-rig-{os.getpid()}"
     try:
         transport = UdpTransport((LOOPBACK, fri_port), peer=(LOOPBACK, client_port),
@@ -61,34 +61,31 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
     control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         control.bind((LOOPBACK, control_port))
-        link = CameraLinkWriter(name)
-    except FileExistsError:
-        transport.close()
-        control.close()
-        raise UserError(f"--camera-link: {name!r} exists already (another rig runs, or a killed "
-                        f"one left /dev/shm/{name}: remove it)") from None
     except OSError as error:
         transport.close()
         control.close()
         raise UserError(f"--control-port: {error}") from None
     parent = os.getppid() if parent_pid is None else parent_pid
+    params = experiment.model_params
+    cameras = {"settings": dataclasses.asdict(settings), "link": name,
+               "calibration": str(calibration), "radius": params.ball.radius,
+               "pivot_depth": params.plate.pivot_depth}
     try:
-        rig = VirtualRig(experiment, settings, cameras, transport, link)
+        load_stereo_rig(calibration)  # a bad file is a one-line error here, not in the child
+        rig = VirtualRig(experiment, settings, transport,
+                         lambda block: CameraProcess({**cameras, "snapshot": block}))
 
         def ready(r: VirtualRig) -> None:
             print(f"{READY} fri_port={transport.local_address[1]} client_port={client_port} "
                   f"camera_link={name} control_port={control.getsockname()[1]} "
                   f"t0={r.t0:.6f} pid={os.getpid()}", flush=True)
 
-        import signal
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: rig.stop_event.set())
-        result = rig.run(duration, control, parent, on_ready=ready)
+        return rig.run(duration, control, parent, on_ready=ready)
     finally:
-        link.close()
         transport.close()
         control.close()
-    return result
 
 
 def _experiment_file(experiment: str | Path | Experiment | None, folder: Path) -> Path | None:

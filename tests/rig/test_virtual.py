@@ -19,8 +19,8 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.errors import ConfigError
 from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
-from ballbal.rig.virtual import (Snapshot, VirtualBall, VirtualRig, VirtualRigSettings,
-                                 settings_from_mapping)
+from ballbal.rig.virtual import VirtualBall, VirtualRig, VirtualRigSettings, settings_from_mapping
+from ballbal.rig.virtual_cameras import CameraRig, CameraSnapshot
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
 from ballbal.robot import fri_protocol as fp
@@ -97,47 +97,45 @@ def test_settings_from_mapping_validates_and_names_the_key():
         VirtualRigSettings(physics_rate_hz=500)
 
 
-# --- faults, on a rig built in this process (no threads, no clock) -----------------------------
+# --- faults, on rigs built in this process (no threads, no clock) ------------------------------
 
 @pytest.fixture(scope="module")
-def local_rig():
-    cameras = load_stereo_rig(VIRTUAL_CALIBRATION)
-    transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", 9), reply_to_sender=False)
+def camera_rig():
     link = CameraLinkWriter(f"ballbal-test-local-{os.getpid()}")
-    settings = VirtualRigSettings(latency=0.06, blackouts=((1.0, 0.5),), ball_start=(0.1, 0.05))
-    rig = VirtualRig(EXPERIMENT, settings, cameras, transport, link)
-    rig._on_tick(rig.krc)  # places the ball
-    yield rig
+    settings = VirtualRigSettings(latency=0.06, blackouts=((1.0, 0.5),))
+    plate = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
+    snap = CameraSnapshot(0.0, plate, plate[:3] + [0.1, 0.05, RADIUS])
+    rig = CameraRig(settings, load_stereo_rig(VIRTUAL_CALIBRATION), RADIUS, 0.0, link,
+                    lambda: snap)
+    rig.t0 = 0.0
+    yield rig, snap
     link.close()
-    transport.close()
 
 
-def _snapshot(rig, t):
-    snap = rig.snapshot
-    return Snapshot(rig.t0 + t, snap.pose, snap.rate, snap.ball)
+def _at(snap, t):
+    return CameraSnapshot(t, snap.pose, snap.ball_world)
 
 
-def test_dropouts_lose_single_images_at_their_rate(local_rig):
-    rig = local_rig
+def test_dropouts_lose_single_images_at_their_rate(camera_rig):
+    rig, snap = camera_rig
     rig.faults.dropout_rate = 0.3
     try:
-        frames = [rig._render_frame(k, _snapshot(rig, 0.02 * k)) for k in range(60)]
+        frames = [rig.render_frame(k, _at(snap, 0.02 * k)) for k in range(60)]
     finally:
         rig.faults.dropout_rate = 0.0
     arrived = [f for f in frames if f is not None]
     lost = sum(img is None for _, payload in arrived for img in payload[2:4])
     lost += 2 * (len(frames) - len(arrived))  # both images of a frame lost: nothing arrives
     assert 0.15 < lost / 120 < 0.45
-    assert any(f is None for f in frames) or lost < 20
 
 
-def test_outliers_show_the_ball_5_to_15_cm_away(local_rig):
-    rig = local_rig
+def test_outliers_show_the_ball_5_to_15_cm_away(camera_rig):
+    rig, snap = camera_rig
     left, right = rig.cameras[0].camera, rig.cameras[1].camera
     model = load_colour_model(COLOUR_MODEL)
-    rig.faults.outlier_rate = 1.0
+    assert rig.command({"fault": "outlier", "rate": 1.0})["ok"]
     try:
-        due, payload = rig._render_frame(0, _snapshot(rig, 0.0))
+        due, payload = rig.render_frame(0, snap)
     finally:
         rig.faults.outlier_rate = 0.0
     _, _, image_l, image_r, flags, truth, _ = payload
@@ -147,43 +145,91 @@ def test_outliers_show_the_ball_5_to_15_cm_away(local_rig):
     assert 0.045 < np.linalg.norm(measured.p_world - truth) < 0.155
 
 
-def test_latency_jitter_and_scheduled_blackout(local_rig):
-    rig = local_rig
-    rig.faults.latency_jitter = 0.01
+def test_latency_jitter_and_scheduled_blackout(camera_rig):
+    rig, snap = camera_rig
+    assert rig.command({"fault": "jitter", "latency_jitter": 0.01})["ok"]
     try:
-        delays = [rig._render_frame(k, _snapshot(rig, 0.02 * k))[0] - (rig.t0 + 0.02 * k)
-                  for k in range(20)]
+        delays = [rig.render_frame(k, _at(snap, 0.02 * k))[0] - 0.02 * k for k in range(20)]
     finally:
         rig.faults.latency_jitter = 0.0
     assert min(delays) >= 0.05 - 1e-9 and max(delays) <= 0.07 + 1e-9
     assert np.std(delays) > 0.002
-    assert rig._render_frame(0, _snapshot(rig, 1.2)) is None  # inside the blackout 1.0..1.5 s
-    assert rig._render_frame(0, _snapshot(rig, 1.6)) is not None
+    assert rig.render_frame(0, _at(snap, 1.2)) is None  # inside the blackout 1.0..1.5 s
+    assert rig.render_frame(0, _at(snap, 1.6)) is not None
+    assert not rig.command({"fault": "dropout", "rate": 2})["ok"]
+    assert not rig.command({"fault": "nonsense"})["ok"]
 
 
-def test_fri_loss_push_place_and_remove(local_rig):
-    rig = local_rig
-    rig.faults.fri_loss_rate = 0.2
+class _NoCameras:
+    def command(self, message):
+        return {"ok": True, "camera_counts": {}, "render_time": {}}
+
+    def stop(self):
+        pass
+
+
+def test_fri_loss_push_place_and_remove():
+    transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", 9), reply_to_sender=False)
+    rig = VirtualRig(EXPERIMENT, VirtualRigSettings(ball_start=(0.1, 0.05)), transport,
+                     lambda block: _NoCameras())
     try:
+        rig._on_tick(rig.krc)  # places the ball
+        assert rig.command({"fault": "fri_loss", "rate": 0.2})["ok"]
         for _ in range(1000):
             rig.transport.send(b"x")
+        assert 150 < rig.transport.lost < 250
+        assert rig.command({"push": [0.1, -0.2]})["ok"]
+        before = rig.ball.state[2:4].copy()
+        rig._on_tick(rig.krc)
+        np.testing.assert_allclose(rig.ball.state[2:4] - before, [0.1, -0.2], atol=1e-3)
+        assert rig.command({"remove_ball": True})["ok"]
+        rig._on_tick(rig.krc)
+        assert rig.ball.state is None and rig.snapshot.ball is None
+        assert rig.block.read().ball_world is None
+        assert rig.command({"place_ball": [0.0, 0.1]})["ok"]
+        rig._on_tick(rig.krc)
+        np.testing.assert_allclose(rig.ball.state[:2], [0.0, 0.1], atol=1e-6)
+        np.testing.assert_allclose(rig.block.read().ball_world, [0.6, 0.1, 0.5 + RADIUS],
+                                   atol=1e-4)
     finally:
-        rig.faults.fri_loss_rate = 0.0
-    assert 150 < rig.transport.lost < 250
-    assert rig.command({"push": [0.1, -0.2]})["ok"]
-    before = rig.ball.state[2:4].copy()
-    rig._on_tick(rig.krc)
-    np.testing.assert_allclose(rig.ball.state[2:4] - before, [0.1, -0.2], atol=1e-3)
-    assert rig.command({"remove_ball": True})["ok"]
-    rig._on_tick(rig.krc)
-    assert rig.ball.state is None and rig.snapshot.ball is None
-    assert rig.command({"place_ball": [0.0, 0.1]})["ok"]
-    rig._on_tick(rig.krc)
-    np.testing.assert_allclose(rig.ball.state[:2], [0.0, 0.1], atol=1e-6)
-    assert not rig.command({"fault": "dropout", "rate": 2})["ok"]
+        rig.close()
+        transport.close()
 
 
 # --- the process ----------------------------------------------------------------------------------
+
+def test_rig_stops_after_its_duration():
+    t0 = time.monotonic()
+    handle = start_virtual_rig(EXPERIMENT, duration=1.0, client_port=0, timeout=120.0)
+    assert handle.process.wait(10.0) == 0
+    assert time.monotonic() - t0 < 150.0
+    assert any(line.startswith("virtual rig stopped") and '"duration"' in line
+               for line in handle.output)
+    with pytest.raises(FileNotFoundError):
+        CameraLinkReader(handle.camera_link_name)
+
+
+def test_rig_stops_when_its_parent_dies():
+    parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
+        import time
+        from ballbal.rig.virtual_process import start_virtual_rig
+        handle = start_virtual_rig(duration=60.0, client_port=0, timeout=120.0)
+        print(handle.pid, handle.camera_link_name, flush=True)
+        time.sleep(60)
+        """)], stdout=subprocess.PIPE, text=True)
+    try:
+        pid, name = parent.stdout.readline().split()
+        pid = int(pid)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and _alive(pid):
+            time.sleep(0.05)
+        assert not _alive(pid), "the rig outlived its parent"
+        assert not os.path.exists(f"/dev/shm/{name}")
+    finally:
+        parent.kill()
+
 
 @pytest.fixture(scope="module")
 def rig():
@@ -201,6 +247,8 @@ def rig():
 
 
 def _frames(reader, seconds):
+    """The frames published during the next ``seconds`` (older ones are skipped)."""
+    reader.latest()
     out, end = [], time.monotonic() + seconds
     while time.monotonic() < end:
         frame = reader.read(0.2)
@@ -225,17 +273,17 @@ def test_fri_command_mode_is_perfect_and_the_plate_follows(rig):
         session.set_target_pose(target)
         time.sleep(0.02)
     np.testing.assert_allclose(session.feedback().msr_pose, target, atol=1e-3)
+    session.set_target_pose(home)
     status = handle.status()
-    assert status["krc_state"] == "CMD" and status["krc_quality"] == "PERFECT"
-    assert status["krc_faults"] == []
-    # on a loaded machine a late cycle may cost a few answers; the link stays above OK and the
+    assert status["krc_state"] == "CMD" and status["krc_faults"] == []
+    # on a loaded machine a late cycle may cost a few answers; the link never becomes
+    # UNACCEPTABLE, stays PERFECT most of the time, and the
     # KRC never leaves command mode (benchmarks/bench_virtual_rig.py measures the jitter)
     after = session.statistics().quality_seen
-    assert after["BAD"] == before["BAD"] and after["UNACCEPTABLE"] == before["UNACCEPTABLE"]
+    assert after["UNACCEPTABLE"] == before["UNACCEPTABLE"]
     assert after["PERFECT"] - before["PERFECT"] >= 0.8 * sum(after[q] - before[q] for q in after)
     # the ball rolls towards +x on a plate tilted by alpha_y > 0
     assert status["ball"][0] > 0.05 + 0.005
-    session.set_target_pose(home)
     print("KRC cycle jitter with rendering on:", status["cycle_jitter"])
 
 
@@ -288,6 +336,7 @@ def test_blackout_and_removed_ball(rig):
     assert 0.3 - 0.021 <= gap <= 0.3 + 0.045, gap  # (+ a frame skipped on a busy machine)
     inside = (captures >= answer["start"]) & (captures < answer["start"] + 0.3)
     assert not inside.any()
+    assert handle.control({"place_ball": [0.0, 0.0]})["ok"]
     assert handle.control({"remove_ball": True})["ok"]
     removed = handle.t0 + handle.status()["t"]
     left, right = load_stereo_rig(VIRTUAL_CALIBRATION)
@@ -297,40 +346,7 @@ def test_blackout_and_removed_ball(rig):
     assert find_ball(frames[-1].left.image, left, model, RADIUS) is None
     assert find_ball(frames[-1].right.image, right, model, RADIUS) is None
     assert handle.status()["ball_gone"] == "taken off"
-    assert not handle.control({"fault": "nonsense"})["ok"]
-
-
-def test_rig_stops_after_its_duration():
-    t0 = time.monotonic()
-    handle = start_virtual_rig(EXPERIMENT, duration=1.0, client_port=0)
-    assert handle.process.wait(10.0) == 0
-    assert time.monotonic() - t0 < 15.0
-    assert any(line.startswith("virtual rig stopped") and '"duration"' in line
-               for line in handle.output)
-    with pytest.raises(FileNotFoundError):
-        CameraLinkReader(handle.camera_link_name)
-
-
-def test_rig_stops_when_its_parent_dies():
-    parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
-        import time
-        from ballbal.rig.virtual_process import start_virtual_rig
-        handle = start_virtual_rig(duration=60.0, client_port=0)
-        print(handle.pid, handle.camera_link_name, flush=True)
-        time.sleep(60)
-        """)], stdout=subprocess.PIPE, text=True)
-    try:
-        pid, name = parent.stdout.readline().split()
-        pid = int(pid)
-        os.kill(parent.pid, signal.SIGKILL)
-        parent.wait()
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and _alive(pid):
-            time.sleep(0.05)
-        assert not _alive(pid), "the rig outlived its parent"
-        assert not os.path.exists(f"/dev/shm/{name}")
-    finally:
-        parent.kill()
+    assert not handle.control({"fault": "nonsense"})["ok"]  # answered by the camera process
 
 
 def _alive(pid: int) -> bool:

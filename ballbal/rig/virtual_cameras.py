@@ -1,0 +1,409 @@
+"""The virtual rig's cameras, in a process of their own next to the simulated KRC.
+
+Rendering two frames every 20 ms is Python and compiled code; in the KRC's process it would
+share the interpreter lock with the FRI cycle, and a rendering thread preempted while holding
+the lock delays the KRC by milliseconds. So the rig's process starts this one
+(:class:`CameraProcess`) and the two meet in a small shared-memory block
+(:class:`SnapshotBlock`): the KRC thread writes the plate pose and the ball's centre in W after
+every tick (seqlock, as the camera link), the camera process reads the newest at each capture.
+
+:class:`CameraRig` is the camera side proper, usable in-process for tests: at ``frame_rate_hz``
+it renders a snapshot into two Bayer frames (:class:`~ballbal.rig.virtual_camera.VirtualCamera`),
+applies the camera faults (blackouts, dropouts, outliers, latency jitter) and a publishing
+thread puts each frame on the camera link at capture time + latency. Commands are JSON objects
+over UDP 127.0.0.1 (forwarded by the rig's control socket): ``{"start": t0}``,
+``{"fault": ...}``, ``{"status": true}``, ``{"stop": true}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from ballbal.errors import UserError
+from ballbal.robot.limits import frame_from_pose
+from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
+from ballbal.rig.virtual_camera import VirtualCamera
+from ballbal.vision.render import SceneLook, clutter_texture
+
+LOOPBACK = "127.0.0.1"
+_SNAP = struct.Struct("<Qd5d3d")  # seq, time, pose q (5), ball centre in W (3; NaN: no ball)
+
+
+def surface_frame(pose: np.ndarray, pivot_depth: float) -> np.ndarray:
+    """(4, 4) the plate's top surface (z = 0 of the rendered plate) for a pivot pose q (5,)."""
+    out = np.eye(4)
+    out[:3] = frame_from_pose(np.asarray(pose, dtype=float))
+    out[:3, 3] += out[:3, 2] * pivot_depth
+    return out
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """The camera side of :class:`~ballbal.rig.virtual.VirtualRigSettings` (same fields, same
+    meaning), so that the camera process need not import the experiment machinery."""
+
+    frame_rate_hz: float = 50.0
+    latency: float = 0.060
+    latency_jitter: float = 0.0
+    dropout_rate: float = 0.0
+    outlier_rate: float = 0.0
+    blackouts: tuple[tuple[float, float], ...] = ()
+    seed: int = 0
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any]) -> CameraSettings:
+        """The camera fields of a (validated) rig settings mapping; other keys are ignored."""
+        kwargs = {k: data[k] for k in cls.__dataclass_fields__ if k in data}
+        kwargs["blackouts"] = tuple(tuple(b) for b in kwargs.get("blackouts", ()))
+        return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class CameraSnapshot:
+    """Plate and ball at one KRC tick: time (s, monotonic), pose q (5,), ball centre (3,) or None."""
+
+    time: float
+    pose: np.ndarray
+    ball_world: np.ndarray | None
+
+
+class SnapshotBlock:
+    """The newest plate pose and ball centre, shared between the KRC and the camera process."""
+
+    def __init__(self, name: str | None = None) -> None:
+        self._owner = name is None
+        self._shm = (shared_memory.SharedMemory(create=True, size=_SNAP.size) if name is None
+                     else attach_shared_memory(name))
+        self.name = self._shm.name
+        self._seq = 0
+
+    def write(self, t: float, pose: np.ndarray, ball_world: np.ndarray | None) -> None:
+        """Publish one snapshot (the writer is one thread)."""
+        buf, self._seq = self._shm.buf, self._seq + 1
+        struct.pack_into("<Q", buf, 0, 2 * self._seq + 1)
+        ball = (math.nan,) * 3 if ball_world is None else tuple(ball_world)
+        _SNAP.pack_into(buf, 0, 2 * self._seq + 1, t, *pose, *ball)
+        struct.pack_into("<Q", buf, 0, 2 * self._seq + 2)
+
+    def read(self) -> CameraSnapshot | None:
+        """The newest snapshot, or None before the first (retries a torn read)."""
+        while True:
+            seq, t, *values = _SNAP.unpack_from(self._shm.buf, 0)
+            if seq == 0:
+                return None
+            if seq % 2 == 0 and struct.unpack_from("<Q", self._shm.buf, 0)[0] == seq:
+                ball = np.array(values[5:])
+                return CameraSnapshot(t, np.array(values[:5]), None if np.isnan(ball).any() else ball)
+
+    def close(self) -> None:
+        """Detach; the creator also removes the block."""
+        self._shm.close()
+        if self._owner:
+            self._shm.unlink()
+
+
+@dataclass
+class CameraFaults:
+    """The camera faults in force (the control socket changes them); times from t0, s."""
+
+    rng: np.random.Generator
+    dropout_rate: float = 0.0
+    outlier_rate: float = 0.0
+    latency_jitter: float = 0.0
+    blackouts: list[tuple[float, float]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def draw(self, rate: float) -> bool:
+        """True with probability ``rate``."""
+        if rate <= 0:
+            return False
+        with self.lock:
+            return bool(self.rng.random() < rate)
+
+    def uniform(self, low: float, high: float) -> float:
+        with self.lock:
+            return float(self.rng.uniform(low, high))
+
+    def in_blackout(self, t: float) -> bool:
+        return any(start <= t < start + duration for start, duration in self.blackouts)
+
+
+def percentiles(values) -> dict[str, float]:
+    """p50, p99, max (NaN when empty) and count of some durations, s."""
+    values = np.asarray(values, dtype=float)
+    if values.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(values.max()), "n": values.size}
+
+
+def raise_priority(realtime: int | None = None, nice: int | None = None) -> bool:
+    """SCHED_FIFO ``realtime`` priority or a lower ``nice`` for the calling thread, if permitted."""
+    try:
+        if realtime is not None:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+        if nice is not None:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+class CameraRig:
+    """Two virtual cameras with faults, publishing on a camera link (see the module docstring).
+
+    Parameters
+    ----------
+    settings : :class:`CameraSettings` or the rig's settings (rates, latency, faults, seed).
+    cameras : (left, right) cameras.
+    radius_m, pivot_depth : the ball's radius and the plate's pivot depth, m.
+    link : where frames go.
+    snapshots : callable returning the newest :class:`CameraSnapshot` (or None).
+    clock : monotonic clock, s.
+    """
+
+    def __init__(self, settings, cameras, radius_m: float, pivot_depth: float,
+                 link: CameraLinkWriter, snapshots, clock=time.monotonic) -> None:
+        self.settings, self.link, self._snapshots, self._clock = settings, link, snapshots, clock
+        self.radius, self.pivot_depth = radius_m, pivot_depth
+        rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(6)[1:]]
+        look = SceneLook()
+        floor = clutter_texture(look, rngs[0])
+        self.cameras = tuple(VirtualCamera(cam, look, floor, rng)
+                             for cam, rng in zip(cameras, rngs[1:3]))
+        self.faults = CameraFaults(rngs[3], settings.dropout_rate, settings.outlier_rate,
+                                   settings.latency_jitter, list(settings.blackouts))
+        self.t0 = clock()
+        self.stop_event = threading.Event()
+        self._pending: deque = deque()
+        self._pending_ready = threading.Condition()
+        self._render_times: deque = deque(maxlen=1 << 12)
+        self.counts = dict.fromkeys(("frames", "published", "dropped_images", "blackout_frames",
+                                     "outliers", "late_publish", "skipped_frames"), 0)
+        for camera in self.cameras:  # compile and warm the renderer before the clock starts
+            camera.render(None, surface_frame(np.array([0.6, 0, 0.5, 0, 0]), 0.0), radius_m)
+
+    def render_frame(self, index: int, snap: CameraSnapshot) -> tuple | None:
+        """(due time, link.publish arguments) of one frame, or None when it never arrives."""
+        faults = self.faults
+        self.counts["frames"] += 1
+        if faults.in_blackout(snap.time - self.t0):
+            self.counts["blackout_frames"] += 1
+            return None
+        lost = [faults.draw(faults.dropout_rate) for _ in self.cameras]
+        self.counts["dropped_images"] += sum(lost)
+        if all(lost):
+            return None
+        flags, truth = FrameFlag.NONE, snap.ball_world
+        shown = truth
+        surface = surface_frame(snap.pose, self.pivot_depth)
+        if truth is None:
+            flags |= FrameFlag.NO_BALL
+        elif faults.draw(faults.outlier_rate):
+            angle, distance = faults.uniform(0, 2 * np.pi), faults.uniform(0.05, 0.15)
+            shown = truth + surface[:3, :2] @ (distance * np.array([np.cos(angle), np.sin(angle)]))
+            flags |= FrameFlag.OUTLIER
+            self.counts["outliers"] += 1
+        images = [None if miss else camera.render(shown, surface, self.radius)
+                  for camera, miss in zip(self.cameras, lost)]
+        due = snap.time + self.settings.latency + faults.uniform(-1, 1) * faults.latency_jitter
+        return due, (index, snap.time, images[0], images[1], flags, truth, snap.pose)
+
+    def _camera_loop(self) -> None:
+        raise_priority(nice=-10)
+        period = 1.0 / self.settings.frame_rate_hz
+        index = 0
+        while not self.stop_event.is_set():
+            wait = self.t0 + index * period - self._clock()
+            if wait > 0 and self.stop_event.wait(wait):
+                break
+            if wait < -period:  # rendering fell behind: those frames were never taken
+                skipped = int(-wait / period)
+                self.counts["skipped_frames"] += skipped
+                index += skipped
+            snap = self._snapshots()
+            index += 1
+            if snap is None:
+                continue
+            started = time.perf_counter()
+            frame = self.render_frame(index - 1, snap)
+            self._render_times.append(time.perf_counter() - started)
+            if frame is not None:
+                with self._pending_ready:
+                    last = self._pending[-1][0] if self._pending else -math.inf
+                    self._pending.append((max(frame[0], last), frame[1]))
+                    self._pending_ready.notify()
+
+    def _publish_loop(self) -> None:
+        raise_priority(realtime=10)  # short work, but on time
+        while not self.stop_event.is_set():
+            with self._pending_ready:
+                if not self._pending:
+                    self._pending_ready.wait(0.1)
+                    continue
+                due, frame = self._pending[0]
+            wait = due - self._clock()
+            if wait > 0:
+                time.sleep(min(wait, 0.05))
+                continue
+            with self._pending_ready:
+                self._pending.popleft()
+            self.link.publish(*frame)
+            self.counts["published"] += 1
+            if -wait > 0.002:
+                self.counts["late_publish"] += 1
+
+    def command(self, message: dict[str, Any]) -> dict[str, Any]:
+        """Apply one camera command; returns the answer (``ok`` False for an unknown one)."""
+        t, faults, kind = self._clock() - self.t0, self.faults, message.get("fault")
+        if message.get("status"):
+            return {"ok": True, "camera_counts": dict(self.counts),
+                    "render_time": percentiles(self._render_times)}
+        if kind == "blackout":
+            start = t + float(message.get("delay", 0.0))
+            duration = float(message.get("duration", 0.3))
+            faults.blackouts.append((start, duration))
+            return {"ok": True, "start": start, "duration": duration}
+        rates = {"dropout": "dropout_rate", "outlier": "outlier_rate"}
+        if kind in rates:
+            rate = float(message.get("rate", 0.0))
+            if not 0 <= rate <= 1:
+                return {"ok": False, "error": f"rate: a probability in [0, 1], got {rate}"}
+            setattr(faults, rates[kind], rate)
+            return {"ok": True, "t": t}
+        if kind == "jitter":
+            faults.latency_jitter = min(max(float(message.get("latency_jitter", 0.0)), 0.0),
+                                        self.settings.latency)
+            return {"ok": True, "t": t}
+        return {"ok": False, "error": f"unknown command {json.dumps(message)[:80]}; see "
+                                      "ballbal.rig.virtual for the commands"}
+
+    def start(self, t0: float) -> list[threading.Thread]:
+        """Start rendering and publishing on the grid t0 + k / frame_rate_hz."""
+        self.t0 = t0
+        threads = [threading.Thread(target=self._camera_loop, name="camera", daemon=True),
+                   threading.Thread(target=self._publish_loop, name="publish", daemon=True)]
+        for thread in threads:
+            thread.start()
+        return threads
+
+
+def camera_process_main() -> None:
+    """Entry of the camera process: ``python -c ... '<JSON config>'`` (see CameraProcess)."""
+    from ballbal.vision.calib_file import load_stereo_rig
+
+    config = json.loads(sys.argv[1])
+    settings = CameraSettings.from_mapping(config["settings"])
+    sys.setswitchinterval(1e-3)
+    snapshots = SnapshotBlock(config["snapshot"])
+    control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    control.bind((LOOPBACK, 0))
+    try:
+        link = CameraLinkWriter(config["link"])
+    except FileExistsError:
+        print(f"error: camera link {config['link']!r} exists already (another rig runs, or a "
+              f"killed one left /dev/shm/{config['link']}: remove it)", flush=True)
+        sys.exit(1)
+    try:
+        rig = CameraRig(settings, load_stereo_rig(config["calibration"]), config["radius"],
+                        config["pivot_depth"], link, snapshots.read)
+        print(f"cameras ready control_port={control.getsockname()[1]}", flush=True)
+        _serve(rig, control, int(config["parent_pid"]))
+    finally:
+        link.close()
+        snapshots.close()
+        control.close()
+
+
+def _serve(rig: CameraRig, control: socket.socket, parent_pid: int) -> None:
+    """Answer commands until ``stop`` or the parent's death."""
+    control.settimeout(0.1)
+    threads: list[threading.Thread] = []
+    while not rig.stop_event.is_set():
+        if os.getppid() != parent_pid:
+            break
+        try:
+            data, address = control.recvfrom(65536)
+        except (TimeoutError, socket.timeout):
+            continue
+        message = json.loads(data)
+        if "start" in message:
+            threads = rig.start(float(message["start"]))
+            answer = {"ok": True}
+        elif message.get("stop"):
+            rig.stop_event.set()
+            answer = {"ok": True}
+        else:
+            answer = rig.command(message)
+        control.sendto(json.dumps(answer).encode(), address)
+    rig.stop_event.set()
+    for thread in threads:
+        thread.join(timeout=2.0)
+
+
+class CameraProcess:
+    """The camera process, seen from the rig's process: start, command, stop.
+
+    Parameters
+    ----------
+    config : what :func:`camera_process_main` needs: ``settings`` (mapping), ``snapshot``
+        (block name), ``link`` (camera link name), ``calibration`` (path), ``radius``,
+        ``pivot_depth``.
+    timeout : s to wait for the process to be ready.
+    """
+
+    def __init__(self, config: dict[str, Any], timeout: float = 60.0) -> None:
+        config = {**config, "parent_pid": os.getpid()}
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", "from ballbal.rig.virtual_cameras import camera_process_main;"
+                                   " camera_process_main()", json.dumps(config)],
+            stdout=subprocess.PIPE, text=True)
+        self._lock = threading.Lock()
+        line: list[str] = []
+        reader = threading.Thread(target=lambda: line.append(self.process.stdout.readline()),
+                                  daemon=True)
+        reader.start()
+        reader.join(timeout)
+        text = line[0].strip() if line else ""
+        if not text.startswith("cameras ready"):
+            self.process.kill()
+            self.process.wait()
+            raise UserError(text.removeprefix("error: ") or "the camera process did not start")
+        self.port = int(text.split("control_port=")[1])
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._socket.bind((LOOPBACK, 0))
+
+    def command(self, message: dict[str, Any], timeout: float = 1.0) -> dict[str, Any]:
+        """Send one command and return the answer."""
+        with self._lock:
+            self._socket.settimeout(timeout)
+            self._socket.sendto(json.dumps(message).encode(), (LOOPBACK, self.port))
+            try:
+                return json.loads(self._socket.recv(65536))
+            except (TimeoutError, socket.timeout):
+                return {"ok": False, "error": "the camera process did not answer"}
+
+    def stop(self, timeout: float = 3.0) -> None:
+        """Stop the process (command, then kill)."""
+        if self.process.poll() is None:
+            self.command({"stop": True})
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self._socket.close()
