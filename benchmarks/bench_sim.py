@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import resource
 import time
 
 import control
@@ -41,19 +43,20 @@ def experiment(seconds: float):
     return dataclasses.replace(e, simulation=sim)
 
 
-def ballbal_loop(e, design, repeat: int) -> float:
-    """Best wall time (s) of the compiled closed loop."""
+def ballbal_loop(e, design, repeat: int) -> tuple[float, float]:
+    """Best wall time and best CPU time (s) of the compiled closed loop."""
     closed_loop.simulate(e, design)  # load the compiled kernel
-    times = []
+    walls, cpus = [], []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         closed_loop.simulate(e, design)
-        times.append(time.perf_counter() - start)
-    return min(times)
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu)
+    return min(walls), min(cpus)
 
 
-def python_control_loop(e, design) -> float:
-    """Wall time (s) of the same loop built on python-control's input_output_response."""
+def python_control_loop(e, design) -> tuple[float, float]:
+    """Wall and CPU time (s) of the same loop built on python-control's input_output_response."""
     params = e.model_params
     model = plant.compiled(params)
     period = design.sample_time
@@ -75,7 +78,7 @@ def python_control_loop(e, design) -> float:
     meas = np.zeros((frames + 1, 7))
     u_prev = np.zeros(5)
     db, dr = e.delay.ball_frames, e.delay.robot_frames
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for k in range(frames + 1):
         meas[k, :5] = x[:5] + errors.robot[k]
         meas[k, 5:] = x[15:17] + errors.ball[k]
@@ -92,23 +95,23 @@ def python_control_loop(e, design) -> float:
                                                   x, solve_ivp_method="RK45")
         x = response.states[:, -1]
         u_prev = u
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
-    """Microseconds per call of the pieces of one control step (timed from Python)."""
+    """CPU microseconds per call of the pieces of one control step (timed from Python)."""
     setup = closed_loop.loop_setup(e, design)
     a = setup.arrays
     x = setup.x0.copy()
     u = np.zeros(5)
     spf, sub = setup.samples_per_frame, setup.substeps_per_sample
 
-    def timed(fn) -> float:
+    def timed(fn) -> float:  # CPU time, so that other processes on the machine do not count
         fn()
-        start = time.perf_counter()
+        start = time.process_time()
         for _ in range(reps):
             fn()
-        return (time.perf_counter() - start) / reps * 1e6
+        return (time.process_time() - start) / reps * 1e6
 
     h = setup.period / spf / sub
     buffers = [np.empty(len(x)) for _ in range(5)]
@@ -146,23 +149,33 @@ def main() -> None:
 
     e20 = experiment(20.0)
     design = design_experiment(e20)
-    ours = ballbal_loop(e20, design, args.repeat)
+    ours, ours_cpu = ballbal_loop(e20, design, args.repeat)
     e_peer = experiment(args.peer_seconds)
-    peer = python_control_loop(e_peer, design) * 20.0 / args.peer_seconds
-    print("20 s nonlinear closed loop, EKF (replay) + delay, noise, LQR at 50 Hz:")
-    print(f"  ballbal compiled loop      {ours * 1e3:9.1f} ms   {20.0 / ours:8.0f}x real time")
-    print(f"  python-control loop        {peer * 1e3:9.1f} ms   {20.0 / peer:8.1f}x real time "
+    scale = 20.0 / args.peer_seconds
+    peer, peer_cpu = (v * scale for v in python_control_loop(e_peer, design))
+    print(f"machine load average (1 min): {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print("20 s nonlinear closed loop, EKF (replay) + delay, noise, LQR at 50 Hz (wall | CPU):")
+    print(f"  ballbal compiled loop      {ours * 1e3:9.1f} | {ours_cpu * 1e3:9.1f} ms   "
+          f"{20.0 / ours:6.0f}x | {20.0 / ours_cpu:6.0f}x real time")
+    print(f"  python-control loop        {peer * 1e3:9.1f} | {peer_cpu * 1e3:9.1f} ms   "
+          f"{20.0 / peer:6.1f}x | {20.0 / peer_cpu:6.1f}x real time "
           f"(measured over {args.peer_seconds:g} s, scaled)")
-    print(f"  ratio python-control / ballbal: {peer / ours:.1f}x   (target >= 20x); "
-          f"real-time factor {20.0 / ours:.0f}x (target >= 400x)")
-    print(f"  per 20 ms control step: {ours / 1000 * 1e6:.1f} us")
-    print("where the time of one control step goes (each piece timed alone, incl. call overhead):")
+    print(f"  ratio python-control / ballbal: {peer / ours:.1f}x wall, {peer_cpu / ours_cpu:.1f}x CPU"
+          f" (target >= 20x); real-time factor {20.0 / ours:.0f}x wall, {20.0 / ours_cpu:.0f}x CPU"
+          " (target >= 400x)")
+    print(f"  per 20 ms control step: {ours_cpu / 1000 * 1e6:.1f} us CPU")
+    print("where the CPU time of one control step goes (each piece alone, incl. call overhead):")
     for name, us in breakdown(e20, design).items():
         print(f"  {name:<50} {us:8.1f} us")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     result = simulate_batch(e20, design, runs=args.runs, workers=args.workers)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     rate = result.simulated_seconds / result.wall_time
     print(f"batch: {args.runs} runs x 20 s on {result.workers} processes in {result.wall_time:.2f} s:"
-          f" {rate:.0f} simulated s per wall s (target >= 20,000)")
+          f" {rate:.0f} simulated s per wall s (target >= 20,000); workers' CPU {cpu:.1f} s, i.e."
+          f" {result.simulated_seconds / max(cpu, 1e-9) * result.workers:.0f} per wall s on "
+          f"{result.workers} idle cores")
 
 
 if __name__ == "__main__":
