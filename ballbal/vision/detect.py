@@ -2,10 +2,12 @@
 
 Steps, in a region of interest around the predicted position (the whole image when lost):
 
-1. raw Bayer is demosaiced in the region only; the colour model gives a probability map;
+1. raw Bayer is demosaiced in the region only (full resolution, and one pixel per 2 x 2 cell);
+   the colour model gives a probability map at half resolution;
 2. the largest connected blob above 0.5 is the ball candidate;
-3. sub-pixel silhouette points: along rays from the blob's centroid, where the probability
-   falls through 0.5 (linear interpolation of bilinear samples);
+3. sub-pixel silhouette points along rays from the blob's centroid: coarsely where the
+   probability falls through 0.5, finely where the full-resolution colour is half-way between
+   the ball's and the background's (the 50 % coverage point);
 4. the points are undistorted into unit rays e_i; the cone through them (axis a, half angle
    theta: e_i . a = cos theta) is found by consensus of ray triplets, then by linear least
    squares on the agreeing rays, trimmed of rays that do not fit (a silhouette cut by the plate
@@ -19,9 +21,8 @@ sight, wide along it (the depth from one view rests on the apparent size).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import functools
+from dataclasses import dataclass
 
 import cv2
 import numba
