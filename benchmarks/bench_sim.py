@@ -43,16 +43,18 @@ def experiment(seconds: float):
     return dataclasses.replace(e, simulation=sim)
 
 
-def ballbal_loop(e, design, repeat: int) -> tuple[float, float]:
-    """Best wall time and best CPU time (s) of the compiled closed loop."""
+def ballbal_loop(e, design, repeat: int) -> tuple[float, float, float]:
+    """Best wall time, best CPU time (s) of ``simulate`` and best wall time of its loop alone
+    (without setting up, evaluating the reference, metrics and the contact check)."""
     closed_loop.simulate(e, design)  # load the compiled kernel
-    walls, cpus = [], []
+    walls, cpus, loops = [], [], []
     for _ in range(repeat):
         start, cpu = time.perf_counter(), time.process_time()
-        closed_loop.simulate(e, design)
+        result = closed_loop.simulate(e, design)
         walls.append(time.perf_counter() - start)
         cpus.append(time.process_time() - cpu)
-    return min(walls), min(cpus)
+        loops.append(result.wall_time)
+    return min(walls), min(cpus), min(loops)
 
 
 def python_control_loop(e, design) -> tuple[float, float]:
@@ -149,7 +151,7 @@ def main() -> None:
 
     e20 = experiment(20.0)
     design = design_experiment(e20)
-    ours, ours_cpu = ballbal_loop(e20, design, args.repeat)
+    ours, ours_cpu, loop_only = ballbal_loop(e20, design, args.repeat)
     e_peer = experiment(args.peer_seconds)
     scale = 20.0 / args.peer_seconds
     peer, peer_cpu = (v * scale for v in python_control_loop(e_peer, design))
@@ -163,7 +165,9 @@ def main() -> None:
     print(f"  ratio python-control / ballbal: {peer / ours:.1f}x wall, {peer_cpu / ours_cpu:.1f}x CPU"
           f" (target >= 20x); real-time factor {20.0 / ours:.0f}x wall, {20.0 / ours_cpu:.0f}x CPU"
           " (target >= 400x)")
-    print(f"  per 20 ms control step: {ours_cpu / 1000 * 1e6:.1f} us CPU")
+    print(f"  per 20 ms control step: {ours_cpu / 1000 * 1e6:.1f} us CPU; the compiled loop alone "
+          f"{loop_only * 1e3:.1f} ms wall ({20.0 / loop_only:.0f}x real time), the rest is set-up "
+          "and post-processing (reference, metrics, contact check)")
     print("where the CPU time of one control step goes (each piece alone, incl. call overhead):")
     for name, us in breakdown(e20, design).items():
         print(f"  {name:<50} {us:8.1f} us")
