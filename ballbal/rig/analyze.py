@@ -21,8 +21,8 @@ Latencies (s, one clock):
 - FRI answer: from receiving a KRC packet to sending its answer, every packet (``fri.csv``).
 
 :func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2): the lag tau that
-best explains the ball measured in W (stamped at arrival) by the plate's measured position
-delayed by tau -- the ball moves with the plate, so the frame-to-frame motion of
+best explains the ball measured in W (stamped at arrival; the measurements the EKF fused) by
+the plate's measured position delayed by tau -- the ball moves with the plate, so the frame-to-frame motion of
 ``p_world - q(t - tau)`` is smallest at the true delay (a ball fixed to the plate makes it zero;
 a rolling ball adds its own, uncorrelated motion). It needs plate motion (a set-point step, a
 circle); the excitation is reported. Then the simulation overlay (thesis 5.4): the run's
@@ -245,8 +245,15 @@ def report_run(directory: Path, figures: bool = True, echo: bool = True) -> dict
 
 
 def latency_text(doc: dict[str, Any]) -> str:
-    """The lines ``run`` prints at the end: p50/p99/max of both latencies."""
+    """The lines ``run`` prints at the end: the ball's error, p50/p99/max of both latencies."""
     lines = []
+    run = doc["run"]
+    if doc.get("rms_error_m") is not None:
+        lines.append(f"ball ({run['ball_source']}): RMS error {1e3 * doc['rms_error_m']:.1f} mm "
+                     f"over {run['balanced_s']:.1f} s balanced, on the plate: "
+                     f"{'yes' if doc['ball_on_plate'] else 'no'}")
+    else:
+        lines.append("ball: never balanced")
     for key, label in (("frame_to_fri_command", "frame arrival -> FRI command"),
                        ("fri_answer", "FRI answer turnaround")):
         v = doc["run"]["latency"][key]
@@ -266,7 +273,7 @@ def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) ->
     steps = run.steps
     t = steps["t"].to_numpy(float)
     plate = steps[["msr_x_P", "msr_y_P", "msr_z_P"]].to_numpy(float)
-    seen = steps[(steps["quality"] == "ok")]
+    seen = steps[(steps["quality"] == "ok") & (steps["ball_status"] == "fused")]
     t_ball = seen["t"].to_numpy(float)
     ball = seen[["p_world_x", "p_world_y", "p_world_z"]].to_numpy(float)
     if len(t_ball) < 20:
@@ -275,10 +282,11 @@ def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) ->
     cost = np.empty(len(lags))
     gap = np.diff(t_ball)
     consecutive = gap < 1.5 * float(np.median(gap))
+    keep = max(1, int(0.9 * consecutive.sum()))
     for i, lag in enumerate(lags):
         delayed = np.column_stack([np.interp(t_ball - lag, t, plate[:, k]) for k in range(3)])
-        motion = np.diff(ball - delayed, axis=0)[consecutive]
-        cost[i] = float(np.mean(np.sum(motion**2, axis=1)))
+        motion = np.sum(np.diff(ball - delayed, axis=0)[consecutive] ** 2, axis=1)
+        cost[i] = float(np.mean(np.sort(motion)[:keep]))  # trimmed: a missed outlier is no vote
     best = int(np.argmin(cost))
     estimate = float(lags[best])
     if 0 < best < len(lags) - 1:  # parabola through the minimum and its neighbours

@@ -187,6 +187,9 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     if not duration > 0:
         raise UserError(f"--duration: {duration} s; must be > 0")
     warm_up(experiment, inputs.design.sample_time)  # compile before anything runs in real time
+    import cv2
+
+    cv2.setNumThreads(1)  # a thread pool per call costs more than it gains on small regions
     files = {"experiment": inputs.experiment_path, "calibration": inputs.calibration_path,
              "design": inputs.design_path}
     run_dir = RunDirectory(out, experiment.name, {k: v for k, v in files.items() if v})
