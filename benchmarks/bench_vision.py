@@ -3,7 +3,7 @@
 Both run on one core on the same rendered pairs (virtual rig, ball at ~1.5 m, brightness
 0.7..1.3, a quarter of the placements cut by the plate edge). Printed: median CPU time per pair
 (one thread: OpenCV and BLAS limited to one), 3-D error (RMS, 95th percentile, the share of
-pairs found), and the ratios.
+pairs found), and the ratios. On a shared machine the best time is the closer to an idle core.
 
     python benchmarks/bench_vision.py [--pairs N]
 
@@ -120,7 +120,8 @@ def main() -> None:
         rms = float(np.sqrt(np.mean(errors**2))) if len(errors) else float("nan")
         p95 = float(np.percentile(errors, 95)) if len(errors) else float("nan")
         summary[name] = (np.median(times), rms)
-        print(f"{name:26s} median {1e3 * np.median(times):6.2f} ms   found {100 * found:5.1f} %   "
+        print(f"{name:26s} median {1e3 * np.median(times):6.2f} ms (best {1e3 * times.min():5.2f})   "
+              f"found {100 * found:5.1f} %   "
               f"3-D error RMS {1e3 * rms:7.2f} mm   95 % {1e3 * p95:7.2f} mm")
     ours_t, ours_rms = summary["ours (tracking ROI)"]
     peer_t, peer_rms = summary["HSV + HoughCircles"]
