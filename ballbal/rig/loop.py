@@ -21,7 +21,8 @@ One step, for a frame captured at ``t_c`` that arrives at ``t``:
    the history of FRI feedback) -- the ball is seen where the plate was, not where it is;
 3. the EKF (:class:`~ballbal.estimation.filter.BallPlateEstimator`, delay compensation by
    replay): the ball measurement counts as ``delay.ball_frames`` old, the robot pose is taken
-   from ``delay.robot_frames`` frames before ``t``;
+   from ``delay.robot_frames`` frames before ``t``; over frames that never reached the loop
+   (a gap in the cameras' frame index) it predicts, so that its clock stays the cameras';
 4. the LQR of the design file plus the experiment's trajectory, whose time starts when the
    supervisor enters BALANCE;
 5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command; the step is
@@ -53,6 +54,7 @@ from ballbal.vision.detect import find_ball
 from ballbal.vision.triangulate import Quality, to_plate, triangulate
 
 _HISTORY = 256  # FRI feedback samples kept (one per step): 5 s at 50 Hz
+_MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
 
 
 class StereoFrameLike(Protocol):
@@ -203,9 +205,11 @@ class RigLoop:
             events.note(clock(), "loop start", home=home, start_pose=start,
                         period=self.period)
         self.steps = 0
-        self.counts = {"frames": 0, "missing_frames": 0, "late_frames": 0, "seen": 0,
+        self.counts = {"frames": 0, "missing_frames": 0, "late_frames": 0, "skipped_frames": 0,
+                       "seen": 0,
                        "rejected": 0, "limit_violations": 0, "estimator_restarts": 0}
         self._late = (experiment.delay.ball_frames + 1.0) * self.period
+        self._frame_index: int | None = None  # camera index of the last frame processed
         self.last: dict[str, Any] = {}
 
     # -- pieces ---------------------------------------------------------------------------------
@@ -222,6 +226,24 @@ class RigLoop:
         if len(self._last_seen) == 2 and self._lost == 0:
             return 2 * self._last_seen[1] - self._last_seen[0]
         return self._last_seen[-1]
+
+    def _catch_up(self, frame: StereoFrameLike | None) -> None:
+        """Predict over camera frames that never reached the loop (a gap in the frames'
+        ``index``: the cameras or the loop fell behind), so that the estimator's clock stays
+        the cameras' clock. Steps without a frame (``None``) count as one frame each."""
+        index = getattr(frame, "index", None) if frame is not None else None
+        if frame is None:
+            if self._frame_index is not None:
+                self._frame_index += 1
+            return
+        if index is None:
+            return
+        gap = 0 if self._frame_index is None else int(index) - self._frame_index - 1
+        self._frame_index = int(index) if self._frame_index is None else max(
+            self._frame_index, int(index))
+        for _ in range(min(max(gap, 0), _MAX_CATCH_UP)):
+            self.estimator.step(self._u_model, None, None)
+            self.counts["skipped_frames"] += 1
 
     def _limit_violations(self, target: np.ndarray) -> int:
         """How many position bounds (workspace, tilt, yaw) the controller's ``target`` breaks.
@@ -268,6 +290,7 @@ class RigLoop:
             self._restart_estimator(self.estimator.x[POSE], z_ball)  # a ball put (back) on
             self.counts["estimator_restarts"] += 1
         self._lost = 0 if seen else self._lost + 1
+        self._catch_up(frame)
         robot_delay = self.experiment.delay.robot_frames * self.period
         z_robot = self.history.at(t - robot_delay)
         estimate = self.estimator.step(self._u_model, None if z_robot is None

@@ -30,6 +30,7 @@ FRAME = 0.02
 
 @dataclass
 class Frame:
+    index: int
     left: object
     right: object
     capture_time: float
@@ -86,6 +87,7 @@ class SyncRig:
         self.blackout: tuple[float, float] | None = None
         self._frames: deque[Frame] = deque()
         self._next_capture = FRAME
+        self._captures = 0
         self.sent: list[tuple[float, np.ndarray]] = []
 
     def ball_world(self) -> np.ndarray | None:
@@ -117,12 +119,13 @@ class SyncRig:
             self._next_capture += FRAME
 
     def _capture(self) -> None:
+        self._captures += 1
         blacked = self.blackout is not None and self.blackout[0] <= self.t < self.blackout[1]
         if blacked:
             return
         dropped = self.rng.random() < self.dropout_rate
         ball = self.ball_world()
-        self._frames.append(Frame(None if dropped else object(), object(), self.t,
+        self._frames.append(Frame(self._captures, None if dropped else object(), object(), self.t,
                                   self.t + self.delay, ball, self.krc.plate.pose.copy()))
 
     def next_frame(self, timeout: float) -> Frame | None:

@@ -85,6 +85,7 @@ def test_blackout_faults_and_levels_the_plate_without_a_jump(experiment, design,
     assert ("FAULT", "LEVEL") in [t[:2] for t in transitions]
     levelled = rows[rows["state"] == "LEVEL"]
     assert len(levelled) > 0
+    assert loop.counts["skipped_frames"] > 0  # the estimator predicted over the blackout
     last = rows.iloc[-1]
     assert abs(last["cmd_alpha_x"]) < 1e-9 and abs(last["cmd_alpha_y"]) < 1e-9
     assert rig.krc.faults == []  # no interpolation error: no jump anywhere
