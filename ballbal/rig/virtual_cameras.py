@@ -224,6 +224,7 @@ class CameraRig:
         return due, (index, snap.time, images[0], images[1], flags, truth, snap.pose)
 
     def _camera_loop(self) -> None:
+        # ahead of ordinary work, but one thread only: the loop keeps the other core
         raise_priority(nice=-10)
         period = 1.0 / self.settings.frame_rate_hz
         index = 0
