@@ -1,0 +1,200 @@
+"""`ballbal run` end to end on the virtual rig (a separate process: FRI over UDP, rendered Bayer
+frames over the camera link), checked from the run directory it writes.
+
+One run of ~36 s tells the whole story: the basketball is caught from WAIT and held for 20 s; the
+plate steps y_P 0 -> 0.2 m; then 10 % camera dropouts, 5 % outliers and 1 % FRI packet loss
+together; then a 300 ms camera blackout, which must end in FAULT and a level plate. Every FRI
+command in ``fri.csv`` is checked against the limits, and ``analyze`` must find the rig's
+configured 60 ms vision delay within one frame. A second test kills ``run`` (SIGKILL) and
+interrupts another one (SIGINT) and reads their journals back.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ballbal.rig.analyze import analyze_run
+from ballbal.rig.log import read_events, read_journal
+from ballbal.rig.run import execute_run
+from ballbal.rig.supervisor import State
+from ballbal.robot import limits as lim
+
+CATCH_TO_STEP = 20.5   # s of holding still after the catch
+STEP_TO_FAULTS = 6.0   # s to follow the step
+FAULTS_TO_BLACKOUT = 6.0
+EXPERIMENT = f"""\
+name: e2e
+ball: basketball
+trajectory:
+  plate: [{{kind: step, coordinate: y_P, steps: [[{CATCH_TO_STEP}, 0.2]]}}]
+rig:
+  supervisor: {{level_speed_lin: 0.2, level_accel_lin: 1.0}}
+  virtual: {{seed: 3}}
+"""
+
+
+@pytest.fixture(scope="module")
+def e2e_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    experiment = root / "e2e.yaml"
+    experiment.write_text(EXPERIMENT)
+    rig = {}
+    schedule = {"faults": CATCH_TO_STEP + STEP_TO_FAULTS}
+    schedule["blackout"] = schedule["faults"] + FAULTS_TO_BLACKOUT
+    caught = {}
+
+    def on_step(loop):
+        state, t = loop.last["state"], loop.last["t"]
+        if state is State.BALANCE and "t" not in caught:
+            caught["t"] = t
+        if "t" not in caught:
+            return
+        since = t - caught["t"]
+        if since >= schedule["faults"] and "faults_at" not in caught:
+            caught["faults_at"] = t
+            for kind, rate in (("dropout", 0.10), ("outlier", 0.05), ("fri_loss", 0.01)):
+                assert rig["handle"].control({"fault": kind, "rate": rate})["ok"]
+        if since >= schedule["blackout"] and "blackout_at" not in caught:
+            caught["blackout_at"] = t
+            assert rig["handle"].control({"fault": "blackout", "duration": 0.3})["ok"]
+
+    outcome = execute_run(experiment, duration=schedule["blackout"] + 4.5, out=root / "runs",
+                          status=False, figures=True, on_step=on_step,
+                          on_rig_ready=lambda handle: rig.update(handle=handle))
+    steps = read_journal(outcome.directory / "journal.csv")
+    events = read_events(outcome.directory / "events.jsonl")
+    _require_a_real_time_rig(steps, events)
+    return outcome, steps, events, caught
+
+
+def _require_a_real_time_rig(steps, events):
+    """Skip (never pass) when the virtual rig itself could not keep real time on this host:
+    then its frames come late or not at all and its KRC ticks late, whatever the loop does.
+    The rig's own counters decide: at least 90 % of the 50 Hz frames published, KRC cycle
+    jitter p99 below 1 ms."""
+    rig = [e for e in events if e["kind"] == "end"][0]["rig"]
+    seconds = steps["t"].iloc[-1] - steps["t"].iloc[0]
+    published = rig["camera_counts"]["published"] / (50.0 * seconds)
+    jitter = rig["cycle_jitter"]["p99"]
+    if published < 0.9 or jitter > 1e-3:
+        pytest.skip(f"the virtual rig could not keep real time here (published {published:.0%}"
+                    f" of its frames, KRC cycle jitter p99 {1e3 * jitter:.2f} ms, load "
+                    f"average {os.getloadavg()[0]:.1f}): the loop cannot be judged")
+
+
+def test_catch_hold_and_step(e2e_run):
+    outcome, steps, events, caught = e2e_run
+    transitions = [e for e in events if e["kind"] == "transition"]
+    assert transitions[0]["from"] == "WAIT" and transitions[0]["to"] == "BALANCE"
+    catch = caught["t"]
+    hold = steps[(steps["t"] > catch) & (steps["t"] < catch + CATCH_TO_STEP)]
+    assert (hold["state"] == "BALANCE").all(), hold["state"].value_counts()
+    assert hold["t"].iloc[-1] - hold["t"].iloc[0] > 20.0
+    error = np.hypot(hold["true_x_B"], hold["true_y_B"])  # the reference is the centre
+    assert np.sqrt(np.nanmean(error**2)) <= 0.005
+    home_y = steps["msr_y_P"].iloc[0]
+    followed = steps[(steps["t"] > caught["faults_at"] - 1.0) & (steps["t"] < caught["faults_at"])]
+    assert np.allclose(followed["msr_y_P"] - home_y, 0.2, atol=0.01)
+    assert np.hypot(followed["true_x_B"], followed["true_y_B"]).max() < 0.03
+    nominal = steps[(steps["t"] > catch) & (steps["t"] < caught["faults_at"])]
+    assert (nominal["fri_quality"] == 3).all()  # PERFECT all along
+    end = [e for e in events if e["kind"] == "end"][0]
+    assert end["rig"]["krc_faults"] == []  # no interpolation error, no limit, no quality fault
+
+
+def test_faults_keep_the_ball_then_a_blackout_levels_the_plate(e2e_run):
+    outcome, steps, events, caught = e2e_run
+    faulty = steps[(steps["t"] > caught["faults_at"]) & (steps["t"] < caught["blackout_at"])]
+    assert (faulty["state"] == "BALANCE").all()
+    assert np.hypot(faulty["true_x_B"], faulty["true_y_B"]).max() < 0.1  # on the plate
+    assert (faulty["ball_status"].isin(["jump", "innovation"])).sum() >= 3  # outliers gated
+    transitions = [(e["t"], e["from"], e["to"], e["cause"]) for e in events
+                   if e["kind"] == "transition" and e["t"] > caught["blackout_at"]]
+    assert transitions[0][1:3] == ("BALANCE", "FAULT") and "vision lost" in transitions[0][3]
+    assert [t[2] for t in transitions[:3]] == ["FAULT", "LEVEL", "WAIT"]
+    last = steps.iloc[-1]
+    assert abs(last["cmd_alpha_x"]) < 1e-9 and abs(last["cmd_alpha_y"]) < 1e-9
+    assert abs(last["msr_alpha_x"]) < 2e-3 and abs(last["msr_alpha_y"]) < 2e-3
+    end = [e for e in events if e["kind"] == "end"][0]
+    assert end["rig"]["krc_faults"] == []  # the levelling did not jump either
+
+
+def test_every_command_sent_satisfied_the_limits(e2e_run):
+    from ballbal.config import load_experiment
+
+    outcome, steps, events, caught = e2e_run
+    limits = load_experiment(outcome.directory / "experiment.yaml").rig.limits
+    start = np.array([e for e in events if e.get("message") == "command mode"][0]["start_frame"])
+    fri = read_journal(outcome.directory / "fri.csv")
+    frames = fri[[c for c in fri.columns if c.startswith("cart_")]].to_numpy().reshape(-1, 3, 4)
+    assert len(frames) > 10000
+    c = np.array([lim.relative_coordinates(f, start) for f in frames])
+    steps_c = np.diff(c, axis=0)
+    period = 0.002
+    broken = [k for k in range(2, len(c))
+              if lim.check_step(c[k - 1], steps_c[k - 2], c[k], period, limits, 2e-5)]
+    assert broken == []
+
+
+def test_latencies_are_reported_and_analyze_finds_the_delay(e2e_run):
+    outcome, steps, events, caught = e2e_run
+    latency = outcome.report["run"]["latency"]
+    assert latency["frame_to_fri_command"]["n"] > 1000 and latency["fri_answer"]["n"] > 10000
+    for name in ("latency.png", "ball.png", "plate.png", "metrics.json"):
+        assert (outcome.directory / name).stat().st_size > 0
+    result = analyze_run(outcome.directory, figures=False)
+    assert abs(result["vision_delay_s"] - 0.060) < 0.020  # within one frame
+    assert result["simulation_ball_rms_difference_m"] is not None
+
+
+def _start(root, name):
+    experiment = root / f"{name}.yaml"
+    experiment.write_text(f"name: {name}\nball: basketball\n")
+    return subprocess.Popen([sys.executable, "-m", "ballbal", "run", str(experiment),
+                             "--duration", "60", "--out", str(root / "runs"), "--no-status",
+                             "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def _journal(root, name, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = sorted((root / "runs").glob(f"{name}-*/journal.csv"))
+        rows = read_journal(found[0]) if found else None
+        if rows is not None and len(rows) > 10 and rows["t"].iloc[-1] - rows["t"].iloc[0] > 3:
+            return found[0]
+        time.sleep(0.2)
+    raise AssertionError(f"no journal of {name} after {timeout} s")
+
+
+def test_kill_loses_at_most_a_second_and_ctrl_c_levels(tmp_path):
+    killed, interrupted = _start(tmp_path, "killed"), _start(tmp_path, "interrupted")
+    try:
+        killed_journal = _journal(tmp_path, "killed", 90)
+        interrupted_journal = _journal(tmp_path, "interrupted", 60)
+        kill_time = time.monotonic()
+        os.kill(killed.pid, signal.SIGKILL)
+        interrupted.send_signal(signal.SIGINT)
+        killed.wait(10)
+        output = interrupted.communicate(timeout=30)[0]
+    finally:
+        for process in (killed, interrupted):
+            if process.poll() is None:
+                process.kill()
+    rows = read_journal(killed_journal)
+    assert rows.attrs["dropped_lines"] <= 1 and rows["t"].notna().all()
+    assert rows["t"].iloc[-1] >= kill_time - 1.0  # the journal reaches to within 1 s of the kill
+    assert interrupted.returncode == 0, output
+    events = read_events(interrupted_journal.parent / "events.jsonl")
+    assert any(e.get("cause") == "stop requested" for e in events)
+    assert [e for e in events if e["kind"] == "end"][0]["reason"] == "stop requested"
+    rows = read_journal(interrupted_journal)
+    assert rows["state"].iloc[-1] == "STOPPED" and rows.attrs["dropped_lines"] == 0
+    assert "frame arrival -> FRI command: p50" in output
