@@ -54,8 +54,8 @@ EXPERIMENTS_DIR = REPO_ROOT / "experiments"
 #: Default LQR state weights (by state name); a file's ``controller.q`` overrides entries.
 DEFAULT_Q = {
     "x_P": 1.0, "y_P": 1.0, "z_P": 1.0, "alpha_x": 1.0, "alpha_y": 1.0,
-    "dx_P": 0.1, "dy_P": 0.1, "dz_P": 0.1, "dalpha_x": 0.1, "dalpha_y": 0.1,
-    "ddx_P": 0.001, "ddy_P": 0.001, "ddz_P": 0.001, "ddalpha_x": 0.001, "ddalpha_y": 0.001,
+    "dx_P": 1.0, "dy_P": 1.0, "dz_P": 0.1, "dalpha_x": 0.1, "dalpha_y": 0.1,
+    "ddx_P": 0.01, "ddy_P": 0.01, "ddz_P": 0.001, "ddalpha_x": 0.001, "ddalpha_y": 0.001,
     "x_B": 50.0, "y_B": 50.0, "dx_B": 5.0, "dy_B": 5.0,
 }
 
@@ -383,7 +383,12 @@ def experiment_from_mapping(data: Any, file: str = "<defaults>") -> Experiment:
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(file, "description", f"expected a string, got {describe(description)}")
-    sections = {key: build(cls, data.get(key), file, key) for key, cls in _SECTIONS.items()}
+    sections = {key: build(cls, data.get(key), file, key)
+                for key, cls in _SECTIONS.items() if key != "metrics"}
+    # the ball is off the plate where the plate ends: one number, from the plate section
+    sections["metrics"] = build(MetricsSpec, data.get("metrics"), file, "metrics",
+                                exclude=("plate_half_size",),
+                                extra={"plate_half_size": sections["plate"].half_size})
     delay = sections["delay"]
     estimator = build(EstimatorSettings, data.get("estimator"), file, "estimator",
                       exclude=("ball_delay_frames", "robot_delay_frames"),

@@ -152,7 +152,7 @@ def initial_covariance(settings: EstimatorSettings, spin: bool) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _plant_step(x, u, dt, substeps, gains, code, prm, T_robot, F_robot):  # pragma: no cover
+def plant_step_kernel(x, u, dt, substeps, gains, code, prm, T_robot, F_robot):  # pragma: no cover
     n = x.shape[0]
     r = T_robot.shape[0]
     x_next = plant.rk4(x, u, dt, substeps, gains, code, prm)
@@ -185,7 +185,7 @@ def _plant_step(x, u, dt, substeps, gains, code, prm, T_robot, F_robot):  # prag
 @numba.njit(cache=True)
 def _plant_frame(x, P, u, z, Q, H, R, dt, substeps, gains, code, prm, T_robot,
                  F_robot):  # pragma: no cover - compiled
-    x_pred, F = _plant_step(x, u, dt, substeps, gains, code, prm, T_robot, F_robot)
+    x_pred, F = plant_step_kernel(x, u, dt, substeps, gains, code, prm, T_robot, F_robot)
     P_pred = ekf.propagate_covariance_kernel(F, P, Q)
     x_post, P_post, _, _, _, ok = ekf.masked_update_kernel(x_pred, P_pred, z, H @ x_pred, H, R,
                                                            np.isfinite(z))
@@ -226,18 +226,18 @@ class PlantTransition:
         for k in range(1, 5):
             stage = stage @ a_robot * (h / k)
             t_robot = t_robot + stage
-        object.__setattr__(self, "_args", (float(self.dt), int(self.substeps), c.gains, c.code,
+        object.__setattr__(self, "kernel_args", (float(self.dt), int(self.substeps), c.gains, c.code,
                                            c.vector, t_robot,
                                            np.linalg.matrix_power(t_robot, self.substeps)))
 
     def __call__(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x_next (n,), F (n, n)) for state x (n,) and input u (5,) held over the frame."""
-        return _plant_step(x, u, *self._args)
+        return plant_step_kernel(x, u, *self.kernel_args)
 
     def fused(self, Q: np.ndarray, H: np.ndarray, R: np.ndarray):
         """``(x, P, u, z) -> (x, P)``: ``ekf.predict`` with this transition, then ``ekf.update``
         with the linear output ``H`` (m, n), in one compiled call (NaN rows of z absent)."""
-        args = self._args
+        args = self.kernel_args
 
         def predict_update(x, P, u, z):
             return _plant_frame(x, P, u, z, Q, H, R, *args)

@@ -237,7 +237,7 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         robot_delay=experiment.delay.robot_frames, ball_delay=experiment.delay.ball_frames,
         comp_robot=experiment.delay.robot_frames if compensate else 0,
         comp_ball=experiment.delay.ball_frames if compensate else 0,
-        targs=transition._args,
+        targs=transition.kernel_args,
         Q=est_filter.process_noise(settings, period, spin), H=plant.output_matrix(params.n_states),
         R=R, R_ball=np.ascontiguousarray(R[5:7, 5:7]),
         d_max=settings.d_max if settings.d_max is not None else -1.0,

@@ -2,8 +2,8 @@
 
 One numba function, :func:`run_loop`, runs a whole simulation so that no Python code sits in the
 50 Hz loop. It reuses the compiled pieces of the model and the estimator, never a copy of their
-equations: ``plant.rk4`` (the plant), ``filter._plant_step`` (the EKF's transition and Jacobian),
-``ekf._propagate_covariance``, ``ekf._innovation_kernel`` and ``ekf._masked_update`` (the EKF
+equations: ``plant.rk4`` (the plant), ``filter.plant_step_kernel`` (the EKF's transition and Jacobian),
+``ekf.propagate_covariance_kernel``, ``ekf.innovation_kernel`` and ``ekf.masked_update_kernel`` (the EKF
 steps). What lives here is the bookkeeping of :class:`ballbal.estimation.filter.BallPlateEstimator`
 with ``FifoReplay`` (thesis 2.6.1) and ``BallGate``, rewritten over fixed arrays so it compiles;
 a test feeds the recorded measurements of a run to ``BallPlateEstimator`` and checks that both give
@@ -26,24 +26,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ballbal.estimation import ekf
-from ballbal.estimation.filter import _plant_step
+from ballbal.estimation.ekf import innovation_kernel, masked_update_kernel, propagate_covariance_kernel
+from ballbal.estimation.filter import plant_step_kernel
 from ballbal.model.plant import rhs
 
 _jit = numba.njit(cache=True)
 
 
-def _kernel(*names: str):
-    """The estimator's compiled kernel under the first of ``names`` that exists."""
-    for name in names:
-        if hasattr(ekf, name):
-            return getattr(ekf, name)
-    raise ImportError(f"ballbal.estimation.ekf has none of {names}")
-
-
-_propagate_covariance = _kernel("propagate_covariance_kernel", "_propagate_covariance")
-_masked_update = _kernel("masked_update_kernel", "_masked_update")
-_innovation_kernel = _kernel("innovation_kernel", "_innovation_kernel")
 
 #: Ball measurement status per frame (what happened to the ball measurement that arrived).
 STATUS_NAMES = ("absent", "fused", "too_old", "jump", "innovation")
@@ -84,7 +73,7 @@ def _rk4_inplace(x, u, h, steps, gains, code, prm, k1, k2, k3, k4, y):
 def _transition(x, u, linear, ad, bd, targs):
     if linear:
         return ad @ x + bd @ u, ad
-    return _plant_step(x, u, *targs)
+    return plant_step_kernel(x, u, *targs)
 
 
 @_jit
@@ -139,11 +128,11 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         time = oldest + i
         s = time % nb
         x, F = _transition(x, bu[s], linear, ad, bd, targs)
-        P = _propagate_covariance(F, P, Q)
+        P = propagate_covariance_kernel(F, P, Q)
         if bunj[s]:
             zb = bz[s, 5:7].copy()
             y = zb - x[15:17]
-            nis = _innovation_kernel(P, y, np.ascontiguousarray(H[5:7]), R_ball)[1]
+            nis = innovation_kernel(P, y, np.ascontiguousarray(H[5:7]), R_ball)[1]
             reason = _gate(zb, time, nis, ints, last, d_max, nis_max, max_consecutive)
             if reason == 0:
                 status = FUSED
@@ -154,7 +143,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             bunj[s] = False
         z = bz[s]
         present = np.isfinite(z)
-        fused = _masked_update(x, P, z, H @ x, H, R, present)
+        fused = masked_update_kernel(x, P, z, H @ x, H, R, present)
         x, P = fused[0], fused[1]
         if time <= complete:
             ax[:] = x
@@ -190,7 +179,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     robot_delay, ball_delay : frames from taking a measurement to its arrival.
     est, est_lin : estimator states (``new_estimator``) of the nonlinear loop and the twin.
     comp_robot, comp_ball : the delays the estimator compensates (0 for ``'none'``).
-    targs : the arguments of the EKF transition ``filter._plant_step`` after (x, u).
+    targs : the arguments of the EKF transition ``filter.plant_step_kernel`` after (x, u).
     Q (n, n), H (7, n), R (7, 7), R_ball (2, 2) : filter matrices. d_max (m, <= 0 disables),
     nis_max (inf disables), max_consecutive : the ball gate.
     linear_twin : run the linearised loop too. ad_sample, bd_sample : its ZOH model over one

@@ -12,9 +12,14 @@ from ballbal.control.mpc import ModelPredictiveController, MpcSettings
 from ballbal.model import plant
 
 
+#: Weights of the scenario (fixed here so the test does not follow the defaults): a fast ball
+#: loop with cheap plate motion, where a clipped LQR keeps oscillating at a tight tilt bound.
+WEIGHTS = {"q": {"dx_P": 0.1, "dy_P": 0.1, "ddx_P": 0.001, "ddy_P": 0.001}}
+
+
 @pytest.fixture(scope="module")
 def model():
-    experiment = default_experiment()
+    experiment = default_experiment(controller=WEIGHTS)
     a, b, _, _ = plant.linearize(experiment.model_params)
     ad, bd = plant.discretize(a[:19, :19], b[:19], 0.02)
     q, r = weight_matrices(experiment.controller.state_weights, experiment.controller.input_weights)
