@@ -52,7 +52,7 @@ def plot_delay(lags: np.ndarray, cost: np.ndarray, estimate: float, path: Path,
     ax.plot(1e3 * np.asarray(lags), np.asarray(cost) * 1e6, color="tab:blue")
     ax.axvline(1e3 * estimate, color="tab:red", ls="--", label=f"delay {1e3 * estimate:.1f} ms")
     ax.set_xlabel("lag [ms]")
-    ax.set_ylabel("mean squared motion [mm^2]")
+    ax.set_ylabel("spread of ball - delayed plate [mm^2]")
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=8)
     ax.set_title(f"{title}: vision delay (ball in W vs delayed plate)", fontsize=10)

@@ -22,9 +22,10 @@ Latencies (s, one clock):
 
 :func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2): the lag tau that
 best explains the ball measured in W (stamped at arrival; the measurements the EKF fused) by
-the plate's measured position delayed by tau -- the ball moves with the plate, so the frame-to-frame motion of
-``p_world - q(t - tau)`` is smallest at the true delay (a ball fixed to the plate makes it zero;
-a rolling ball adds its own, uncorrelated motion). It needs plate motion (a set-point step, a
+the plate's measured position delayed by tau -- the ball moves with the plate, so the spread of
+``p_world - q(t - tau)`` about its mean is smallest at the true delay (a ball fixed to the plate
+makes it the camera noise; a ball held near its reference adds its small motion on the plate;
+at a wrong lag the plate's motion over the lag error adds). The largest 10 % are trimmed. It needs plate motion (a set-point step, a
 circle); the excitation is reported. Then the simulation overlay (thesis 5.4): the run's
 experiment simulated from the ball's state at the catch, over the same time, beside the run.
 """
@@ -273,20 +274,20 @@ def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) ->
     steps = run.steps
     t = steps["t"].to_numpy(float)
     plate = steps[["msr_x_P", "msr_y_P", "msr_z_P"]].to_numpy(float)
-    seen = steps[(steps["quality"] == "ok") & (steps["ball_status"] == "fused")]
+    seen = steps[(steps["quality"] == "ok") & (steps["ball_status"] == "fused")
+                 & (steps["state"] == "BALANCE")]  # held: the ball moves with the plate
     t_ball = seen["t"].to_numpy(float)
     ball = seen[["p_world_x", "p_world_y", "p_world_z"]].to_numpy(float)
     if len(t_ball) < 20:
         raise UserError(f"{run.directory}: too few ball measurements ({len(t_ball)}) for the delay")
     lags = np.arange(0.0, max_delay + step / 2, step)
     cost = np.empty(len(lags))
-    gap = np.diff(t_ball)
-    consecutive = gap < 1.5 * float(np.median(gap))
-    keep = max(1, int(0.9 * consecutive.sum()))
     for i, lag in enumerate(lags):
         delayed = np.column_stack([np.interp(t_ball - lag, t, plate[:, k]) for k in range(3)])
-        motion = np.sum(np.diff(ball - delayed, axis=0)[consecutive] ** 2, axis=1)
-        cost[i] = float(np.mean(np.sort(motion)[:keep]))  # trimmed: a missed outlier is no vote
+        residual = ball - delayed
+        residual -= residual.mean(axis=0)
+        squared = np.sort(np.sum(residual**2, axis=1))
+        cost[i] = float(np.mean(squared[:max(1, int(0.9 * len(squared)))]))  # trimmed
     best = int(np.argmin(cost))
     estimate = float(lags[best])
     if 0 < best < len(lags) - 1:  # parabola through the minimum and its neighbours
