@@ -38,7 +38,6 @@ import yaml
 
 from ballbal.config_schema import build, construct, describe, join
 from ballbal.control import trajectory as traj
-from ballbal.control.mpc import MpcSettings
 from ballbal.errors import ConfigError
 from ballbal.estimation.filter import EstimatorSettings
 from ballbal.model.params import BallParams, ModelParams, PlateParams
@@ -91,9 +90,7 @@ class ControllerSettings:
 
     ``q`` maps state names to weights (defaults ``DEFAULT_Q``); ``r`` is the input weight, one
     number for all five inputs or a mapping by input name (thesis: 0.3). ``integral`` adds
-    integral action on the ball position with weight ``integral_weight``. ``mpc`` (horizon,
-    max_tilt, max_acceleration) replaces the LQR's move by a constrained MPC with the same
-    weights and the LQR's terminal cost.
+    integral action on the ball position with weight ``integral_weight``.
     """
 
     rate_hz: float = 50.0
@@ -102,7 +99,6 @@ class ControllerSettings:
     r: float | dict[str, float] = 0.3
     integral: bool = False
     integral_weight: float = 10.0
-    mpc: MpcSettings | None = None
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
