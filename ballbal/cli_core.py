@@ -11,15 +11,16 @@ from ballbal.cli_common import report_user_errors
 from ballbal.errors import UserError
 
 
-def load_experiment_or_default(experiment: Path | None, ball: str | None):
-    """The experiment file if given, else the embedded default for ``ball`` (basketball)."""
-    from ballbal.config import default_experiment, load_experiment
+def load_experiment_or_default(experiment: Path | None, ball: str | None, demo: bool = False):
+    """The experiment file if given, else the embedded default for ``ball`` (basketball):
+    the plain defaults, or with ``demo`` the displaced rolling ball of ``simulate``."""
+    from ballbal.config import default_experiment, demo_experiment, load_experiment
 
     if experiment is not None:
         if ball is not None:
             raise UserError("give an experiment file or --ball, not both")
         return load_experiment(experiment)
-    return default_experiment(ball or "basketball")
+    return (demo_experiment if demo else default_experiment)(ball or "basketball")
 
 
 def run_design(experiment_path: Path | None, ball: str | None, out: Path) -> Path:

@@ -97,7 +97,7 @@ def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
     from ballbal.sim.closed_loop import simulate
     from ballbal.sim.output import write_run
 
-    experiment = load_experiment_or_default(experiment_path, ball)
+    experiment = load_experiment_or_default(experiment_path, ball, demo=True)
     design = _design(experiment, design_path)
     if progress:
         bar, callback = _progress_bar(f"simulating {experiment.name}")

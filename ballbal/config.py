@@ -417,6 +417,23 @@ def default_experiment(ball: str = "basketball", **sections: Any) -> Experiment:
     return experiment_from_mapping({"name": f"{ball}-default", "ball": ball, **sections})
 
 
+#: What ``ballbal simulate`` runs without an experiment file: the ball displaced by 0.1 m in x
+#: and y and rolling at 0.1 m/s, with the thesis' camera noise (1.5 cm) and delays (ball 3
+#: frames, robot 1) compensated by replay; settling judged against a 1 cm band.
+DEMO_SECTIONS: dict[str, Any] = {
+    "description": "The embedded default: a displaced, rolling basketball with the thesis' camera "
+                   "noise and vision delay.",
+    "simulation": {"duration": 10.0},
+    "initial": {"x_B": 0.1, "y_B": 0.1, "dx_B": 0.1},
+    "metrics": {"band_m": 0.01},
+}
+
+
+def demo_experiment(ball: str = "basketball") -> Experiment:
+    """The embedded default of ``ballbal simulate`` (``DEMO_SECTIONS``) for a ball preset."""
+    return experiment_from_mapping({"name": f"{ball}-demo", "ball": ball, **DEMO_SECTIONS})
+
+
 def dump_experiment(experiment: Experiment) -> str:
     """The resolved experiment as YAML text."""
     return yaml.safe_dump(experiment.to_dict(), sort_keys=False)
