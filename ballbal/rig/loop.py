@@ -299,7 +299,7 @@ class RigLoop:
             self.counts["rejected"] += 1
         t_ref = 0.0 if self._balance_since is None else t - self._balance_since
         x_ref = self._reference.states(np.array([t_ref]), self.spin)[0]
-        r = self._reference.command(np.array([t_ref]))[0]
+        r = x_ref[POSE].copy()  # = reference.command(t): the plate pose reference
         u_ctrl = command(self.design, estimate.x, x_ref, r, self._integral) + self.home
         violations = self._limit_violations(u_ctrl) if state is State.BALANCE else 0
         self.counts["limit_violations"] += violations
