@@ -34,6 +34,7 @@ Times in the schedule are seconds from the rig's start (``t0`` of the ready line
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -344,8 +345,8 @@ class VirtualRig:
                 value = None if kind == "remove" else tuple(float(v) for v in message[key])
                 if value is not None and len(value) != 2:
                     return {"ok": False, "error": f"{key}: two numbers, got {message[key]!r}"}
-                with self._lock:
-                    self.events.insert(0, (t, kind, value))
+                with self._lock:  # after every event due by now: commands act in order
+                    bisect.insort(self.events, (t, kind, value), key=lambda event: event[0])
                 return {"ok": True, "t": t}
         if message.get("fault") == "fri_loss":
             rate = float(message.get("rate", 0.0))

@@ -40,6 +40,8 @@ from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.vision.render import SceneLook, clutter_texture
 
 LOOPBACK = "127.0.0.1"
+#: s: a frame whose trigger time passed by more than this while the previous one rendered is lost.
+_CAPTURE_TOLERANCE = 0.003
 _SNAP = struct.Struct("<Qd5d3d")  # seq, time, pose q (5), ball centre in W (3; NaN: no ball)
 
 
@@ -232,10 +234,11 @@ class CameraRig:
             wait = self.t0 + index * period - self._clock()
             if wait > 0 and self.stop_event.wait(wait):
                 break
-            if wait < -period:  # rendering fell behind: those frames were never taken
-                skipped = int(-wait / period)
+            if wait < -_CAPTURE_TOLERANCE:  # rendering fell behind: those triggers are lost,
+                skipped = math.ceil(-wait / period)  # as a camera loses a frame it cannot take
                 self.counts["skipped_frames"] += skipped
                 index += skipped
+                continue
             snap = self._snapshots()
             index += 1
             if snap is None:
