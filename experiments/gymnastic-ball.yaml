@@ -4,10 +4,9 @@ description: |
   basketball, displaced by 0.1 m in x and y, with camera noise of 1.5 cm and the rig's delays
   compensated. Compare basketball.yaml (the same case with the basketball).
 ball: gymnastic
-# LQR weights: DEFAULT_Q with ten times the weight on the plate's x/y rate and acceleration, so
-# the controller moves the ball mostly by tilting and little by jerking the plate sideways:
-# with the default weights the first second of a 0.1 m displacement needs plate accelerations
-# of ~16 m/s^2 and a ball/plate friction coefficient of ~0.8 to keep the ball rolling.
+# LQR weights: the defaults (ballbal/experiment_sections.py, DEFAULT_Q) weigh the plate's x/y
+# rate and acceleration enough that the controller moves the ball mostly by tilting, not by
+# jerking the plate sideways; they are restated here so the file says what it designs.
 controller:
   q: {dx_P: 1.0, dy_P: 1.0, ddx_P: 0.01, ddy_P: 0.01}
 noise: {ball_std: 0.015, robot_std: 0.0001}
