@@ -68,6 +68,7 @@ def main() -> None:
     control = (steps["t_command"] - steps["t_vision"]).to_numpy(float)
     print(f"{'  vision (find + triangulate)':30s} {_stats(vision)}")
     print(f"{'  estimator + controller + send':30s} {_stats(control)}")
+    print(f"{'  CPU time of a step (thread)':30s} {_stats(steps['cpu_step'].to_numpy(float))}")
     frame_latency = (steps["t"] - steps["t_capture"]).to_numpy(float)
     print(f"{'capture -> arrival (rig: 60 ms)':30s} {_stats(frame_latency)}")
     print(f"frames: processed {int((steps['frame_ok'] == 1).sum())}, published by the rig "

@@ -154,7 +154,7 @@ def journal_columns(spin: bool) -> tuple[str, ...]:
             + tuple("ref_" + n for n in POSE_NAMES) + tuple("ctrl_" + n for n in POSE_NAMES)
             + tuple("cmd_" + n for n in POSE_NAMES) + tuple("msr_" + n for n in POSE_NAMES)
             + ("state", "fri_quality", "commanding", "limit_violations", "t_ref",
-               "true_x_B", "true_y_B", "t_vision", "t_command"))
+               "true_x_B", "true_y_B", "t_vision", "t_command", "cpu_step"))
 
 
 class RigLoop:
@@ -264,6 +264,7 @@ class RigLoop:
     def step(self, frame: StereoFrameLike | None, t: float | None = None) -> State:
         """Process one frame (None: none arrived in time) that arrived at ``t`` (default: now)."""
         t = self._clock() if t is None else t
+        cpu = time.thread_time()
         feedback = self.fri.feedback()
         commanding = bool(feedback is not None and feedback.commanding)
         quality = int(feedback.quality) if commanding else 0
@@ -328,12 +329,12 @@ class RigLoop:
         if self.journal is not None:
             self._journal_row(t, frame, left, right, measurement, p_plate, estimate, x_ref, r,
                               u_ctrl, decision, feedback, quality, commanding, violations, t_ref,
-                              t_vision, t_command)
+                              t_vision, t_command, time.thread_time() - cpu)
         return decision.state
 
     def _journal_row(self, t, frame, left, right, measurement, p_plate, estimate, x_ref, r,
                      u_ctrl, decision, feedback, quality, commanding, violations, t_ref,
-                     t_vision, t_command) -> None:
+                     t_vision, t_command, cpu) -> None:
         nan3 = [math.nan] * 3
         true_ball = _true_ball(frame)
         msr = feedback.msr_pose.tolist() if feedback is not None else [math.nan] * 5
@@ -351,7 +352,7 @@ class RigLoop:
                estimate.ball, *estimate.x.tolist(), *x_ref[BALL_POS].tolist(),
                *r.tolist(), *u_ctrl.tolist(), *decision.command.tolist(), *msr,
                decision.state.value, int(quality), int(commanding), int(violations),
-               float(t_ref), *true_ball, t_vision, t_command]
+               float(t_ref), *true_ball, t_vision, t_command, cpu]
         self.journal.append(row)
 
 
