@@ -246,9 +246,10 @@ def rig():
     transport.close()
 
 
-def _frames(reader, seconds):
-    """The frames published during the next ``seconds`` (older ones are skipped)."""
-    reader.latest()
+def _frames(reader, seconds, skip_queued=True):
+    """The frames published during the next ``seconds`` (and the queued ones, if not skipped)."""
+    if skip_queued:
+        reader.latest()
     out, end = [], time.monotonic() + seconds
     while time.monotonic() < end:
         frame = reader.read(0.2)
@@ -332,9 +333,10 @@ def test_rendered_ball_found_within_a_few_mm_of_the_truth(rig):
 def test_blackout_and_removed_ball(rig):
     handle, _, reader = rig
     _frames(reader, 0.1)
+    time.sleep(0.2)  # frames of these 0.2 s stay queued: the ones before the blackout
     answer = handle.control({"fault": "blackout", "duration": 0.3})
     assert answer["ok"]
-    frames = _frames(reader, 0.8)
+    frames = _frames(reader, 0.8, skip_queued=False)
     captures = np.array([f.capture_time for f in frames]) - handle.t0
     start, end = answer["start"], answer["start"] + 0.3
     assert not ((captures >= start) & (captures < end)).any()
