@@ -53,17 +53,21 @@ def bench_render() -> None:
     balls = [p[:3, :3] @ np.array([*rng.uniform(-0.2, 0.2, 2), 0.122]) + p[:3, 3] for p in plates]
 
     def pair_times(render, n):
-        out = []
+        wall, cpu = [], []
         for plate, ball in list(zip(plates, balls))[:n]:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             render(ball, plate)
-            out.append(time.perf_counter() - t)
-        return out
+            wall.append(time.perf_counter() - t)
+            cpu.append(time.thread_time() - c)
+        return wall, cpu
 
-    ours = pair_times(lambda b, p: [c.render(b, p, 0.122) for c in fast], 40)
-    theirs = pair_times(lambda b, p: [s.render(b, p, 0.122) for s in ref], 10)
-    print(f"render, one stereo pair: virtual rig {_ms(ours)}; reference BallScene {_ms(theirs)}; "
-          f"ratio {np.median(theirs) / np.median(ours):.1f}x")
+    [c.render(balls[0], plates[0], 0.122) for c in fast]  # load the compiled code
+    ours, ours_cpu = pair_times(lambda b, p: [c.render(b, p, 0.122) for c in fast], 40)
+    theirs, theirs_cpu = pair_times(lambda b, p: [s.render(b, p, 0.122) for s in ref], 10)
+    print(f"render, one stereo pair: virtual rig {_ms(ours)} (CPU p50 "
+          f"{np.median(ours_cpu) * 1e3:.1f} ms); reference BallScene {_ms(theirs)} (CPU p50 "
+          f"{np.median(theirs_cpu) * 1e3:.1f} ms); CPU ratio "
+          f"{np.median(theirs_cpu) / np.median(ours_cpu):.1f}x")
 
 
 def bench_physics() -> None:
