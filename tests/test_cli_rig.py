@@ -3,9 +3,6 @@ socket is opened or any robot is commanded (one line, exit code 1)."""
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import pytest
 import typer
 from typer.testing import CliRunner

@@ -25,9 +25,10 @@ best explains the ball measured in W (stamped at arrival; the measurements the E
 the plate's measured position delayed by tau -- the ball moves with the plate, so the spread of
 ``p_world - q(t - tau)`` about its mean is smallest at the true delay (a ball fixed to the plate
 makes it the camera noise; a ball held near its reference adds its small motion on the plate;
-at a wrong lag the plate's motion over the lag error adds). The largest 10 % are trimmed. It needs plate motion (a set-point step, a
-circle); the excitation is reported. Then the simulation overlay (thesis 5.4): the run's
-experiment simulated from the ball's state at the catch, over the same time, beside the run.
+at a wrong lag the plate's motion over the lag error adds). The largest 10 % are trimmed. It
+needs plate motion (a set-point step, a circle); the excitation is reported. Then the
+simulation overlay (thesis 5.4): the run's experiment simulated from the ball's state at the
+catch, over the same time, beside the run.
 """
 
 from __future__ import annotations

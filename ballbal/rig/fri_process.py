@@ -1,4 +1,5 @@
-"""The FRI client in a process of its own, for ``ballbal run``: no interpreter lock shared with vision.
+"""The FRI client in a process of its own for ``ballbal run``: no interpreter lock shared
+with vision.
 
 Why a process: in one Python process the FRI thread needs the interpreter lock to answer, and
 the loop thread holds it for the pure-Python parts of vision and estimation. On a busy machine

@@ -364,7 +364,7 @@ def _homogeneous(pose: np.ndarray) -> np.ndarray:
 
 
 def _coordinates_step(home: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-    """(6,) the step of the limit coordinates (relative to ``home``) from ``before`` to ``after``."""
+    """(6,) the step of the limit coordinates (relative to ``home``), ``before`` -> ``after``."""
     start = lim.frame_from_pose(home)
     return (lim.relative_coordinates(lim.frame_from_pose(after), start)
             - lim.relative_coordinates(lim.frame_from_pose(before), start))
@@ -380,62 +380,3 @@ def _true_ball(frame: Any) -> list[float]:
     p_plate = lim.frame_from_pose(np.asarray(plate, dtype=float))
     rel = p_plate[:, :3].T @ (np.asarray(ball, dtype=float) - p_plate[:, 3])
     return rel[:2].tolist()
-
-
-@dataclass
-class DriveResult:
-    """How a drive ended: steps taken, wall time (s), whether the plate ended levelled
-    (STOPPED) and why the run ended."""
-
-    steps: int
-    duration: float
-    stopped_cleanly: bool
-    reason: str
-
-
-def drive(loop: RigLoop, reader: FrameReader, duration: float, *, tap: Any = None,
-          fri_journal: Any = None, status: Any = None,
-          should_stop: Callable[[], bool] = lambda: False,
-          on_step: Callable[[RigLoop], None] | None = None, stop_timeout: float = 15.0,
-          clock: Callable[[], float] = time.monotonic) -> DriveResult:
-    """Run ``loop`` on ``reader``'s frames for ``duration`` s or until ``should_stop()``, then
-    level the plate (supervisor stop) and return once it is STOPPED (or after ``stop_timeout``).
-
-    Each iteration takes the newest frame (older unread ones are skipped: they would only add
-    latency), or steps without one when none came within ``settings.frame_timeout``; then
-    appends the FRI answers of the tap (``rows(start) -> (end, rows)``, see
-    ``rig/fri_process``) to ``fri_journal`` and refreshes ``status``.
-    """
-    start = clock()
-    timeout = loop.settings.frame_timeout
-    tap_index = tap.written if tap is not None else 0
-    stopping_since: float | None = None
-    reason = "duration reached"
-    while True:
-        frame = reader.read(timeout)
-        if frame is not None:
-            frame = reader.latest() or frame
-        state = loop.step(frame)
-        if tap is not None and fri_journal is not None:
-            tap_index, rows = tap.rows(tap_index)
-            for row in rows.tolist():
-                fri_journal.append(row)
-        if status is not None:
-            status.update(loop.last, loop.counts, lambda: _turnaround(loop.fri))
-        if on_step is not None:
-            on_step(loop)
-        now = clock()
-        if stopping_since is None and (now - start >= duration or should_stop()):
-            if now - start < duration:
-                reason = "stop requested"
-            loop.supervisor.stop()
-            stopping_since = now
-        if stopping_since is not None and (state is State.STOPPED
-                                           or now - stopping_since > stop_timeout):
-            return DriveResult(loop.steps, now - start, state is State.STOPPED, reason)
-
-
-def _turnaround(fri: Any) -> tuple[float, float]:
-    stats = fri.statistics()
-    return (math.nan, math.nan) if stats is None else (stats.turnaround_p50,
-                                                       stats.turnaround_p99)

@@ -22,6 +22,7 @@ rig's calibration: a real KRC is never commanded from a calibration of cameras t
 from __future__ import annotations
 
 import dataclasses
+import math
 import signal
 import threading
 import time
@@ -32,8 +33,69 @@ from typing import Any
 
 from ballbal.errors import UserError
 from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.supervisor import State
 
 RIGS = ("virtual", "real")
+
+
+@dataclasses.dataclass
+class DriveResult:
+    """How a drive ended: steps taken, wall time (s), whether the plate ended levelled
+    (STOPPED) and why the run ended."""
+
+    steps: int
+    duration: float
+    stopped_cleanly: bool
+    reason: str
+
+
+def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
+          fri_journal: Any = None, status: Any = None,
+          should_stop: Callable[[], bool] = lambda: False,
+          on_step: Callable[[Any], None] | None = None, stop_timeout: float = 15.0,
+          clock: Callable[[], float] = time.monotonic) -> DriveResult:
+    """Run ``loop`` (a :class:`~ballbal.rig.loop.RigLoop`) on ``reader``'s frames for
+    ``duration`` s or until ``should_stop()``, then level the plate (supervisor stop) and
+    return once it is STOPPED (or after ``stop_timeout``).
+
+    Each iteration takes the newest frame (older unread ones are skipped: they would only add
+    latency), or steps without one when none came within ``settings.frame_timeout``; then
+    appends the FRI answers of the tap (``rows(start) -> (end, rows)``, see
+    ``rig/fri_process``) to ``fri_journal`` and refreshes ``status``.
+    """
+    start = clock()
+    timeout = loop.settings.frame_timeout
+    tap_index = tap.written if tap is not None else 0
+    stopping_since: float | None = None
+    reason = "duration reached"
+    while True:
+        frame = reader.read(timeout)
+        if frame is not None:
+            frame = reader.latest() or frame
+        state = loop.step(frame)
+        if tap is not None and fri_journal is not None:
+            tap_index, rows = tap.rows(tap_index)
+            for row in rows.tolist():
+                fri_journal.append(row)
+        if status is not None:
+            status.update(loop.last, loop.counts, lambda: _turnaround(loop.fri))
+        if on_step is not None:
+            on_step(loop)
+        now = clock()
+        if stopping_since is None and (now - start >= duration or should_stop()):
+            if now - start < duration:
+                reason = "stop requested"
+            loop.supervisor.stop()
+            stopping_since = now
+        if stopping_since is not None and (state is State.STOPPED
+                                           or now - stopping_since > stop_timeout):
+            return DriveResult(loop.steps, now - start, state is State.STOPPED, reason)
+
+
+def _turnaround(fri: Any) -> tuple[float, float]:
+    stats = fri.statistics()
+    return (math.nan, math.nan) if stats is None else (stats.turnaround_p50,
+                                                       stats.turnaround_p99)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +228,7 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     from ballbal.rig import analyze
     from ballbal.rig.log import Journal, RunDirectory
     from ballbal.rig.fri_process import FriProcess
-    from ballbal.rig.loop import FRI_COLUMNS, RigLoop, Vision, drive, journal_columns, warm_up
+    from ballbal.rig.loop import FRI_COLUMNS, RigLoop, Vision, journal_columns, warm_up
     from ballbal.rig.status import StatusLine
 
     if rig == "real":

@@ -14,7 +14,8 @@ from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
 from ballbal.rig.log import Journal, read_events, read_journal, EventLog
 from ballbal.rig.fri_process import FriTap
-from ballbal.rig.loop import FRI_COLUMNS, PoseHistory, RigLoop, drive, journal_columns
+from ballbal.rig.loop import FRI_COLUMNS, PoseHistory, RigLoop, journal_columns
+from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
 from ballbal.robot.transport import memory_pair
