@@ -25,7 +25,8 @@ One step, for a frame captured at ``t_c`` that arrives at ``t``:
    (a gap in the cameras' frame index) it predicts, so that its clock stays the cameras';
 4. the LQR of the design file plus the experiment's trajectory, whose time starts when the
    supervisor enters BALANCE;
-5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command; the step is
+5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command (it hears of
+   an FRI quality below OK once it has lasted ``rig.fri_quality_persistence``); the step is
    checked against the Cartesian limits at the frame rate (violations go to the supervisor);
    the FRI session then shapes every 2 ms step with the same limits;
 6. one journal row.
@@ -48,7 +49,7 @@ from ballbal.control.design import Design, command
 from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
 from ballbal.rig.settings import RigSettings
-from ballbal.rig.supervisor import Observation, State, Supervisor
+from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
 from ballbal.vision.detect import find_ball
 from ballbal.vision.triangulate import Quality, to_plate, triangulate
@@ -210,6 +211,7 @@ class RigLoop:
                        "rejected": 0, "limit_violations": 0, "estimator_restarts": 0}
         self._late = (experiment.delay.ball_frames + 1.0) * self.period
         self._frame_index: int | None = None  # camera index of the last frame processed
+        self._quality_ok_at = -math.inf  # when the FRI quality was last OK or better
         self.last: dict[str, Any] = {}
 
     # -- pieces ---------------------------------------------------------------------------------
@@ -268,6 +270,10 @@ class RigLoop:
         feedback = self.fri.feedback()
         commanding = bool(feedback is not None and feedback.commanding)
         quality = int(feedback.quality) if commanding else 0
+        if quality >= FRI_QUALITY_OK:
+            self._quality_ok_at = t
+        dip = commanding and t - self._quality_ok_at < self.settings.fri_quality_persistence
+        supervised_quality = FRI_QUALITY_OK if quality < FRI_QUALITY_OK and dip else quality
         if feedback is not None:
             self.history.add(feedback.time, np.asarray(feedback.msr_pose, dtype=float))
         self.counts["frames" if frame is not None else "missing_frames"] += 1
@@ -306,7 +312,7 @@ class RigLoop:
         self.counts["limit_violations"] += violations
         finite = bool(np.isfinite(estimate.x).all())
         decision = self.supervisor.step(t, Observation(
-            seen, estimate.x[BALL_POS], quality, finite,
+            seen, estimate.x[BALL_POS], supervised_quality, finite,
             u_ctrl if np.isfinite(u_ctrl).all() else np.full(5, np.nan), violations))
         self.fri.set_target_pose(decision.command)
         t_command = self._clock()

@@ -315,7 +315,7 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
         events.note(time.monotonic(), "priorities", fri_realtime=client.realtime,
-                    loop_nice=_raise_priority())
+                    loop=_raise_priority())
         try:
             result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
                            status=line, should_stop=stop_requested.is_set, on_step=on_step)
@@ -340,18 +340,24 @@ def _leave_command_mode(client: Any) -> None:
     client.wait_for(lambda feedback: not feedback.commanding, 0.5)
 
 
-def _raise_priority(nice: int = -10) -> int | None:
-    """Give the loop thread a larger share of a busy machine (nice -10 when permitted; not
-    SCHED_FIFO: a real-time loop would starve the virtual rig's threads that hold its
-    interpreter lock, and with them its KRC). Returns the niceness now, or None."""
+def _raise_priority() -> str:
+    """Give the loop thread the CPU when it needs it: SCHED_FIFO 5 when permitted (below the
+    FRI thread's 10 and the virtual KRC's 20; the loop sleeps between frames, and the virtual
+    rig renders in a process of its own, so no thread of another process waits for a lock
+    this thread preempts), else nice -10. Returns what it got; the drive restores nothing:
+    the process ends with the run."""
     import os
 
+    from ballbal.robot.fri_client import raise_to_realtime
+
+    if raise_to_realtime(priority=5):
+        return "SCHED_FIFO 5"
     try:
         tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, nice)
-        return os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, -10)
+        return f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
     except (OSError, AttributeError):
-        return None
+        return "normal"
 
 
 def _rig_status(handle: Any) -> dict[str, Any] | None:

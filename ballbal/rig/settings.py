@@ -114,6 +114,9 @@ class RigSettings:
     frame_timeout : s without a camera frame after which the loop steps on a missing frame
         (about 1.5 frames: a lost frame must count as one for the supervisor).
     status_rate_hz : refresh rate of the live status line.
+    fri_quality_persistence : s for which the FRI quality must stay below OK before the
+        supervisor hears of it (the KRC grades the last 100 packets: with 1 % packet loss a
+        window with 5 misses, BAD, comes every few seconds and passes within milliseconds).
     """
 
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
@@ -124,10 +127,15 @@ class RigSettings:
     home_pose: tuple[float, float, float, float, float] | None = None
     frame_timeout: float = 0.03
     status_rate_hz: float = 5.0
+    fri_quality_persistence: float = 0.1
 
     def __post_init__(self) -> None:
         _positive("frame_timeout", self.frame_timeout)
         _positive("status_rate_hz", self.status_rate_hz)
+        if not (math.isfinite(self.fri_quality_persistence)
+                and 0 <= self.fri_quality_persistence <= 1):
+            raise ValueError("fri_quality_persistence: must be 0..1 s, got "
+                             f"{self.fri_quality_persistence!r}")
         if self.home_pose is not None and not all(map(math.isfinite, self.home_pose)):
             raise ValueError(f"home_pose: must be 5 finite numbers, got {self.home_pose!r}")
         if self.home_pose is not None and (self.home_pose[3] or self.home_pose[4]):

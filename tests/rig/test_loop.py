@@ -207,3 +207,38 @@ def test_status_line_shows_state_ball_quality_latency_and_counters():
     for part in ("BALANCE", "+0.004 -0.002 m", "FRI PERFECT", "loop  2.1 ms",
                  "FRI 0.08/0.31 ms", "frames 615 lost 3 rej 2 lim 0"):
         assert part in text, text
+
+
+def test_a_short_fri_quality_dip_is_not_a_fault_a_lasting_one_is(experiment, design, tmp_path):
+    """The KRC grades the last 100 packets: a few lost ones make BAD for a moment."""
+    from types import SimpleNamespace
+
+    rig = SyncRig(experiment, RigSettings().limits, ball=(0.0, 0.0))
+    assert start_commanding(rig)
+    session = rig.session
+    bad_from = {"t": None, "until": None}
+
+    class Dipping:  # the real session, its quality overridden while a dip lasts
+        def feedback(self):
+            fb = session.feedback()
+            if bad_from["t"] is not None and bad_from["t"] <= rig.t < bad_from["until"]:
+                return SimpleNamespace(**{**fb.__dict__, "quality": 1})
+            return fb
+
+        def set_target_pose(self, pose):
+            return session.set_target_pose(pose)
+
+    loop = RigLoop(experiment, design, FakeVision(np.random.default_rng(1)), Dipping(),
+                   RigSettings(), clock=lambda: rig.t)
+    reader = RigReader(rig)
+    states = []
+    for _ in range(200):
+        frame = reader.read(0.03)
+        if rig.t > 2.0 and bad_from["t"] is None:
+            bad_from.update(t=rig.t, until=rig.t + 0.06)  # 60 ms of BAD: ignored
+        if rig.t > 3.0 and bad_from["t"] < 2.5:
+            bad_from.update(t=rig.t, until=rig.t + 0.5)   # 500 ms of BAD: a fault
+        states.append((rig.t, loop.step(frame, rig.t).value))
+    assert [s for t, s in states if 1.5 < t < 3.0] == ["BALANCE"] * len(
+        [1 for t, _ in states if 1.5 < t < 3.0])
+    assert "FAULT" in [s for t, s in states if 3.0 < t < 3.3]
