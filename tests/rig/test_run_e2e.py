@@ -146,7 +146,9 @@ def test_every_command_sent_satisfied_the_limits(e2e_run):
 def test_latencies_are_reported_and_analyze_finds_the_delay(e2e_run):
     outcome, steps, events, caught = e2e_run
     latency = outcome.report["run"]["latency"]
-    assert latency["frame_to_fri_command"]["n"] > 1000 and latency["fri_answer"]["n"] > 10000
+    framed = int((steps["frame_ok"] == 1).sum())
+    assert latency["frame_to_fri_command"]["n"] >= 0.99 * framed > 1000
+    assert latency["fri_answer"]["n"] > 10000
     for name in ("latency.png", "ball.png", "plate.png", "metrics.json"):
         assert (outcome.directory / name).stat().st_size > 0
     result = analyze_run(outcome.directory, figures=False)
