@@ -40,8 +40,16 @@ rig:
 """
 
 
+#: Processes of a virtual-rig run: the rig (KRC and physics), its cameras, the loop, the FRI client.
+RIG_PROCESSES = 4
+
+
 @pytest.fixture(scope="module")
 def e2e_run(tmp_path_factory):
+    if (os.cpu_count() or 1) < RIG_PROCESSES:
+        pytest.skip(f"the virtual rig runs {RIG_PROCESSES} busy processes in real time; this host has "
+                    f"{os.cpu_count()} cores, so its frames and KRC ticks would come late and the loop "
+                    "could not be judged (the kill -9 and Ctrl-C test below runs everywhere)")
     root = tmp_path_factory.mktemp("e2e")
     experiment = root / "e2e.yaml"
     experiment.write_text(EXPERIMENT)
