@@ -112,7 +112,10 @@ class Experiment:
         }
         out["controller"]["q"] = self.controller.state_weights
         out["controller"]["r"] = self.controller.input_weights
-        out["ball"]["zeta"] = self.ball.zeta
+        # set in one place only: the delays by ``delay``, the plate's size by ``plate``
+        for key in ("ball_delay_frames", "robot_delay_frames"):
+            out["estimator"].pop(key)
+        out["metrics"].pop("plate_half_size")
         return out
 
 
@@ -289,5 +292,7 @@ def demo_experiment(ball: str = "basketball") -> Experiment:
 
 
 def dump_experiment(experiment: Experiment) -> str:
-    """The resolved experiment as YAML text."""
-    return yaml.safe_dump(experiment.to_dict(), sort_keys=False)
+    """The resolved experiment as YAML text that ``load_experiment`` reads back unchanged."""
+    header = (f"# resolved from {experiment.source}; ball zeta = m / (m + I / r^2) = "
+              f"{experiment.ball.zeta:.4f}\n")
+    return header + yaml.safe_dump(experiment.to_dict(), sort_keys=False)

@@ -6,7 +6,7 @@ import textwrap
 
 import pytest
 
-from ballbal.config import (ball_presets, default_experiment, dump_experiment, experiment_from_mapping,
+from ballbal.config import (EXPERIMENTS_DIR, ball_presets, default_experiment, dump_experiment, experiment_from_mapping,
                             load_experiment)
 from ballbal.errors import ConfigError
 
@@ -111,7 +111,19 @@ def test_a_good_file_resolves_every_default(tmp_path):
     resolved = experiment.to_dict()
     assert resolved["ball"]["inertia"] == 0.0012
     assert resolved["trajectory"]["plate"][0]["kind"] == "step"
-    assert "zeta: 0.715" in dump_experiment(experiment)
+    assert "zeta = m / (m + I / r^2) = 0.7152" in dump_experiment(experiment)
+
+
+def test_the_resolved_experiment_reads_back_unchanged(tmp_path):
+    for experiment in (default_experiment("gymnastic", initial={"x_B": 0.05},
+                                          trajectory={"ball": [{"kind": "circle", "radius": 0.1,
+                                                                "period": 8}]}),
+                       load_experiment(EXPERIMENTS_DIR / "setpoint-step.yaml")):
+        path = tmp_path / "resolved.yaml"
+        path.write_text(dump_experiment(experiment))
+        again = load_experiment(path)
+        assert again.to_dict() == experiment.to_dict()
+        assert again.design_hash == experiment.design_hash
 
 
 def test_design_hash_follows_what_the_design_depends_on():

@@ -255,9 +255,9 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     files = {"experiment": inputs.experiment_path, "calibration": inputs.calibration_path,
              "design": inputs.design_path}
     run_dir = RunDirectory(out, experiment.name, {k: v for k, v in files.items() if v})
-    if inputs.experiment_path is None:  # the embedded default, as the file that makes it
-        (run_dir.path / "experiment.yaml").write_text(
-            f"name: {experiment.name}\nball: {experiment.ball.name}\n")
+    if inputs.experiment_path is None:  # the embedded default, resolved
+        from ballbal.config import dump_experiment
+        (run_dir.path / "experiment.yaml").write_text(dump_experiment(experiment))
     if inputs.design_path is None:
         from ballbal.designs import save_design
         save_design(inputs.design, run_dir.path / "design.json")
