@@ -219,7 +219,7 @@ def discretize(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     block[:n, :n] = a * dt
     block[:n, n:] = b * dt
     phi = scipy.linalg.expm(block)
-    return phi[:n, :n], phi[:n, n:]
+    return np.ascontiguousarray(phi[:n, :n]), np.ascontiguousarray(phi[:n, n:])
 
 
 def robot_matrices(params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
