@@ -171,7 +171,7 @@ def system_command(calibration_path: Path, observations: Path, marker_in_plate: 
                    out: Path) -> None:
     """Locate a calibrated stereo rig in the robot's world frame W from marker observations."""
     from ballbal.vision.calib_file import Calibration, load_calibration, save_calibration
-    from ballbal.vision.calibration import calibrate_system
+    from ballbal.vision.system_calibration import calibrate_system
     from ballbal.vision.geometry import PinholeCamera
 
     try:

@@ -65,6 +65,14 @@ def invert_rigid(a_from_b: np.ndarray) -> np.ndarray:
     return out
 
 
+def rigid_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(4, 4) homogeneous transform from a rotation (3, 3) and a translation (3,)."""
+    out = np.eye(4)
+    out[:3, :3] = rotation
+    out[:3, 3] = np.asarray(translation, dtype=float).reshape(3)
+    return out
+
+
 def transform_points(a_from_b: np.ndarray, p_b: np.ndarray) -> np.ndarray:
     """Points (n, 3) in frame b mapped into frame a by the (4, 4) transform ``a_from_b``."""
     p_b = np.asarray(p_b, dtype=float)

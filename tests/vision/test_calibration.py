@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from ballbal.errors import UserError
 from ballbal.vision import calibration as cal
+from ballbal.vision import system_calibration as syscal
 from ballbal.vision.geometry import PinholeCamera, invert_rigid, project
 from chessboard_data import image_paths
 
@@ -171,7 +172,7 @@ def marker_scene():
         plate + rng.uniform([-0.15, -0.15, -0.1], [0.15, 0.15, 0.1], (40, 3)),
         rng.uniform(-0.2, 0.2, (40, 2)),
     ])
-    p_world = cal.marker_positions_world(poses, [0.05, -0.03, 0.01])
+    p_world = syscal.marker_positions_world(poses, [0.05, -0.03, 0.01])
     return left, right, p_world
 
 
@@ -181,10 +182,10 @@ def _rotation_error_deg(a_from_b: np.ndarray, c_from_b: np.ndarray) -> float:
 
 def test_marker_positions_follow_the_plate_pose():
     # alpha_y > 0 lowers the plate's +x edge: a marker at +x in P goes down in W.
-    p = cal.marker_positions_world(np.array([[0.0, 0.0, 0.5, 0.0, 0.1]]), [0.2, 0.0, 0.0])
+    p = syscal.marker_positions_world(np.array([[0.0, 0.0, 0.5, 0.0, 0.1]]), [0.2, 0.0, 0.0])
     assert p[0, 2] == pytest.approx(0.5 - 0.2 * np.sin(0.1))
     # alpha_x > 0 raises the +y edge.
-    p = cal.marker_positions_world(np.array([[0.0, 0.0, 0.5, 0.1, 0.0]]), [0.0, 0.2, 0.0])
+    p = syscal.marker_positions_world(np.array([[0.0, 0.0, 0.5, 0.1, 0.0]]), [0.0, 0.2, 0.0])
     assert p[0, 2] == pytest.approx(0.5 + 0.2 * np.sin(0.1))
 
 
@@ -194,7 +195,7 @@ def test_system_calibration_recovers_the_rig_pose(marker_scene):
     right_from_left = right.cam_from_world @ left.world_from_cam
     rig_left = PinholeCamera(left.camera_matrix, left.dist_coeffs, left.image_size, np.eye(4))
     rig_right = PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size, right_from_left)
-    result = cal.calibrate_system(rig_left, rig_right, project(left, p_world),
+    result = syscal.calibrate_system(rig_left, rig_right, project(left, p_world),
                                   project(right, p_world), p_world)
     assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 1e-3
     assert np.linalg.norm(result.cam_right_from_world[:3, 3] - right.cam_from_world[:3, 3]) < 1e-3
@@ -210,7 +211,7 @@ def test_system_calibration_reports_residuals_of_noisy_data(marker_scene):
     noise_px = 0.3
     uv_l = project(left, p_world) + rng.normal(0.0, noise_px, (40, 2))
     uv_r = project(right, p_world) + rng.normal(0.0, noise_px, (40, 2))
-    result = cal.calibrate_system(left, right, uv_l, uv_r, p_world)
+    result = syscal.calibrate_system(left, right, uv_l, uv_r, p_world)
     # 160 residuals minus 6 parameters: the RMS is close to the pixel noise.
     assert 0.7 * noise_px < result.rms_px < 1.1 * noise_px
     assert result.max_px > result.rms_px
@@ -227,21 +228,21 @@ def test_system_calibration_fits_the_marker_on_the_plate(marker_scene):
     poses = np.column_stack([np.add([0.6, 0.0, 0.5], rng.uniform(-0.1, 0.1, (30, 3))),
                              rng.uniform(-0.25, 0.25, (30, 2))])
     marker = np.array([0.05, -0.03, 0.01])
-    p_world = cal.marker_positions_world(poses, marker)
+    p_world = syscal.marker_positions_world(poses, marker)
     uv_l, uv_r = project(left, p_world), project(right, p_world)
-    result = cal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses,
+    result = syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses,
                                   marker_in_plate=(0.0, 0.0, 0.0), fit_marker=True)
     assert np.linalg.norm(result.marker_in_plate - marker) < 1e-6
     assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 1e-6
     # Without fitting, the wrong marker guess shows up in the residuals (cm on the plate, px here).
-    wrong = cal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
+    wrong = syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
     assert wrong.rms_px > 1.0 and wrong.point_error.max() > 0.01
     # Level poses cannot tell the marker's offset from the rig's position.
     level = poses.copy()
     level[:, 3:] = 0.0
-    p_level = cal.marker_positions_world(level, marker)
+    p_level = syscal.marker_positions_world(level, marker)
     with pytest.raises(UserError, match="tilt the plate about both axes"):
-        cal.calibrate_system(left, right, project(left, p_level), project(right, p_level),
+        syscal.calibrate_system(left, right, project(left, p_level), project(right, p_level),
                              plate_poses=level, fit_marker=True)
 
 
@@ -249,9 +250,9 @@ def test_system_calibration_rejects_degenerate_input(marker_scene):
     left, right, p_world = marker_scene
     line = np.outer(np.linspace(0, 0.2, 6), [1.0, 0.0, 0.0]) + [0.6, 0.0, 0.5]
     with pytest.raises(UserError, match="lie on a line"):
-        cal.calibrate_system(left, right, project(left, line), project(right, line), line)
+        syscal.calibrate_system(left, right, project(left, line), project(right, line), line)
     with pytest.raises(UserError, match="need at least 4"):
-        cal.calibrate_system(left, right, project(left, p_world[:3]), project(right, p_world[:3]),
+        syscal.calibrate_system(left, right, project(left, p_world[:3]), project(right, p_world[:3]),
                              p_world[:3])
 
 

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from ballbal.cli import app
 from ballbal.vision.calib_file import Calibration, load_calibration, save_calibration
-from ballbal.vision.calibration import marker_positions_world
+from ballbal.vision.system_calibration import marker_positions_world
 from ballbal.vision.geometry import PinholeCamera, project
 from chessboard_data import chessboard_dir, image_paths
 
