@@ -5,7 +5,8 @@ from __future__ import annotations
 import functools
 import sys
 from collections.abc import Callable
-from typing import ParamSpec, TypeVar
+from pathlib import Path
+from typing import Annotated, Optional, ParamSpec, TypeVar
 
 import typer
 
@@ -27,3 +28,11 @@ def report_user_errors(command: Callable[P, T]) -> Callable[P, T]:
             raise typer.Exit(code=1) from None
 
     return wrapper
+
+
+#: The optional experiment argument of ``design``, ``simulate`` and ``run``.
+ExperimentArgument = Annotated[Optional[Path], typer.Argument(
+    exists=True, dir_okay=False, help="Experiment YAML (default: the embedded default).")]
+
+#: The ball preset of the embedded default experiment.
+BallOption = Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")]

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
-from ballbal.cli_common import report_user_errors
+from ballbal.cli_common import BallOption, ExperimentArgument, report_user_errors
 from ballbal.errors import UserError
 
 
@@ -51,9 +51,8 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @report_user_errors
     def design(
-        experiment: Annotated[Optional[Path], typer.Argument(
-            exists=True, dir_okay=False, help="Experiment YAML (default: the embedded default).")] = None,
-        ball: Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")] = None,
+        experiment: ExperimentArgument = None,
+        ball: BallOption = None,
         out: Annotated[Path, typer.Option(help="Where to write the design.")] = Path("runs"),
     ) -> None:
         """Design the LQR controller of an experiment: gains, poles, report, design file."""

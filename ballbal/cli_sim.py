@@ -8,7 +8,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from ballbal.cli_common import report_user_errors
+from ballbal.cli_common import BallOption, ExperimentArgument, report_user_errors
 from ballbal.cli_core import load_experiment_or_default
 
 
@@ -136,9 +136,8 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @report_user_errors
     def simulate(
-        experiment: Annotated[Optional[Path], typer.Argument(
-            exists=True, dir_okay=False, help="Experiment YAML (default: the embedded default).")] = None,
-        ball: Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")] = None,
+        experiment: ExperimentArgument = None,
+        ball: BallOption = None,
         out: Annotated[Path, typer.Option(help="Where to write the run.")] = Path("runs"),
         design: Annotated[Optional[Path], typer.Option(
             exists=True, dir_okay=False, help="Design file from `ballbal design` (default: design now).")] = None,
