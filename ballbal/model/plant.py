@@ -87,12 +87,10 @@ def jacobians_into(x, gains, code, prm, a_out, b_out):
     rows = 3 if n > 19 else 2
     for r in range(rows):
         for j in range(17):
-            col = JACOBIAN_INDEX[j]
+            col = JACOBIAN_STATE_INDEX[j]
             if col < n:
                 a_out[17 + r, col] += jac[r, j]
 
-
-JACOBIAN_INDEX = JACOBIAN_STATE_INDEX
 
 
 @numba.njit(cache=True, parallel=True)
