@@ -32,6 +32,7 @@ import numpy as np
 from ballbal.config import EXPERIMENTS_DIR, load_experiment
 from ballbal.control.design import design_experiment
 from ballbal.estimation import filter as est_filter
+from ballbal.estimation import replay_kernel
 from ballbal.model import plant
 from ballbal.sim import closed_loop, loop_kernel
 from ballbal.sim.batch import simulate_batch
@@ -120,7 +121,7 @@ def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
     x_plant = x.copy()
     plant_us = timed(lambda: loop_kernel._rk4_inplace(x_plant, u, h, sub * spf, a["gains"],
                                                       a["code"], a["prm"], *buffers))
-    est = loop_kernel.new_estimator(x, setup.P0, max(a["comp_robot"], a["comp_ball"]))
+    est = replay_kernel.new_estimator(x, setup.P0, max(a["comp_robot"], a["comp_ball"]))
     z = np.zeros(2)
     frame = [0]
     empty = np.zeros((len(x), len(x)))
@@ -128,7 +129,7 @@ def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
 
     def estimator():
         frame[0] += 1
-        loop_kernel.estimator_step(est, u, x[:5], True, z, True, frame[0], a["comp_robot"],
+        replay_kernel.estimator_step(est, u, x[:5], True, z, True, frame[0], a["comp_robot"],
                                    a["comp_ball"], False, empty, empty_b, a["targs"], a["Q"],
                                    a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
                                    a["max_consecutive"])

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballbal.model.state import INPUT_NAMES, POSE_NAMES, unit  # noqa: E402
-from ballbal.sim.loop_kernel import FUSED, JUMP, INNOVATION  # noqa: E402
+from ballbal.estimation.replay_kernel import FUSED, JUMP, INNOVATION  # noqa: E402
 
 LINEAR = dict(color="tab:blue", lw=1.2, label="linearised")
 NONLINEAR = dict(color="tab:red", lw=1.2, ls="--", label="nonlinear")

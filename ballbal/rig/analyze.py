@@ -45,7 +45,7 @@ from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, RATE, ACCEL, state_n
 from ballbal.rig.log import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
 from ballbal.sim.metrics import compute_metrics
 
-_STATUS = ("absent", "fused", "too_old", "jump", "innovation")  # sim.loop_kernel.STATUS_NAMES
+_STATUS = ("absent", "fused", "too_old", "jump", "innovation")  # estimation.replay_kernel.STATUS_NAMES
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,6 +35,7 @@ import numpy as np
 
 from ballbal.control.design import Design, design_experiment
 from ballbal.estimation import filter as est_filter
+from ballbal.estimation import replay_kernel
 from ballbal.estimation.gating import chi2_threshold
 from ballbal.model import plant
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
@@ -142,7 +143,7 @@ class SimulationResult:
         from each instant. command_reference : (F, 5) the reference plate pose r.
     linear_estimates, linear_commands : the twin's, or None.
     errors : the drawn measurement errors. status : (F,) ball measurement status codes
-        (``loop_kernel.STATUS_NAMES``). counters : status counts.
+        (``replay_kernel.STATUS_NAMES``). counters : status counts.
     completed : False if the run stopped early (ball off the plate or non-finite state).
     metrics, linear_metrics : ``sim.metrics`` of the nonlinear run and the twin.
     contact : the rolling-contact check of the nonlinear run.
@@ -265,8 +266,8 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
                meas=np.full((f, 7), np.nan), xhat=np.full((f, n), np.nan),
                xhat_lin=np.full((f, n), np.nan), us=np.full((f, 5), np.nan),
                us_lin=np.full((f, 5), np.nan), status=np.zeros(f, dtype=np.int64))
-    est = loop_kernel.new_estimator(x0, setup.P0, delay)
-    est_lin = loop_kernel.new_estimator(x0, setup.P0, delay)
+    est = replay_kernel.new_estimator(x0, setup.P0, delay)
+    est_lin = replay_kernel.new_estimator(x0, setup.P0, delay)
     out["xs"][0] = out["xls"][0] = x0
     integ = np.zeros(4)
     a = setup.arrays
@@ -280,7 +281,7 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
         if stopped >= 0:
             break
     out["frames_done"] = setup.n_frames if stopped < 0 else int(stopped)
-    out["counters"] = dict(zip(loop_kernel.STATUS_NAMES, (int(c) for c in est[7])))
+    out["counters"] = dict(zip(replay_kernel.STATUS_NAMES, (int(c) for c in est[7])))
     return out
 
 
@@ -296,7 +297,7 @@ def warm_up(setup: LoopSetup) -> None:
 def _warm_up_state(setup: LoopSetup) -> tuple:
     n = len(setup.x0)
     f, s = setup.n_frames + 1, setup.n_frames * setup.samples_per_frame + 1
-    est = loop_kernel.new_estimator(setup.x0, setup.P0, 0)
+    est = replay_kernel.new_estimator(setup.x0, setup.P0, 0)
     out = dict(xs=np.zeros((s, n)), xls=np.zeros((s, n)), meas=np.zeros((f, 7)),
                xhat=np.zeros((f, n)), xhat_lin=np.zeros((f, n)), us=np.zeros((f, 5)),
                us_lin=np.zeros((f, 5)), status=np.zeros(f, dtype=np.int64))

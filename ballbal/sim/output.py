@@ -34,7 +34,7 @@ from ballbal.config import dump_experiment
 from ballbal.designs import save_design
 from ballbal.model.state import BALL_POS, INPUT_NAMES, OUTPUT_NAMES, POSE_NAMES
 from ballbal.sim.closed_loop import FRICTION_COEFFICIENT, SimulationResult
-from ballbal.sim.loop_kernel import STATUS_NAMES
+from ballbal.estimation.replay_kernel import STATUS_NAMES
 
 CSV_FLOAT_FORMAT = "%.9g"
 
