@@ -1,17 +1,22 @@
 """The virtual rig's cameras: raw Bayer frames of the ball scene of ``vision/render.py``, fast.
 
-:class:`~ballbal.vision.render.BallScene` is the reference renderer (numpy, ~50 ms per frame
-here: the plate's region covers half the image). A camera of the virtual rig must deliver two
-frames every 20 ms next to the simulated KRC, so :class:`VirtualCamera` renders the same scene in
-one compiled pass that computes only the Bayer channel each pixel records:
+:class:`~ballbal.vision.render.BallScene` is the reference renderer (numpy, ~10 ms per frame
+here). The virtual rig must render two frames every 20 ms on a machine that also runs the
+simulated KRC, the FRI client and the loop (on 2 cores), so :class:`VirtualCamera` renders the
+same scene in a few compiled passes that compute only the Bayer channel each pixel records, and
+only where something moves:
 
-* the floor with its clutter, the sensor noise field and the rays are :class:`BallScene`'s own
-  (cached at start), so both renderers share camera model, lens distortion and look;
-* per frame, the plate (checker-textured rectangle, Lambert shading, edge coverage from the signed
-  distance divided by its per-pixel gradient) and the ball (Lambert-shaded sphere, coverage the
-  same way, in depth order with the plate) are shaded inside their regions of interest, exactly
-  as ``BallScene.render`` does without motion blur. ``tests/rig/test_virtual.py`` checks that
-  the two renderers agree to a digital number or two.
+* the floor with its clutter, the rays and the sensor noise field are :class:`BallScene`'s own.
+  The floor is static: for each of :data:`NOISE_SHIFTS` placements of the noise field the
+  finished uint8 floor frame is cached at start, and a frame begins as a copy of one (~10 us);
+* the plate (checker-textured rectangle, Lambert shading) is shaded in its region of interest,
+  the ball (Lambert-shaded sphere, in depth order with the plate) in its own; both get their
+  edge coverage from the signed distance divided by its central-difference gradient, as
+  ``BallScene.render`` does without motion blur;
+* the passes are branch-free float32 loops over planar (structure-of-arrays) rays padded by one
+  pixel, so the compiler vectorises them (~2 ms for a stereo pair instead of ~10 ms for the
+  per-pixel scalar version this replaced). ``tests/rig/test_virtual.py`` checks that the two
+  renderers agree to a digital number or two.
 """
 
 from __future__ import annotations
@@ -22,133 +27,122 @@ import numpy as np
 from ballbal.vision.geometry import PinholeCamera, transform_points
 from ballbal.vision.render import BallScene, SceneLook
 
-# fast maths without 'nnan'/'ninf': the code tests for inf (no plate hit)
-_jit = numba.njit(cache=True, nogil=True, error_model="numpy",
-                  fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=True, boundscheck=False)
+_F = np.float32
 #: m: the half-width of the band around an edge where coverage is computed (pixels span < 5 mm).
-_EDGE_BAND = 0.01
-
-
-@_jit
-def _bayer_channel(i, j):
-    """BGR channel index recorded by pixel (row i, col j) of an RGGB mosaic."""
-    if i & 1 == 0:
-        return 2 if j & 1 == 0 else 1
-    return 1 if j & 1 == 0 else 0
-
-
-@_jit
-def _plate_hit(rays, i, j, rot, o):
-    """Plate coordinates x, y (m) and ray depth of pixel (i, j)'s ray; depth inf: no hit.
-
-    ``o`` (3,) holds the camera centre's plate coordinates negated (origin @ rot)."""
-    rx, ry, rz = rays[i, j, 0], rays[i, j, 1], rays[i, j, 2]
-    ax = rx * rot[0, 0] + ry * rot[1, 0] + rz * rot[2, 0]
-    ay = rx * rot[0, 1] + ry * rot[1, 1] + rz * rot[2, 1]
-    az = rx * rot[0, 2] + ry * rot[1, 2] + rz * rot[2, 2]
-    depth = o[2] / az if az != 0.0 else np.inf
-    if not depth > 0.0:
-        return -o[0], -o[1], np.inf
-    return depth * ax - o[0], depth * ay - o[1], depth
-
-
-@_jit
-def _plate_signed(rays, i, j, rot, o, half):
-    """Signed rectangle function max(|x| - hx, |y| - hy) of pixel (i, j), clamped to the image."""
-    i = min(max(i, 0), rays.shape[0] - 1)
-    j = min(max(j, 0), rays.shape[1] - 1)
-    x, y, _ = _plate_hit(rays, i, j, rot, o)
-    return max(abs(x) - half[0], abs(y) - half[1])
-
-
-@_jit
-def _ball_signed(rays, i, j, centre, c2, radius):
-    """Signed silhouette function (ray's distance from the centre - radius) of pixel (i, j)."""
-    i = min(max(i, 0), rays.shape[0] - 1)
-    j = min(max(j, 0), rays.shape[1] - 1)
-    proj = rays[i, j, 0] * centre[0] + rays[i, j, 1] * centre[1] + rays[i, j, 2] * centre[2]
-    return np.sqrt(max(c2 - proj * proj, 0.0)) - radius
-
-
-@_jit
-def _coverage(value, right, left, down, up):
-    """Area fraction inside an edge: 0.5 - signed / |central gradient|, clipped to [0, 1]."""
-    gx, gy = 0.5 * (right - left), 0.5 * (down - up)
-    scale = max(np.sqrt(gx * gx + gy * gy), 1e-12)
-    return min(max(0.5 - value / scale, 0.0), 1.0)
-
-
-@_jit
-def _render(rays, background, noise, dy, dx, plate_roi, rot, o, half, plate_k,
-            ball_roi, centre, radius, ball_bgr, light, shade_k, out):
-    """One Bayer frame into ``out`` (h, w) uint8; ``background`` (h, w) is the floor in DN
-    of the recorded channel (see the module docstring)."""
-    h, w = out.shape
-    for i in range(h):
-        for j in range(w):
-            v = background[i, j] + noise[dy + i, dx + j] + 0.5
-            out[i, j] = np.uint8(min(max(v, 0.0), 255.0))
-    pr0, pr1, pc0, pc1 = plate_roi
-    br0, br1, bc0, bc1 = ball_roi
-    has_plate, has_ball = pr1 > pr0, br1 > br0
-    r0 = min(pr0 if has_plate else h, br0 if has_ball else h)
-    r1 = max(pr1 if has_plate else 0, br1 if has_ball else 0)
-    c0 = min(pc0 if has_plate else w, bc0 if has_ball else w)
-    c1 = max(pc1 if has_plate else 0, bc1 if has_ball else 0)
-    plate_gray, texture_k, plate_shade = plate_k
-    ambient, diffuse = shade_k
-    c2 = centre[0] ** 2 + centre[1] ** 2 + centre[2] ** 2
-    for i in range(r0, r1):
-        for j in range(c0, c1):
-            ch = _bayer_channel(i, j)
-            base = background[i, j] * (1.0 / 255.0)
-            p_cov, p_col, p_depth = 0.0, 0.0, np.inf
-            if has_plate and pr0 <= i < pr1 and pc0 <= j < pc1:
-                x, y, p_depth = _plate_hit(rays, i, j, rot, o)
-                if np.isfinite(p_depth):
-                    signed = max(abs(x) - half[0], abs(y) - half[1])
-                    if signed < -_EDGE_BAND:
-                        p_cov = 1.0
-                    elif signed < _EDGE_BAND:
-                        p_cov = _coverage(signed, _plate_signed(rays, i, j + 1, rot, o, half),
-                                          _plate_signed(rays, i, j - 1, rot, o, half),
-                                          _plate_signed(rays, i + 1, j, rot, o, half),
-                                          _plate_signed(rays, i - 1, j, rot, o, half))
-                    # the reference's sign(sin(pi x / t) sin(pi y / t)): + where floor(x / t)
-                    # and floor(y / t) have the same parity (texture_k = 1 / t)
-                    parity = (int(np.floor(texture_k * x)) + int(np.floor(texture_k * y))) & 1
-                    p_col = plate_gray * plate_shade * (0.94 if parity else 1.06)
-            b_cov, b_col, b_depth = 0.0, 0.0, np.inf
-            if has_ball and br0 <= i < br1 and bc0 <= j < bc1:
-                signed = _ball_signed(rays, i, j, centre, c2, radius)
-                if signed < -_EDGE_BAND:
-                    b_cov = 1.0
-                elif signed < _EDGE_BAND:
-                    b_cov = _coverage(signed, _ball_signed(rays, i, j + 1, centre, c2, radius),
-                                      _ball_signed(rays, i, j - 1, centre, c2, radius),
-                                      _ball_signed(rays, i + 1, j, centre, c2, radius),
-                                      _ball_signed(rays, i - 1, j, centre, c2, radius))
-            if b_cov > 0.0:  # (with no ball coverage the depth order changes nothing)
-                rx, ry, rz = rays[i, j, 0], rays[i, j, 1], rays[i, j, 2]
-                proj = rx * centre[0] + ry * centre[1] + rz * centre[2]
-                perp = np.sqrt(max(c2 - proj * proj, 0.0))
-                b_depth = proj - np.sqrt(max(radius * radius - perp * perp, 0.0))
-                nx, ny, nz = b_depth * rx - centre[0], b_depth * ry - centre[1], b_depth * rz - centre[2]
-                norm = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-9)
-                lam = (nx * light[0] + ny * light[1] + nz * light[2]) / norm
-                b_col = b_cov * (ambient + diffuse * max(lam, 0.0)) * ball_bgr[ch]
-            if b_cov == 0.0 and p_cov == 0.0:
-                continue  # the floor, as drawn above
-            if b_depth < p_depth:
-                value = b_col + (1.0 - b_cov) * (base + p_cov * (p_col - base))
-            else:
-                under_ball = b_col + (1.0 - b_cov) * base
-                value = under_ball + p_cov * (p_col - under_ball)
-            v = value * 255.0 + noise[dy + i, dx + j]
-            out[i, j] = np.uint8(min(max(v + 0.5, 0.0), 255.0))
-
-
+_EDGE_BAND = _F(0.01)
+#: Placements (row, col offsets) of the sensor noise field, one cached floor frame each.
+NOISE_SHIFTS = tuple((5 * (k // 4), 5 * (k % 4)) for k in range(16))
 _NO_ROI = np.zeros(4, np.int64)
+
+
+@_jit
+def _plate_pass(rx, ry, rz, box, k, signed, colour, depth):
+    """Into the padded (h + 2, w + 2) buffers, for the image pixels of ``box`` (r0, r1, c0, c1)
+    grown by one: the plate's signed rectangle function max(|x| - hx, |y| - hy) (m; 1e3 where
+    the plate's plane is behind the camera), its shaded checker value and the hit's depth (m).
+
+    ``k`` (17,) float32: cam_from_plate rotation (column-major), the camera centre's plate
+    coordinates negated (3), half sizes (2), 1 / checker size, the two checker values.
+    """
+    r00, r10, r20, r01, r11, r21, r02, r12, r22, o0, o1, o2, hx, hy, tk, even, odd = k
+    for i in range(box[0], box[1] + 2):
+        for j in range(box[2], box[3] + 2):
+            x_, y_, z_ = rx[i, j], ry[i, j], rz[i, j]
+            ax = x_ * r00 + y_ * r10 + z_ * r20
+            ay = x_ * r01 + y_ * r11 + z_ * r21
+            az = x_ * r02 + y_ * r12 + z_ * r22
+            d = o2 / az
+            x, y = d * ax - o0, d * ay - o1
+            s = max(abs(x) - hx, abs(y) - hy)
+            signed[i, j] = s if d > _F(0.0) else _F(1e3)
+            # the reference's sign(sin(pi x / t) sin(pi y / t)): + where floor(x / t) and
+            # floor(y / t) have the same parity
+            n = np.floor(tk * x) + np.floor(tk * y)
+            colour[i, j] = odd if n - _F(2.0) * np.floor(_F(0.5) * n) > _F(0.5) else even
+            depth[i, j] = d if d > _F(0.0) else _F(np.inf)
+
+
+@_jit
+def _ball_pass(rx, ry, rz, box, centre, signed):
+    """The ball's signed silhouette function (ray's distance from the centre - radius, m) into
+    the padded buffer ``signed`` for the image pixels of ``box`` grown by one.
+    ``centre`` (4,) float32: the ball's centre in the camera frame and its radius."""
+    cx, cy, cz, radius = centre
+    c2 = cx * cx + cy * cy + cz * cz
+    for i in range(box[0], box[1] + 2):
+        for j in range(box[2], box[3] + 2):
+            proj = rx[i, j] * cx + ry[i, j] * cy + rz[i, j] * cz
+            signed[i, j] = np.sqrt(max(c2 - proj * proj, _F(0.0))) - radius
+
+
+@_jit
+def _coverage(s, i, j):
+    """Area fraction inside an edge at image pixel (i, j) of the padded signed buffer ``s``:
+    1 or 0 away from the edge, else 0.5 - s / |central gradient|, clipped."""
+    v = s[i + 1, j + 1]
+    gx = _F(0.5) * (s[i + 1, j + 2] - s[i + 1, j])
+    gy = _F(0.5) * (s[i + 2, j + 1] - s[i, j + 1])
+    ramp = min(max(_F(0.5) - v / max(np.sqrt(gx * gx + gy * gy), _F(1e-12)), _F(0.0)), _F(1.0))
+    return _F(1.0) if v < -_EDGE_BAND else (_F(0.0) if v > _EDGE_BAND else ramp)
+
+
+@_jit
+def _expose(value, noise):
+    """Radiance in [0, 1] plus noise (DN) -> uint8."""
+    return np.uint8(min(max(value * _F(255.0) + noise + _F(0.5), _F(0.0)), _F(255.0)))
+
+
+@_jit
+def _plate_composite(floor, noise, dy, dx, box, signed, colour, out):
+    """The plate over the floor (``floor`` (h, w) float32 in [0, 1]) in ``box`` of ``out``."""
+    for i in range(box[0], box[1]):
+        for j in range(box[2], box[3]):
+            base = floor[i, j]
+            value = base + _coverage(signed, i, j) * (colour[i + 1, j + 1] - base)
+            out[i, j] = _expose(value, noise[dy + i, dx + j])
+
+
+@_jit
+def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p_depth,
+                    b_signed, centre, k, out):
+    """The ball over or under the plate in ``box`` of ``out`` (pixels it does not cover keep
+    their value). ``k`` (8,) float32: ambient, diffuse, the light direction in the camera
+    frame (3), the ball's albedo in R, G, B. ``centre`` as in :func:`_ball_pass`."""
+    cx, cy, cz, radius = centre
+    ambient, diffuse, lx, ly, lz = k[0], k[1], k[2], k[3], k[4]
+    c2 = cx * cx + cy * cy + cz * cz
+    for i in range(box[0], box[1]):
+        # RGGB: R at (even, even), B at (odd, odd), G elsewhere
+        a_even, a_odd = (k[5], k[6]) if i % 2 == 0 else (k[6], k[7])
+        for j in range(box[2], box[3]):
+            b_cov = _coverage(b_signed, i, j)
+            p_cov = _coverage(p_signed, i, j)
+            x_, y_, z_ = rx[i + 1, j + 1], ry[i + 1, j + 1], rz[i + 1, j + 1]
+            proj = x_ * cx + y_ * cy + z_ * cz
+            perp2 = max(c2 - proj * proj, _F(0.0))
+            b_depth = proj - np.sqrt(max(radius * radius - perp2, _F(0.0)))
+            nx, ny, nz = b_depth * x_ - cx, b_depth * y_ - cy, b_depth * z_ - cz
+            lam = (nx * lx + ny * ly + nz * lz) / max(np.sqrt(nx * nx + ny * ny + nz * nz),
+                                                      _F(1e-9))
+            albedo = a_even if j % 2 == 0 else a_odd
+            b_col = b_cov * (ambient + diffuse * max(lam, _F(0.0))) * albedo
+            base, p_col = floor[i, j], p_colour[i + 1, j + 1]
+            ball_first = b_col + (_F(1.0) - b_cov) * (base + p_cov * (p_col - base))
+            under_ball = b_col + (_F(1.0) - b_cov) * base
+            plate_first = under_ball + p_cov * (p_col - under_ball)
+            value = ball_first if b_depth < p_depth[i + 1, j + 1] else plate_first
+            shaded = _expose(value, noise[dy + i, dx + j])
+            out[i, j] = shaded if b_cov > _F(0.0) else out[i, j]
+
+
+def _union(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(4,) bounding box (r0, r1, c0, c1) of two boxes, either possibly empty."""
+    boxes = [x for x in (a, b) if x[1] > x[0]]
+    if not boxes:
+        return _NO_ROI
+    return np.array([min(x[0] for x in boxes), max(x[1] for x in boxes),
+                     min(x[2] for x in boxes), max(x[3] for x in boxes)], np.int64)
 
 
 class VirtualCamera:
@@ -166,19 +160,26 @@ class VirtualCamera:
                  rng: np.random.Generator) -> None:
         self.scene = BallScene(camera, look, floor, rng)
         self.camera, self.look, self._rng = camera, look, rng
-        self._rays = np.ascontiguousarray(self.scene.rays, dtype=np.float32)
+        padded = np.pad(self.scene.rays, ((1, 1), (1, 1), (0, 0)), mode="edge")
+        self._rays = tuple(np.ascontiguousarray(padded[..., k], np.float32) for k in range(3))
         background = self.scene.background
-        raw = np.empty(background.shape[:2])  # the Bayer channel each pixel records, in DN
+        raw = np.empty(background.shape[:2], np.float32)  # the channel each pixel records
         raw[0::2, 0::2] = background[0::2, 0::2, 2]
         raw[0::2, 1::2] = background[0::2, 1::2, 1]
         raw[1::2, 0::2] = background[1::2, 0::2, 1]
         raw[1::2, 1::2] = background[1::2, 1::2, 0]
-        self._background = (raw * 255.0).astype(np.float32)
+        self._floor = raw
         self._noise = np.ascontiguousarray(self.scene.noise, dtype=np.float32)
-        self._light = (camera.cam_from_world[:3, :3] @ look.light_unit_world).astype(float)
+        height, width = raw.shape
+        self._floor_frames = [
+            np.clip(raw * 255.0 + self._noise[dy:dy + height, dx:dx + width] + 0.5, 0, 255)
+            .astype(np.uint8) for dy, dx in NOISE_SHIFTS]
+        self._light = camera.cam_from_world[:3, :3] @ look.light_unit_world
         self._half = np.array(look.plate_size_m, float) / 2
-        width, height = camera.image_size
         self._size = (width, height)
+        self._buffers = tuple(np.zeros((height + 2, width + 2), np.float32) for _ in range(4))
+        b, g, r = look.ball_bgr
+        self._ball_k = np.array([look.ambient, look.diffuse, *self._light, r, g, b], np.float32)
 
     def _roi(self, p_world: np.ndarray, reach_m: float) -> np.ndarray:
         """(4,) int rows r0, r1, cols c0, c1 of the pixels holding points (n, 3) +- ``reach_m``
@@ -192,27 +193,38 @@ class VirtualCamera:
     def render(self, ball_world: np.ndarray | None, world_from_plate: np.ndarray,
                radius_m: float, out: np.ndarray | None = None) -> np.ndarray:
         """One frame (height, width) uint8 Bayer; ``ball_world`` (3,) or None, plate (4, 4)."""
-        width, height = self._size
-        out = np.empty((height, width), np.uint8) if out is None else out
+        shift = int(self._rng.integers(len(NOISE_SHIFTS)))
+        dy, dx = NOISE_SHIFTS[shift]
+        if out is None:
+            out = self._floor_frames[shift].copy()
+        else:
+            out[:] = self._floor_frames[shift]
         hx, hy = self._half
         corners = transform_points(world_from_plate, np.array(
             [[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]]))
-        plate_roi = self._roi(corners, 0.0)
-        cam_from_plate = self.camera.cam_from_world @ world_from_plate
-        rot = np.ascontiguousarray(cam_from_plate[:3, :3])
-        o = cam_from_plate[:3, 3] @ rot  # the camera centre's plate coordinates, negated
+        plate_box = self._roi(corners, 0.0)
+        ball_box = _NO_ROI
+        if ball_world is not None:
+            ball_box = self._roi(np.asarray(ball_world, float)[None], radius_m)
+        box = _union(plate_box, ball_box)
+        if box[1] <= box[0]:
+            return out
         look = self.look
-        plate_shade = look.ambient + look.diffuse * abs(float(cam_from_plate[:3, 2] @ self._light))
-        if ball_world is None:
-            ball_roi, centre = _NO_ROI, np.zeros(3)
-        else:
-            ball_world = np.asarray(ball_world, float)
-            ball_roi = self._roi(ball_world[None], radius_m)
-            centre = transform_points(self.camera.cam_from_world, ball_world[None])[0]
-        dy, dx = (int(v) for v in self._rng.integers(0, 16, 2))
-        _render(self._rays, self._background, self._noise, dy, dx, plate_roi, rot,
-                o, self._half,
-                np.array([look.plate_gray, 1.0 / look.plate_texture_m, plate_shade]),
-                ball_roi, centre, float(radius_m), np.asarray(look.ball_bgr, float), self._light,
-                np.array([look.ambient, look.diffuse]), out)
+        cam_from_plate = self.camera.cam_from_world @ world_from_plate
+        rot = cam_from_plate[:3, :3]
+        o = cam_from_plate[:3, 3] @ rot  # the camera centre's plate coordinates, negated
+        shade = look.plate_gray * (look.ambient + look.diffuse * abs(float(rot[:, 2] @ self._light)))
+        plate_k = np.array([*rot.ravel(order="F"), *o, hx, hy, 1.0 / look.plate_texture_m,
+                            1.06 * shade, 0.94 * shade], np.float32)
+        p_signed, p_colour, p_depth, b_signed = self._buffers
+        floor, noise = self._floor, self._noise
+        _plate_pass(*self._rays, box, plate_k, p_signed, p_colour, p_depth)
+        if plate_box[1] > plate_box[0]:
+            _plate_composite(floor, noise, dy, dx, plate_box, p_signed, p_colour, out)
+        if ball_box[1] > ball_box[0]:
+            centre = transform_points(self.camera.cam_from_world, np.asarray(ball_world)[None])[0]
+            centre = np.array([*centre, radius_m], np.float32)
+            _ball_pass(*self._rays, ball_box, centre, b_signed)
+            _ball_composite(*self._rays, floor, noise, dy, dx, ball_box, p_signed, p_colour,
+                            p_depth, b_signed, centre, self._ball_k, out)
         return out
