@@ -5,7 +5,9 @@ brighter or dimmer, so one model holds from the ball's lit side to its shaded si
 lighting changes. A pixel belongs to the ball when its Mahalanobis distance d to the model is
 below ``max_mahalanobis`` and it is bright enough for its chroma to mean something
 (``min_intensity_dn``, the mean of B, G, R). For speed the model is baked into a 3-D lookup table
-over quantized BGR (:meth:`ColourModel.lut`) that ``cv2.calcBackProject`` applies to an image.
+over quantized BGR (:attr:`ColourModel.lut`, 256 kB of uint8, cache-resident), applied by a
+compiled loop to a BGR image or straight to the 2 x 2 cells of a raw Bayer mosaic (no
+demosaicing).
 
 Files: ``balls/<ball>.colour.yaml``, written by :func:`save_colour_model`, read (strictly) by
 :func:`load_colour_model`.
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-import cv2
+import numba
 import numpy as np
 import yaml
 
@@ -25,8 +27,9 @@ from ballbal.errors import ConfigError
 
 FORMAT = "ballbal-colour-model"
 VERSION = 1
-#: Quantization of the lookup table, bins per channel.
+#: Quantization of the lookup table: bins per channel, and the bit shift from 8-bit values.
 LUT_BINS = 64
+_LUT_SHIFT = 2
 
 
 def chroma_rg(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,19 +84,46 @@ class ColourModel:
 
     @cached_property
     def lut(self) -> np.ndarray:
-        """(LUT_BINS,) * 3 float32 membership * 255 at the bin centres, indexed [b, g, r]."""
+        """(LUT_BINS,) * 3 uint8 membership * 255 at the bin centres, indexed [b, g, r]."""
         centres = (np.arange(LUT_BINS) + 0.5) * (256.0 / LUT_BINS)
         b, g, r = np.meshgrid(centres, centres, centres, indexing="ij")
-        return (255.0 * self.membership(np.stack([b, g, r], axis=-1))).astype(np.float32)
-
-    @cached_property
-    def _lut_mat(self) -> cv2.Mat:
-        # a 3-D array must reach OpenCV as a 3-D one-channel Mat, not as 64 channels
-        return cv2.Mat(self.lut, wrap_channels=False)
+        return np.rint(255.0 * self.membership(np.stack([b, g, r], axis=-1))).astype(np.uint8)
 
     def probability_map(self, bgr_image: np.ndarray) -> np.ndarray:
         """Ball membership (h, w) uint8, 0..255, of a BGR image (h, w, 3) uint8."""
-        return cv2.calcBackProject([bgr_image], [0, 1, 2], self._lut_mat, [0, 256] * 3, 1.0)
+        out = np.empty(bgr_image.shape[:2], np.uint8)
+        _lut_bgr_kernel(bgr_image, self.lut, out)
+        return out
+
+    def probability_map_bayer(self, raw: np.ndarray) -> np.ndarray:
+        """Ball membership (h / 2, w / 2) uint8 of the 2 x 2 cells of an RGGB mosaic (h, w).
+
+        Each cell is one colour (R, the mean of the two Gs, B), centred at full-resolution
+        coordinate 2 i + 0.5; odd trailing rows or columns are ignored.
+        """
+        out = np.empty((raw.shape[0] // 2, raw.shape[1] // 2), np.uint8)
+        _lut_bayer_kernel(raw, self.lut, out)
+        return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _lut_bgr_kernel(bgr, table, out):
+    """out[i, j] = table[b >> s, g >> s, r >> s] for BGR pixels (h, w, 3) uint8."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = table[bgr[i, j, 0] >> _LUT_SHIFT, bgr[i, j, 1] >> _LUT_SHIFT,
+                              bgr[i, j, 2] >> _LUT_SHIFT]
+
+
+@numba.njit(cache=True, nogil=True)
+def _lut_bayer_kernel(raw, table, out):
+    """out[i, j] = the table at the colour of RGGB cell (i, j) of ``raw`` (h, w) uint8."""
+    for i in range(out.shape[0]):
+        top, bottom = raw[2 * i], raw[2 * i + 1]
+        for j in range(out.shape[1]):
+            green2 = np.int32(top[2 * j + 1]) + np.int32(bottom[2 * j])
+            out[i, j] = table[bottom[2 * j + 1] >> _LUT_SHIFT, green2 >> (_LUT_SHIFT + 1),
+                              top[2 * j] >> _LUT_SHIFT]
 
 
 @dataclass(frozen=True)

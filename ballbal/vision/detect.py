@@ -2,9 +2,10 @@
 
 Steps, in a region of interest around the predicted position (the whole image when lost):
 
-1. raw Bayer is demosaiced in the region only (full resolution, and one pixel per 2 x 2 cell);
-   the colour model gives a probability map at half resolution;
-2. the largest connected blob above 0.5 is the ball candidate;
+1. the colour model gives a probability map at half resolution, straight from the raw Bayer
+   2 x 2 cells (no demosaicing);
+2. the largest connected blob above 0.5 is the ball candidate; only a crop around it is
+   demosaiced, at full resolution;
 3. sub-pixel silhouette points along rays from the blob's centroid: coarsely where the
    probability falls through 0.5, finely where the full-resolution colour is half-way between
    the ball's and the background's (the 50 % coverage point);
@@ -12,8 +13,9 @@ Steps, in a region of interest around the predicted position (the whole image wh
    theta: e_i . a = cos theta) is found by consensus of ray triplets, then by linear least
    squares on the agreeing rays, trimmed of rays that do not fit (a silhouette cut by the plate
    edge or the image border); the sphere of known radius R tangent to that cone has its centre
-   at c = a R / sin(theta). The centre of a sphere's image is not the image of its centre; fitting
-   the cone gives the centre itself, the cone's axis, and a depth from the cone's opening angle.
+   at c = a R / sin(theta) (:mod:`ballbal.vision.sphere_fit`). The centre of a sphere's image is
+   not the image of its centre; fitting the cone gives the centre itself, the cone's axis, and a
+   depth from the cone's opening angle.
 
 The result is the centre in the camera frame with a covariance (3, 3): narrow across the line of
 sight, wide along it (the depth from one view rests on the apparent size).
@@ -30,6 +32,7 @@ import numpy as np
 
 from ballbal.vision.ball_model import ColourModel
 from ballbal.vision.geometry import PinholeCamera
+from ballbal.vision.sphere_fit import robust_sphere_fit
 
 
 @dataclass(frozen=True)
@@ -126,100 +129,149 @@ def region_of_interest(camera: PinholeCamera, p_world: np.ndarray, radius_m: flo
     u, v = _project_cam(camera, p_cam)
     half = params.roi_scale * camera.camera_matrix[0, 0] * radius_m / p_cam[2] + params.roi_margin_px
     w, h = camera.image_size
-    c0, c1 = max(int(u - half) & ~1, 0), min(int(u + half + 2) & ~1, w)
-    r0, r1 = max(int(v - half) & ~1, 0), min(int(v + half + 2) & ~1, h)
+    c0, c1 = max(int(u - half) & ~1, 0), min(int(u + half + 2) & ~1, w & ~1)
+    r0, r1 = max(int(v - half) & ~1, 0), min(int(v + half + 2) & ~1, h & ~1)
     if c1 - c0 < 8 or r1 - r0 < 8:
         return None
     return r0, r1, c0, c1
 
 
 def _largest_blob(prob: np.ndarray, min_area: int):
-    """Centroid (2,) and equivalent radius of the largest blob of ``prob`` (h, w) > 127."""
+    """The largest blob of ``prob`` (h, w) > 127: centroid (2,), equivalent radius and bounding
+    box (x, y, width, height), or None when none has ``min_area`` pixels."""
     _, mask = cv2.threshold(prob, 127, 1, cv2.THRESH_BINARY)
-    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8,
+                                                              ltype=cv2.CV_16U)
     if n < 2:
         return None
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    area = stats[best, cv2.CC_STAT_AREA]
+    x, y, width, height, area = (int(v) for v in stats[best])
     if area < min_area:
         return None
-    extent = max(stats[best, cv2.CC_STAT_WIDTH], stats[best, cv2.CC_STAT_HEIGHT]) / 2.0
-    return centroids[best], max(np.sqrt(area / np.pi), extent)
+    return centroids[best], max(np.sqrt(area / np.pi), max(width, height) / 2.0), (x, y, width, height)
 
 
 @numba.njit(cache=True, nogil=True)
-def _bilinear(image, x, y, channel):
-    """Bilinear sample of ``image`` (h, w) or (h, w, c) at (x, y), clamped to the border."""
-    h, w = image.shape[0], image.shape[1]
+def _bilinear(image, x, y):
+    """Bilinear sample of a one-channel ``image`` (h, w) at (x, y), clamped to the border."""
+    h, w = image.shape
     x = min(max(x, 0.0), w - 1.001)
     y = min(max(y, 0.0), h - 1.001)
     i, j = int(y), int(x)
     fy, fx = y - i, x - j
-    if image.ndim == 2:
-        a, b = image[i, j], image[i, j + 1]
-        c, d = image[i + 1, j], image[i + 1, j + 1]
-    else:
-        a, b = image[i, j, channel], image[i, j + 1, channel]
-        c, d = image[i + 1, j, channel], image[i + 1, j + 1, channel]
-    return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
+    top = (1 - fx) * image[i, j] + fx * image[i, j + 1]
+    return top + fy * ((1 - fx) * image[i + 1, j] + fx * image[i + 1, j + 1] - top)
 
 
 @numba.njit(cache=True, nogil=True)
-def _silhouette_kernel(smooth_half, bgr, cx, cy, radius, dirs, window_px, min_contrast_dn, out):
+def _bilinear3(image, x, y, out):
+    """Bilinear sample into ``out`` (3,) of a colour ``image`` (h, w, 3) at an inside (x, y)."""
+    i, j = int(y), int(x)
+    fy, fx = y - i, x - j
+    w00, w01, w10, w11 = (1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx
+    for ch in range(3):
+        out[ch] = (w00 * image[i, j, ch] + w01 * image[i, j + 1, ch]
+                   + w10 * image[i + 1, j, ch] + w11 * image[i + 1, j + 1, ch])
+
+
+@numba.njit(cache=True, nogil=True)
+def _coverage_share(bgr, x, y, outer, diff, inv_contrast2, colour):
+    """Where the colour at (x, y) lies between ``outer`` (0) and ``outer + diff`` (1)."""
+    _bilinear3(bgr, x, y, colour)
+    share = 0.0
+    for ch in range(3):
+        share += (colour[ch] - outer[ch]) * diff[ch]
+    return share * inv_contrast2
+
+
+@numba.njit(cache=True, nogil=True)
+def _coarse_edge(smooth_half, hx, hy, dx, dy, r_start, r_stop):
+    """First radius (half-resolution pixels) in [r_start, r_stop] at which the smoothed
+    probability falls through one half along a ray, -1 if none: steps of 2 px, then 0.5 px
+    inside the step that crossed, linear interpolation in the last one."""
+    step, sub = 2.0, 0.5
+    previous = _bilinear(smooth_half, hx + dx * r_start, hy + dy * r_start)
+    if previous < 127.5:
+        return -1.0
+    r = r_start
+    while r < r_stop:
+        value = _bilinear(smooth_half, hx + dx * (r + step), hy + dy * (r + step))
+        if value < 127.5:
+            for _ in range(4):
+                value = _bilinear(smooth_half, hx + dx * (r + sub), hy + dy * (r + sub))
+                if value < 127.5:
+                    return r + sub * (previous - 127.5) / max(previous - value, 1e-6)
+                previous, r = value, r + sub
+            return r  # rounding: the crossing is at the step's end
+        previous, r = value, r + step
+    return -1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _silhouette_kernel(smooth_half, bgr, origin_x, origin_y, width, height, cx, cy, radius,
+                       dirs, window_px, min_contrast_dn, out):
     """Fills ``out`` (n, 3) with x, y, valid (1/0) per ray; see :func:`silhouette_points`."""
     hx, hy = (cx - 0.5) / 2.0, (cy - 0.5) / 2.0  # centre in half-resolution pixels
-    step, fine_step = 0.5, 0.25
-    n_coarse = int((0.7 * radius + 2.0) / step)  # 0.2 to 1.6 radii, in half-resolution pixels
+    fine_step = 0.25
     n_fine = int(2.0 * window_px / fine_step) + 1
-    h, w = bgr.shape[0], bgr.shape[1]
-    colours = np.empty((n_fine, 3))
+    stride = 4 if (n_fine - 1) % 4 == 0 else 1  # fine samples per 1 px scan step
+    crop_h, crop_w = bgr.shape[0], bgr.shape[1]
+    inner, outer, diff, colour = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for k in range(dirs.shape[0]):
         dx, dy = dirs[k, 0], dirs[k, 1]
         out[k, 2] = 0.0
-        # coarse: the smoothed probability falls through one half
-        r = 0.1 * radius
-        previous = _bilinear(smooth_half, hx + dx * r, hy + dy * r, 0)
-        if previous < 127.5:
-            continue
-        coarse = -1.0
-        for _ in range(n_coarse):
-            value = _bilinear(smooth_half, hx + dx * (r + step), hy + dy * (r + step), 0)
-            if value < 127.5:
-                coarse = 2.0 * (r + step * (previous - 127.5) / max(previous - value, 1e-6))
-                break
-            previous, r = value, r + step
+        coarse = 2.0 * _coarse_edge(smooth_half, hx, hy, dx, dy, 0.1 * radius, 0.8 * radius + 2.0)
         if coarse < 0:
             continue
-        # fine: the colour half-way between inside and outside
-        for m in range(n_fine):
-            rr = coarse - window_px + m * fine_step
-            for ch in range(3):
-                colours[m, ch] = _bilinear(bgr, cx + dx * rr, cy + dy * rr, ch)
-        contrast2 = 0.0
-        diff = np.empty(3)
+        # the fine window in the colour crop's pixels; rays whose window leaves the crop are out
+        x0, y0 = cx - origin_x + dx * (coarse - window_px), cy - origin_y + dy * (coarse - window_px)
+        x1, y1 = x0 + dx * 2.0 * window_px, y0 + dy * 2.0 * window_px
+        if not (0.0 <= min(x0, x1) and max(x0, x1) < crop_w - 1.001
+                and 0.0 <= min(y0, y1) and max(y0, y1) < crop_h - 1.001):
+            continue
+        # inside and outside colour: the mean of the two samples at each end of the window
+        _bilinear3(bgr, x0, y0, inner)
+        _bilinear3(bgr, x0 + dx * fine_step, y0 + dy * fine_step, colour)
         for ch in range(3):
-            diff[ch] = 0.5 * (colours[0, ch] + colours[1, ch] - colours[-1, ch] - colours[-2, ch])
+            inner[ch] = 0.5 * (inner[ch] + colour[ch])
+        _bilinear3(bgr, x1, y1, outer)
+        _bilinear3(bgr, x1 - dx * fine_step, y1 - dy * fine_step, colour)
+        contrast2 = 0.0
+        for ch in range(3):
+            outer[ch] = 0.5 * (outer[ch] + colour[ch])
+            diff[ch] = inner[ch] - outer[ch]
             contrast2 += diff[ch] * diff[ch]
         if contrast2 < min_contrast_dn * min_contrast_dn:
             continue
-        share_prev = 0.0
-        for m in range(n_fine):
-            share = 0.0
-            for ch in range(3):
-                outer = 0.5 * (colours[-1, ch] + colours[-2, ch])
-                share += (colours[m, ch] - outer) * diff[ch]
-            share /= contrast2
-            if m == 0:
-                if share < 0.5:
-                    break
-            elif share < 0.5:
-                frac = (share_prev - 0.5) / max(share_prev - share, 1e-9)
-                fine = coarse - window_px + (m - 1 + frac) * fine_step
-                x, y = cx + dx * fine, cy + dy * fine
-                if 4.0 < x < w - 5.0 and 4.0 < y < h - 5.0:
-                    out[k, 0], out[k, 1], out[k, 2] = x, y, 1.0
+        inv_c2 = 1.0 / contrast2
+        # the first fine sample below one half: scan every ``stride`` samples, then step in
+        share_prev = _coverage_share(bgr, x0, y0, outer, diff, inv_c2, colour)
+        if share_prev < 0.5:
+            continue
+        m_prev, found = 0, -1
+        for m in range(stride, n_fine, stride):
+            t = m * fine_step
+            share = _coverage_share(bgr, x0 + dx * t, y0 + dy * t, outer, diff, inv_c2, colour)
+            if share < 0.5:
+                for mm in range(m_prev + 1, m + 1):
+                    if mm < m:
+                        tt = mm * fine_step
+                        s = _coverage_share(bgr, x0 + dx * tt, y0 + dy * tt, outer, diff,
+                                            inv_c2, colour)
+                    else:
+                        s = share
+                    if s < 0.5:
+                        found = mm - 1 + (share_prev - 0.5) / max(share_prev - s, 1e-9)
+                        break
+                    share_prev = s
                 break
-            share_prev = share
+            m_prev, share_prev = m, share
+        if found < 0:
+            continue
+        fine = coarse - window_px + found * fine_step
+        x, y = cx + dx * fine, cy + dy * fine
+        if 4.0 < x < width - 5.0 and 4.0 < y < height - 5.0:
+            out[k, 0], out[k, 1], out[k, 2] = x, y, 1.0
 
 
 @functools.lru_cache(maxsize=8)
@@ -229,156 +281,53 @@ def _directions(n: int) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
-def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, centre: np.ndarray,
-                      radius: float, n_rays: int, window_px: float = 4.0,
-                      min_contrast_dn: float = 12.0) -> np.ndarray:
+def silhouette_points(prob_half: np.ndarray, bgr: np.ndarray, origin: tuple[int, int],
+                      size: tuple[int, int], centre: np.ndarray, radius: float, n_rays: int,
+                      window_px: float = 4.0, min_contrast_dn: float = 12.0) -> np.ndarray:
     """Sub-pixel silhouette points (k, 2) along ``n_rays`` rays from a blob's ``centre`` (2,).
 
-    ``centre`` and ``radius`` are in full-resolution pixels of ``bgr``; ``prob_half`` is the
-    probability map at half resolution (see :func:`to_bgr`).
-    Coarse: where the smoothed probability first falls through one half (bilinear samples
-    every pixel from 0.2 to 1.6 radii). Fine: where the colour of ``bgr`` (h, w, 3) is
-    half-way between the colours ``window_px`` inside and outside the coarse edge (projected on
-    their difference; samples every quarter pixel) -- the 50 % coverage point, free of the
-    colour model's threshold. Points near the border (a cut silhouette) or with too little
-    contrast are left out. Compiled: this walk along the rays is the detector's inner loop.
+    Coordinates are full-resolution pixels of a region of ``size`` (width, height) whose
+    probability map at half resolution is ``prob_half`` (pixel i centred at 2 i + 0.5);
+    ``bgr`` (h, w, 3) is the colour of a crop of that region whose corner is at ``origin``
+    (x, y). Coarse: where the smoothed probability first falls through one half, from 0.2 to
+    1.6 radii. Fine: where the colour is half-way between the colours ``window_px`` inside and
+    outside the coarse edge (projected on their difference, located to a quarter pixel) -- the
+    50 % coverage point, free of the colour model's threshold. Points near the region's border
+    (a cut silhouette), whose window leaves the crop, or with too little contrast are left out.
+    Compiled: this walk along the rays is the detector's inner loop.
     """
     out = np.empty((n_rays, 3))
-    _silhouette_kernel(cv2.blur(prob_half, (3, 3)), bgr, float(centre[0]), float(centre[1]),
+    _silhouette_kernel(cv2.blur(prob_half, (3, 3)), bgr, float(origin[0]), float(origin[1]),
+                       float(size[0]), float(size[1]), float(centre[0]), float(centre[1]),
                        float(radius), _directions(n_rays), float(window_px),
                        float(min_contrast_dn), out)
     return out[out[:, 2] > 0, :2]
 
 
-@numba.njit(cache=True, nogil=True)
-def _consensus_kernel(rays, triplets, tol_rad, inliers):
-    """Best hypothesis of :func:`consensus_cone`: fills ``inliers`` (n,), returns axis, half.
-
-    The tips of unit rays on a cone around the origin lie on a circle: the normal of the plane
-    through three tips is the axis, its distance from the origin the cosine of the half angle.
-    """
-    n = rays.shape[0]
-    best_score, best = -(10**9), np.zeros(4)  # axis x, y, z, half angle
-    for t in range(triplets.shape[0]):
-        i0, i1, i2 = triplets[t, 0], triplets[t, 1], triplets[t, 2]
-        px, py, pz = rays[i1, 0] - rays[i0, 0], rays[i1, 1] - rays[i0, 1], rays[i1, 2] - rays[i0, 2]
-        qx, qy, qz = rays[i2, 0] - rays[i0, 0], rays[i2, 1] - rays[i0, 1], rays[i2, 2] - rays[i0, 2]
-        ax, ay, az = py * qz - pz * qy, pz * qx - px * qz, px * qy - py * qx
-        norm = max(np.sqrt(ax * ax + ay * ay + az * az), 1e-12)
-        ax, ay, az = ax / norm, ay / norm, az / norm
-        cos_half = ax * rays[i0, 0] + ay * rays[i0, 1] + az * rays[i0, 2]
-        if cos_half < 0:
-            ax, ay, az, cos_half = -ax, -ay, -az, -cos_half
-        half = np.arccos(min(cos_half, 1.0))
-        outer, inner = np.cos(half + tol_rad), np.cos(max(half - tol_rad, 0.0))
-        score = 0
-        for i in range(n):
-            cosine = rays[i, 0] * ax + rays[i, 1] * ay + rays[i, 2] * az
-            if cosine < outer:
-                score -= 2
-            elif cosine < inner:
-                score += 1
-        if score > best_score:
-            best_score = score
-            best[0], best[1], best[2], best[3] = ax, ay, az, half
-    outer, inner = np.cos(best[3] + tol_rad), np.cos(max(best[3] - tol_rad, 0.0))
-    for i in range(n):
-        cosine = rays[i, 0] * best[0] + rays[i, 1] * best[1] + rays[i, 2] * best[2]
-        inliers[i] = outer <= cosine < inner
-    return best
-
-
-@functools.lru_cache(maxsize=64)
-def _triplets(n: int) -> np.ndarray:
-    """Evenly spread index triplets (k, 3) into n rays ordered around a silhouette."""
-    spacings = sorted({max(n // 8, 1), max(n // 5, 1), max(n // 3, 1)})
-    i = np.arange(n)
-    return np.concatenate([np.stack([i, (i + s) % n, (i + 2 * s) % n], axis=1) for s in spacings])
-
-
-def consensus_cone(rays: np.ndarray, tol_rad: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Inlier mask (n,), axis (3,) and half angle of the cone most rays (n, 3) agree on.
-
-    The rays are ordered around the silhouette. Hypotheses come from evenly spread triplets of
-    rays (the cone through three rays is exact); a ray within ``tol_rad`` of a hypothesis' cone
-    supports it, a ray inside it costs nothing (an occluder or the image border may cut the
-    silhouette), a ray outside it counts twice against it. Compiled: every hypothesis meets
-    every ray.
-    """
-    inliers = np.empty(len(rays), np.bool_)
-    best = _consensus_kernel(np.ascontiguousarray(rays, dtype=np.float64),
-                             _triplets(len(rays)), float(tol_rad), inliers)
-    return inliers, best[:3], float(best[3])
-
-
-def fit_cone(rays: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares cone (axis (3,), half angle) around the origin through unit rays (n, 3).
-
-    On a cone e . a = cos(theta) for every ray e, linear in w = a / cos(theta): solve
-    E w = 1 in the least-squares sense (the plane through the rays' tips on the unit sphere).
-    """
-    w = np.linalg.solve(rays.T @ rays, rays.sum(axis=0))
-    norm = float(np.sqrt(w @ w))
-    return w / norm, float(np.arccos(min(1.0 / norm, 1.0)))
-
-
-def cone_residuals(c: np.ndarray, rays: np.ndarray, radius_m: float):
-    """Residuals (n,) |c x e_i| - R in metres and their Jacobian (n, 3) at a centre c (3,).
-
-    The Jacobian row is the unit vector from the ray towards c.
-    """
-    perp = c - (rays @ c)[:, None] * rays
-    dist = np.sqrt(np.einsum("ij,ij->i", perp, perp))
-    return dist - radius_m, perp / np.maximum(dist, 1e-12)[:, None]
-
-
-def robust_sphere_fit(rays: np.ndarray, radius_m: float, tol_rad: float, trim_sigmas: float,
-                      floor_rad: float):
-    """Consensus cone, then least squares on its inliers, re-trimmed at ``trim_sigmas`` sigmas.
-
-    Returns the sphere centre (3,) (on the cone's axis, at R / sin(theta)), the inlier mask
-    (n,), and the residuals (k,) and Jacobian (k, 3) of :func:`cone_residuals` at the inliers;
-    None with fewer than 6 inliers.
-    """
-    keep, axis, half = consensus_cone(rays, tol_rad)
-    for _ in range(4):
-        if keep.sum() < 6:
-            return None
-        axis, half = fit_cone(rays[keep])
-        offset = np.arccos(np.clip(rays @ axis, -1.0, 1.0)) - half
-        sigma = max(1.4826 * float(np.median(np.abs(offset[keep]))), floor_rad)
-        new_keep = np.abs(offset) < trim_sigmas * sigma
-        if np.array_equal(new_keep, keep):
-            break
-        keep = new_keep
-    if keep.sum() < 6:
-        return None
-    c = axis * radius_m / max(np.sin(half), 1e-9)
-    res, jac = cone_residuals(c, rays[keep], radius_m)
-    return c, keep, res, jac
-
-
-def to_bgr(image: np.ndarray, bayer: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Full- and half-resolution BGR ((h, w, 3), (h / 2, w / 2, 3)) of a region of an image.
-
-    ``image`` is a raw RGGB mosaic (h, w) with even h, w and an even offset, or BGR (h, w, 3).
-    Half resolution takes one 2 x 2 Bayer cell per pixel (R, mean of the Gs, B), whose centre
-    is at full-resolution coordinate 2 i + 0.5.
-    """
+def _colour_stage(region: np.ndarray, model: ColourModel, bayer: bool):
+    """Half-resolution probability map (h / 2, w / 2) of an even-sized region, and a function
+    giving the full-resolution BGR (h1 - h0, w1 - w0, 3) of the crop [h0:h1, w0:w1] (even
+    corners) of the region."""
     if bayer:
-        if image.ndim != 2:
-            raise ValueError(f"a Bayer image must be (h, w), got {image.shape}")
-        h, w = image.shape[0] & ~1, image.shape[1] & ~1
-        image = image[:h, :w]
-        green = cv2.addWeighted(image[0::2, 1::2], 0.5, image[1::2, 0::2], 0.5, 0.0)
-        half = cv2.merge([np.ascontiguousarray(image[1::2, 1::2]), green,
-                          np.ascontiguousarray(image[0::2, 0::2])])
-        return cv2.cvtColor(image, cv2.COLOR_BayerRGGB2BGR), half
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"a BGR image must be (h, w, 3), got {image.shape}")
-    h, w = image.shape[0] & ~1, image.shape[1] & ~1
-    image = image[:h, :w]
-    return image, cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        if region.ndim != 2:
+            raise ValueError(f"a Bayer image must be (h, w), got {region.shape}")
+        return model.probability_map_bayer(region), lambda r0, r1, c0, c1: cv2.cvtColor(
+            region[r0:r1, c0:c1], cv2.COLOR_BayerRGGB2BGR)
+    if region.ndim != 3 or region.shape[2] != 3:
+        raise ValueError(f"a BGR image must be (h, w, 3), got {region.shape}")
+    half = cv2.resize(region, (region.shape[1] // 2, region.shape[0] // 2),
+                      interpolation=cv2.INTER_AREA)
+    return model.probability_map(half), lambda r0, r1, c0, c1: np.ascontiguousarray(
+        region[r0:r1, c0:c1])
+
+
+def _crop_around(box: tuple[int, int, int, int], margin: int, width: int, height: int):
+    """(row0, row1, col0, col1), even, of a half-resolution box (x, y, w, h) in full-resolution
+    pixels, grown by ``margin`` and kept inside a width x height region."""
+    x, y, w, h = box
+    c0, c1 = max((2 * x - margin) & ~1, 0), min((2 * (x + w) + margin + 1) & ~1, width)
+    r0, r1 = max((2 * y - margin) & ~1, 0), min((2 * (y + h) + margin + 1) & ~1, height)
+    return r0, r1, c0, c1
 
 
 def find_ball(
@@ -402,8 +351,8 @@ def find_ball(
     predicted_world : (3,) where the ball is expected, W; the search covers a region of
         interest around its image (``params.roi_scale`` apparent radii). None, or a prediction
         outside the image, searches the whole image.
-    bayer : ``image`` is raw RGGB (:data:`ballbal.vision.render.BAYER_PATTERN`); only the
-        region of interest is demosaiced.
+    bayer : ``image`` is raw RGGB (:data:`ballbal.vision.render.BAYER_PATTERN`); only a crop
+        around the ball's silhouette is demosaiced.
     params : tuning.
 
     Raises
@@ -415,14 +364,16 @@ def find_ball(
         raise ValueError(f"image is {image.shape[1]}x{image.shape[0]}, the camera's is {w}x{h}")
     roi = None if predicted_world is None else region_of_interest(
         camera, predicted_world, radius_m, params)
-    r0, r1, c0, c1 = (0, h, 0, w) if roi is None else roi
-    bgr, bgr_half = to_bgr(image[r0:r1, c0:c1], bayer)
-    prob_half = model.probability_map(bgr_half)
+    r0, r1, c0, c1 = (0, h & ~1, 0, w & ~1) if roi is None else roi
+    prob_half, colour_of = _colour_stage(image[r0:r1, c0:c1], model, bayer)
     blob = _largest_blob(prob_half, max(params.min_area_px // 4, 1))
     if blob is None:
         return None
-    pts = silhouette_points(prob_half, bgr, 2.0 * blob[0] + 0.5,
-                            2.0 * blob[1], params.n_rays, params.edge_window_px)
+    centre, radius = 2.0 * blob[0] + 0.5, 2.0 * blob[1]
+    size = (c1 - c0, r1 - r0)
+    crop = _crop_around(blob[2], int(np.ceil(params.edge_window_px)) + 8, *size)
+    pts = silhouette_points(prob_half, colour_of(*crop), (crop[2], crop[0]), size, centre,
+                            radius, params.n_rays, params.edge_window_px)
     if len(pts) < params.min_inlier_fraction * params.n_rays:
         return None
     rays = _pixel_rays(camera, pts + np.array([c0, r0], dtype=float))

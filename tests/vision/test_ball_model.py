@@ -66,6 +66,23 @@ def test_lookup_table_matches_the_model(marked):
     assert np.mean(np.abs(model.probability_map(image) - direct) > 60) < 0.01
 
 
+def test_bayer_cells_score_like_their_colour(marked):
+    model = fit_colour_model(*marked)
+    rng = np.random.default_rng(4)
+    raw = rng.integers(0, 256, (62, 90), dtype=np.uint8)
+    b, g, r = (np.array(SceneLook().ball_bgr) * 160.0).astype(np.uint8)
+    raw[10:40, 20:60] = np.tile([[r, g], [g, b]], (15, 20))  # ball-coloured RGGB cells
+    green = ((raw[0::2, 1::2].astype(int) + raw[1::2, 0::2]) // 2).astype(np.uint8)
+    cells = np.stack([raw[1::2, 1::2], green, raw[0::2, 0::2]], axis=-1)
+    prob = model.probability_map_bayer(raw)
+    assert prob.shape == (31, 45)
+    np.testing.assert_array_equal(prob, model.probability_map(cells))
+    assert prob[5:20, 10:30].min() > 200
+    # an odd trailing row and column are left out; a view at an even offset is a region
+    np.testing.assert_array_equal(model.probability_map_bayer(raw[:61, :89]), prob[:30, :44])
+    np.testing.assert_array_equal(model.probability_map_bayer(raw[2:, 4:]), prob[1:, 2:])
+
+
 def test_save_and_load_round_trip(tmp_path, marked):
     model = fit_colour_model(*marked)
     path = tmp_path / "ball.colour.yaml"

@@ -9,14 +9,9 @@ import numpy as np
 import pytest
 
 from ballbal.vision.ball_model import load_colour_model
-from ballbal.vision.detect import (
-    DetectorParams,
-    consensus_cone,
-    cone_residuals,
-    find_ball,
-    fit_cone,
-)
+from ballbal.vision.detect import DetectorParams, find_ball
 from ballbal.vision.geometry import project, transform_points
+from ballbal.vision.sphere_fit import consensus_cone, cone_residuals, fit_cone
 from ballbal.vision.render import (
     BallScene,
     SceneLook,
