@@ -131,11 +131,22 @@ class DelaySettings:
                 raise ValueError(f"{name}: must lie in [0, 50] frames, got {getattr(self, name)!r}")
 
 
+#: ``simulation.integrator`` choices (see ``SimulationSettings``).
+INTEGRATORS = ("dopri5", "rk4")
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
-    """``simulation:`` length (s), plant integration step (s), seed, output rate, linear twin."""
+    """``simulation:`` length (s), plant integrator, seed, output rate, linear twin.
+
+    ``integrator``: ``dopri5`` (default) integrates the plant adaptively between control
+    instants (Dormand-Prince 5(4)) to a local error of ``tolerance`` per step, relative to
+    max(1, |x_i|) of each state in SI units; ``rk4`` uses fixed steps of ``dt`` (s).
+    """
 
     duration: float = 20.0
+    integrator: str = "dopri5"
+    tolerance: float = 1e-6
     dt: float = 0.001
     seed: int = 0
     sample_rate_hz: float = 100.0
@@ -144,6 +155,11 @@ class SimulationSettings:
     def __post_init__(self) -> None:
         if not 0 < self.duration <= 3600:
             raise ValueError(f"duration: must lie in (0, 3600] s, got {self.duration!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator: must be {' or '.join(INTEGRATORS)}, got "
+                             f"{self.integrator!r}")
+        if not 1e-12 <= self.tolerance <= 1e-3:
+            raise ValueError(f"tolerance: must lie in [1e-12, 1e-3], got {self.tolerance!r}")
         if not 0 < self.dt <= 0.005:
             raise ValueError(f"dt: must lie in (0, 0.005] s (>= 200 Hz), got {self.dt!r}")
         if not self.sample_rate_hz > 0:

@@ -36,6 +36,7 @@ from ballbal.estimation import replay_kernel
 from ballbal.model import plant
 from ballbal.sim import closed_loop, loop_kernel
 from ballbal.sim.batch import simulate_batch
+from ballbal.sim.integrator import dopri5_hold
 
 
 def experiment(seconds: float):
@@ -116,11 +117,21 @@ def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
             fn()
         return (time.process_time() - start) / reps * 1e6
 
-    h = setup.period / spf / sub
-    buffers = [np.empty(len(x)) for _ in range(5)]
-    x_plant = x.copy()
-    plant_us = timed(lambda: loop_kernel._rk4_inplace(x_plant, u, h, sub * spf, a["gains"],
-                                                      a["code"], a["prm"], *buffers))
+    x_plant, k1 = x.copy(), np.empty(len(x))
+    step_size, steps = np.array([setup.period / spf]), np.zeros(2, dtype=np.int64)
+    h_sample = setup.period / spf
+
+    def plant_period():  # what run_loop does between two control instants
+        if setup.integrator == loop_kernel.INTEGRATORS["dopri5"]:
+            plant.rhs(x_plant, u, a["gains"], a["code"], a["prm"], k1)
+            for _ in range(spf):
+                step_size[0] = dopri5_hold(x_plant, u, h_sample, step_size[0], a["gains"],
+                                           a["code"], a["prm"], setup.tolerance, k1, steps)
+        else:
+            plant.rk4_inplace(x_plant, u, h_sample / sub, sub * spf, a["gains"], a["code"],
+                              a["prm"])
+
+    plant_us = timed(plant_period)
     est = replay_kernel.new_estimator(x, setup.P0, max(a["comp_robot"], a["comp_ball"]))
     z = np.zeros(2)
     frame = [0]
@@ -137,7 +148,9 @@ def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
     est_us = timed(estimator)
     transition = est_filter.PlantTransition(e.model_params, setup.period)
     step_us = timed(lambda: transition(x, u))
-    return {"plant over one period (RK4, 1 kHz)": plant_us,
+    name = ("dopri5, tolerance %g" % setup.tolerance
+            if setup.integrator == loop_kernel.INTEGRATORS["dopri5"] else "RK4 at %g s" % (h_sample / sub))
+    return {f"plant over one period ({name})": plant_us,
             "estimator step (replay: 4 predicts, 3 updates)": est_us,
             "  of which one EKF transition (RK4 + Jacobian)": step_us}
 

@@ -10,11 +10,14 @@ plate state ``pl`` (15,): [q, dq, ddq] as in ``state.py``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 
 from ballbal.model import _generated as gen
 from ballbal.model.params import ModelParams
+from ballbal.model.stack import stack_buffer
 
 _jit = numba.njit(cache=True, fastmath=False)
 
@@ -55,51 +58,49 @@ def _residual_jacobian(code, b, pl, prm, a, out):
 
 
 @_jit
-def _solve3(m, rhs, out):
-    """out = M^-1 rhs for M (9,) row-major, by Cramer's rule (M is well conditioned here)."""
+def _solve3(m, r0, r1, r2):
+    """M^-1 r as a tuple (3 floats) for M (9,) row-major, by Cramer's rule (M is well
+    conditioned here)."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]
     c0 = a4 * a8 - a5 * a7
     c1 = a5 * a6 - a3 * a8
     c2 = a3 * a7 - a4 * a6
     inv_det = 1.0 / (a0 * c0 + a1 * c1 + a2 * c2)
-    r0, r1, r2 = rhs[0], rhs[1], rhs[2]
-    out[0] = (c0 * r0 + (a2 * a7 - a1 * a8) * r1 + (a1 * a5 - a2 * a4) * r2) * inv_det
-    out[1] = (c1 * r0 + (a0 * a8 - a2 * a6) * r1 + (a2 * a3 - a0 * a5) * r2) * inv_det
-    out[2] = (c2 * r0 + (a1 * a6 - a0 * a7) * r1 + (a0 * a4 - a1 * a3) * r2) * inv_det
+    return ((c0 * r0 + (a2 * a7 - a1 * a8) * r1 + (a1 * a5 - a2 * a4) * r2) * inv_det,
+            (c1 * r0 + (a0 * a8 - a2 * a6) * r1 + (a2 * a3 - a0 * a5) * r2) * inv_det,
+            (c2 * r0 + (a1 * a6 - a0 * a7) * r1 + (a0 * a4 - a1 * a3) * r2) * inv_det)
+
+
+@_jit
+def _accelerations(code, b, pl, prm, system):
+    """[ddx_B, ddy_B, dsigma] as a tuple, with M and c of the residual left in system (12,)."""
+    # the residual's M and c do not depend on the accelerations: any (3,) array stands for them
+    _system(code, b, pl, prm, system, system)
+    return _solve3(system, -system[9], -system[10], -system[11])
 
 
 @_jit
 def accelerations(code, b, pl, prm, out):
-    """Write [ddx_B, ddy_B, dsigma] into ``out`` (3,) for model ``code`` (see ModelParams)."""
-    zero = np.zeros(3)
-    system = np.empty(12)
-    _system(code, b, pl, prm, zero, system)
-    _solve3(system[:9], -system[9:12], out)
+    """Write [ddx_B, ddy_B, dsigma] into ``out`` (3,) for model ``code`` (see ModelParams).
+
+    Allocation-free: the residual lives on the stack."""
+    out[0], out[1], out[2] = _accelerations(code, b, pl, prm, stack_buffer(12))
 
 
 @_jit
 def acceleration_jacobian(code, b, pl, prm, out):
-    """Accelerations (returned, (3,)) and their Jacobian written into ``out`` (3, 17).
+    """Accelerations (returned, (3,) tuple) and their Jacobian written into ``out`` (3, 17).
 
     Columns follow ``JACOBIAN_STATE_INDEX``; by implicit differentiation da/dz = -M^-1 de/dz.
     """
-    acc = np.empty(3)
-    system = np.empty(12)
-    _system(code, b, pl, prm, np.zeros(3), system)
-    _solve3(system[:9], -system[9:12], acc)
-    de = np.empty(3 * 17)
+    system = stack_buffer(12)
+    acc = stack_buffer(3)
+    acc[0], acc[1], acc[2] = _accelerations(code, b, pl, prm, system)
+    de = stack_buffer(3 * 17)
     _residual_jacobian(code, b, pl, prm, acc, de)
-    column = np.empty(3)
-    rhs = np.empty(3)
     for j in range(17):
-        rhs[0] = -de[j]
-        rhs[1] = -de[17 + j]
-        rhs[2] = -de[34 + j]
-        _solve3(system[:9], rhs, column)
-        out[0, j] = column[0]
-        out[1, j] = column[1]
-        out[2, j] = column[2]
-    return acc
+        out[0, j], out[1, j], out[2, j] = _solve3(system, -de[j], -de[17 + j], -de[34 + j])
+    return acc[0], acc[1], acc[2]
 
 
 def _ball5(ball_state: np.ndarray) -> np.ndarray:
@@ -129,12 +130,13 @@ def ball_derivative(ball_state: np.ndarray, plate_state: np.ndarray, params: Mod
     return out[: len(ball_state)]
 
 
-def rotation(alpha_x: float, alpha_y: float) -> np.ndarray:
-    """(3, 3) plate -> world rotation R = R_y(alpha_y) R_x(alpha_x)."""
+def rotation(alpha_x: Any, alpha_y: Any) -> np.ndarray:
+    """Plate -> world rotation R = R_y(alpha_y) R_x(alpha_x): (3, 3), or (..., 3, 3) for arrays
+    of angles."""
     cx, sx, cy, sy = np.cos(alpha_x), np.sin(alpha_x), np.cos(alpha_y), np.sin(alpha_y)
-    r_x = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    r_y = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    return r_y @ r_x
+    zero = np.zeros_like(cx)
+    r = np.stack([cy, sy * sx, sy * cx, zero, cx, -sx, -sy, cy * sx, cy * cx], axis=-1)
+    return r.reshape(r.shape[:-1] + (3, 3))
 
 
 def plate_angular_velocity(alpha_x: float, alpha_y: float, dalpha_x: float, dalpha_y: float) -> np.ndarray:
@@ -142,17 +144,19 @@ def plate_angular_velocity(alpha_x: float, alpha_y: float, dalpha_x: float, dalp
     return np.array([dalpha_x, dalpha_y * np.cos(alpha_x), -dalpha_y * np.sin(alpha_x)])
 
 
-def centre_and_normal(x_b: float, y_b: float, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
-    """Ball centre relative to the pivot and the contact normal, both (3,) in P."""
+def centre_and_normal(x_b: Any, y_b: Any, params: ModelParams) -> tuple[np.ndarray, np.ndarray]:
+    """Ball centre relative to the pivot and the contact normal in P: both (3,), or (..., 3) for
+    arrays of positions."""
+    x_b, y_b = np.asarray(x_b, dtype=float), np.asarray(y_b, dtype=float)
     r_b, plate = params.ball.radius, params.plate
     if plate.shape == "rounded":
         rho = r_b + plate.radius
         z_surface = np.sqrt(rho**2 - x_b**2 - y_b**2) - plate.radius
-        normal = np.array([x_b, y_b, z_surface + plate.radius]) / rho
+        normal = np.stack([x_b, y_b, z_surface + plate.radius], axis=-1) / rho
     else:
-        z_surface = r_b
-        normal = np.array([0.0, 0.0, 1.0])
-    return np.array([x_b, y_b, z_surface + plate.pivot_depth]), normal
+        z_surface = np.full_like(x_b, r_b)
+        normal = np.stack([np.zeros_like(x_b), np.zeros_like(x_b), np.ones_like(x_b)], axis=-1)
+    return np.stack([x_b, y_b, z_surface + plate.pivot_depth], axis=-1), normal
 
 
 def ball_world_position(ball_state: np.ndarray, pose: np.ndarray, params: ModelParams) -> np.ndarray:

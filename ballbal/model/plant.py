@@ -17,56 +17,80 @@ import numpy as np
 import scipy.linalg
 
 from ballbal.model import robot
-from ballbal.model.ball import JACOBIAN_STATE_INDEX, acceleration_jacobian, accelerations
+from ballbal.model.ball import JACOBIAN_STATE_INDEX, _accelerations, acceleration_jacobian
 from ballbal.model.params import ModelParams
+from ballbal.model.stack import stack_buffer
 from ballbal.model.state import ACCEL, BALL_POS, N_INPUTS, N_OUTPUTS, OUT_BALL, OUT_POSE, POSE
 
 _jit = numba.njit(cache=True)
 
 
 @_jit
+def _ball_state(x, buffer):
+    """The ball part of x as the (5,) [x_B, y_B, dx_B, dy_B, sigma] of ``ball``: a view of x
+    with the spin, else ``buffer`` (5,) filled (sigma 0)."""
+    if x.shape[0] > 19:
+        return x[15:20]
+    for i in range(4):
+        buffer[i] = x[15 + i]
+    buffer[4] = 0.0
+    return buffer
+
+
+@_jit
 def rhs(x, u, gains, code, prm, out):
-    """Write dx/dt (n,) into ``out`` for state x (n,), input u (5,), robot gains (5, 3)."""
+    """Write dx/dt (n,) into ``out`` for state x (n,), input u (5,), robot gains (5, 3).
+
+    Allocation-free (scratch on the stack); ``out`` must not be ``x``."""
+    b = _ball_state(x, stack_buffer(5))
+    acc0, acc1, acc2 = _accelerations(code, b, x[:15], prm, stack_buffer(12))
     for i in range(5):
         out[i] = x[5 + i]
         out[5 + i] = x[10 + i]
         out[10 + i] = gains[i, 0] * (u[i] - x[i]) - gains[i, 1] * x[5 + i] - gains[i, 2] * x[10 + i]
-    n = x.shape[0]
-    if n > 19:
-        b = x[15:]
-    else:
-        b = np.zeros(5)
-        for i in range(n - 15):
-            b[i] = x[15 + i]
-    acc = np.empty(3)
-    accelerations(code, b, x[:15], prm, acc)
     out[15] = x[17]
     out[16] = x[18]
-    out[17] = acc[0]
-    out[18] = acc[1]
-    if n > 19:
-        out[19] = acc[2]
+    out[17] = acc0
+    out[18] = acc1
+    if x.shape[0] > 19:
+        out[19] = acc2
+
+
+@_jit
+def rk4_inplace(x, u, h, steps, gains, code, prm):
+    """Advance x (n,) in place by ``steps`` RK4 steps of ``h`` s each with u (5,) held.
+
+    Allocation-free: the stages live on the stack (n <= 20)."""
+    n = x.shape[0]
+    k1, k2 = stack_buffer(20)[:n], stack_buffer(20)[:n]
+    k3, k4, y = stack_buffer(20)[:n], stack_buffer(20)[:n], stack_buffer(20)[:n]
+    for _ in range(steps):
+        rhs(x, u, gains, code, prm, k1)
+        for i in range(n):
+            y[i] = x[i] + 0.5 * h * k1[i]
+        rhs(y, u, gains, code, prm, k2)
+        for i in range(n):
+            y[i] = x[i] + 0.5 * h * k2[i]
+        rhs(y, u, gains, code, prm, k3)
+        for i in range(n):
+            y[i] = x[i] + h * k3[i]
+        rhs(y, u, gains, code, prm, k4)
+        for i in range(n):
+            x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 @_jit
 def rk4(x, u, dt, substeps, gains, code, prm):
-    """State after ``dt`` seconds of constant input u (zero-order hold), by RK4 in ``substeps``."""
-    n = x.shape[0]
-    h = dt / substeps
-    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    """State (n,) after ``dt`` seconds of constant input u (zero-order hold), by RK4 in
+    ``substeps`` steps (a new array; x is unchanged)."""
     y = x.copy()
-    for _ in range(substeps):
-        rhs(y, u, gains, code, prm, k1)
-        rhs(y + 0.5 * h * k1, u, gains, code, prm, k2)
-        rhs(y + 0.5 * h * k2, u, gains, code, prm, k3)
-        rhs(y + h * k3, u, gains, code, prm, k4)
-        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    rk4_inplace(y, u, dt / substeps, substeps, gains, code, prm)
     return y
 
 
 @_jit
 def jacobians_into(x, gains, code, prm, a_out, b_out):
-    """Write df/dx into a_out (n, n) and df/du into b_out (n, 5)."""
+    """Write df/dx into a_out (n, n) and df/du into b_out (n, 5). Allocation-free."""
     n = x.shape[0]
     a_out[:, :] = 0.0
     b_out[:, :] = 0.0
@@ -79,10 +103,8 @@ def jacobians_into(x, gains, code, prm, a_out, b_out):
         b_out[10 + i, i] = gains[i, 0]
     a_out[15, 17] = 1.0
     a_out[16, 18] = 1.0
-    b = np.zeros(5)
-    for i in range(n - 15):
-        b[i] = x[15 + i]
-    jac = np.empty((3, 17))
+    b = _ball_state(x, stack_buffer(5))
+    jac = stack_buffer(3 * 17).reshape((3, 17))
     acceleration_jacobian(code, b, x[:15], prm, jac)
     rows = 3 if n > 19 else 2
     for r in range(rows):
@@ -90,7 +112,6 @@ def jacobians_into(x, gains, code, prm, a_out, b_out):
             col = JACOBIAN_STATE_INDEX[j]
             if col < n:
                 a_out[17 + r, col] += jac[r, j]
-
 
 
 @numba.njit(cache=True, parallel=True)
@@ -231,5 +252,5 @@ def _check_state(x: np.ndarray, n: int) -> None:
 
 
 __all__ = ["f", "h", "jacobians", "step", "linearize", "discretize", "output_matrix",
-           "equilibrium", "compiled", "CompiledModel", "rhs", "rk4", "jacobians_into",
+           "equilibrium", "compiled", "CompiledModel", "rhs", "rk4", "rk4_inplace", "jacobians_into",
            "rhs_batch", "robot_matrices", "ACCEL"]

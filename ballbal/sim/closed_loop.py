@@ -1,7 +1,9 @@
 """The simulation of ``ballbal simulate``: the closed loop of one experiment, seeded and deterministic.
 
-The nonlinear plant (``model.plant``) is integrated with RK4 between the 50 Hz control instants
-at ``simulation.dt`` (1 ms by default) with the command held (zero-order hold). At every instant
+The nonlinear plant (``model.plant``) is integrated between the 50 Hz control instants with the
+command held (zero-order hold): adaptively by Dormand-Prince 5(4) to ``simulation.tolerance``
+(``simulation.integrator: dopri5``, the default; ``sim.integrator``), or by RK4 at
+``simulation.dt`` (``rk4``). At every instant
 the simulated camera takes the ball position in P with Gaussian noise (``noise.ball_std``, the
 thesis' 1-2 cm), outliers (``noise.outlier_rate``: an error of ``noise.outlier_magnitude`` in a
 random direction, the thesis saw > 10 cm) and dropouts (``noise.dropout_rate``: no measurement);
@@ -38,6 +40,7 @@ from ballbal.estimation import filter as est_filter
 from ballbal.estimation import replay_kernel
 from ballbal.estimation.gating import chi2_threshold
 from ballbal.model import plant
+from ballbal.model.ball import centre_and_normal, rotation
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
 from ballbal.sim import loop_kernel
 from ballbal.sim.metrics import Metrics, compute_metrics
@@ -75,17 +78,12 @@ class ContactCheck:
 
 def contact_check(t: np.ndarray, states: np.ndarray, params: Any) -> ContactCheck:
     """Rolling-contact check for sampled states (S, n) at times t (S,) (see ``ContactCheck``)."""
-    from ballbal.model.ball import centre_and_normal, rotation
-
     if len(t) < 3:
         return ContactCheck(float(params.gravity), 0.0, True, None)
-    pos = np.empty((len(t), 3))
-    normal = np.empty((len(t), 3))
-    for i, x in enumerate(states):
-        centre, n_plate = centre_and_normal(x[15], x[16], params)
-        rot = rotation(x[3], x[4])
-        pos[i] = x[:3] + rot @ centre
-        normal[i] = rot @ n_plate
+    centre, n_plate = centre_and_normal(states[:, 15], states[:, 16], params)
+    rot = rotation(states[:, 3], states[:, 4])
+    pos = states[:, :3] + np.einsum("sij,sj->si", rot, centre)
+    normal = np.einsum("sij,sj->si", rot, n_plate)
     dt = np.diff(t)
     acc = 2 * ((pos[2:] - pos[1:-1]) / dt[1:, None] - (pos[1:-1] - pos[:-2]) / dt[:-1, None]) / (
         dt[1:, None] + dt[:-1, None])
@@ -148,6 +146,7 @@ class SimulationResult:
     metrics, linear_metrics : ``sim.metrics`` of the nonlinear run and the twin.
     contact : the rolling-contact check of the nonlinear run.
     wall_time : seconds the loop took.
+    integrator_steps : (accepted, rejected) steps of ``dopri5`` ((0, 0) for ``rk4``).
     """
 
     experiment: Any
@@ -171,6 +170,7 @@ class SimulationResult:
     linear_metrics: Metrics | None
     contact: ContactCheck
     wall_time: float
+    integrator_steps: tuple[int, int] = (0, 0)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -192,6 +192,8 @@ class LoopSetup:
     n_frames: int
     samples_per_frame: int
     substeps_per_sample: int
+    integrator: int
+    tolerance: float
     period: float
     x0: np.ndarray
     P0: np.ndarray
@@ -247,7 +249,8 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         max_consecutive=settings.max_consecutive_rejections,
         linear_twin=sim.linear, ad_sample=ad_s, bd_sample=bd_s, ad_frame=ad_f, bd_frame=bd_f,
         stop_bound=experiment.plate.half_size)
-    return LoopSetup(arrays, n_frames, spf, sub, period, initial_state(experiment),
+    return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[sim.integrator],
+                     sim.tolerance, period, initial_state(experiment),
                      est_filter.initial_covariance(settings, spin))
 
 
@@ -262,60 +265,71 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     n, f = len(x0), setup.n_frames + 1
     s = setup.n_frames * setup.samples_per_frame + 1
     delay = max(setup.arrays["comp_robot"], setup.arrays["comp_ball"])
-    out = dict(xs=np.full((s, n), np.nan), xls=np.full((s, n), np.nan),
-               meas=np.full((f, 7), np.nan), xhat=np.full((f, n), np.nan),
-               xhat_lin=np.full((f, n), np.nan), us=np.full((f, 5), np.nan),
-               us_lin=np.full((f, 5), np.nan), status=np.zeros(f, dtype=np.int64))
-    est = replay_kernel.new_estimator(x0, setup.P0, delay)
-    est_lin = replay_kernel.new_estimator(x0, setup.P0, delay)
+    out = _outputs(s, f, n, setup.arrays["linear_twin"])
     out["xs"][0] = out["xls"][0] = x0
-    integ = np.zeros(4)
-    a = setup.arrays
+    state = _LoopState(replay_kernel.new_estimator(x0, setup.P0, delay),
+                       replay_kernel.new_estimator(x0, setup.P0, delay), np.zeros(4),
+                       np.array([setup.period / setup.samples_per_frame]),
+                       np.zeros(2, dtype=np.int64))
     total = setup.n_frames + 1
     step = total if progress is None else chunk
     stopped = -1
     for k in range(0, total, step):
-        stopped = _call_loop(setup, errors, est, est_lin, integ, out, k, min(k + step, total))
+        stopped = _call_loop(setup, errors, state, out, k, min(k + step, total))
         if progress is not None:
             progress(min(k + step, total) / total)
         if stopped >= 0:
             break
     out["frames_done"] = setup.n_frames if stopped < 0 else int(stopped)
-    out["counters"] = dict(zip(replay_kernel.STATUS_NAMES, (int(c) for c in est[7])))
+    out["counters"] = dict(zip(replay_kernel.STATUS_NAMES, (int(c) for c in state.est[7])))
+    out["steps"] = (int(state.steps[0]), int(state.steps[1]))
     return out
+
+
+@dataclass(frozen=True)
+class _LoopState:
+    """What carries over from one call of the compiled loop to the next."""
+
+    est: tuple
+    est_lin: tuple
+    integ: np.ndarray
+    step_size: np.ndarray
+    steps: np.ndarray
+
+
+def _outputs(s: int, f: int, n: int, linear: bool) -> dict[str, np.ndarray]:
+    """The loop's output arrays for s samples and f frames (the twin's (1, n) when it is off)."""
+    twin = s if linear else 1
+    return dict(xs=np.full((s, n), np.nan), xls=np.full((twin, n), np.nan),
+                meas=np.full((f, 7), np.nan), xhat=np.full((f, n), np.nan),
+                xhat_lin=np.full((f if linear else 1, n), np.nan), us=np.full((f, 5), np.nan),
+                us_lin=np.full((f if linear else 1, 5), np.nan),
+                status=np.zeros(f, dtype=np.int64))
 
 
 def warm_up(setup: LoopSetup) -> None:
     """Load (or compile) the loop's kernel for this setup's types without simulating."""
-    errors = MeasurementErrors(np.zeros((setup.n_frames + 1, 2)),
-                               np.zeros(setup.n_frames + 1, dtype=bool),
-                               np.zeros(setup.n_frames + 1, dtype=bool),
-                               np.zeros((setup.n_frames + 1, 5)))
-    _call_loop(setup, errors, *_warm_up_state(setup), 0, 0)
-
-
-def _warm_up_state(setup: LoopSetup) -> tuple:
     n = len(setup.x0)
-    f, s = setup.n_frames + 1, setup.n_frames * setup.samples_per_frame + 1
+    errors = MeasurementErrors(np.zeros((1, 2)), np.zeros(1, dtype=bool), np.zeros(1, dtype=bool),
+                               np.zeros((1, 5)))
     est = replay_kernel.new_estimator(setup.x0, setup.P0, 0)
-    out = dict(xs=np.zeros((s, n)), xls=np.zeros((s, n)), meas=np.zeros((f, 7)),
-               xhat=np.zeros((f, n)), xhat_lin=np.zeros((f, n)), us=np.zeros((f, 5)),
-               us_lin=np.zeros((f, 5)), status=np.zeros(f, dtype=np.int64))
-    return est, est, np.zeros(4), out
+    state = _LoopState(est, est, np.zeros(4), np.zeros(1), np.zeros(2, dtype=np.int64))
+    _call_loop(setup, errors, state, _outputs(1, 1, n, True), 0, 0)
 
 
-def _call_loop(setup: LoopSetup, errors: MeasurementErrors, est: tuple, est_lin: tuple,
-               integ: np.ndarray, out: dict[str, Any], k_start: int, k_stop: int) -> int:
+def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
+               out: dict[str, Any], k_start: int, k_stop: int) -> int:
     a = setup.arrays
     return loop_kernel.run_loop(
-        k_start, k_stop, setup.n_frames, setup.period, setup.samples_per_frame, setup.substeps_per_sample,
-        a["gains"], a["code"], a["prm"], a["K"], a["Ki"], a["x_ref"], a["r_ref"],
+        k_start, k_stop, setup.n_frames, setup.period, setup.samples_per_frame,
+        setup.substeps_per_sample, setup.integrator, setup.tolerance, state.step_size,
+        state.steps, a["gains"], a["code"], a["prm"], a["K"], a["Ki"], a["x_ref"], a["r_ref"],
         errors.ball, ~errors.dropout, errors.robot,
-        a["robot_delay"], a["ball_delay"], est, a["comp_robot"], a["comp_ball"], a["targs"],
+        a["robot_delay"], a["ball_delay"], state.est, a["comp_robot"], a["comp_ball"], a["targs"],
         a["Q"], a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
         a["max_consecutive"], a["linear_twin"], a["ad_sample"], a["bd_sample"], a["ad_frame"],
-        a["bd_frame"], est_lin, a["stop_bound"], integ, out["xs"], out["xls"], out["meas"],
-        out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"])
+        a["bd_frame"], state.est_lin, a["stop_bound"], state.integ, out["xs"], out["xls"],
+        out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"])
 
 
 def simulate(experiment: Any, design: Design | None = None, seed: int | None = None,
@@ -381,4 +395,5 @@ def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: Measurem
                        dropout=errors.dropout[:frames], robot=errors.robot[:frames]),
         status=raw["status"][:frames], counters=raw["counters"], completed=completed,
         metrics=metrics(xs), linear_metrics=metrics(xls) if linear else None,
-        contact=contact_check(t, xs, experiment.model_params), wall_time=wall)
+        contact=contact_check(t, xs, experiment.model_params), wall_time=wall,
+        integrator_steps=raw["steps"])

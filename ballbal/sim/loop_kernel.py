@@ -2,8 +2,9 @@
 
 One numba function, :func:`run_loop`, runs a whole simulation so that no Python code sits in the
 50 Hz loop. It reuses the compiled pieces of the model and the estimator, never a copy of their
-equations: ``plant.rhs`` (the plant) and ``estimation.replay_kernel.estimator_step`` (the EKF
-with delay compensation and the ball gate).
+equations: ``plant.rhs`` (the plant, integrated by ``sim.integrator.dopri5_hold`` or by
+``plant.rk4_inplace``) and ``estimation.replay_kernel.estimator_step`` (the EKF with delay
+compensation and the ball gate). Nothing in the loop allocates memory per frame.
 
 Timing (frame k at t_k = k T): the camera image and the robot pose are taken at t_k; they
 reach the estimator at frames k + ball_delay and k + robot_delay; the estimator's step k uses
@@ -13,38 +14,58 @@ controller then computes u_k = r_k - K (x_hat_k - x_ref,k) - K_i z_k, held until
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
 from ballbal.estimation.replay_kernel import estimator_step
-from ballbal.model.plant import rhs
+from ballbal.model.plant import rhs, rk4_inplace
+from ballbal.sim.integrator import dopri5_hold
 
 _jit = numba.njit(cache=True)
 
 
+#: ``integrator`` codes of ``run_loop``.
+INTEGRATORS = {"rk4": 0, "dopri5": 1}
+
+
 @_jit
-def _rk4_inplace(x, u, h, steps, gains, code, prm, k1, k2, k3, k4, y):
-    """``plant.rk4`` for ``steps`` steps of ``h`` s each (not in total), updating x (n,) in place
-    with the caller's stage buffers (each (n,)): the same arithmetic, no allocation per stage."""
+def _command(r, K, xh, x_ref, Ki, integ, out):
+    """out (5,) = r - K (xh - x_ref) - Ki integ, allocation-free (K (5, n), Ki (5, 2))."""
+    n = xh.shape[0]
+    for i in range(5):
+        acc = r[i] - Ki[i, 0] * integ[0] - Ki[i, 1] * integ[1]
+        for j in range(n):
+            acc -= K[i, j] * (xh[j] - x_ref[j])
+        out[i] = acc
+
+
+@_jit
+def _affine(a, x, b, u, out):
+    """out (n,) = a x + b u for a (n, n), b (n, 5); out must not be x."""
     n = x.shape[0]
-    for _ in range(steps):
-        rhs(x, u, gains, code, prm, k1)
-        for i in range(n):
-            y[i] = x[i] + 0.5 * h * k1[i]
-        rhs(y, u, gains, code, prm, k2)
-        for i in range(n):
-            y[i] = x[i] + 0.5 * h * k2[i]
-        rhs(y, u, gains, code, prm, k3)
-        for i in range(n):
-            y[i] = x[i] + h * k3[i]
-        rhs(y, u, gains, code, prm, k4)
-        for i in range(n):
-            x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += a[i, j] * x[j]
+        for j in range(5):
+            acc += b[i, j] * u[j]
+        out[i] = acc
+
+
+@_jit
+def _plate_kept(x, bound):
+    """True while x is finite and the ball's centre lies within +-bound (m) in x_B and y_B."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return abs(x[15]) <= bound and abs(x[16]) <= bound
 
 
 @_jit
 def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_sample,
-             gains, code, prm, K, Ki, x_ref, r_ref,
+             integrator, tol, step_size, steps, gains, code, prm, K, Ki, x_ref, r_ref,
              ball_noise, ball_present, robot_noise,
              robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
              d_max, nis_max, max_consecutive,
@@ -60,7 +81,10 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     Parameters (shapes; N = n_frames, S = N * samples_per_frame + 1 samples, n states)
     ----------
     period : T (s). samples_per_frame : output samples per period.
-    substeps_per_sample : RK4 steps between samples. gains, code, prm : the compiled plant.
+    substeps_per_sample : RK4 steps between samples (``integrator`` 0, ``INTEGRATORS``), or
+    for ``dopri5`` (1) its tolerance ``tol``, its next step size ``step_size`` (1,) (s) and
+    ``steps`` (int64 (2,)) counting accepted and rejected steps.
+    gains, code, prm : the compiled plant.
     K : (5, n) LQR gain. Ki : (5, 2) integral gain (zeros without integral action).
     x_ref : (N + 1, n) reference state at each frame. r_ref : (N + 1, 5) plate pose command.
     ball_noise : (N + 1, 2) camera error at each frame (noise + outliers). ball_present :
@@ -68,7 +92,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     robot_delay, ball_delay : frames from taking a measurement to its arrival.
     est, est_lin : estimator states (``new_estimator``) of the nonlinear loop and the twin.
     comp_robot, comp_ball : the delays the estimator compensates (0 for ``'none'``).
-    targs : the arguments of the EKF transition ``filter.plant_step_kernel`` after (x, u).
+    targs : the arguments of the EKF transition ``estimation.transition.plant_step_kernel`` after (x, u).
     Q (n, n), H (7, n), R (7, 7), R_ball (2, 2) : filter matrices. d_max (m, <= 0 disables),
     nis_max (inf disables), max_consecutive : the ball gate.
     linear_twin : run the linearised loop too. ad_sample, bd_sample : its ZOH model over one
@@ -84,21 +108,18 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     """
     n = xs.shape[1]
     h_sample = period / samples_per_frame
-    nan7 = np.full(7, np.nan)
     zr = np.zeros(5)
     zb = np.zeros(2)
     empty = np.zeros((n, n))
     empty_b = np.zeros((n, 5))
-    k1, k2, k3, k4, y = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    x, k1 = np.empty(n), np.empty(n)
     for k in range(k_start, min(k_stop, n_frames + 1)):
-        x = xs[k * samples_per_frame].copy()
-        xl = xls[k * samples_per_frame].copy()
+        x[:] = xs[k * samples_per_frame]
         # measurements taken now, and those that arrive now
-        meas[k, :5] = x[:5] + robot_noise[k]
-        if ball_present[k]:
-            meas[k, 5:7] = x[15:17] + ball_noise[k]
-        else:
-            meas[k, 5:7] = nan7[:2]
+        for i in range(5):
+            meas[k, i] = x[i] + robot_noise[k, i]
+        for i in range(2):
+            meas[k, 5 + i] = x[15 + i] + ball_noise[k, i] if ball_present[k] else np.nan
         if k == 0:
             xh = est[0]
             xh_l = est_lin[0]
@@ -116,33 +137,41 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
             status[k] = st
             if linear_twin:
                 if has_r:
-                    zr[:] = xls[kr * samples_per_frame, :5] + robot_noise[kr]
+                    for i in range(5):
+                        zr[i] = xls[kr * samples_per_frame, i] + robot_noise[kr, i]
                 if has_b:
-                    zb[:] = xls[kb * samples_per_frame, 15:17] + ball_noise[kb]
+                    for i in range(2):
+                        zb[i] = xls[kb * samples_per_frame, 15 + i] + ball_noise[kb, i]
                 xh_l, _, _ = estimator_step(est_lin, us_lin[k - 1], zr, has_r, zb, has_b, k,
                                             comp_robot, comp_ball, True, ad_frame, bd_frame,
                                             targs, Q, H, R, R_ball, d_max, nis_max,
                                             max_consecutive)
         xhat[k] = xh
-        us[k] = r_ref[k] - K @ (xh - x_ref[k]) - Ki @ integ[:2]
-        integ[:2] += period * (xh[15:17] - x_ref[k, 15:17])
+        _command(r_ref[k], K, xh, x_ref[k], Ki, integ[:2], us[k])
+        for i in range(2):
+            integ[i] += period * (xh[15 + i] - x_ref[k, 15 + i])
         if linear_twin:
             xhat_lin[k] = xh_l
-            us_lin[k] = r_ref[k] - K @ (xh_l - x_ref[k]) - Ki @ integ[2:]
-            integ[2:] += period * (xh_l[15:17] - x_ref[k, 15:17])
+            _command(r_ref[k], K, xh_l, x_ref[k], Ki, integ[2:], us_lin[k])
+            for i in range(2):
+                integ[2 + i] += period * (xh_l[15 + i] - x_ref[k, 15 + i])
         if k == n_frames:
             return -1
         # the plant over the period, zero-order hold
+        u = us[k]
+        if integrator == 1:  # the input jumped: the first stage afresh
+            rhs(x, u, gains, code, prm, k1)
         for j in range(samples_per_frame):
-            _rk4_inplace(x, us[k], h_sample / substeps_per_sample, substeps_per_sample, gains,
-                         code, prm, k1, k2, k3, k4, y)
+            if integrator == 1:
+                step_size[0] = dopri5_hold(x, u, h_sample, step_size[0], gains, code, prm, tol,
+                                           k1, steps)
+            else:
+                rk4_inplace(x, u, h_sample / substeps_per_sample, substeps_per_sample, gains,
+                            code, prm)
             i = k * samples_per_frame + j + 1
             xs[i] = x
             if linear_twin:
-                xl = ad_sample @ xl + bd_sample @ us_lin[k]
-                xls[i] = xl
-            if not (np.all(np.isfinite(x)) and abs(x[15]) <= stop_bound
-                    and abs(x[16]) <= stop_bound):
+                _affine(ad_sample, xls[i - 1], bd_sample, us_lin[k], xls[i])
+            if not _plate_kept(x, stop_bound):
                 return k + 1
     return -1
-
