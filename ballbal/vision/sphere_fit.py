@@ -39,12 +39,9 @@ def _consensus_kernel(rays, triplets, tol_rad, inliers):
         half = np.arccos(min(cos_half, 1.0))
         outer, inner = np.cos(half + tol_rad), np.cos(max(half - tol_rad, 0.0))
         score = 0
-        for i in range(n):
+        for i in range(n):  # branch-free: -2 outside, +1 on the cone, 0 inside
             cosine = rays[i, 0] * ax + rays[i, 1] * ay + rays[i, 2] * az
-            if cosine < outer:
-                score -= 2
-            elif cosine < inner:
-                score += 1
+            score += 3 * (cosine >= outer) - 2 - (cosine >= inner)
         if score > best_score:
             best_score = score
             best[0], best[1], best[2], best[3] = ax, ay, az, half
@@ -197,14 +194,44 @@ class SphereFit(NamedTuple):
     ----------
     centre : (3,) sphere centre, in the rays' frame, metres.
     inliers : (n,) rays used.
-    residuals : (k,) :func:`cone_residuals` at the inliers, metres.
-    jacobian : (k, 3) their Jacobian.
+    rms_m : RMS of :func:`cone_residuals` at the inliers, metres.
+    normal_matrix : (3, 3) J^T J of their Jacobian J (k, 3).
     """
 
     centre: np.ndarray
     inliers: np.ndarray
-    residuals: np.ndarray
-    jacobian: np.ndarray
+    rms_m: float
+    normal_matrix: np.ndarray
+
+
+@numba.njit(cache=True, nogil=True)
+def _sphere_kernel(rays, triplets, radius_m, tol_rad, trim_sigmas, floor_rad, max_rounds, keep):
+    """(centre x, y, z, sum of squared residuals, then J^T J row by row) of
+    :func:`robust_sphere_fit`; fills ``keep``; the sum is negative when there is no fit."""
+    out = np.zeros(13)
+    fit = _robust_kernel(rays, triplets, tol_rad, trim_sigmas, floor_rad, max_rounds, keep)
+    if fit[3] < 0:
+        out[3] = -1.0
+        return out
+    scale = radius_m / max(np.sin(fit[3]), 1e-9)
+    c = fit[:3] * scale
+    k = keep.sum()
+    res, jac = np.empty(k), np.empty((k, 3))
+    _cone_residuals_kernel(c, rays, radius_m, keep, res, jac)
+    out[:3] = c
+    out[3] = (res * res).sum()
+    out[4:] = (jac.T @ jac).ravel()
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def unit_rays(xy):
+    """Unit rays (n, 3) through normalized image points (n, 2) (x / z, y / z)."""
+    rays = np.empty((xy.shape[0], 3))
+    for i in range(xy.shape[0]):
+        scale = 1.0 / np.sqrt(xy[i, 0] * xy[i, 0] + xy[i, 1] * xy[i, 1] + 1.0)
+        rays[i, 0], rays[i, 1], rays[i, 2] = xy[i, 0] * scale, xy[i, 1] * scale, scale
+    return rays
 
 
 def robust_sphere_fit(rays: np.ndarray, radius_m: float, tol_rad: float, trim_sigmas: float,
@@ -217,12 +244,8 @@ def robust_sphere_fit(rays: np.ndarray, radius_m: float, tol_rad: float, trim_si
     """
     rays = np.ascontiguousarray(rays, dtype=np.float64)
     keep = np.empty(len(rays), np.bool_)
-    fit = _robust_kernel(rays, _triplets(len(rays)), float(tol_rad), float(trim_sigmas),
-                         float(floor_rad), int(max_rounds), keep)
-    if fit[3] < 0:
+    out = _sphere_kernel(rays, _triplets(len(rays)), float(radius_m), float(tol_rad),
+                         float(trim_sigmas), float(floor_rad), int(max_rounds), keep)
+    if out[3] < 0:
         return None
-    c = fit[:3] * (radius_m / max(np.sin(fit[3]), 1e-9))
-    k = int(keep.sum())
-    res, jac = np.empty(k), np.empty((k, 3))
-    _cone_residuals_kernel(c, rays, float(radius_m), keep, res, jac)
-    return SphereFit(c, keep, res, jac)
+    return SphereFit(out[:3], keep, float(np.sqrt(out[3] / keep.sum())), out[4:].reshape(3, 3))

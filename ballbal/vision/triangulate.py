@@ -17,11 +17,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+import numba
 import numpy as np
 
 from ballbal.vision.ball_model import ColourModel
 from ballbal.vision.detect import BallView, DetectorParams, find_ball
-from ballbal.vision.geometry import PinholeCamera, transform_points
+from ballbal.vision.geometry import PinholeCamera
 
 #: chi-square, 3 degrees of freedom, 99.9 %.
 CHI2_3DOF_999 = 16.27
@@ -59,20 +60,27 @@ class BallMeasurement:
 
 def view_in_world(view: BallView, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
     """Centre (3,) and covariance (3, 3) of one camera's estimate, in W."""
-    world_from_cam = camera.world_from_cam
-    rot = world_from_cam[:3, :3]
-    return transform_points(world_from_cam, view.centre_cam[None])[0], rot @ view.cov_cam @ rot.T
+    rot, t = camera.cam_from_world[:3, :3], camera.cam_from_world[:3, 3]
+    return (view.centre_cam - t) @ rot, rot.T @ view.cov_cam @ rot
 
 
-def fuse(p_a: np.ndarray, cov_a: np.ndarray, p_b: np.ndarray, cov_b: np.ndarray):
-    """Information-weighted mean (3,), covariance (3, 3) and squared Mahalanobis distance."""
+@numba.njit(cache=True, nogil=True)
+def _fuse_kernel(p_a, cov_a, p_b, cov_b):
     info_a, info_b = np.linalg.inv(cov_a), np.linalg.inv(cov_b)
     cov = np.linalg.inv(info_a + info_b)
     cov = 0.5 * (cov + cov.T)
     p = cov @ (info_a @ p_a + info_b @ p_b)
     diff = p_a - p_b
-    d2 = float(diff @ np.linalg.solve(cov_a + cov_b, diff))
+    d2 = diff @ np.linalg.solve(cov_a + cov_b, diff)
     return p, cov, d2
+
+
+def fuse(p_a: np.ndarray, cov_a: np.ndarray, p_b: np.ndarray, cov_b: np.ndarray):
+    """Information-weighted mean (3,), covariance (3, 3) and squared Mahalanobis distance of
+    two estimates (3,) with covariances (3, 3). Compiled: it runs for every stereo pair."""
+    p, cov, d2 = _fuse_kernel(*(np.ascontiguousarray(a, dtype=np.float64)
+                                for a in (p_a, cov_a, p_b, cov_b)))
+    return p, cov, float(d2)
 
 
 def triangulate(
