@@ -1,9 +1,11 @@
 """Ball finding + triangulation of one 659x493 Bayer stereo pair: ballbal vs HSV + HoughCircles.
 
-Both run on one core on the same rendered pairs (virtual rig, ball at ~1.5 m, brightness
-0.7..1.3, a quarter of the placements cut by the plate edge). Printed: median CPU time per pair
-(one thread: OpenCV and BLAS limited to one), 3-D error (RMS, 95th percentile, the share of
-pairs found), and the ratios. On a shared machine the best time is the closer to an idle core.
+Both run on one core (the process is pinned to one CPU; OpenCV, BLAS and numba limited to one
+thread) on the same rendered pairs (virtual rig, ball at ~1.5 m, brightness 0.7..1.3, a quarter
+of the placements cut by the plate edge); each pair is rendered just before it is measured, so
+the caches are as cold as after a camera's frame arrives. Printed: CPU time per pair (median,
+99th percentile, best), 3-D error (RMS and 95th percentile over the pairs found in both cameras;
+their share), and the ratios. On a shared machine the best time is the closer to an idle core.
 
     python benchmarks/bench_vision.py [--pairs N]
 
@@ -18,6 +20,7 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import time  # noqa: E402
@@ -34,7 +37,7 @@ from ballbal.vision.render import (  # noqa: E402
     default_virtual_stereo_rig,
     random_placement,
 )
-from ballbal.vision.triangulate import StereoBallFinder  # noqa: E402
+from ballbal.vision.triangulate import Quality, StereoBallFinder  # noqa: E402
 
 RADIUS = 0.122
 MODEL_PATH = Path(__file__).parents[1] / "balls" / "basketball.colour.yaml"
@@ -69,8 +72,10 @@ def hough_stereo(raw_l, raw_r, left, right, look):
 
 
 def ours_stereo(raw_l, raw_r, finder, predicted):
-    """ballbal, both cameras: centre (3,) in W, or None."""
-    return finder.measure(raw_l, raw_r, predicted).p_world
+    """ballbal, both cameras: centre (3,) in W, or None unless both views agree (a pair with
+    one camera lost counts as not found, as for the peer)."""
+    measurement = finder.measure(raw_l, raw_r, predicted)
+    return measurement.p_world if measurement.quality is Quality.OK else None
 
 
 def _timed(fn, *args):
@@ -83,8 +88,10 @@ def _timed(fn, *args):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=120)
+    parser.add_argument("--pairs", type=int, default=200)
     n_pairs = parser.parse_args().pairs
+    cpu = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
     cv2.setNumThreads(1)
     left, right = default_virtual_stereo_rig()
     look = SceneLook()
@@ -93,6 +100,8 @@ def main() -> None:
               BallScene(right, look, floor, np.random.default_rng(3)))
     finder = StereoBallFinder(left, right, load_colour_model(MODEL_PATH), RADIUS)
     rng = np.random.default_rng(4)
+    warm = [s.render(*random_placement(rng, RADIUS, occluded=False), RADIUS).image for s in scenes]
+    ours_stereo(*warm, finder, None)  # loads the compiled kernels: not part of a frame's time
     rows = {"ours (tracking ROI)": [], "ours (lost: whole image)": [], "HSV + HoughCircles": []}
     render_s = []
     for i in range(n_pairs):
@@ -110,7 +119,7 @@ def main() -> None:
             p, dt = _timed(fn, *args)
             rows[name].append((dt, None if p is None else np.linalg.norm(p - ball)))
 
-    print(f"{n_pairs} rendered 659x493 Bayer stereo pairs, ball at ~1.5 m, one core")
+    print(f"{n_pairs} rendered 659x493 Bayer stereo pairs, ball at ~1.5 m, one core (CPU {cpu})")
     print(f"render: median {1e3 * np.median(render_s):.2f} ms per camera frame")
     summary = {}
     for name, results in rows.items():
@@ -120,9 +129,10 @@ def main() -> None:
         rms = float(np.sqrt(np.mean(errors**2))) if len(errors) else float("nan")
         p95 = float(np.percentile(errors, 95)) if len(errors) else float("nan")
         summary[name] = (np.median(times), rms)
-        print(f"{name:26s} median {1e3 * np.median(times):6.2f} ms (best {1e3 * times.min():5.2f})   "
+        print(f"{name:26s} median {1e3 * np.median(times):5.2f} ms, p99 "
+              f"{1e3 * np.percentile(times, 99):5.2f}, best {1e3 * times.min():5.2f}   "
               f"found {100 * found:5.1f} %   "
-              f"3-D error RMS {1e3 * rms:7.2f} mm   95 % {1e3 * p95:7.2f} mm")
+              f"3-D error RMS {1e3 * rms:5.2f} mm, 95 % {1e3 * p95:5.2f} mm")
     ours_t, ours_rms = summary["ours (tracking ROI)"]
     peer_t, peer_rms = summary["HSV + HoughCircles"]
     print(f"ratio peer/ours: time {peer_t / ours_t:.1f}x, 3-D RMS error {peer_rms / ours_rms:.1f}x")
