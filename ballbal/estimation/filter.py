@@ -29,12 +29,13 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from ballbal.estimation import ekf
 from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel, Frame
-from ballbal.estimation.gating import BallGate, Reason
+from ballbal.estimation.gating import BallGate, Reason, chi2_threshold
+from ballbal.estimation.replay_kernel import CompiledReplay
+from ballbal.estimation.transition import PlantTransition
 from ballbal.model import plant, state
 from ballbal.model.params import ModelParams
 
@@ -111,6 +112,17 @@ class EstimatorSettings:
                              f"{self.max_consecutive_rejections!r}")
 
 
+def _compilable(model: FilterModel, settings: EstimatorSettings, robot_rows: slice,
+                ball_rows: slice) -> bool:
+    """Whether ``model`` is the plant's filter model in the layout the compiled kernel runs."""
+    H = model.H
+    return (settings.delay_compensation in ("replay", "none")
+            and isinstance(model.transition, PlantTransition) and model.h is None
+            and isinstance(H, np.ndarray) and H.shape == (state.N_OUTPUTS, model.n_states)
+            and np.array_equal(H, plant.output_matrix(model.n_states))
+            and robot_rows == state.OUT_POSE and ball_rows == state.OUT_BALL)
+
+
 def _is_number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -149,99 +161,6 @@ def initial_covariance(settings: EstimatorSettings, spin: bool) -> np.ndarray:
     if spin:
         std[state.SPIN] = settings.initial_std_spin
     return np.diag(std**2)
-
-
-@numba.njit(cache=True)
-def plant_step_kernel(x, u, dt, substeps, gains, code, prm, T_robot, F_robot):  # pragma: no cover
-    n = x.shape[0]
-    r = T_robot.shape[0]
-    x_next = plant.rk4(x, u, dt, substeps, gains, code, prm)
-    A = np.empty((n, n))
-    B = np.empty((n, u.shape[0]))
-    plant.jacobians_into(0.5 * (x + x_next), gains, code, prm, A, B)
-    # One RK4 step of the linearised system is T = sum_k (A h)^k / k!, k <= 4. The robot rows of
-    # T are constant (T_robot); the ball rows follow from rows_B(A^k) = rows_B(A^(k-1)) A.
-    h = dt / substeps
-    term = A[r:] * h
-    T_ball = term.copy()
-    for i in range(n - r):
-        T_ball[i, r + i] += 1.0
-    for k in range(2, 5):
-        term = (term @ A) * (h / k)
-        T_ball += term
-    F_ball = T_ball
-    if substeps > 1:
-        T = np.zeros((n, n))
-        T[:r, :r] = T_robot
-        T[r:] = T_ball
-        for _ in range(substeps - 1):
-            F_ball = F_ball @ T
-    F = np.zeros((n, n))
-    F[:r, :r] = F_robot
-    F[r:] = F_ball
-    return x_next, F
-
-
-@numba.njit(cache=True)
-def _plant_frame(x, P, u, z, Q, H, R, dt, substeps, gains, code, prm, T_robot,
-                 F_robot):  # pragma: no cover - compiled
-    x_pred, F = plant_step_kernel(x, u, dt, substeps, gains, code, prm, T_robot, F_robot)
-    P_pred = ekf.propagate_covariance_kernel(F, P, Q)
-    x_post, P_post, _, _, _, ok = ekf.masked_update_kernel(x_pred, P_pred, z, H @ x_pred, H, R,
-                                                           np.isfinite(z))
-    if not ok:
-        return x_pred, P_pred
-    return x_post, P_post
-
-
-@dataclass(frozen=True)
-class PlantTransition:
-    """The combined plant over one frame as an EKF transition ``(x, u) -> (x_next, F)``.
-
-    ``x_next`` is the plant's RK4 step (``plant.rk4``, ``substeps`` steps per frame, zero-order
-    hold; one step of 20 ms follows a 0.1 m pose step within 0.05 mm, far below the pose noise).
-    ``F`` is the Jacobian of that RK4 map with the analytic ``A = df/dx`` frozen at the frame's
-    midpoint ``(x + x_next) / 2``: exact for the robot rows (the inner loop is linear, they are
-    constant), and for the ball rows up to the change of A within the frame (second order).
-
-    Attributes
-    ----------
-    params : plant parameters. dt : frame time (s). substeps : RK4 steps per frame.
-    """
-
-    params: ModelParams
-    dt: float
-    substeps: int = 1
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be > 0 s, got {self.dt!r}")
-        if self.substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {self.substeps!r}")
-        c = plant.compiled(self.params)
-        a_robot, _ = plant.robot_matrices(self.params)
-        h = self.dt / self.substeps
-        stage = np.eye(state.N_ROBOT)
-        t_robot = np.eye(state.N_ROBOT)
-        for k in range(1, 5):
-            stage = stage @ a_robot * (h / k)
-            t_robot = t_robot + stage
-        object.__setattr__(self, "kernel_args", (float(self.dt), int(self.substeps), c.gains, c.code,
-                                           c.vector, t_robot,
-                                           np.linalg.matrix_power(t_robot, self.substeps)))
-
-    def __call__(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(x_next (n,), F (n, n)) for state x (n,) and input u (5,) held over the frame."""
-        return plant_step_kernel(x, u, *self.kernel_args)
-
-    def fused(self, Q: np.ndarray, H: np.ndarray, R: np.ndarray):
-        """``(x, P, u, z) -> (x, P)``: ``ekf.predict`` with this transition, then ``ekf.update``
-        with the linear output ``H`` (m, n), in one compiled call (NaN rows of z absent)."""
-        args = self.kernel_args
-
-        def predict_update(x, P, u, z):
-            return _plant_frame(x, P, u, z, Q, H, R, *args)
-        return predict_update
 
 
 def plant_model(params: ModelParams, settings: EstimatorSettings, dt: float,
@@ -314,13 +233,22 @@ class BallPlateEstimator:
     x0 : (n,) initial estimate at frame 0. P0 : (n, n) its covariance.
     robot_rows, ball_rows : slices of the measurement vector holding the robot pose and the
         ball position (default: the plant's output layout, pose 0-4, ball 5-6).
+    compiled : run the replay (and ``'none'``) in the compiled kernel
+        (:mod:`ballbal.estimation.replay_kernel`, the same equations without Python per frame)
+        when the model is the plant's (``plant_model``); None (default) does so where it can,
+        False always runs the generic steps of :mod:`ballbal.estimation.ekf`.
     """
 
     def __init__(self, model: FilterModel, settings: EstimatorSettings, x0: np.ndarray,
                  P0: np.ndarray, robot_rows: slice = state.OUT_POSE,
-                 ball_rows: slice = state.OUT_BALL) -> None:
+                 ball_rows: slice = state.OUT_BALL, compiled: bool | None = None) -> None:
         self.settings = settings
         compensate = settings.delay_compensation != "none"
+        self.compiled = compiled is not False and _compilable(model, settings, robot_rows,
+                                                              ball_rows)
+        if compiled and not self.compiled:
+            raise ValueError("the compiled estimator needs the plant's filter model "
+                             "(plant_model) and delay compensation 'replay' or 'none'")
         self._channels = (
             Channel(robot_rows, settings.robot_delay_frames if compensate else 0),
             Channel(ball_rows, settings.ball_delay_frames if compensate else 0))
@@ -335,6 +263,14 @@ class BallPlateEstimator:
         self._no_measurement = np.full(model.n_outputs, np.nan)
         self._report: tuple[str, np.ndarray, float] = ("absent", _NO_INNOVATION, np.nan)
         self.x, self.P = self._strategy.present_state()
+        self._kernel = None
+        if self.compiled:
+            nis_max = (None if settings.mahalanobis_gate is None
+                       else chi2_threshold(settings.mahalanobis_gate, 2))
+            self._kernel = CompiledReplay(
+                model.transition.kernel_args, model.Q, model.H, model.R, self.x, self.P,
+                self._channels[_ROBOT].delay, self._channels[_BALL].delay, settings.d_max,
+                nis_max, settings.max_consecutive_rejections)
 
     def step(self, u: np.ndarray, z_robot: np.ndarray | None,
              z_ball: np.ndarray | None) -> Estimate:
@@ -351,6 +287,10 @@ class BallPlateEstimator:
         -------
         Estimate at the present frame.
         """
+        if self._kernel is not None:
+            self.x, self.P, status, innovation, nis = self._kernel.step(u, z_robot, z_ball)
+            self.counters.count(status)
+            return Estimate(self.x, self.P, status, innovation, nis)
         self._report = ("absent", _NO_INNOVATION, np.nan)
         frame = self.counters.frames + 1
         if z_ball is not None:

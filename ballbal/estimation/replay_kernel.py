@@ -2,49 +2,206 @@
 
 :func:`estimator_step` is one camera frame of :class:`ballbal.estimation.filter.BallPlateEstimator`
 with ``FifoReplay`` (thesis 2.6.1) and ``BallGate``, rewritten over fixed arrays so that compiled
-loops (the closed-loop simulation) call it without Python in between. It reuses the compiled EKF
-pieces (``filter.plant_step_kernel``, ``ekf.propagate_covariance_kernel``,
-``ekf.innovation_kernel``, ``ekf.masked_update_kernel``); a test feeds the same measurements to
-``BallPlateEstimator`` and checks that both give the same estimates.
+loops (the closed-loop simulation) call it without Python in between, and the wrapper itself runs
+it for the plant model. The equations are those of :mod:`ballbal.estimation.ekf` (predict
+``F P F^T + Q``; Joseph-form update with the gain from a Cholesky solve), specialised to what the
+plant's filter has: H selects state rows (the plate pose and the ball position), and F is sparse
+(the robot inner loop's rows couple each axis' three states only). The products skip F's zero
+entries and the update indexes rows instead of multiplying by H; nothing is allocated per frame
+(the scratch arrays live in the estimator state). Tests feed the same measurements to
+``BallPlateEstimator`` on the generic path (``ekf.predict``/``ekf.update``) and check both agree.
 
 Estimator state (a tuple, see :func:`new_estimator`): anchor x (n,) and P (n, n); ring buffers of
 the frames after the anchor: inputs (B, 5), measurements (B, 7, NaN absent), "ball not yet
 gated" flags (B,); integers [frames in buffer, gate has reference, gate reference frame,
-consecutive rejections]; the gate reference (2,); counters [fused,
-absent, too_old, jump, innovation].
+consecutive rejections]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
+report [innovation x, innovation y, NIS] (3,) (NaN unless the measurement reached the gate); then
+scratch arrays (see :func:`new_estimator`).
 """
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
-from ballbal.estimation.ekf import innovation_kernel, masked_update_kernel, propagate_covariance_kernel
-from ballbal.estimation.filter import plant_step_kernel
+from ballbal.estimation.transition import plant_step_into, transition_scratch
 
 _jit = numba.njit(cache=True)
 
 
 #: Ball measurement status per frame (what happened to the ball measurement that arrived).
-STATUS_NAMES = ("absent", "fused", "too_old", "jump", "innovation")
-ABSENT, FUSED, TOO_OLD, JUMP, INNOVATION = range(5)
+STATUS_NAMES = ("absent", "fused", "too_old", "jump", "innovation", "non_finite")
+ABSENT, FUSED, TOO_OLD, JUMP, INNOVATION, NON_FINITE = range(6)
 #: Counter slots of an estimator, as ``STATUS_NAMES``.
-N_COUNTERS = 5
+N_COUNTERS = len(STATUS_NAMES)
+#: Outputs of the filter: the plate pose (5) and the ball position (2).
+_M = 7
 
 
 def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int) -> tuple:
-    """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n)."""
+    """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n).
+
+    After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
+    A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
+    form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
+    of each output; last the scratch of ``transition.plant_step_into``.
+    """
     b = max_delay + 1
-    return (np.array(x0, dtype=float), np.array(P0, dtype=float), np.zeros((b, 5)),
-            np.full((b, 7), np.nan), np.zeros(b, dtype=np.bool_), np.zeros(4, dtype=np.int64),
-            np.zeros(2), np.zeros(N_COUNTERS, dtype=np.int64))
+    x0 = np.array(x0, dtype=float)
+    n = x0.shape[0]
+    return (x0, np.array(P0, dtype=float), np.zeros((b, 5)), np.full((b, _M), np.nan),
+            np.zeros(b, dtype=np.bool_), np.zeros(4, dtype=np.int64), np.zeros(2),
+            np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
+            np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
+            np.zeros((_M, _M)), np.zeros((2, _M)), np.zeros((3, _M), dtype=np.int64),
+            transition_scratch(n))
 
 
 @_jit
-def _transition(x, u, linear, ad, bd, targs):
+def propagate(F, P, Q):
+    """P <- F P F^T + Q (n, n) in place, symmetrised."""
+    P[:, :] = F @ P @ F.T + Q
+    n = P.shape[0]
+    for i in range(n):
+        for c in range(i):
+            v = 0.5 * (P[i, c] + P[c, i])
+            P[i, c] = v
+            P[c, i] = v
+
+
+@_jit
+def _cholesky_inplace(L, k):
+    """L[:k, :k] (holding S in its lower triangle) <- its lower Cholesky factor; False if S is
+    not positive definite."""
+    for j in range(k):
+        d = L[j, j]
+        for a in range(j):
+            d -= L[j, a] * L[j, a]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, k):
+            v = L[i, j]
+            for a in range(j):
+                v -= L[i, a] * L[j, a]
+            L[i, j] = v / d
+    return True
+
+
+@_jit
+def _solve_lower(L, k, B):
+    """B[:k] (k, c) <- L^-1 B[:k] in place."""
+    for i in range(k):
+        for a in range(i):
+            f = L[i, a]
+            for j in range(B.shape[1]):
+                B[i, j] -= f * B[a, j]
+        scale = 1.0 / L[i, i]
+        for j in range(B.shape[1]):
+            B[i, j] *= scale
+
+
+@_jit
+def _solve_upper_transposed(L, k, B):
+    """B[:k] (k, c) <- L^-T B[:k] in place."""
+    for i in range(k - 1, -1, -1):
+        for a in range(i + 1, k):
+            f = L[a, i]
+            for j in range(B.shape[1]):
+                B[i, j] -= f * B[a, j]
+        scale = 1.0 / L[i, i]
+        for j in range(B.shape[1]):
+            B[i, j] *= scale
+
+
+@_jit
+def selection_update(x, P, z, rows, k, R, scratch):
+    """Joseph-form update in place with the outputs ``rows[:k]`` (state rows, H = I[rows]).
+
+    z (m,) holds the measurements of all outputs, indexed through ``out`` in ``scratch``; R (m, m)
+    their noise covariance. Returns (nis, applied); x (n,) and P (n, n) are left unchanged when S
+    is not positive definite. ``scratch`` = (A (n, n), K^T (m, n), L (m, m),
+    innovation and its whitened form (2, m), output indices (m,)) with the output index of each
+    used row in its last array.
+    """
+    A, Kt, L, yw, out = scratch
+    y, w = yw[0], yw[1]
+    n = x.shape[0]
+    for a in range(k):
+        for b in range(a + 1):
+            L[a, b] = 0.5 * (P[rows[a], rows[b]] + P[rows[b], rows[a]]) + 0.5 * (
+                R[out[a], out[b]] + R[out[b], out[a]])
+    if not _cholesky_inplace(L, k):
+        return np.nan, False
+    # K^T = S^-1 H P from two triangular solves (S = L L^T is never inverted); nis = |L^-1 y|^2
+    for a in range(k):
+        y[a] = z[out[a]] - x[rows[a]]
+        for c in range(n):
+            Kt[a, c] = P[rows[a], c]
+    nis = 0.0
+    for a in range(k):
+        v = y[a]
+        for b in range(a):
+            v -= L[a, b] * w[b]
+        w[a] = v / L[a, a]
+        nis += w[a] * w[a]
+    _solve_lower(L, k, Kt)
+    _solve_upper_transposed(L, k, Kt)
+    for c in range(n):
+        v = 0.0
+        for a in range(k):
+            v += Kt[a, c] * y[a]
+        x[c] += v
+    # Joseph form (I - K H) P (I - K H)^T + K R K^T. With A = (I - K H) P = P - K (H P) it is
+    # A + D K^T, D = K R - A H^T (n, k): two rank-k products, then symmetrised.
+    K = np.ascontiguousarray(Kt[:k].T)
+    HP = np.empty((k, n))
+    R_used = np.empty((k, k))
+    for a in range(k):
+        HP[a] = P[rows[a]]
+        for b in range(k):
+            R_used[a, b] = R[out[a], out[b]]
+    A[:, :] = P - K @ HP
+    D = K @ R_used
+    for i in range(n):
+        for a in range(k):
+            D[i, a] -= A[i, rows[a]]
+    P[:, :] = A + D @ Kt[:k]
+    for i in range(n):
+        for c in range(i):
+            v = 0.5 * (P[i, c] + P[c, i])
+            P[i, c] = v
+            P[c, i] = v
+    return nis, True
+
+
+@_jit
+def _state_rows(H, state_row):
+    """The state row each output of a selection H (m, n) reads; raises if H is not one."""
+    for r in range(H.shape[0]):
+        found = -1
+        for c in range(H.shape[1]):
+            if H[r, c] == 1.0 and found < 0:
+                found = c
+            elif H[r, c] != 0.0:
+                found = -2
+        if found < 0:
+            raise ValueError("the compiled estimator needs H to select state rows")
+        state_row[r] = found
+
+
+@_jit
+def _transition_into(x, u, linear, ad, bd, targs, F, scratch):
+    """x (n,) <- the state one frame on; F (n, n) <- its Jacobian (``transition.plant_step_into``,
+    or the linear model ad (n, n), bd (n, 5))."""
     if linear:
-        return ad @ x + bd @ u, ad
-    return plant_step_kernel(x, u, *targs)
+        x[:] = ad @ x + bd @ u
+        F[:, :] = ad
+    else:
+        plant_step_into(x.copy(), u, *targs, x, F, scratch)
 
 
 @_jit
@@ -68,12 +225,38 @@ def _gate(z, frame, nis, ints, last, d_max, nis_max, max_consecutive):
 
 
 @_jit
+def _ball_nis(P, y, rows, R_ball):
+    """NIS of the ball innovation y (2,) with S = P[rows, rows] + R_ball (2, 2); inf if S is not
+    positive definite."""
+    s00 = P[rows[0], rows[0]] + R_ball[0, 0]
+    s10 = 0.5 * (P[rows[1], rows[0]] + P[rows[0], rows[1]]) + 0.5 * (R_ball[1, 0] + R_ball[0, 1])
+    s11 = P[rows[1], rows[1]] + R_ball[1, 1]
+    if not s00 > 0.0:
+        return np.inf
+    l00 = np.sqrt(s00)
+    l10 = s10 / l00
+    d = s11 - l10 * l10
+    if not d > 0.0:
+        return np.inf
+    w0 = y[0] / l00
+    w1 = (y[1] - l10 * w0) / np.sqrt(d)
+    return w0 * w0 + w1 * w1
+
+
+@_jit
 def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_delay, ball_delay,
                    linear, ad, bd, targs, Q, H, R, R_ball,
                    d_max, nis_max, max_consecutive):
-    """One camera frame ``now`` (>= 1) of the replay estimator; returns (x (n,), P, status)."""
-    ax, aP, bu, bz, bunj, ints, last, counts = est
+    """One camera frame ``now`` (>= 1) of the replay estimator; returns (x (n,), P, status).
+
+    x and P are the estimator's scratch arrays: valid until its next step (copy to keep).
+    """
+    ax, aP, bu, bz, bunj, ints, last, counts, report = est[:9]
+    x, P, F, A, Kt, L, yw, ints_m = est[9:17]
+    tscratch = est[17]
+    rows, out, state_row = ints_m[0], ints_m[1], ints_m[2]
     nb = bu.shape[0]
+    _state_rows(H, state_row)
     max_delay = max(robot_delay, ball_delay)
     slot = now % nb
     bu[slot, :] = u
@@ -82,43 +265,99 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     ints[0] += 1
     oldest = now - ints[0] + 1
     status = ABSENT
+    report[:] = np.nan
     if has_robot:
         if now - robot_delay >= oldest:
             bz[(now - robot_delay) % nb, :5] = z_robot
     if has_ball:
         if now - ball_delay <= 0 or now - ball_delay < oldest:
             status = TOO_OLD
+        elif not (np.isfinite(z_ball[0]) and np.isfinite(z_ball[1])):
+            status = NON_FINITE
+            ints[3] += 1
         else:
             s = (now - ball_delay) % nb
             bz[s, 5], bz[s, 6] = z_ball[0], z_ball[1]
             bunj[s] = True
     complete = now - max_delay
-    x, P = ax, aP
+    x[:] = ax
+    P[:, :] = aP
     count = ints[0]
+    scratch = (A, Kt, L, yw, out)
     for i in range(count):
         time = oldest + i
         s = time % nb
-        x, F = _transition(x, bu[s], linear, ad, bd, targs)
-        P = propagate_covariance_kernel(F, P, Q)
+        _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
+        propagate(F, P, Q)
+        z = bz[s]
         if bunj[s]:
-            zb = bz[s, 5:7].copy()
-            y = zb - x[15:17]
-            nis = innovation_kernel(P, y, np.ascontiguousarray(H[5:7]), R_ball)[1]
-            reason = _gate(zb, time, nis, ints, last, d_max, nis_max, max_consecutive)
+            report[0] = z[5] - x[state_row[5]]
+            report[1] = z[6] - x[state_row[6]]
+            report[2] = _ball_nis(P, report, state_row[5:7], R_ball)
+            reason = _gate(z[5:7], time, report[2], ints, last, d_max, nis_max, max_consecutive)
             if reason == 0:
                 status = FUSED
             else:
                 status = reason
-                bz[s, 5] = np.nan
-                bz[s, 6] = np.nan
+                z[5] = np.nan
+                z[6] = np.nan
             bunj[s] = False
-        z = bz[s]
-        present = np.isfinite(z)
-        fused = masked_update_kernel(x, P, z, H @ x, H, R, present)
-        x, P = fused[0], fused[1]
+        k = 0
+        for r in range(_M):
+            if np.isfinite(z[r]):
+                rows[k] = state_row[r]
+                out[k] = r
+                k += 1
+        if k > 0:
+            selection_update(x, P, z, rows, k, R, scratch)
         if time <= complete:
             ax[:] = x
             aP[:, :] = P
             ints[0] -= 1
     counts[status] += 1
     return x, P, status
+
+
+class CompiledReplay:
+    """:func:`estimator_step` behind a Python interface, for ``BallPlateEstimator``.
+
+    Parameters
+    ----------
+    targs : ``PlantTransition.kernel_args``. Q (n, n), H (7, n) (a selection of state rows),
+        R (7, 7) : the filter model. x0 (n,), P0 (n, n) : the initial estimate.
+    robot_delay, ball_delay : frames the estimator compensates (0, 0 for ``'none'``).
+    d_max : jump test threshold (m) or None. nis_max : innovation gate bound (NIS) or None.
+    max_consecutive : rejections in a row after which a measurement is accepted.
+    """
+
+    def __init__(self, targs: tuple, Q: np.ndarray, H: np.ndarray, R: np.ndarray,
+                 x0: np.ndarray, P0: np.ndarray, robot_delay: int, ball_delay: int,
+                 d_max: float | None, nis_max: float | None, max_consecutive: int) -> None:
+        n = Q.shape[0]
+        self._est = new_estimator(x0, P0, max(robot_delay, ball_delay))
+        self._fixed = (robot_delay, ball_delay, False, np.zeros((n, n)), np.zeros((n, 5)),
+                       targs, np.ascontiguousarray(Q, dtype=float),
+                       np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(R, dtype=float),
+                       np.ascontiguousarray(R[5:7, 5:7], dtype=float),
+                       0.0 if d_max is None else float(d_max),
+                       math.inf if nis_max is None else float(nis_max), int(max_consecutive))
+        self._none_robot, self._none_ball = np.zeros(5), np.zeros(2)
+        self.frame = 0
+
+    def step(self, u: np.ndarray, z_robot: np.ndarray | None, z_ball: np.ndarray | None
+             ) -> tuple[np.ndarray, np.ndarray, str, np.ndarray, float]:
+        """One frame: (x (n,), P (n, n), ball status name, ball innovation (2,) or (0,), NIS)."""
+        self.frame += 1
+        has_robot, has_ball = z_robot is not None, z_ball is not None
+        zr = np.ascontiguousarray(z_robot, dtype=float) if has_robot else self._none_robot
+        zb = np.ascontiguousarray(z_ball, dtype=float) if has_ball else self._none_ball
+        x, P, status = estimator_step(self._est, np.ascontiguousarray(u, dtype=float), zr,
+                                      has_robot, zb, has_ball, self.frame, *self._fixed)
+        report = self._est[8]
+        reached = not math.isnan(report[2])
+        return (x.copy(), P.copy(), STATUS_NAMES[status], report[:2].copy() if reached
+                else _NO_INNOVATION, float(report[2]))
+
+
+_NO_INNOVATION = np.zeros(0)
+_NO_INNOVATION.flags.writeable = False

@@ -179,3 +179,49 @@ def test_covariance_stays_symmetric_positive_definite_on_the_plant(params):
             P = estimator.step(inputs[k], z_robot, z_ball).P
             np.testing.assert_array_equal(P, P.T)
             assert np.linalg.eigvalsh(P).min() > 0, (mode, k)
+
+
+@pytest.mark.parametrize("mode", ["replay", "none"])
+def test_compiled_estimator_equals_the_generic_steps(params, mode):
+    """The compiled replay against FifoReplay + BallGate + ekf.predict/update in Python, on a
+    rolling ball with outliers, a non-finite frame, dropouts and measurements from before the
+    start: estimates, covariances, statuses, innovations and counts."""
+    inputs, truth, taken = _rolling_ball_run(params, seed=4, frames=120)
+    rng = np.random.default_rng(4)
+    settings = EstimatorSettings(delay_compensation=mode)
+    model = plant_model(params, settings, DT)
+    x0, P0 = np.zeros(params.n_states), initial_covariance(settings, params.has_spin)
+    compiled = BallPlateEstimator(model, settings, x0, P0)
+    generic = BallPlateEstimator(model, settings, x0, P0, compiled=False)
+    assert compiled.compiled and not generic.compiled
+    statuses = set()
+    for k in range(len(inputs)):
+        z_robot = taken[k - 1, state.OUT_POSE] if rng.random() > 0.1 else None
+        z_ball = taken[k - 3, state.OUT_BALL].copy() if rng.random() > 0.1 else None
+        if z_ball is not None and rng.random() < 0.08:
+            z_ball += 0.3  # an outlier
+        if k == 60:
+            z_ball = np.array([np.nan, 0.0])
+        a = compiled.step(inputs[k], z_robot, z_ball)
+        b = generic.step(inputs[k], z_robot, z_ball)
+        assert a.ball == b.ball, k
+        statuses.add(a.ball)
+        np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.P, b.P, rtol=1e-9, atol=1e-18)
+        np.testing.assert_allclose(a.ball_innovation, b.ball_innovation, rtol=0, atol=1e-12)
+        assert np.isnan(a.ball_nis) == np.isnan(b.ball_nis)
+        if not np.isnan(a.ball_nis):
+            assert a.ball_nis == pytest.approx(b.ball_nis, rel=1e-9)
+    assert {"fused", "absent", "non_finite"} | ({"too_old"} if mode == "replay" else set()) <= statuses
+    assert statuses & {"jump", "innovation"}
+    assert compiled.counters == generic.counters
+
+
+def test_compiled_estimator_is_refused_for_a_model_it_cannot_run(params):
+    settings = EstimatorSettings(delay_compensation="augmented")
+    model = plant_model(params, settings, DT)
+    with pytest.raises(ValueError, match="compiled estimator"):
+        BallPlateEstimator(model, settings, np.zeros(params.n_states),
+                           initial_covariance(settings, params.has_spin), compiled=True)
+    assert not BallPlateEstimator(model, settings, np.zeros(params.n_states),
+                                  initial_covariance(settings, params.has_spin)).compiled

@@ -16,12 +16,14 @@ from ballbal.sim.output import ball_estimation_rms
 
 
 def _reference_estimates(result):
-    """Feed the run's recorded measurements and commands to BallPlateEstimator."""
+    """Feed the run's recorded measurements and commands to BallPlateEstimator's generic path
+    (the pure EKF steps, FifoReplay and BallGate in Python)."""
     e = result.experiment
     params = e.model_params
     model = est_filter.plant_model(params, e.estimator, result.design.sample_time)
     est = est_filter.BallPlateEstimator(model, e.estimator, result.states[0],
-                                        est_filter.initial_covariance(e.estimator, params.has_spin))
+                                        est_filter.initial_covariance(e.estimator, params.has_spin),
+                                        compiled=False)
     out = [est.x.copy()]
     db, dr = e.delay.ball_frames, e.delay.robot_frames
     for k in range(1, len(result.frame_t)):
