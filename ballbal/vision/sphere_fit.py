@@ -17,39 +17,51 @@ import numba
 import numpy as np
 
 
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _cone_score(x, y, z, ax, ay, az, outer, inner):
+    """Support of a cone hypothesis by rays (x, y, z each (n,)): -2 per ray outside the
+    cone's band (cosine to the axis below ``outer``), +1 per ray on it, 0 inside."""
+    score = 0
+    for i in range(x.shape[0]):
+        cosine = x[i] * ax + y[i] * ay + z[i] * az
+        score += 3 * (cosine >= outer) - 2 - (cosine >= inner)
+    return score
+
+
 @numba.njit(cache=True, nogil=True)
 def _consensus_kernel(rays, triplets, tol_rad, inliers):
     """Best hypothesis of :func:`consensus_cone`: fills ``inliers`` (n,), returns axis, half.
 
     The tips of unit rays on a cone around the origin lie on a circle: the normal of the plane
     through three tips is the axis, its distance from the origin the cosine of the half angle.
+    The band of a hypothesis is half +- tol_rad, its bounds' cosines by the angle-sum formulas.
     """
-    n = rays.shape[0]
-    best_score, best = -(10**9), np.zeros(4)  # axis x, y, z, half angle
+    x, y, z = rays[:, 0].copy(), rays[:, 1].copy(), rays[:, 2].copy()
+    cos_tol, sin_tol = np.cos(tol_rad), np.sin(tol_rad)
+    best_score, best = -(10**9), np.zeros(6)  # axis x, y, z, cos half, outer, inner
     for t in range(triplets.shape[0]):
         i0, i1, i2 = triplets[t, 0], triplets[t, 1], triplets[t, 2]
-        px, py, pz = rays[i1, 0] - rays[i0, 0], rays[i1, 1] - rays[i0, 1], rays[i1, 2] - rays[i0, 2]
-        qx, qy, qz = rays[i2, 0] - rays[i0, 0], rays[i2, 1] - rays[i0, 1], rays[i2, 2] - rays[i0, 2]
+        px, py, pz = x[i1] - x[i0], y[i1] - y[i0], z[i1] - z[i0]
+        qx, qy, qz = x[i2] - x[i0], y[i2] - y[i0], z[i2] - z[i0]
         ax, ay, az = py * qz - pz * qy, pz * qx - px * qz, px * qy - py * qx
         norm = max(np.sqrt(ax * ax + ay * ay + az * az), 1e-12)
         ax, ay, az = ax / norm, ay / norm, az / norm
-        cos_half = ax * rays[i0, 0] + ay * rays[i0, 1] + az * rays[i0, 2]
+        cos_half = ax * x[i0] + ay * y[i0] + az * z[i0]
         if cos_half < 0:
             ax, ay, az, cos_half = -ax, -ay, -az, -cos_half
-        half = np.arccos(min(cos_half, 1.0))
-        outer, inner = np.cos(half + tol_rad), np.cos(max(half - tol_rad, 0.0))
-        score = 0
-        for i in range(n):  # branch-free: -2 outside, +1 on the cone, 0 inside
-            cosine = rays[i, 0] * ax + rays[i, 1] * ay + rays[i, 2] * az
-            score += 3 * (cosine >= outer) - 2 - (cosine >= inner)
+        cos_half = min(cos_half, 1.0)
+        sin_half = np.sqrt(1.0 - cos_half * cos_half)
+        outer = cos_half * cos_tol - sin_half * sin_tol  # cos(half + tol)
+        inner = cos_half * cos_tol + sin_half * sin_tol if sin_half > sin_tol else 1.0
+        score = _cone_score(x, y, z, ax, ay, az, outer, inner)
         if score > best_score:
             best_score = score
-            best[0], best[1], best[2], best[3] = ax, ay, az, half
-    outer, inner = np.cos(best[3] + tol_rad), np.cos(max(best[3] - tol_rad, 0.0))
-    for i in range(n):
-        cosine = rays[i, 0] * best[0] + rays[i, 1] * best[1] + rays[i, 2] * best[2]
-        inliers[i] = outer <= cosine < inner
-    return best
+            best[0], best[1], best[2], best[3], best[4], best[5] = ax, ay, az, cos_half, outer, inner
+    for i in range(x.shape[0]):
+        cosine = x[i] * best[0] + y[i] * best[1] + z[i] * best[2]
+        inliers[i] = best[4] <= cosine < best[5]
+    best[3] = np.arccos(best[3])
+    return best[:4]
 
 
 @numba.njit(cache=True, nogil=True)
