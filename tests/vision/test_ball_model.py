@@ -10,6 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 from ballbal.cli import app
+from ballbal.cli_vision_ball import circle_through
+from ballbal.report import mark_ball
 from ballbal.errors import ConfigError
 from ballbal.vision.ball_model import (
     colour_model_path,
@@ -170,14 +172,16 @@ def test_train_ball_reads_a_marks_file(training_files, tmp_path):
     ("case", "match"),
     [
         ("mismatch", "2 images but 1 marks"),
-        ("no_marks", "no marks"),
+        ("no_marks", "no marks and no display (DISPLAY and WAYLAND_DISPLAY are not set)"),
         ("bad_mark", "must be 'x,y,r'"),
         ("unreadable", "cannot read as an image"),
         ("outside", "lies outside the 659x493 image"),
         ("gray", "not a colour image"),
     ],
 )
-def test_train_ball_user_errors_are_one_line(training_files, tmp_path, case, match):
+def test_train_ball_user_errors_are_one_line(training_files, tmp_path, monkeypatch, case, match):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     preset, paths, marks = training_files
     args = [preset, *paths, "--mark", marks[0], "--mark", marks[1]]
     if case == "mismatch":
@@ -197,3 +201,71 @@ def test_train_ball_user_errors_are_one_line(training_files, tmp_path, case, mat
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and match in lines[0], result.output
     assert "Traceback" not in result.output
+
+
+def test_circle_through_clicked_points():
+    phi = np.array([0.3, 1.9, 4.0])
+    points = np.column_stack([120.0 + 35.0 * np.cos(phi), 80.0 + 35.0 * np.sin(phi)])
+    np.testing.assert_allclose(circle_through(points), (120.0, 80.0, 35.0))
+    phi = np.linspace(0.0, 5.0, 12)
+    noisy = np.column_stack([200 + 50 * np.cos(phi), 150 + 50 * np.sin(phi)])
+    noisy += np.random.default_rng(0).normal(0.0, 0.5, noisy.shape)
+    np.testing.assert_allclose(circle_through(noisy), (200.0, 150.0, 50.0), atol=0.6)
+    with pytest.raises(ValueError, match="3 or more points, got 2"):
+        circle_through(points[:2])
+    with pytest.raises(ValueError, match="on a line"):
+        circle_through([[0, 0], [1, 1], [2, 2]])
+
+
+def _outline(mark, n=8):
+    x, y, r = (float(v) for v in mark.split(","))
+    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return np.column_stack([x + r * np.cos(phi), y + r * np.sin(phi)])
+
+
+def test_train_ball_marks_by_mouse_where_a_display_exists(training_files, monkeypatch):
+    preset, paths, marks = training_files
+    shown = []
+
+    def fake_clicks(images, names):
+        shown.extend(names)
+        return [_outline(m) for m in marks]
+
+    monkeypatch.setattr(mark_ball, "no_display_reason", lambda: None)
+    monkeypatch.setattr(mark_ball, "click_outlines", fake_clicks)
+    result = _run([preset, *paths])
+    assert result.exit_code == 0, result.output
+    assert shown == [str(p) for p in paths]
+    assert "marks (for --marks FILE next time):" in result.output
+    assert f"{marks[0]}  # {paths[0]}" in result.output
+    clicked = load_colour_model(colour_model_path(preset))
+    assert _run([preset, *paths, "--mark", marks[0], "--mark", marks[1]]).exit_code == 0
+    typed = load_colour_model(colour_model_path(preset))
+    np.testing.assert_allclose(clicked.mean_rg, typed.mean_rg, atol=1e-4)
+
+
+@pytest.mark.parametrize(("clicks", "match"), [
+    (None, "matplotlib has no interactive backend"),
+    ([np.zeros((2, 2))] * 2, "view0.png: marking the ball's outline: a circle needs 3 or more"),
+])
+def test_mouse_marking_failures_are_one_line(training_files, monkeypatch, clicks, match):
+    preset, paths, _ = training_files
+    monkeypatch.setattr(mark_ball, "no_display_reason", lambda: None)
+    monkeypatch.setattr(mark_ball, "click_outlines", lambda images, names: clicks)
+    result = _run([preset, *paths])
+    assert result.exit_code == 1
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and match in lines[0], result.output
+
+
+def test_no_window_without_an_interactive_backend(monkeypatch):
+    import matplotlib.pyplot as plt
+
+    plt.switch_backend("agg")
+    assert mark_ball.click_outlines([np.zeros((4, 4, 3), np.uint8)], ["x"]) is None
+    monkeypatch.setattr("sys.platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert "DISPLAY" in mark_ball.no_display_reason()
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert mark_ball.no_display_reason() is None
