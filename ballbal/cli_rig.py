@@ -66,5 +66,8 @@ def register(app: typer.Typer) -> None:
         from ballbal.rig.analyze import analyze_run
 
         doc = analyze_run(run_dir, figures=figures)
+        reason = doc.pop("vision_delay_undetermined", None)
         for key, value in doc.items():
+            if key == "vision_delay_s" and reason:
+                value = f"undetermined ({reason})"
             print(f"{key}: {value if value is None or isinstance(value, str) else f'{value:.4g}'}")

@@ -26,7 +26,10 @@ the plate's measured position delayed by tau -- the ball moves with the plate, s
 ``p_world - q(t - tau)`` about its mean is smallest at the true delay (a ball fixed to the plate
 makes it the camera noise; a ball held near its reference adds its small motion on the plate;
 at a wrong lag the plate's motion over the lag error adds). The largest 10 % are trimmed. It
-needs plate motion (a set-point step, a circle); the excitation is reported. Then the
+needs plate motion (a set-point step, a circle); the excitation is reported, and without enough
+of it (the spread one frame off its minimum less than :data:`MIN_DELAY_CONTRAST` times the
+minimum, or the minimum at an end of the searched lags) the delay is reported undetermined,
+with the reason, instead of a number. Then the
 simulation overlay (thesis 5.4): the run's experiment simulated from the ball's state at the
 catch, over the same time, beside the run.
 """
@@ -209,6 +212,7 @@ def run_metrics(run: RunData, series: RunSeries | None) -> dict[str, Any]:
                                         if series.ball_source == "truth" else None)
     end = [e for e in run.events if e.get("kind") == "end"]
     transitions = [e for e in run.events if e.get("kind") == "transition"]
+    priorities = [e for e in run.events if e.get("message") == "priorities"]
     doc["run"] = {
         "ball_source": series.ball_source if series is not None else None,
         "balanced_s": float(series.frame_t[-1]) if series is not None else 0.0,
@@ -218,6 +222,8 @@ def run_metrics(run: RunData, series: RunSeries | None) -> dict[str, Any]:
                               for q in sorted(set(steps["fri_quality"]))},
         "transitions": [{k: e[k] for k in ("t", "from", "to", "cause")} for e in transitions],
         "end": end[0] if end else None,
+        "priorities": ({k: priorities[0].get(k) for k in ("loop", "loop_realtime", "fri_realtime")}
+                       if priorities else None),
         "latency": {"frame_to_fri_command": _percentiles(lat["frame_to_fri"]),
                     "loop_arrival_to_command": _percentiles(lat["loop"]),
                     "fri_answer": _percentiles(lat["fri_answer"])},
@@ -269,9 +275,19 @@ def latency_text(doc: dict[str, Any]) -> str:
 
 # --- analysis ------------------------------------------------------------------------------------
 
-def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) -> dict[str, Any]:
+#: The delay is determined only where the fit one frame (20 ms) off the minimum is this much
+#: worse: a plate that hardly moves (a ball held at a still set-point) leaves the spread nearly
+#: flat over all lags (within ~4 % on the virtual rig), its minimum set by the ball's own small
+#: motion and the noise; a set-point step or a plate moving a few cm makes it 2 to 12 times worse.
+MIN_DELAY_CONTRAST = 1.2
+
+
+def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005,
+                 frame: float = 0.02) -> dict[str, Any]:
     """The vision delay (s) from the ball in W vs the plate's measured position; see the module
-    docstring. Returns the estimate, the cost curve and the excitation (plate speed RMS, m/s)."""
+    docstring. Returns the estimate (``delay_s``; None when undetermined, ``undetermined`` then
+    says why), the cost curve, its ``contrast`` (the cost one ``frame`` off the minimum over the
+    minimum) and the excitation (plate speed RMS, m/s)."""
     steps = run.steps
     t = steps["t"].to_numpy(float)
     plate = steps[["msr_x_P", "msr_y_P", "msr_z_P"]].to_numpy(float)
@@ -280,7 +296,8 @@ def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) ->
     t_ball = seen["t"].to_numpy(float)
     ball = seen[["p_world_x", "p_world_y", "p_world_z"]].to_numpy(float)
     if len(t_ball) < 20:
-        raise UserError(f"{run.directory}: too few ball measurements ({len(t_ball)}) for the delay")
+        raise UserError(f"{run.directory}: too few ball measurements ({len(t_ball)}) while the "
+                        f"ball was held (BALANCE) for the delay")
     lags = np.arange(0.0, max_delay + step / 2, step)
     cost = np.empty(len(lags))
     for i, lag in enumerate(lags):
@@ -296,11 +313,24 @@ def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) ->
         denominator = c0 - 2 * c1 + c2
         if denominator > 0:
             estimate += step * 0.5 * (c0 - c2) / denominator
+    off = int(round(frame / step))
+    contrast = float(min(cost[max(best - off, 0)], cost[min(best + off, len(lags) - 1)])
+                     / max(cost[best], 1e-300))
+    undetermined = None
+    if contrast < MIN_DELAY_CONTRAST:
+        undetermined = (f"the fit one frame off the best lag is only {100 * (contrast - 1):.1f} % "
+                        f"worse (needs {100 * (MIN_DELAY_CONTRAST - 1):.0f} %): the plate moved "
+                        f"too little; a set-point step or a circle in the experiment excites it")
+    elif not off <= best < len(lags) - off:
+        undetermined = (f"the best lag {1e3 * lags[best]:.1f} ms lies within a frame of the "
+                        f"searched range's end (0..{1e3 * max_delay:g} ms)")
     speed = np.linalg.norm(np.gradient(plate[:, :2], t, axis=0), axis=1)
     stamped = (steps["t"] - steps["t_capture"]).to_numpy(float)
     stamped = stamped[np.isfinite(stamped)]
-    return {"delay_s": estimate, "stamped_delay_s": float(np.median(stamped)) if stamped.size
-            else None, "plate_speed_rms_m_s": float(np.sqrt(np.mean(speed**2))),
+    return {"delay_s": None if undetermined else estimate, "undetermined": undetermined,
+            "contrast": contrast,
+            "stamped_delay_s": float(np.median(stamped)) if stamped.size else None,
+            "plate_speed_rms_m_s": float(np.sqrt(np.mean(speed**2))),
             "lags_s": lags, "cost": cost}
 
 
@@ -338,7 +368,9 @@ def analyze_run(directory: Path, figures: bool = True) -> dict[str, Any]:
     configured = [e.get("settings", {}).get("latency") for e in run.events
                   if e.get("message") == "virtual rig started"]
     overlay = simulation_overlay(run)
-    doc = {"vision_delay_s": delay["delay_s"], "stamped_delay_s": delay["stamped_delay_s"],
+    doc = {"vision_delay_s": delay["delay_s"],
+           "vision_delay_undetermined": delay["undetermined"],
+           "delay_contrast": delay["contrast"], "stamped_delay_s": delay["stamped_delay_s"],
            "configured_delay_s": configured[0] if configured else None,
            "plate_speed_rms_m_s": delay["plate_speed_rms_m_s"],
            "simulation_ball_rms_difference_m": (overlay["ball_rms_difference_m"]
@@ -347,8 +379,9 @@ def analyze_run(directory: Path, figures: bool = True) -> dict[str, Any]:
     if figures:
         from ballbal.report.rig_plots import plot_delay, plot_overlay
 
-        plot_delay(delay["lags_s"], delay["cost"], delay["delay_s"],
-                   run.directory / "delay.png", run.experiment.name)
+        if delay["delay_s"] is not None:  # (an undetermined delay has no line to draw)
+            plot_delay(delay["lags_s"], delay["cost"], delay["delay_s"],
+                       run.directory / "delay.png", run.experiment.name)
         if overlay is not None:
             plot_overlay(overlay["series"], overlay["simulation"], run.directory / "overlay.png",
                          run.experiment.name)

@@ -11,8 +11,13 @@ few microseconds per millisecond.
 
 The two processes share one block of memory (:class:`_Block`, float64 words):
 
-- the target pose, written by the loop under a sequence word (odd while writing), relayed to
-  the session within ``relay_period``;
+- the target pose, written by the loop under a sequence word (odd while writing). The FRI
+  thread itself takes it into the session when a KRC packet arrives, before it computes the
+  answer (:class:`FriTap`'s ``on_packet``), so a new target rides on the very next answer: the
+  frame -> command latency gains nothing from the hand-over but the wait for that packet (at
+  most one FRI cycle), where a relay thread polling every ``relay_period`` added up to that
+  period and its scheduling delay on top. The FRI thread never waits for the loop: a target
+  caught mid-write is taken at the next packet;
 - the latest feedback (time, state, quality, power, commanding, KRL slots, measured and sent
   frames), written by the relay under a sequence word, read by the loop without locks;
 - requests (command mode, monitor mode, stop) as counters;
@@ -79,16 +84,20 @@ class FriTap:
     clock : the loop's monotonic clock, s.
     size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
     ring, count : the (size, 14) float64 ring and the (1,) int64 counter to write into.
+    on_packet : called (no arguments, in the FRI thread) when datagrams arrived, after their
+        receive time is stamped and before the session answers them.
     """
 
     def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192,
-                 ring: np.ndarray | None = None, count: np.ndarray | None = None) -> None:
+                 ring: np.ndarray | None = None, count: np.ndarray | None = None,
+                 on_packet: Callable[[], None] | None = None) -> None:
         self.transport = transport
         self._clock = clock
         self.ring = np.zeros((size, 14)) if ring is None else ring
         self.size = len(self.ring)
         self.count = np.zeros(1, dtype=np.int64) if count is None else count
         self._received = math.nan
+        self._on_packet = on_packet
 
     @property
     def written(self) -> int:
@@ -99,12 +108,16 @@ class FriTap:
         data = self.transport.recv(timeout)
         if data is not None:
             self._received = self._clock()
+            if self._on_packet is not None:
+                self._on_packet()
         return data
 
     def drain(self) -> Any:
         queued = self.transport.drain()
         if queued:
             self._received = self._clock()
+            if self._on_packet is not None:
+                self._on_packet()
         return queued
 
     @property
@@ -143,9 +156,31 @@ def _read_consistent(control: np.ndarray, seq: int, part: slice | int) -> Any:
             return value
 
 
+class _TargetTaker:
+    """The FRI thread's side of the target hand-over (see the module docstring): a new target
+    in the block goes to the session; one caught mid-write waits for the next packet."""
+
+    def __init__(self, control: np.ndarray) -> None:
+        self._c = control
+        self._seen = 0.0
+        self.session: Any = None
+
+    def __call__(self) -> None:
+        c = self._c
+        seq = c[_TARGET_SEQ]
+        if seq == self._seen or int(seq) % 2 or self.session is None:
+            return
+        pose = c[_TARGET].copy()
+        if c[_TARGET_SEQ] != seq:  # overwritten while copied
+            return
+        self._seen = seq
+        self.session.set_target_pose(pose)
+
+
 def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limits: dict,
            ramp_time: float, relay_period: float, parent: int, conn) -> None:
-    """The child: the FRI client on a UDP transport, and the relay to the shared block."""
+    """The child: the FRI client on a UDP transport (taking targets at each packet), and the
+    relay of requests and feedback to the shared block."""
     from ballbal.robot.fri_client import ClientConfig, FriClient, raise_to_realtime
     from ballbal.robot.limits import CartesianLimits
     from ballbal.robot.transport import UdpTransport
@@ -159,18 +194,17 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
         conn.send(("error", str(error)))
         return
     conn.send(("port", transport.local_address[1]))
-    tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count)
+    taker = _TargetTaker(c)
+    tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count, on_packet=taker)
     config = ClientConfig(limits=CartesianLimits(**limits), ramp_time=ramp_time)
-    client = FriClient(tap, config, clock=time.monotonic).start()
-    session = client.session
+    client = FriClient(tap, config, clock=time.monotonic)
+    session = taker.session = client.session
+    client.start()
     raise_to_realtime(priority=9)  # the relay: never preempted while it holds the lock
-    seen = {"target": 0.0, "start": 0.0, "stop": 0.0}
+    seen = {"start": 0.0, "stop": 0.0}
     try:
         while c[_STOP] == 0 and os.getppid() == parent:
             time.sleep(relay_period)
-            if c[_TARGET_SEQ] != seen["target"]:
-                seen["target"] = c[_TARGET_SEQ]
-                session.set_target_pose(_read_consistent(c, _TARGET_SEQ, _TARGET))
             for key, word, request in (("start", _REQUEST_START, session.request_command_mode),
                                        ("stop", _REQUEST_STOP, session.request_monitor_mode)):
                 if c[word] != seen[key]:
@@ -213,8 +247,8 @@ class FriProcess:
     peer : (host, port or None) of the KRC.
     limits : the Cartesian limits every command passes.
     ramp_time : s of the velocity ramp after entering command mode.
-    relay_period : s between relays of target, requests and feedback (adds up to this much to
-        the frame -> command latency).
+    relay_period : s between relays of requests and feedback (the feedback the loop reads is
+        at most this much older than the last packet; targets do not wait for the relay).
     timeout : s to wait for the child to bind its port.
     """
 

@@ -109,26 +109,39 @@ class Vision:
 
 
 class PoseHistory:
-    """The last :data:`_HISTORY` measured plate poses with their times, for interpolation."""
+    """The last :data:`_HISTORY` measured plate poses with their times, for interpolation.
+
+    Samples sit in time order in one buffer of twice that length (slid back when full), so
+    :meth:`at` is one binary search and one blend, not a reordering per call."""
 
     def __init__(self) -> None:
-        self.t = np.full(_HISTORY, -math.inf)
-        self.pose = np.zeros((_HISTORY, 5))
-        self._n = 0
+        self._t = np.empty(2 * _HISTORY)
+        self._pose = np.empty((2 * _HISTORY, 5))
+        self._start = self._end = 0
 
     def add(self, t: float, pose: np.ndarray) -> None:
-        if self._n and t <= self.t[(self._n - 1) % _HISTORY]:
+        if self._end and t <= self._t[self._end - 1]:
             return
-        self.t[self._n % _HISTORY], self.pose[self._n % _HISTORY] = t, pose
-        self._n += 1
+        if self._end == len(self._t):  # slide the newest _HISTORY - 1 to the front
+            keep = slice(self._end - _HISTORY + 1, self._end)
+            self._t[:_HISTORY - 1], self._pose[:_HISTORY - 1] = self._t[keep], self._pose[keep]
+            self._start, self._end = 0, _HISTORY - 1
+        self._t[self._end], self._pose[self._end] = t, pose
+        self._end += 1
+        self._start = max(self._start, self._end - _HISTORY)
 
     def at(self, t: float) -> np.ndarray | None:
         """(5,) pose at ``t`` (linear interpolation; the nearest end outside), None if empty."""
-        if not self._n:
+        start, end = self._start, self._end
+        if end == start:
             return None
-        order = np.arange(self._n - min(self._n, _HISTORY), self._n) % _HISTORY
-        times, poses = self.t[order], self.pose[order]
-        return np.array([np.interp(t, times, poses[:, k]) for k in range(5)])
+        k = start + int(np.searchsorted(self._t[start:end], t))
+        if k == start:
+            return self._pose[start].copy()
+        if k == end:
+            return self._pose[end - 1].copy()
+        t0, t1 = self._t[k - 1], self._t[k]
+        return self._pose[k - 1] + ((t - t0) / (t1 - t0)) * (self._pose[k] - self._pose[k - 1])
 
 
 def warm_up(experiment: Any, period: float) -> None:
@@ -194,7 +207,9 @@ class RigLoop:
         self.supervisor = Supervisor(settings.supervisor, home, start if moved else None)
         self.history.add(feedback.time, start)
         self._u_model = start - home  # the command held so far, model coordinates
+        self._start_frame = lim.frame_from_pose(home)  # the limit coordinates' origin
         self._sent = start.copy()
+        self._sent_c = self._coordinates(start)  # limit coordinates of the last command
         self._sent_step = np.zeros(6)
         self._integral = np.zeros(2)
         self._balance_since: float | None = None
@@ -247,6 +262,10 @@ class RigLoop:
             self.estimator.step(self._u_model, None, None)
             self.counts["skipped_frames"] += 1
 
+    def _coordinates(self, pose: np.ndarray) -> np.ndarray:
+        """(6,) limit coordinates of a plate pose (5,), relative to the home pose."""
+        return lim.relative_coordinates(lim.frame_from_pose(pose), self._start_frame)
+
     def _limit_violations(self, target: np.ndarray) -> int:
         """How many position bounds (workspace, tilt, yaw) the controller's ``target`` breaks.
 
@@ -254,10 +273,8 @@ class RigLoop:
         legitimate (the FRI session shapes every 2 ms step to the velocity and acceleration
         bounds); a controller that keeps asking for poses outside the box is not.
         """
-        start = lim.frame_from_pose(self.home)
-        c_prev = lim.relative_coordinates(lim.frame_from_pose(self._sent), start)
-        c = lim.relative_coordinates(lim.frame_from_pose(target), start)
-        broken = lim.check_step(c_prev, self._sent_step, c, self.period, self.settings.limits)
+        broken = lim.check_step(self._sent_c, self._sent_step, self._coordinates(target),
+                                self.period, self.settings.limits)
         broken &= lim.Violation.WORKSPACE | lim.Violation.TILT | lim.Violation.YAW
         return bin(int(broken)).count("1")
 
@@ -325,7 +342,8 @@ class RigLoop:
             self._integral += self.period * (estimate.x[BALL_POS] - x_ref[BALL_POS])
         else:
             self._balance_since, self._integral = None, np.zeros(2)
-        self._sent_step = _coordinates_step(self.home, self._sent, decision.command)
+        sent_c = self._coordinates(decision.command)
+        self._sent_step, self._sent_c = sent_c - self._sent_c, sent_c
         self._sent = decision.command
         self._u_model = decision.command - self.home
         self.steps += 1
@@ -367,13 +385,6 @@ def _homogeneous(pose: np.ndarray) -> np.ndarray:
     out = np.eye(4)
     out[:3] = lim.frame_from_pose(pose)
     return out
-
-
-def _coordinates_step(home: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-    """(6,) the step of the limit coordinates (relative to ``home``), ``before`` -> ``after``."""
-    start = lim.frame_from_pose(home)
-    return (lim.relative_coordinates(lim.frame_from_pose(after), start)
-            - lim.relative_coordinates(lim.frame_from_pose(before), start))
 
 
 def _true_ball(frame: Any) -> list[float]:

@@ -22,6 +22,7 @@ rig's calibration: a real KRC is never commanded from a calibration of cameras t
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import signal
 import threading
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbal.errors import UserError
+from ballbal.rig.priority import is_realtime
 from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.supervisor import State
 
@@ -314,8 +316,11 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
+        loop_priority = _raise_priority()
         events.note(time.monotonic(), "priorities", fri_realtime=client.realtime,
-                    loop=_raise_priority())
+                    loop=loop_priority, loop_realtime=is_realtime(loop_priority))
+        gc.collect()  # the start-up heap out of the collector's reach: a full collection
+        gc.freeze()   # of it would stop the loop for tens of milliseconds
         try:
             result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
                            status=line, should_stop=stop_requested.is_set, on_step=on_step)
@@ -341,23 +346,13 @@ def _leave_command_mode(client: Any) -> None:
 
 
 def _raise_priority() -> str:
-    """Give the loop thread the CPU when it needs it: SCHED_FIFO 5 when permitted (below the
-    FRI thread's 10 and the virtual KRC's 20; the loop sleeps between frames, and the virtual
-    rig renders in a process of its own, so no thread of another process waits for a lock
-    this thread preempts), else nice -10. Returns what it got; the drive restores nothing:
-    the process ends with the run."""
-    import os
+    """The loop thread's scheduling (:mod:`ballbal.rig.priority`): SCHED_FIFO
+    :data:`~ballbal.rig.priority.LOOP` when permitted, else nice -10 and one log line. Returns
+    what it got; nothing is restored: the process ends with the run."""
+    from ballbal.rig import priority
 
-    from ballbal.robot.fri_client import raise_to_realtime
-
-    if raise_to_realtime(priority=5):
-        return "SCHED_FIFO 5"
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, -10)
-        return f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
-    except (OSError, AttributeError):
-        return "normal"
+    return priority.request_priority("ballbal run: the loop thread", realtime=priority.LOOP,
+                                     nice=-10)
 
 
 def _rig_status(handle: Any) -> dict[str, Any] | None:

@@ -371,6 +371,7 @@ class VirtualRig:
             "krc_counts": dict(self.krc.counts), "fri_lost": self.transport.lost,
             "camera_counts": cameras.get("camera_counts"), "cycle_jitter": self.cycle_jitter(),
             "render_time": cameras.get("render_time"),
+            "camera_priorities": cameras.get("camera_priorities"),
         }
 
     def _control_loop(self, sock: socket.socket) -> None:

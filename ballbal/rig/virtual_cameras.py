@@ -35,7 +35,9 @@ import numpy as np
 
 from ballbal.errors import UserError
 from ballbal.robot.limits import frame_from_pose
+from ballbal.rig import priority
 from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
+from ballbal.rig.priority import request_priority
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.vision.render import SceneLook, clutter_texture
 
@@ -153,18 +155,6 @@ def percentiles(values) -> dict[str, float]:
     return {"p50": float(p50), "p99": float(p99), "max": float(values.max()), "n": values.size}
 
 
-def raise_priority(realtime: int | None = None, nice: int | None = None) -> bool:
-    """SCHED_FIFO ``realtime`` priority or a lower ``nice`` for the calling thread, if permitted."""
-    try:
-        if realtime is not None:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-        if nice is not None:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (OSError, AttributeError):
-        return False
-    return True
-
-
 class CameraRig:
     """Two virtual cameras with faults, publishing on a camera link (see the module docstring).
 
@@ -194,6 +184,7 @@ class CameraRig:
         self._pending: deque = deque()
         self._pending_ready = threading.Condition()
         self._render_times: deque = deque(maxlen=1 << 12)
+        self.priorities: dict[str, str] = {}
         self.counts = dict.fromkeys(("frames", "published", "dropped_images", "blackout_frames",
                                      "outliers", "late_publish", "skipped_frames"), 0)
         for camera in self.cameras:  # compile and warm the renderer before the clock starts
@@ -226,8 +217,9 @@ class CameraRig:
         return due, (index, snap.time, images[0], images[1], flags, truth, snap.pose)
 
     def _camera_loop(self) -> None:
-        # ahead of ordinary work, but one thread only: the loop keeps the other core
-        raise_priority(nice=-10)
+        # cameras keep their frame rate whatever else the host does (below the loop's priority)
+        self.priorities["render"] = request_priority("virtual cameras' renderer",
+                                                     realtime=priority.RENDER, nice=-10)
         period = 1.0 / self.settings.frame_rate_hz
         index = 0
         while not self.stop_event.is_set():
@@ -253,7 +245,8 @@ class CameraRig:
                     self._pending_ready.notify()
 
     def _publish_loop(self) -> None:
-        raise_priority(realtime=10)  # short work, but on time
+        self.priorities["publish"] = request_priority("virtual cameras' publisher",
+                                                      realtime=priority.PUBLISH, nice=-10)
         while not self.stop_event.is_set():
             with self._pending_ready:
                 if not self._pending:
@@ -276,7 +269,8 @@ class CameraRig:
         t, faults, kind = self._clock() - self.t0, self.faults, message.get("fault")
         if message.get("status"):
             return {"ok": True, "camera_counts": dict(self.counts),
-                    "render_time": percentiles(self._render_times)}
+                    "render_time": percentiles(self._render_times),
+                    "camera_priorities": dict(self.priorities)}
         if kind == "blackout":
             start = t + float(message.get("delay", 0.0))
             duration = float(message.get("duration", 0.3))

@@ -16,14 +16,14 @@ from ballbal.rig.loop import FRI_COLUMNS, journal_columns
 HOME = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
 
 
-def write_run(directory, delay=0.06, n=600, period=0.02, seed=0):
-    """A run directory whose plate moves in x and y (a smooth random path) and whose camera
-    sees a ball resting at the plate centre ``delay`` s late, with 1 mm noise."""
+def write_run(directory, delay=0.06, n=600, period=0.02, seed=0, motion=0.03):
+    """A run directory whose plate moves in x and y (a smooth random path of ``motion`` m RMS)
+    and whose camera sees a ball resting at the plate centre ``delay`` s late, with 1 mm noise."""
     rng = np.random.default_rng(seed)
     (directory / "experiment.yaml").write_text("name: synthetic\nball: basketball\n")
     t = 100.0 + period * np.arange(n)
     knots = np.linspace(t[0] - 1, t[-1] + 1, 30)
-    path_x, path_y = (rng.normal(0, 0.03, knots.size) for _ in range(2))
+    path_x, path_y = (rng.normal(0, motion, knots.size) for _ in range(2))
 
     def plate(times):
         return np.column_stack([HOME[0] + np.interp(times, knots, path_x),
@@ -69,6 +69,18 @@ def test_vision_delay_is_recovered_within_a_frame(tmp_path, delay):
     assert found["plate_speed_rms_m_s"] > 0.01
 
 
+def test_vision_delay_of_a_still_plate_is_undetermined_not_zero(tmp_path):
+    """A plate that hardly moves (a ball held at a still set-point: 0.2 mm of plate motion
+    against 1 mm of camera noise) gives a flat spread whose minimum is noise, often at lag 0."""
+    run = load_run(write_run(tmp_path, motion=0.0002))
+    found = vision_delay(run)
+    assert found["delay_s"] is None and "moved too little" in found["undetermined"]
+    assert found["contrast"] < 1.2
+    result = analyze_run(tmp_path, figures=False)
+    assert result["vision_delay_s"] is None and result["vision_delay_undetermined"]
+    assert json.loads((tmp_path / "analysis.json").read_text())["vision_delay_s"] is None
+
+
 def test_latencies_from_the_two_journals(tmp_path):
     lat = latencies(load_run(write_run(tmp_path)))
     assert np.allclose(lat["fri_answer"], 1e-4)
@@ -84,7 +96,8 @@ def test_report_and_analysis_files(tmp_path):
     assert json.loads((directory / "metrics.json").read_text())["run"]["steps"] == 150
     result = analyze_run(directory, figures=False)
     assert result["configured_delay_s"] == 0.06
-    assert abs(result["vision_delay_s"] - 0.06) < 0.01
+    assert abs(result["vision_delay_s"] - 0.06) < 0.01 and result["delay_contrast"] > 2
+    assert result["vision_delay_undetermined"] is None
     assert (directory / "analysis.json").is_file()
 
 

@@ -151,6 +151,7 @@ def test_pose_history_interpolates_and_holds_the_ends():
 def test_fri_process_relays_targets_feedback_and_answers():
     """The FRI client in its own process, against a simulated KRC on UDP in this one."""
     import threading
+    import time
 
     from ballbal.rig.fri_process import FriProcess, turnaround
     from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
@@ -170,6 +171,21 @@ def test_fri_process_relays_targets_feedback_and_answers():
         assert fri.wait_for(lambda f: f.commanding and fri.start_frame is not None, 5.0), \
             krc.faults
         assert np.allclose(fri.start_frame[:, 3], HOME[:3], atol=1e-6)
+        time.sleep(0.6)  # past the velocity ramp of the command mode's entry
+        # the FRI thread takes a new target at the very next packet: the first answer to a
+        # packet received after the hand-over moves away from the pose held until then
+        rng = np.random.default_rng(0)
+        for k in range(12):
+            time.sleep(0.002 * rng.random())
+            held = fri.tap.rows(fri.tap.written - 1)[1][-1, 2:]
+            assert fri.set_target_pose(HOME + np.array([0.0, 0.0005 * ((k + 1) % 2), 0, 0, 0]))
+            handed = time.monotonic()
+            time.sleep(0.01)
+            rows = fri.tap.rows(fri.tap.written - 20)[1]
+            assert not np.allclose(rows[rows[:, 0] > handed][0, 2:], held, rtol=0, atol=1e-9), k
+            assert fri.wait_for(lambda f: np.allclose(  # settled: the pose is held again
+                fri.tap.rows(fri.tap.written - 2)[1][0, 2:],
+                fri.tap.rows(fri.tap.written - 2)[1][1, 2:], rtol=0, atol=0), 1.0)
         target = HOME + np.array([0.0, 0.01, 0.0, 0.02, 0.0])
         assert fri.set_target_pose(target) and not fri.set_target_pose(np.full(5, np.nan))
         assert fri.wait_for(lambda f: np.allclose(f.msr_pose, target, atol=5e-4), 2.0)

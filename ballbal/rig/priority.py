@@ -1,0 +1,88 @@
+"""Scheduling of the rig's threads: asked for, reported, never required.
+
+On a machine with few cores (the virtual rig runs four busy processes on two) what decides the
+latencies is which thread gets the CPU when two want it. Linux ``SCHED_FIFO`` threads run before
+every normal one, higher priorities first, and are never time-sliced against normal work. ballbal
+asks for it (root, ``CAP_SYS_NICE`` or an ``rtprio`` limit in ``/etc/security/limits.conf``);
+where it is refused (a user's laptop) the thread runs on at a lower nice value or at normal
+priority, one log line says so, and the run's journal records what each thread got.
+
+The order, highest first, and why:
+
+===================================  ====  ==================================================
+simulated KRC (virtual rig)           20    the 2 ms cycle everything is graded against; a
+                                            tick is tens of microseconds
+FRI client thread, camera publisher   10    answer each packet within the cycle; put a
+                                            frame on the link at its due time: short work
+FRI relay (requests, feedback)         9    shares the FRI thread's interpreter lock: must
+                                            not be preempted while holding it
+the loop (vision, EKF, LQR)            5    a few ms per 20 ms frame; above all normal work,
+                                            below everything that is due within a cycle
+virtual cameras' renderer              2    stands in for camera hardware, which keeps its
+                                            frame rate whatever else the host does
+===================================  ====  ==================================================
+
+The loop sits below the KRC on purpose: a step takes a few milliseconds of CPU, so above the
+KRC it would delay KRC ticks by up to a step whenever both cores are busy (missed answers, FRI
+quality below PERFECT); below it, it loses only the KRC's and the FRI thread's few tens of
+microseconds per 2 ms cycle.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+
+#: SCHED_FIFO priorities of the rig's threads (see the module docstring).
+KRC = 20
+FRI = 10
+PUBLISH = 10
+RELAY = 9
+LOOP = 5
+RENDER = 2
+
+log = logging.getLogger(__name__)
+
+
+def request_priority(role: str, realtime: int | None = None, nice: int | None = None) -> str:
+    """Put the calling thread on SCHED_FIFO ``realtime`` if permitted, else at ``nice``.
+
+    Parameters
+    ----------
+    role : what the thread does, for the log line.
+    realtime : SCHED_FIFO priority (1..99), or None to ask for none.
+    nice : the fallback nice value of the thread (negative: ahead of normal work), or None.
+
+    Returns
+    -------
+    What the thread got: ``"SCHED_FIFO <p>"``, ``"nice <n>"`` or ``"normal"``. When SCHED_FIFO
+    was asked for and refused, one warning is logged.
+    """
+    reason = None
+    if realtime is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+            return f"SCHED_FIFO {realtime}"
+        except AttributeError:
+            reason = "this platform has no SCHED_FIFO"
+        except OSError as error:
+            reason = (error.strerror or str(error)) + (
+                " (needs root, CAP_SYS_NICE or an rtprio limit)" if error.errno == 1 else "")
+    got = "normal"
+    if nice is not None:
+        try:
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+            got = f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
+        except (OSError, AttributeError):
+            pass
+    if reason is not None:
+        log.warning("%s: SCHED_FIFO %d not granted (%s); running at %s priority, latencies "
+                    "may be higher on a busy host", role, realtime, reason, got)
+    return got
+
+
+def is_realtime(got: str) -> bool:
+    """True if :func:`request_priority` returned a SCHED_FIFO grant."""
+    return got.startswith("SCHED_FIFO")
