@@ -69,6 +69,13 @@ class ColourModel:
         object.__setattr__(self, "mean_rg", mean)
         object.__setattr__(self, "cov_rg", cov)
 
+    def albedo_bgr(self, peak: float = 0.78) -> tuple[float, float, float]:
+        """A BGR reflectance (in [0, 1], largest channel ``peak``) of the model's mean
+        chromaticity: the ball's colour for rendering it (the virtual cameras)."""
+        r, g = self.mean_rg
+        bgr = np.clip(np.array([1.0 - r - g, g, r]), 0.0, None)
+        return tuple(float(v) for v in peak * bgr / bgr.max())
+
     def mahalanobis(self, bgr: np.ndarray) -> np.ndarray:
         """Distance d (...) of BGR colours (..., 3) to the model; inf for too dark pixels."""
         rg, intensity = chroma_rg(bgr)

@@ -148,3 +148,29 @@ def test_pixel_rays_undo_projection_and_match_opencv():
     np.testing.assert_allclose(detect._pixel_rays(camera, uv), rays, atol=1e-8)
     xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.camera_matrix, np.zeros(5)).reshape(-1, 2)
     np.testing.assert_allclose(undistort_normalized(xy, np.zeros(5)), xy)
+
+
+def test_shipped_gymnastic_model_finds_the_gymnastic_ball():
+    """The gymnastic ball (r = 0.085 m), rendered in its model's colour: found to a fraction of
+    a pixel, and neither it nor the basketball model mistakes the other ball for its own."""
+    balls = Path(__file__).parents[2] / "balls"
+    model = load_colour_model(balls / "gymnastic.colour.yaml")
+    radius = 0.085
+    camera = default_virtual_stereo_rig()[1]
+    look = SceneLook(ball_bgr=model.albedo_bgr())
+    render = BallScene(camera, look, clutter_texture(look, np.random.default_rng(31)),
+                       np.random.default_rng(32))
+    rng = np.random.default_rng(33)
+    errors = []
+    for i in range(6):
+        ball, plate = random_placement(rng, radius, occluded=i % 3 == 0)
+        image = render.render(ball, plate, radius, brightness=rng.uniform(0.7, 1.3)).image
+        view = find_ball(image, camera, model, radius, ball + rng.normal(0.0, 0.02, 3))
+        errors.append(np.linalg.norm(view.centre_px - project(camera, ball[None])[0]))
+        assert find_ball(image, camera, MODEL, radius) is None
+    assert np.median(errors) < 0.3 and max(errors) < 0.6
+    assert find_ball(render.render(None, plate, radius).image, camera, model, radius) is None
+
+
+def test_albedo_of_the_basketball_model_is_the_rendered_orange():
+    np.testing.assert_allclose(MODEL.albedo_bgr(), SceneLook().ball_bgr, atol=0.01)
