@@ -215,7 +215,7 @@ def find_ball(
                             params.edge_noise_floor_px / f)
     if fit is None:
         return None
-    c, keep, rms_m, normal_matrix = fit
+    c, keep, rms_m, unit_covariance = fit
     n_inliers = int(keep.sum())
     dist = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
     rms_px = rms_m * f / dist
@@ -223,7 +223,7 @@ def find_ball(
             or not params.depth_range_m[0] <= dist <= params.depth_range_m[1] or c[2] <= 0):
         return None
     sigma_m = max(rms_px, params.edge_noise_floor_px) * dist / f
-    cov = (sigma_m**2 * n_inliers / max(n_inliers - 3, 1)) * np.linalg.inv(normal_matrix)
+    cov = (sigma_m**2 * n_inliers / max(n_inliers - 3, 1)) * unit_covariance
     # a uniform silhouette shift b (rad) moves the centre along the line of sight by
     # dD = D^2 cos(theta) / R * b, theta the cone's half angle
     half_angle = math.asin(min(radius_m / dist, 1.0))

@@ -207,18 +207,19 @@ class SphereFit(NamedTuple):
     centre : (3,) sphere centre, in the rays' frame, metres.
     inliers : (n,) rays used.
     rms_m : RMS of :func:`cone_residuals` at the inliers, metres.
-    normal_matrix : (3, 3) J^T J of their Jacobian J (k, 3).
+    unit_covariance : (3, 3) (J^T J)^-1 of their Jacobian J (k, 3): the centre's covariance per
+        unit residual variance (m^2).
     """
 
     centre: np.ndarray
     inliers: np.ndarray
     rms_m: float
-    normal_matrix: np.ndarray
+    unit_covariance: np.ndarray
 
 
 @numba.njit(cache=True, nogil=True)
 def _sphere_kernel(rays, triplets, radius_m, tol_rad, trim_sigmas, floor_rad, max_rounds, keep):
-    """(centre x, y, z, sum of squared residuals, then J^T J row by row) of
+    """(centre x, y, z, sum of squared residuals, then (J^T J)^-1 row by row) of
     :func:`robust_sphere_fit`; fills ``keep``; the sum is negative when there is no fit."""
     out = np.zeros(13)
     fit = _robust_kernel(rays, triplets, tol_rad, trim_sigmas, floor_rad, max_rounds, keep)
@@ -232,7 +233,7 @@ def _sphere_kernel(rays, triplets, radius_m, tol_rad, trim_sigmas, floor_rad, ma
     _cone_residuals_kernel(c, rays, radius_m, keep, res, jac)
     out[:3] = c
     out[3] = (res * res).sum()
-    out[4:] = (jac.T @ jac).ravel()
+    out[4:] = np.linalg.inv(jac.T @ jac).ravel()
     return out
 
 
