@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ballbal.errors import UserError
+from ballbal.rig.priority import request_priority
 
 if TYPE_CHECKING:
     import pandas
@@ -71,11 +72,14 @@ class Journal:
     fsync_interval : sync the file to disk this often from a background thread, s (None: only
         on ``flush``/``close``).
     clock : monotonic clock in s, injected for tests.
+    sync_priority : SCHED_FIFO priority the sync thread asks for (:mod:`ballbal.rig.priority`;
+        a process with a real-time thread needs it), or None.
     """
 
     def __init__(self, path: str | Path, columns: Sequence[str], *, flush_interval: float = 0.25,
                  fsync_interval: float | None = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 sync_priority: int | None = None) -> None:
         columns = tuple(columns)
         _check_columns(columns)
         if not flush_interval > 0 or (fsync_interval is not None and not fsync_interval > 0):
@@ -90,7 +94,8 @@ class Journal:
         self.rows_written = 0
         self._format: str | None = None  # from the first row's value types
         self.flush()
-        self._syncer = _Syncer(self._file.fileno(), fsync_interval) if fsync_interval else None
+        self._syncer = (_Syncer(self._file.fileno(), fsync_interval, sync_priority)
+                        if fsync_interval else None)
 
     def append(self, row: Sequence[Any]) -> None:
         """Append one row, values in column order (floats, ints, short strings)."""
@@ -145,16 +150,20 @@ class Journal:
 
 
 class _Syncer:
-    """Daemon thread that fsyncs a file descriptor every ``interval`` s until stopped."""
+    """Daemon thread that fsyncs a file descriptor every ``interval`` s until stopped (at
+    SCHED_FIFO ``priority`` if given and permitted)."""
 
-    def __init__(self, fd: int, interval: float) -> None:
+    def __init__(self, fd: int, interval: float, priority: int | None = None) -> None:
         self._fd = fd  # the owner stops this thread before it closes the file
         self._interval = interval
+        self._priority = priority
         self._stopped = threading.Event()
         self._thread = threading.Thread(target=self._run, name="journal-fsync", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        if self._priority is not None:
+            request_priority(None, realtime=self._priority)
         while not self._stopped.wait(self._interval):
             try:
                 os.fsync(self._fd)
@@ -217,14 +226,17 @@ class EventLog:
     path : the ``.jsonl`` file to create (it must not exist).
     fsync_interval : sync the file to disk this often from a background thread, s (None: only
         on ``close``).
+    sync_priority : as for :class:`Journal`.
     """
 
-    def __init__(self, path: str | Path, *, fsync_interval: float | None = 1.0) -> None:
+    def __init__(self, path: str | Path, *, fsync_interval: float | None = 1.0,
+                 sync_priority: int | None = None) -> None:
         if fsync_interval is not None and not fsync_interval > 0:
             raise ValueError("fsync_interval must be > 0")
         self.path = Path(path)
         self._file = open(self.path, "x", encoding="utf-8", newline="")
-        self._syncer = _Syncer(self._file.fileno(), fsync_interval) if fsync_interval else None
+        self._syncer = (_Syncer(self._file.fileno(), fsync_interval, sync_priority)
+                        if fsync_interval else None)
 
     def write(self, event: Mapping[str, Any]) -> None:
         """Append one event (a mapping with JSON-able values; numpy scalars and arrays are

@@ -12,15 +12,24 @@ The order, highest first, and why:
 ===================================  ====  ==================================================
 simulated KRC (virtual rig)           20    the 2 ms cycle everything is graded against; a
                                             tick is tens of microseconds
+the virtual rig's other threads       19    control socket, lifetime: short work
 FRI client thread, camera publisher   10    answer each packet within the cycle; put a
                                             frame on the link at its due time: short work
-FRI relay (requests, feedback)         9    shares the FRI thread's interpreter lock: must
-                                            not be preempted while holding it
+FRI relay, camera control thread       9    short work beside the FRI thread / the cameras
+journal syncers (loop process)         6    an fsync every second: sleep in the kernel
 the loop (vision, EKF, LQR)            5    a few ms per 20 ms frame; above all normal work,
                                             below everything that is due within a cycle
+real cameras' pairing thread           4    beside the loop; hands it the newest pair
 virtual cameras' renderer              2    stands in for camera hardware, which keeps its
                                             frame rate whatever else the host does
 ===================================  ====  ==================================================
+
+Every thread of a process that holds a real-time thread is real-time itself, because Python
+threads share one interpreter lock and CPython hands it over on request: a real-time thread
+that must pass the lock to a normal-priority thread of its process (a control socket waking
+up, an fsync thread) waits until the scheduler runs that thread, which behind a busy host's
+normal work is milliseconds -- the KRC's cycle slipped by up to 13 ms that way on 2 loaded
+cores. Real-time, such a thread runs at once, does its microseconds and sleeps again.
 
 The loop sits below the KRC on purpose: a step takes a few milliseconds of CPU, so above the
 KRC it would delay KRC ticks by up to a step whenever both cores are busy (missed answers, FRI
@@ -36,21 +45,27 @@ import threading
 
 #: SCHED_FIFO priorities of the rig's threads (see the module docstring).
 KRC = 20
+RIG_SERVICE = 19
 FRI = 10
 PUBLISH = 10
 RELAY = 9
+CAMERA_SERVICE = 9
+SYNC = 6
 LOOP = 5
+READER = 4
 RENDER = 2
 
 log = logging.getLogger(__name__)
 
 
-def request_priority(role: str, realtime: int | None = None, nice: int | None = None) -> str:
+def request_priority(role: str | None, realtime: int | None = None,
+                     nice: int | None = None) -> str:
     """Put the calling thread on SCHED_FIFO ``realtime`` if permitted, else at ``nice``.
 
     Parameters
     ----------
-    role : what the thread does, for the log line.
+    role : what the thread does, for the log line; None: no log line (a helper thread whose
+        main thread reports for the process).
     realtime : SCHED_FIFO priority (1..99), or None to ask for none.
     nice : the fallback nice value of the thread (negative: ahead of normal work), or None.
 
@@ -77,7 +92,7 @@ def request_priority(role: str, realtime: int | None = None, nice: int | None = 
             got = f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
         except (OSError, AttributeError):
             pass
-    if reason is not None:
+    if reason is not None and role is not None:
         log.warning("%s: SCHED_FIFO %d not granted (%s); running at %s priority, latencies "
                     "may be higher on a busy host", role, realtime, reason, got)
     return got

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from ballbal.errors import UserError
+from ballbal.rig import priority
 from ballbal.rig.priority import is_realtime
 from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.supervisor import State
@@ -167,6 +168,7 @@ class _CameraPairReader:
     def _run(self) -> None:
         from ballbal.vision.sources import stereo_pairs
 
+        priority.request_priority(None, realtime=priority.READER)  # beside the loop thread
         for pair in stereo_pairs(*self._sources, self._pairer):
             frame = _PairFrame(pair.left, pair.right, pair.timestamp, self._clock())
             with self._ready:
@@ -275,10 +277,11 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         except OSError as error:
             raise UserError(f"rig.fri.client_port: cannot bind {host}:{port}: {error}") from None
         stack.callback(client.stop)
-        events = stack.enter_context(run_dir.open_events())
+        sync = {"sync_priority": priority.SYNC}  # beside the real-time loop thread
+        events = stack.enter_context(run_dir.open_events(**sync))
         journal = stack.enter_context(run_dir.open_journal(journal_columns(
-            experiment.model_params.has_spin)))
-        fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS))
+            experiment.model_params.has_spin), **sync))
+        fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS, **sync))
         if rig == "virtual":
             from ballbal.rig.camera_link import CameraLinkReader
             from ballbal.rig.virtual_process import start_virtual_rig
@@ -349,8 +352,6 @@ def _raise_priority() -> str:
     """The loop thread's scheduling (:mod:`ballbal.rig.priority`): SCHED_FIFO
     :data:`~ballbal.rig.priority.LOOP` when permitted, else nice -10 and one log line. Returns
     what it got; nothing is restored: the process ends with the run."""
-    from ballbal.rig import priority
-
     return priority.request_priority("ballbal run: the loop thread", realtime=priority.LOOP,
                                      nice=-10)
 

@@ -53,6 +53,8 @@ from ballbal.config import Experiment
 from ballbal.config_schema import build
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
+from ballbal.rig import priority
+from ballbal.rig.priority import request_priority
 from ballbal.rig.virtual_cameras import SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
@@ -285,6 +287,7 @@ class VirtualRig:
                                  self._plate_before[5:10].copy(), None)
         self._ticks: deque = deque(maxlen=1 << 16)
         self.krc_counts: dict[str, int] = {}
+        self.priority: str | None = None  # what run()'s thread got
         self.block = SnapshotBlock()
         try:
             self.cameras = cameras(self.block.name)
@@ -372,9 +375,11 @@ class VirtualRig:
             "camera_counts": cameras.get("camera_counts"), "cycle_jitter": self.cycle_jitter(),
             "render_time": cameras.get("render_time"),
             "camera_priorities": cameras.get("camera_priorities"),
+            "rig_priority": self.priority,
         }
 
     def _control_loop(self, sock: socket.socket) -> None:
+        request_priority(None, realtime=priority.RIG_SERVICE)  # shares the KRC's lock
         sock.settimeout(0.1)
         while not self.stop_event.is_set():
             try:
@@ -403,6 +408,8 @@ class VirtualRig:
         (checked as a change of this process' parent); ``on_ready(rig)`` is called once the
         rig's clock starts (``t0``), before the threads do. Stops the cameras at the end."""
         sys.setswitchinterval(2e-4)  # the control thread must not hold up the KRC for 5 ms
+        # this thread shares the KRC thread's interpreter lock (rig/priority.py)
+        self.priority = request_priority("virtual rig", realtime=priority.RIG_SERVICE)
         self.t0 = self._clock()
         self.snapshot = Snapshot(self.t0, self.snapshot.pose, self.snapshot.rate, None)
         self.cameras.command({"start": self.t0})

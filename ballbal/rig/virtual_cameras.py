@@ -320,6 +320,8 @@ def camera_process_main() -> None:
         rig = CameraRig(settings, load_stereo_rig(config["calibration"]), config["radius"],
                         config["pivot_depth"], link, snapshots.read)
         print(f"cameras ready control_port={control.getsockname()[1]}", flush=True)
+        # this (control) thread shares the lock with the publisher and the renderer
+        request_priority(None, realtime=priority.CAMERA_SERVICE)
         _serve(rig, control, int(config["parent_pid"]))
     finally:
         link.close()
