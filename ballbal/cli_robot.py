@@ -11,8 +11,12 @@ from ballbal.errors import UserError
 
 
 def serve_virtual_krc(address: str, port: int, client_address: str, client_port: int,
-                      cycle_ms: float, duration: float, seed: int) -> dict[str, int]:
+                      cycle_ms: float, duration: float, seed: int,
+                      realtime: bool = True) -> dict[str, int]:
     """Run a simulated KRC on ``address:port`` that talks to ``client_address:client_port``.
+
+    ``realtime``: ask for SCHED_FIFO (one log line and normal priority if refused; the counters'
+    ``realtime`` says which).
 
     Returns the run's counters. Raises :class:`UserError` for bad values or a busy port.
     """
@@ -37,10 +41,7 @@ def serve_virtual_krc(address: str, port: int, client_address: str, client_port:
         print(f"virtual KRC on {host}:{bound} -> FRI client {client_address}:{client_port}, "
               f"cycle {cycle_ms:g} ms, for {duration:g} s", flush=True)
         simulator = KrcSimulator(config, np.random.default_rng(seed))
-        try:
-            counts = run_krc(simulator, transport, duration, realtime_priority=True)
-        except KeyboardInterrupt:
-            counts = dict(simulator.counts)
+        counts = run_krc(simulator, transport, duration, realtime_priority=realtime)
     return counts
 
 
@@ -57,8 +58,11 @@ def register(app: typer.Typer) -> None:
         cycle_ms: Annotated[float, typer.Option(help="FRI cycle, ms (1..100).")] = 2.0,
         duration: Annotated[float, typer.Option(help="Run this long, s, then friClose.")] = 60.0,
         seed: Annotated[int, typer.Option(help="Seed of the measurement noise.")] = 0,
+        realtime: Annotated[bool, typer.Option(
+            help="Ask for real-time scheduling (SCHED_FIFO); without permission it says so "
+                 "and runs at normal priority.")] = True,
     ) -> None:
         """Simulate the KUKA KRC: send FRI measurement packets, grade answers, move the plate."""
         counts = serve_virtual_krc(address, port, client_address, client_port, cycle_ms,
-                                   duration, seed)
+                                   duration, seed, realtime)
         print(" ".join(f"{key}={value}" for key, value in counts.items()))

@@ -5,9 +5,11 @@
    in a circle, while another process (or thread, ``--load thread``) keeps a core busy with
    image-processing work (Bayer demosaicing, blur, HSV threshold, moments on 659 x 493 frames).
    Prints receive -> send p50 / p99 / max and the answers the KRC missed (target: p99 <= 1 ms,
-   0 missed).
+   0 missed), and which of the KRC, the FRI thread and the controller thread got the real-time
+   priority they asked for (``--no-realtime``: none is asked for; ``--pin``: the load on the
+   last CPU, the KRC and the client on the others).
 2. The issue's 30 s loopback scenario against ``ballbal virtual-krc`` in its own process (the
-   CI test runs a ~5 s version at 10 ms): handshake, PERFECT
+   CI test runs a ~6 s version at the same 2 ms): handshake, PERFECT
    throughout, 5 cm / 5 deg moves back and forth without an interpolation error, a 0.5 m jump
    clipped by the client's limits, a killed client dropping the KRC to MON.
 3. Fuzz: >= 1e5 corrupted / random / valid datagrams through the session: throughput, nothing
@@ -34,14 +36,21 @@ import numpy as np
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import ClientConfig, FriClient, FriSession, KrcFault
+from ballbal.robot.realtime import (CONTROLLER_PRIORITY, FRI_PRIORITY, drop_realtime,
+                                    pin_to_cpus, request_realtime)
 from ballbal.robot.transport import UdpTransport
 
 LOOPBACK = "127.0.0.1"
 
 
-def image_work(stop: threading.Event | None = None, seconds: float = 1e9) -> None:
-    """Keep one core busy with vision-like work until ``stop`` is set or ``seconds`` pass."""
+def image_work(stop: threading.Event | None = None, seconds: float = 1e9,
+               cpus: set[int] | None = None) -> None:
+    """Keep one core busy with vision-like work until ``stop`` is set or ``seconds`` pass
+    (on ``cpus`` if given)."""
     import cv2
+
+    if cpus:
+        pin_to_cpus(cpus, "image load")
 
     rng = np.random.default_rng(0)
     bayer = rng.integers(0, 255, (493, 659), dtype=np.uint8)
@@ -54,11 +63,24 @@ def image_work(stop: threading.Event | None = None, seconds: float = 1e9) -> Non
         np.percentile(hsv[..., 2], 90)
 
 
-def start_krc(client_port: int, seconds: float) -> subprocess.Popen:
+def start_krc(client_port: int, seconds: float, realtime: bool = True,
+              cpus: set[int] | None = None) -> subprocess.Popen:
     """``ballbal virtual-krc`` at 2 ms in a process of its own, talking to ``client_port``."""
-    return subprocess.Popen([sys.executable, "-m", "ballbal", "virtual-krc", "--port", "0",
-                             "--client-port", str(client_port), "--duration", str(seconds)],
-                            stdout=subprocess.PIPE, text=True)
+    krc = subprocess.Popen([sys.executable, "-m", "ballbal", "virtual-krc", "--port", "0",
+                            "--client-port", str(client_port), "--duration", str(seconds)]
+                           + ([] if realtime else ["--no-realtime"]),
+                           stdout=subprocess.PIPE, text=True)
+    if cpus:
+        os.sched_setaffinity(krc.pid, cpus)
+    return krc
+
+
+def split_cpus(pin: bool) -> tuple[set[int] | None, set[int] | None]:
+    """(CPUs for the FRI processes, CPU for the load): the last CPU for the load if ``pin``."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if not pin or len(cpus) < 2:
+        return None, None
+    return set(cpus[:-1]), {cpus[-1]}
 
 
 def host_load() -> str:
@@ -77,18 +99,24 @@ def host_load() -> str:
         return f"load average {os.getloadavg()[0]:.1f}"
 
 
-def turnaround(seconds: float, load: str) -> None:
+def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
+    fri_cpus, load_cpus = split_cpus(pin)
+    if fri_cpus:
+        pin_to_cpus(fri_cpus, "FRI client process")
     transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
-    krc = start_krc(transport.local_address[1], seconds + 3)
+    krc = start_krc(transport.local_address[1], seconds + 3, realtime, fri_cpus)
     stop = threading.Event()
     loader: multiprocessing.Process | threading.Thread | None = None
     if load == "process":
-        loader = multiprocessing.Process(target=image_work, args=(None, seconds + 6), daemon=True)
+        loader = multiprocessing.Process(target=image_work, args=(None, seconds + 6, load_cpus),
+                                         daemon=True)
     elif load == "thread":
         loader = threading.Thread(target=image_work, args=(stop,), daemon=True)
     if loader is not None:
         loader.start()
-    client = FriClient(transport).start()
+    # the controller shares the interpreter lock with the FRI thread: below it, but real-time
+    controller = realtime and request_realtime(CONTROLLER_PRIORITY, "controller thread")
+    client = FriClient(transport, realtime_priority=FRI_PRIORITY if realtime else None).start()
     session = client.session
     if not client.wait_for(lambda f: f.quality == fp.FriQuality.PERFECT, 10.0):
         sys.exit("the virtual KRC did not reach PERFECT")
@@ -102,24 +130,29 @@ def turnaround(seconds: float, load: str) -> None:
                                           0.03 * math.sin(2 * t), 0])
         time.sleep(0.02)
     final = session.feedback()
-    stats = client.statistics()
     out = krc.communicate(timeout=30)[0]
+    stats = client.statistics()
     client.stop()
     transport.close()
     stop.set()
+    if controller:
+        drop_realtime()
     counts = dict(re.findall(r"(\w+)=(\d+)", out))
-    print(f"turnaround ({seconds:g} s at 2 ms, load: {load}, realtime priority: "
-          f"{client.realtime}): n={stats.answered} p50={stats.turnaround_p50 * 1e6:.0f} us "
-          f"p99={stats.turnaround_p99 * 1e6:.0f} us max={stats.turnaround_max * 1e6:.0f} us "
-          f"(target p99 <= 1000 us)")
+    print(f"turnaround ({seconds:g} s at 2 ms, load: {load}, CPUs pinned: "
+          f"{f'FRI {sorted(fri_cpus)}, load {sorted(load_cpus)}' if fri_cpus else 'no'}; "
+          f"SCHED_FIFO granted: KRC {counts.get('realtime') == '1'}, FRI thread "
+          f"{stats.realtime}, controller {bool(controller)}): n={stats.answered} "
+          f"p50={stats.turnaround_p50 * 1e6:.0f} us p99={stats.turnaround_p99 * 1e6:.0f} us "
+          f"max={stats.turnaround_max * 1e6:.0f} us (target p99 <= 1000 us)")
     print(f"  KRC: sent={counts.get('sent')} answered={counts.get('answered')} "
           f"missed={counts.get('missed')} late={counts.get('late')} faults={counts.get('faults')}"
           f" overruns={counts.get('overruns')} worst tick lateness="
           f"{counts.get('worst_tick_late_us')} us; still in CMD at the end: "
-          f"{final.state == fp.FriState.CMD}")
+          f"{final.state == fp.FriState.CMD} (target: missed=0)")
     print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
           f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")
+    print(f"  after: {host_load()}")
 
 
 def hold(session: FriSession, pose: np.ndarray, seconds: float) -> None:
@@ -129,12 +162,13 @@ def hold(session: FriSession, pose: np.ndarray, seconds: float) -> None:
         time.sleep(0.02)
 
 
-def scenario(seconds: float) -> None:
+def scenario(seconds: float, realtime: bool) -> None:
     home = np.zeros(5)  # the virtual KRC's default home pose
     transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
     address = transport.local_address
-    krc = start_krc(address[1], seconds + 20)
-    client = FriClient(transport).start()
+    krc = start_krc(address[1], seconds + 20, realtime)
+    controller = realtime and request_realtime(CONTROLLER_PRIORITY, "controller thread")
+    client = FriClient(transport, realtime_priority=FRI_PRIORITY if realtime else None).start()
     session = client.session
     client.wait_for(lambda f: f.state == fp.FriState.MON, 10.0)
     session.request_command_mode()
@@ -151,7 +185,7 @@ def scenario(seconds: float) -> None:
             if feedback.state != fp.FriState.CMD or feedback.fault:
                 faults.add(KrcFault(feedback.fault).name)
     hold(session, move + [0.5, 0, 0, 0, 0], 1.0)
-    stats, feedback = session.statistics(), session.feedback()
+    stats, feedback = client.statistics(), session.feedback()
     after = stats.quality_seen
     client.stop()
     transport.close()
@@ -167,6 +201,8 @@ def scenario(seconds: float) -> None:
     raw.close()
     krc.kill()
     krc.communicate()
+    if controller:
+        drop_realtime()
     not_perfect = sum(after[q] - before[q] for q in after if q != "PERFECT")
     print(f"scenario ({seconds:g} s loopback at 2 ms, KRC in its own process): CMD entered="
           f"{entered}, non-PERFECT packets in CMD={not_perfect} of "
@@ -176,7 +212,8 @@ def scenario(seconds: float) -> None:
           f"{stats.shaped['WORKSPACE']} cycles, plate x {feedback.msr_pose[0] - home[0]:.4f} m "
           f"from home (box 0.15 m), still in {feedback.state.name}")
     print(f"  killed client: KRC in {state.name} with fault {fault.name} after "
-          f"{dropped * 1e3:.0f} ms")
+          f"{dropped * 1e3:.0f} ms; SCHED_FIFO granted: FRI thread {stats.realtime}, controller "
+          f"{bool(controller)}; after: {host_load()}")
 
 
 def fuzz(n: int) -> None:
@@ -261,15 +298,19 @@ def main() -> None:
     parser.add_argument("--scenario-seconds", type=float, default=30.0)
     parser.add_argument("--fuzz", type=int, default=100_000, help="datagrams")
     parser.add_argument("--load", choices=("process", "thread", "none"), default="process")
+    parser.add_argument("--no-realtime", dest="realtime", action="store_false",
+                        help="ask for no SCHED_FIFO priority anywhere")
+    parser.add_argument("--pin", action="store_true",
+                        help="the load on the last CPU, the FRI processes on the others")
     args = parser.parse_args()
     print(f"host: {multiprocessing.cpu_count()} cores, python {sys.version.split()[0]}, "
           f"{host_load()}")
     if args.fuzz:
         fuzz(args.fuzz)
     if args.scenario_seconds:
-        scenario(args.scenario_seconds)
+        scenario(args.scenario_seconds, args.realtime)
     if args.seconds:
-        turnaround(args.seconds, args.load)
+        turnaround(args.seconds, args.load, args.realtime, args.pin)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import struct
 import sys
 import threading
@@ -54,6 +53,7 @@ import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
+from ballbal.robot.realtime import FRI_PRIORITY, freeze_gc, request_realtime
 
 KRL_REQUEST_INDEX = 15
 KRL_STATUS_INDEX = 15
@@ -150,7 +150,10 @@ class Feedback:
 
 @dataclass(frozen=True)
 class Statistics:
-    """Counters since the session began; turnaround percentiles over the last window (s)."""
+    """Counters since the session began; turnaround percentiles over the last window (s).
+
+    ``realtime``: the FRI thread runs at the SCHED_FIFO priority it asked for (set by
+    :class:`FriClient`; False for a bare session)."""
 
     received: int
     answered: int
@@ -172,6 +175,7 @@ class Statistics:
     krc_miss_counter: int
     dropped_foreign: int = 0
     send_errors: int = 0
+    realtime: bool = False
 
 
 _U16 = struct.Struct("<H")
@@ -468,13 +472,10 @@ def _rotvec(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * (kx @ kx)
 
 
-def raise_to_realtime(priority: int = 10) -> bool:
-    """Put the calling thread on SCHED_FIFO ``priority``; False if not permitted here."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError):
-        return False
-    return True
+def raise_to_realtime(priority: int = FRI_PRIORITY) -> bool:
+    """Put the calling thread on SCHED_FIFO ``priority``; False (and one log line) if not
+    permitted here. See :func:`ballbal.robot.realtime.request_realtime`."""
+    return request_realtime(priority, f"thread {threading.current_thread().name!r}")
 
 
 class FriClient:
@@ -482,13 +483,20 @@ class FriClient:
 
     The thread blocks on receive, answers the newest valid queued measurement at once (older
     valid ones are counted as stale, so received = answered + rejected + stale) and records the
-    receive -> send time. It tries to raise itself to
-    real-time priority (SCHED_FIFO; ignored without the permission) and shortens the
-    interpreter's thread switch interval so that a busy controller thread cannot hold it off
-    for the default 5 ms. Other threads of the process still share the interpreter lock: keep
-    their Python-level work between releases short (numpy and OpenCV calls release it), or a
-    thread preempted while holding it delays the answer; on an overloaded host, run the client
-    in a process of its own.
+    receive -> send time. What keeps the answer within its cycle on a busy host
+    (:mod:`ballbal.robot.realtime`):
+
+    * the thread asks for SCHED_FIFO ``realtime_priority``; if refused it logs one line and
+      runs on at normal priority (``realtime`` and ``statistics().realtime`` say which);
+    * ``start`` freezes the objects alive so far out of the garbage collector's reach, so no
+      collection during the run scans the start-up heap (tens of ms in a large process);
+    * the interpreter's switch interval is shortened so that a busy thread of the process hands
+      over the interpreter lock within 0.2 ms instead of 5 ms.
+
+    The other threads of the process still share the interpreter lock, and one preempted while
+    it holds the lock stalls the answer until the scheduler runs it again (milliseconds behind a
+    busy core): give them a real-time priority below this thread's
+    (``request_realtime(CONTROLLER_PRIORITY, ...)``), or run the client in a process of its own.
 
     Parameters
     ----------
@@ -496,15 +504,20 @@ class FriClient:
     config : session parameters.
     clock : host clock, s.
     switch_interval : seconds for ``sys.setswitchinterval`` while running, or None to leave it.
+    realtime_priority : SCHED_FIFO priority asked for by the FRI thread, or None for none.
+    gc_freeze : freeze the start-up heap out of the garbage collector's reach in ``start``.
     """
 
     def __init__(self, transport, config: ClientConfig = ClientConfig(),
                  clock: Callable[[], float] = time.perf_counter,
-                 switch_interval: float | None = 2e-4) -> None:
+                 switch_interval: float | None = 2e-4,
+                 realtime_priority: int | None = FRI_PRIORITY, gc_freeze: bool = True) -> None:
         self.transport = transport
         self.session = FriSession(config, clock)
         self._clock = clock
         self._switch_interval = switch_interval
+        self._priority = realtime_priority
+        self._gc_freeze = gc_freeze
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.realtime = False
@@ -514,12 +527,15 @@ class FriClient:
         """Start the FRI thread."""
         if self._switch_interval is not None:
             sys.setswitchinterval(self._switch_interval)
+        if self._gc_freeze:
+            freeze_gc()
         self._thread = threading.Thread(target=self._run, name="fri", daemon=True)
         self._thread.start()
         return self
 
     def _run(self) -> None:
-        self.realtime = raise_to_realtime()
+        if self._priority is not None:
+            self.realtime = request_realtime(self._priority, "FRI client thread")
         try:
             self._serve()
         except Exception as error:  # noqa: BLE001 - a fault of ours or of the socket:
@@ -554,7 +570,8 @@ class FriClient:
         """The session's counters plus the transport's (foreign datagrams, send errors)."""
         return dataclasses.replace(self.session.statistics(),
                                    dropped_foreign=self.transport.dropped_foreign,
-                                   send_errors=self.transport.send_errors)
+                                   send_errors=self.transport.send_errors,
+                                   realtime=self.realtime)
 
     def wait_for(self, predicate: Callable[[Feedback], bool], timeout: float) -> bool:
         """Poll the feedback every ms until ``predicate(feedback)`` or ``timeout`` s pass."""

@@ -9,7 +9,9 @@ acceleration after each tick, so the virtual rig can embed the class and move a 
 What it does, per cycle (our design; KUKA's internals are not public):
 
 * link statistics over the last ``window`` (100) packets: a packet is answered when a valid
-  command packet reflecting its counter arrives before the next tick; latency = arrival - send;
+  command packet reflecting its counter arrives within one cycle of the packet's sending (on a
+  real KRC, before the next packet; here a packet this process sent late keeps its full cycle,
+  so the simulator's own delays never count against the client); latency = arrival - send;
   jitter = mean |latency - mean|. Quality: PERFECT if answer rate >= 0.99 and mean latency
   < cycle/2 over a full window; OK >= 0.95; BAD >= 0.8; else UNACCEPTABLE;
 * states OFF -> MON (``friOpen`` after ``open_delay``) -> CMD -> MON, driven by the KRL handshake
@@ -40,6 +42,7 @@ or, without real time, call ``sim.tick(t)`` / ``sim.receive(answer, t)`` in lock
 
 from __future__ import annotations
 
+import collections
 import math
 import struct
 import time
@@ -54,7 +57,8 @@ from ballbal.model.state import ACCEL, N_AXES, N_ROBOT, POSE, RATE
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
-                                      KrcFault, KrlRequest, KrlStatus, raise_to_realtime)
+                                      KrcFault, KrlRequest, KrlStatus)
+from ballbal.robot.realtime import KRC_PRIORITY, freeze_gc, request_realtime
 
 
 @dataclass(frozen=True)
@@ -151,8 +155,9 @@ class KrcSimulator:
         self._static_fields()
         self._seq = 0
         self._refl = 0
-        self._sent_at = 0.0
-        self._answer: bytes | None = None
+        # packets sent, not yet booked: [seq, sent_at, latency, answer's seq]; the newest last
+        self._pending: collections.deque[list] = collections.deque()
+        self._answer: bytes | None = None  # the newest in-time answer not yet applied
         self._request = KrlRequest.NONE
         self._armed = True
         self._next_poll = config.open_delay
@@ -163,6 +168,7 @@ class KrcSimulator:
         self._answered = np.zeros(w, dtype=bool)
         self._latency = np.zeros(w)
         self._n_window = 0
+        self._deadline = config.cycle_time - 1e-9  # float slack: lockstep ticks land on it
         self.counts = dict.fromkeys(("sent", "answered", "missed", "rejected", "late",
                                      "faults"), 0)
         self.faults: list[tuple[float, KrcFault]] = []
@@ -190,18 +196,23 @@ class KrcSimulator:
         except fp.RemoteProtocolError:
             self.counts["rejected"] += 1
             return
-        if fp.read_header(data)[1] != self._seq or self._answer is not None:
-            self.counts["late"] += 1
-            return
-        self._answer = data
-        self._latency[self._n_window % self.config.window] = now - self._sent_at
+        answer_seq, refl = fp.read_header(data)[:2]
+        for k, packet in enumerate(self._pending):
+            if packet[0] == refl and packet[2] is None and now - packet[1] <= self._deadline:
+                packet[2], packet[3] = now - packet[1], answer_seq
+                if all(later[2] is None for later in list(self._pending)[k + 1:]):
+                    self._answer = data  # no newer packet answered yet: the newest command
+                return
+        self.counts["late"] += 1
 
     # ---- one cycle ---------------------------------------------------------------------------
     def tick(self, now: float) -> bytes | None:
         """Advance one cycle; return the measurement packet to send, or None while OFF."""
         cfg = self.config
         if self.state != fp.FriState.OFF:
-            self._close_window()
+            self._book(now)
+        if self._answer is not None:
+            self._take_request()
         self._apply_command()
         self._x = self._ad @ self._x + self._bd @ self._target()
         self.time += cfg.cycle_time
@@ -211,23 +222,47 @@ class KrcSimulator:
         if self.state == fp.FriState.OFF:
             return None
         self._seq = (self._seq + 1) % fp.SEQ_MODULUS
-        self._answer, self._sent_at = None, now
+        self._pending.append([self._seq, now, None, 0])
         self.counts["sent"] += 1
         return self._pack()
 
-    def _close_window(self) -> None:
-        """Book the answer (or its absence) to the packet sent last, grade the link."""
-        cfg, i = self.config, self._n_window % self.config.window
-        answered = self._answer is not None
-        self._answered[i] = answered
+    def sent(self, now: float) -> None:
+        """The packet ``tick`` returned left at ``now`` (later than the tick's time by the time
+        it took to build): its answer is due one cycle from here. Without this call, from the
+        tick's time."""
+        if self._pending:
+            self._pending[-1][1] = now
+
+    def _book(self, now: float) -> None:
+        """Book the packets sent so far, in order, as answered or missed, and grade the link.
+
+        A packet is missed when no answer reflecting its counter came within one cycle of its
+        sending (the deadline); one still inside its deadline (sent late by this simulator) waits
+        for the next tick, so the simulator's own lateness never counts against the client."""
+        booked = False
+        while self._pending and (self._pending[0][2] is not None
+                                 or now - self._pending[0][1] >= self._deadline):
+            _, _, latency, answer_seq = self._pending.popleft()
+            self._book_one(latency, answer_seq)
+            booked = True
+        if booked:
+            self._grade()
+
+    def _book_one(self, latency: float | None, answer_seq: int) -> None:
+        i = self._n_window % self.config.window
+        self._answered[i] = latency is not None
+        self._latency[i] = latency if latency is not None else 0.0
         self._n_window += 1
-        if answered:
+        if latency is not None:
             self.counts["answered"] += 1
-            self._refl = fp.read_header(self._answer)[0]
+            self._refl = answer_seq
             self._misses_in_row = 0
         else:
             self.counts["missed"] += 1
             self._misses_in_row += 1
+
+    def _grade(self) -> None:
+        cfg = self.config
         n = min(self._n_window, cfg.window)
         rate = self._answered[:n].mean()
         lat = self._latency[:n][self._answered[:n]]
@@ -246,14 +281,17 @@ class KrcSimulator:
         v("intf.latency")[0] = mean_latency if lat.size else 0.0
         v("intf.jitter")[0] = np.abs(lat - lat.mean()).mean() if lat.size else 0.0
         v("intf.miss_counter")[0] = self.counts["missed"]
-        if answered:
-            self._request = struct.unpack_from("<i", self._answer, _REQUEST)[0]
-            if self._request != KrlRequest.START:
-                self._armed = True
+
+    def _take_request(self) -> None:
+        """The KRL request in the newest answer (a new request re-arms START after a fault)."""
+        self._request = struct.unpack_from("<i", self._answer, _REQUEST)[0]
+        if self._request != KrlRequest.START:
+            self._armed = True
 
     def _apply_command(self) -> None:
         """In CMD: check the new command (entry, jump, deviation, link) or hold the last one."""
         if self.state != fp.FriState.CMD:
+            self._answer = None
             return
         cfg = self.config
         if self._misses_in_row >= cfg.max_consecutive_misses or (
@@ -261,11 +299,12 @@ class KrcSimulator:
             self._brake(KrcFault.QUALITY)
             return
         self._cycles_held += 1
-        if self._answer is None:
+        answer, self._answer = self._answer, None
+        if answer is None:
             return  # hold the last command across a missing answer
-        flags = struct.unpack_from("<I", self._answer, _O["cmd.cmd_flags"])[0]
+        flags = struct.unpack_from("<I", answer, _O["cmd.cmd_flags"])[0]
         if flags & fp.CmdFlag.CARTPOS:
-            frame = np.frombuffer(self._answer, "<f4", 12, _CART).reshape(3, 4).astype(float)
+            frame = np.frombuffer(answer, "<f4", 12, _CART).reshape(3, 4).astype(float)
         else:
             frame = lim.frame_from_pose(self.krl_pose)
         if not lim.is_rigid_frame(frame):
@@ -361,42 +400,53 @@ def _frame_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def run_krc(simulator: KrcSimulator, transport, duration: float,
             clock: Callable[[], float] = time.perf_counter,
             on_tick: Callable[[KrcSimulator], None] | None = None,
-            realtime_priority: bool = False) -> dict[str, int]:
+            realtime_priority: bool = False, gc_freeze: bool = True) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
-    Sends each packet on its tick, takes answers as they arrive (waiting with ``select``), calls
-    ``on_tick(simulator)`` after each tick. Returns the simulator's counters plus ``overruns``
-    (ticks a whole cycle late, after which the cycle is stretched instead of sending a burst),
-    ``worst_tick_late_us``, ``foreign`` (datagrams from other addresses) and ``realtime`` (1 if
-    the calling thread got the SCHED_FIFO priority asked for with ``realtime_priority``).
+    Sends each packet on its tick (and tells the simulator when it left, see
+    :meth:`KrcSimulator.sent`), takes answers as they arrive (waiting with ``select``), calls
+    ``on_tick(simulator)`` after each tick. ``realtime_priority``: ask for SCHED_FIFO
+    :data:`~ballbal.robot.realtime.KRC_PRIORITY` (one log line if refused); ``gc_freeze``: freeze
+    the heap built so far out of the garbage collector's reach first (see
+    :func:`~ballbal.robot.realtime.freeze_gc`). Returns the simulator's counters plus
+    ``overruns`` (ticks a whole cycle late, after which the cycle is stretched instead of sending
+    a burst), ``worst_tick_late_us``, ``foreign`` (datagrams from other addresses) and
+    ``realtime`` (1 if the priority asked for was granted). Ctrl-C (SIGINT) ends the run early
+    with the same report.
     """
     period = simulator.config.cycle_time
-    realtime = raise_to_realtime(priority=20) if realtime_priority else False
+    realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
+    if gc_freeze:
+        freeze_gc()
     start = clock()
     next_tick, overruns, worst_late = start, 0, 0.0
-    while True:
-        now = clock()
-        if now >= next_tick:
-            worst_late = max(worst_late, now - next_tick)
-            while (data := transport.recv(0.0)) is not None:  # answers already queued
-                simulator.receive(data, now)
-            if now - start >= duration and not simulator.closing:
-                simulator.close()
-            packet = simulator.tick(now)
-            if packet is not None:
-                transport.send(packet)
-            elif simulator.closing:
-                break
-            if on_tick is not None:
-                on_tick(simulator)
-            next_tick += period
-            if next_tick <= now:  # late by a whole cycle: stretch it rather than burst
-                overruns += 1
-                next_tick = now + period
-        else:
-            data = transport.recv(next_tick - now)
-            if data is not None:
-                simulator.receive(data, clock())
+    try:
+        while True:
+            now = clock()
+            if now >= next_tick:
+                worst_late = max(worst_late, now - next_tick)
+                while (data := transport.recv(0.0)) is not None:  # answers already queued
+                    simulator.receive(data, now)
+                if now - start >= duration and not simulator.closing:
+                    simulator.close()
+                packet = simulator.tick(now)
+                if packet is not None:
+                    transport.send(packet)
+                    simulator.sent(clock())
+                elif simulator.closing:
+                    break
+                if on_tick is not None:
+                    on_tick(simulator)
+                next_tick += period
+                if next_tick <= now:  # late by a whole cycle: stretch it rather than burst
+                    overruns += 1
+                    next_tick = now + period
+            else:
+                data = transport.recv(next_tick - now)
+                if data is not None:
+                    simulator.receive(data, clock())
+    except KeyboardInterrupt:  # Ctrl-C (SIGINT): stop at once, still report
+        pass
     counts = dict(simulator.counts)
     counts["overruns"] = overruns
     counts["worst_tick_late_us"] = round(worst_late * 1e6)

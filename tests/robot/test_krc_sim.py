@@ -200,3 +200,21 @@ def test_missing_answers_during_a_fast_move_are_caught_up_without_a_fault() -> N
     rig.run(1.0, each=lambda: rig.session.set_target_pose(target))
     assert rig.sim.faults == [] and rig.sim.state == fp.FriState.CMD
     np.testing.assert_allclose(rig.sim.plate.pose, target, atol=1e-4)
+
+
+def test_a_packet_sent_late_keeps_its_full_cycle_for_the_answer() -> None:
+    rig = Lockstep()
+    rig.run(0.4)                                  # MON, PERFECT, every answer on time
+    sim, session, t = rig.sim, rig.session, rig.clock
+    answered, missed = sim.counts["answered"], sim.counts["missed"]
+    for delay in (0.0018, 0.0021):                # after its sending: in time, then too late
+        first = sim.tick(t + T)
+        sim.sent(t + T + 0.0015)                  # this simulator sent it 1.5 ms late
+        second = sim.tick(t + 2 * T)              # the next one on time, before the answer
+        sim.receive(bytes(session.receive(second, t + 2 * T)), t + 2 * T + 1e-4)
+        sim.receive(bytes(session.receive(first, t + T + 0.0015)), t + T + 0.0015 + delay)
+        t += 2 * T
+    sim.tick(t + T)
+    # answered: the last packet of the run, the late one answered after 1.8 ms, both on time
+    assert sim.counts["answered"] - answered == 4 and sim.counts["missed"] - missed == 1
+    assert sim.counts["late"] == 1

@@ -2,16 +2,20 @@
 
 The KRC runs as ``ballbal virtual-krc`` in a process of its own (as on the rig: no interpreter
 lock shared with the client); the test reads its state from the packets it sends. The issue
-asks for 30 s of loopback at the KRC's cycle; this CI test keeps it to about 5 s at a 10 ms
-cycle (robust on a busy CI host), and ``benchmarks/bench_fri.py`` runs the full 30 s scenario
-and the 60 s turnaround measurement at 2 ms. "PERFECT throughout" is asserted strictly unless
-the host is overloaded (see ``overloaded``), and so is the 1 ms turnaround p99.
+asks for 30 s of loopback at the KRC's 2 ms cycle; this CI test runs the same steps at the same
+2 ms in about 6 s, and ``benchmarks/bench_fri.py`` runs the full 30 s scenario and the 60 s
+turnaround measurement. "PERFECT throughout" and the 1 ms turnaround p99 are asserted strictly
+when the FRI thread and the test's controller thread got real-time priority and the host is not
+overloaded and kept time for the simulated KRC (see ``strict``); otherwise a stall of the host
+may cost up to 1 % of the answers.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
+import signal
 import socket
 import struct
 import subprocess
@@ -23,11 +27,12 @@ import pytest
 from fri_helpers import measurement
 
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.fri_client import FriClient, KrcFault, raise_to_realtime
+from ballbal.robot.fri_client import FriClient, KrcFault
+from ballbal.robot.realtime import CONTROLLER_PRIORITY, drop_realtime, request_realtime
 from ballbal.robot.transport import UdpTransport
 
 HOME = np.zeros(5)  # the virtual KRC's default home pose
-CYCLE_MS = 10
+CYCLE_MS = 2
 LOOPBACK = "127.0.0.1"
 
 
@@ -36,10 +41,25 @@ def overloaded() -> bool:
     return os.getloadavg()[0] > (os.cpu_count() or 1)
 
 
-def allowed_not_perfect(packets: int) -> int:
-    """Packets in command mode that may grade below PERFECT: none, unless the host is overloaded,
-    then 10 % (two answers lost to one stall of the host grade the next 100 packets OK)."""
-    return int(0.1 * packets) if overloaded() else 0
+def strict(client: FriClient, controller_realtime: bool, krc_report: dict[str, int]) -> bool:
+    """Real-time priority for both threads of the client process, on a host that neither is
+    overloaded nor stalled the simulated KRC (the highest priority of all) by half a cycle."""
+    return (client.realtime and controller_realtime and not overloaded()
+            and krc_report.get("worst_tick_late_us", 10**9) < CYCLE_MS * 500)
+
+
+def allowed_misses(packets: int, strict: bool) -> int:
+    """Answers the KRC may miss in command mode: none if ``strict`` (then every packet grades
+    PERFECT), else 1 % (a stall of an overloaded host; two misses within 100 packets grade the
+    link OK for the next 100)."""
+    return 0 if strict else packets // 100
+
+
+def stop_krc(krc: subprocess.Popen) -> dict[str, int]:
+    """Stop ``ballbal virtual-krc`` with Ctrl-C and read the counters it reports."""
+    krc.send_signal(signal.SIGINT)
+    out = krc.communicate(timeout=10)[0]
+    return {key: int(value) for key, value in re.findall(r"(\w+)=(\d+)", out)}
 
 
 def hold(client: FriClient, pose: np.ndarray, seconds: float) -> None:
@@ -78,7 +98,7 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # the test thread plays the controller: at (lower) real-time priority too, so that the host
     # never preempts it while it holds the interpreter lock the FRI thread needs
-    controller_realtime = raise_to_realtime(priority=5)
+    controller_realtime = request_realtime(CONTROLLER_PRIORITY, "test controller thread")
     client = FriClient(transport).start()
     try:
         session = client.session
@@ -87,7 +107,8 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
         session.request_command_mode()
         assert client.wait_for(lambda f: f.state == fp.FriState.CMD, 5.0), (
             f"no command mode: {session.feedback()}")
-        before = session.statistics().quality_seen
+        first = session.statistics()
+        before, misses_before = first.quality_seen, first.krc_miss_counter
         # a 5 cm / 5 deg move
         target = HOME + [0.05, 0.0, 0.0, 0.0, math.radians(5)]
         hold(client, target, 1.5)
@@ -103,10 +124,8 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
         after = stats.quality_seen
         in_cmd = sum(after.values()) - sum(before.values())
         not_perfect = in_cmd - (after["PERFECT"] - before["PERFECT"])
-        assert not_perfect <= allowed_not_perfect(in_cmd), (
-            f"{not_perfect} of {in_cmd} packets in command mode were not PERFECT")
+        misses = stats.krc_miss_counter - misses_before
         assert stats.rejected == 0
-        assert stats.turnaround_p99 < (5e-3 if overloaded() else 1e-3)
         assert client.statistics().dropped_foreign == 0
         # kill the client: the KRC drops to MON; a raw client on the same address sees it
         client.stop()
@@ -132,13 +151,23 @@ def test_loopback_handshake_move_jump_and_kill() -> None:
             answer_raw(raw, packet, 10)
         assert state_and_fault(packet) == (fp.FriState.MON, KrcFault.INTERPOLATION)
         raw.close()
+        # the link while the client commanded: judged against how the host kept time
+        report = stop_krc(krc)
+        exact = strict(client, controller_realtime, report)
+        assert misses <= allowed_misses(in_cmd, exact) and (not_perfect == 0 or not exact), (
+            f"{misses} answers missed, {not_perfect} of {in_cmd} packets in command mode not "
+            f"PERFECT (real-time: FRI {client.realtime}, controller {controller_realtime}; "
+            f"load {os.getloadavg()[0]:.1f}; KRC {report}; stale {stats.stale}, turnaround "
+            f"max {stats.turnaround_max * 1e3:.1f} ms)")
+        assert stats.turnaround_p99 < (1e-3 if exact else 5e-3)
     finally:
         client.stop()
         transport.close()
-        krc.kill()
-        krc.communicate(timeout=5)
+        if krc.poll() is None:
+            krc.kill()
+            krc.communicate(timeout=5)
         if controller_realtime:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            drop_realtime()
 
 
 def test_garbage_over_udp_is_counted_and_valid_packets_still_answered() -> None:

@@ -1,0 +1,69 @@
+"""Real-time scheduling is asked for, reported, and its refusal is one log line, not an error."""
+
+from __future__ import annotations
+
+import errno
+import gc
+import logging
+import os
+import threading
+
+import pytest
+from fri_helpers import measurement
+
+from ballbal.robot import realtime
+from ballbal.robot.fri_client import FriClient
+from ballbal.robot.transport import memory_pair
+
+
+def refuse(*args) -> None:
+    raise PermissionError(errno.EPERM, "Operation not permitted")
+
+
+def test_a_refused_priority_is_one_warning_and_false(monkeypatch, caplog) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with caplog.at_level(logging.WARNING, logger="ballbal.robot.realtime"):
+        assert realtime.request_realtime(10, "FRI client thread") is False
+    assert len(caplog.records) == 1
+    line = caplog.records[0].getMessage()
+    assert "FRI client thread" in line and "SCHED_FIFO 10 not granted" in line
+    assert "CAP_SYS_NICE" in line and "\n" not in line
+
+
+def test_a_client_without_permission_answers_and_reports_it(monkeypatch, caplog) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    krc, end = memory_pair()
+    with caplog.at_level(logging.WARNING, logger="ballbal.robot.realtime"):
+        with FriClient(end) as client:
+            krc.send(measurement(1))
+            assert krc.recv(1.0) is not None           # answered all the same
+            stats = client.statistics()
+    assert client.realtime is False and stats.realtime is False and stats.answered == 1
+    assert [r.getMessage().split(":")[0] for r in caplog.records] == ["FRI client thread"]
+
+
+def test_granted_priority_is_reported_and_dropped() -> None:
+    result = {}
+
+    def probe() -> None:
+        result["granted"] = realtime.request_realtime(realtime.CONTROLLER_PRIORITY, "probe")
+        result["policy"] = os.sched_getscheduler(0)
+        realtime.drop_realtime()
+        result["after"] = os.sched_getscheduler(0)
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    if not result["granted"]:
+        pytest.skip("SCHED_FIFO is not permitted on this host")
+    assert result["policy"] == os.SCHED_FIFO and result["after"] == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER   # only the calling thread was raised
+
+
+def test_freeze_gc_takes_the_start_up_heap_out_of_collections() -> None:
+    frozen = realtime.freeze_gc()
+    try:
+        assert frozen == gc.get_freeze_count() > 1000   # the modules, classes, test session
+        assert sum(gc.get_count()) < 100                # nothing left waiting for a collection
+    finally:
+        gc.unfreeze()
