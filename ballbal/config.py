@@ -17,7 +17,7 @@ Example::
     estimator: {delay_compensation: replay}
     noise: {ball_std: 0.015, outlier_rate: 0.0, dropout_rate: 0.0}
     delay: {ball_frames: 3, robot_frames: 1}
-    simulation: {duration: 20, seed: 0}
+    simulation: {duration: 20, seed: 0, integrator: dopri5, tolerance: 1.0e-6}  # rk4: dt: 0.001
     initial: {x_B: 0.1, y_B: 0.1}
     trajectory:
       ball: [{kind: circle, radius: 0.1, period: 10}]

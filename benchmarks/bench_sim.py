@@ -4,15 +4,16 @@ The case: the README's ``experiments/basketball.yaml`` for 20 s -- nonlinear pla
 rig's delays (ball 3 frames, robot 1) compensated by replay, camera noise, LQR at 50 Hz; the
 linearised twin off. Measured in one run and printed as ratios:
 
-1. ballbal: ``sim.closed_loop`` (plant RK4 at 1 kHz between the control instants, the EKF and
-   the controller in one compiled kernel). Best of ``--repeat``.
+1. ballbal: the whole ``sim.closed_loop.simulate`` call (set-up, the compiled loop -- plant
+   integrated adaptively between the control instants, EKF, controller -- reference, metrics,
+   contact check), and the compiled loop alone. Best of ``--repeat``.
 2. python-control: the plant as ``control.NonlinearIOSystem`` (its update function is
    ``model.plant.f``, the compiled right-hand side), advanced by ``control.input_output_response``
    from one 50 Hz instant to the next with the command held (python-control cannot mix a
    continuous plant with a discrete controller), the same measurements, ballbal's
    ``BallPlateEstimator`` (replay) and the same LQR; ``--peer-seconds`` simulated, the rate scaled.
 3. where the time of one 20 ms control step goes (each kernel timed alone from Python).
-4. batch: ``sim.batch.simulate_batch`` over ``--runs`` seeds on ``--workers`` processes,
+4. batch: ``sim.batch.simulate_batch`` over ``--runs`` seeds on ``--workers`` threads,
    simulated seconds per wall second.
 
     python benchmarks/bench_sim.py [--repeat 3] [--peer-seconds 2] [--runs 40] [--workers 2]
@@ -23,7 +24,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import resource
 import time
 
 import control
@@ -185,16 +185,16 @@ def main() -> None:
     print("where the CPU time of one control step goes (each piece alone, incl. call overhead):")
     for name, us in breakdown(e20, design).items():
         print(f"  {name:<50} {us:8.1f} us")
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_before = time.process_time()
     result = simulate_batch(e20, design, runs=args.runs, workers=args.workers)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    cpu = time.process_time() - cpu_before
     rate = result.simulated_seconds / result.wall_time
-    print(f"batch: {args.runs} runs x 20 s on {result.workers} processes in {result.wall_time:.2f} s:"
-          f" {rate:.0f} simulated s per wall s (target >= 20,000); workers' CPU {cpu:.1f} s, i.e."
+    per_run_ms = cpu / args.runs * 1e3
+    print(f"batch: {args.runs} runs x 20 s on {result.workers} threads in {result.wall_time:.2f} s:"
+          f" {rate:.0f} simulated s per wall s (target >= 20,000); CPU {cpu:.2f} s, i.e."
           f" {result.simulated_seconds / max(cpu, 1e-9) * result.workers:.0f} per wall s on "
-          f"{result.workers} idle cores")
-
+          f"{result.workers} idle cores ({per_run_ms:.1f} ms CPU per run; 20,000 on 2 cores needs "
+          "<= 2 ms per 20 s run, i.e. 2 us per control step for plant, estimator and the rest)")
 
 if __name__ == "__main__":
     main()

@@ -19,7 +19,7 @@ from ballbal.model import _generated as gen
 from ballbal.model.params import ModelParams
 from ballbal.model.stack import stack_buffer
 
-_jit = numba.njit(cache=True, fastmath=False)
+_jit = numba.njit(cache=True, error_model="numpy")
 
 _SYSTEMS = tuple(_jit(getattr(gen, f"{v}_{s}_system"))
                  for v in ("physical", "thesis") for s in ("flat", "rounded"))

@@ -4,6 +4,10 @@
 rig; ``h(x)`` its output. The compiled kernels (``rhs``, ``rk4``, ``jacobians_into``) take the
 packed arguments of ``CompiledModel`` so hot loops call them without Python overhead.
 
+The kernels allocate nothing (scratch arrays on the stack, ``stack.py``) and follow numpy's
+floating-point rules: a singular state (a ball past the rim of a rounded plate) gives NaN or
+inf, never an exception, so an integrator can stop on it.
+
 Shapes: x (n,) with n = params.n_states (19 or 20, see ``state.py``); u (5,); y (7,).
 """
 
@@ -22,7 +26,7 @@ from ballbal.model.params import ModelParams
 from ballbal.model.stack import stack_buffer
 from ballbal.model.state import ACCEL, BALL_POS, N_INPUTS, N_OUTPUTS, OUT_BALL, OUT_POSE, POSE
 
-_jit = numba.njit(cache=True)
+_jit = numba.njit(cache=True, error_model="numpy")
 
 
 @_jit

@@ -1,10 +1,12 @@
-"""Monte Carlo: many seeded runs of one experiment, spread over processes.
+"""Monte Carlo: many seeded runs of one experiment, in parallel threads.
 
 Each run is the closed loop of :mod:`ballbal.sim.closed_loop` (same compiled kernel, same
 estimator) with its own seed ``simulation.seed + i`` and, if asked, an initial state drawn around
-the experiment's (Gaussian, std per state name). Runs are split into one contiguous block per
-worker process (forked after the compiled kernel is loaded, so each inherits it); the linearised twin
-is off and the output is sampled at the control rate, since only the metrics are kept.
+the experiment's (Gaussian, std per state name). The runs are split into one contiguous block
+per worker thread: the compiled loop releases the GIL, so the threads' loops run in parallel
+(no processes to start, nothing to pickle) and only their short Python set-up and metrics
+take turns. The linearised twin is off and the output is sampled at the control rate, since
+only the metrics are kept. A run's result does not depend on the thread it ran in.
 
 ``simulate_batch`` returns a :class:`BatchResult` (per-run metrics as arrays);
 ``batch_summary`` turns it into text and a JSON-ready document.
@@ -13,9 +15,8 @@ is off and the output is sampled at the control rate, since only the metrics are
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,14 +25,13 @@ import numpy as np
 from ballbal.control.design import Design
 from ballbal.model.state import state_names
 from ballbal.sim.closed_loop import (assemble, draw_errors, initial_state, loop_setup,
-                                     run_frames, warm_up)
+                                     run_frames, single_threaded_blas, warm_up)
+from ballbal.sim.output import ball_estimation_rms
 
 #: Per-run quantities kept (metrics.json keys, plus the estimator's ball error).
 KEYS = ("settling_time_s", "overshoot_percent", "steady_state_error_m", "rms_error_m",
         "max_tilt_rad", "max_plate_acceleration_m_s2", "rejected_total_count",
         "ball_estimation_rms_m")
-
-_JOB: dict[str, Any] = {}
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class BatchResult:
     experiment : the experiment. seeds : (R,) seeds. initial : (R, n) initial states.
     values : name -> (R,) array of each ``KEYS`` quantity (NaN where undefined, e.g. never settled).
     ball_on_plate : (R,) bool. completed : (R,) bool.
-    simulated_seconds : total simulated time. wall_time : s. workers : processes used.
+    simulated_seconds : total simulated time. wall_time : s. workers : threads used.
     """
 
     experiment: Any
@@ -63,16 +63,12 @@ def _batch_experiment(experiment: Any) -> Any:
     return dataclasses.replace(experiment, simulation=sim)
 
 
-def _run_block(first: int, last: int) -> list[dict[str, Any]]:
-    from ballbal.sim.output import ball_estimation_rms
-
-    experiment, design = _JOB["experiment"], _JOB["design"]
-    seeds, initial = _JOB["seeds"], _JOB["initial"]
-    setup = loop_setup(experiment, design)
+def _run_block(experiment: Any, design: Design, setup: Any, seeds: np.ndarray,
+               initial: np.ndarray) -> list[dict[str, Any]]:
     rows = []
-    for i in range(first, last):
-        errors = draw_errors(experiment.noise, setup.n_frames + 1, np.random.default_rng(seeds[i]))
-        raw = run_frames(setup, errors, x0=initial[i])
+    for seed, x0 in zip(seeds, initial):
+        errors = draw_errors(experiment.noise, setup.n_frames + 1, np.random.default_rng(seed))
+        raw = run_frames(setup, errors, x0=x0)
         result = assemble(experiment, design, setup, errors, raw, 0.0)
         m = result.metrics.to_dict()
         m["ball_estimation_rms_m"] = ball_estimation_rms(result)
@@ -83,13 +79,13 @@ def _run_block(first: int, last: int) -> list[dict[str, Any]]:
 
 def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
                    initial_spread: dict[str, float] | None = None) -> BatchResult:
-    """Simulate ``runs`` seeded runs of ``experiment`` on ``workers`` processes.
+    """Simulate ``runs`` seeded runs of ``experiment`` on ``workers`` threads.
 
     Parameters
     ----------
     experiment, design : what to simulate.
     runs : number of runs; run i uses seed ``simulation.seed + i``.
-    workers : processes (1 runs in this process).
+    workers : threads (one per core is best).
     initial_spread : std (SI) by state name of a Gaussian spread of the initial state around the
         experiment's, drawn from ``default_rng(simulation.seed)``; None for none.
     """
@@ -105,19 +101,17 @@ def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
             raise ValueError(f"initial_spread.{name}: unknown state; allowed: {', '.join(names)}")
         initial[:, names.index(name)] += rng.normal(0.0, std, runs)
     seeds = experiment.simulation.seed + np.arange(runs)
-    _JOB.update(experiment=experiment, design=design, seeds=seeds, initial=initial)
     workers = max(1, min(workers, runs))
     bounds = np.linspace(0, runs, workers + 1).astype(int)
-    warm_up(loop_setup(experiment, design))  # forked workers inherit the loaded kernel
-    start = time.perf_counter()
-    if workers == 1:
-        rows = _run_block(0, runs)
-    else:
-        context = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            parts = [pool.submit(_run_block, int(a), int(b)) for a, b in zip(bounds, bounds[1:])]
+    with single_threaded_blas():
+        setup = loop_setup(experiment, design)
+        warm_up(setup)
+        start = time.perf_counter()
+        with ThreadPoolExecutor(workers) as pool:
+            parts = [pool.submit(_run_block, experiment, design, setup, seeds[a:b], initial[a:b])
+                     for a, b in zip(bounds, bounds[1:])]
             rows = [row for part in parts for row in part.result()]
-    wall = time.perf_counter() - start
+        wall = time.perf_counter() - start
     values = {key: np.array([np.nan if r["values"][j] is None else r["values"][j] for r in rows],
                             dtype=float) for j, key in enumerate(KEYS)}
     return BatchResult(experiment, seeds, initial, values,
@@ -143,7 +137,7 @@ def batch_summary(result: BatchResult) -> tuple[str, dict[str, Any]]:
            "simulated_seconds": result.simulated_seconds, "wall_time_s": result.wall_time,
            "simulated_seconds_per_wall_second": rate, "workers": result.workers}
     lines = [f"{result.experiment.name}: {runs} runs (seeds {doc['seeds'][0]}..{doc['seeds'][1]}) "
-             f"on {result.workers} processes, {result.simulated_seconds:.0f} s simulated in "
+             f"on {result.workers} threads, {result.simulated_seconds:.0f} s simulated in "
              f"{result.wall_time:.1f} s ({rate:.0f} simulated s per s)",
              f"  ball stayed on the plate in {100 * doc['ball_on_plate_fraction']:.1f} % of runs",
              "",

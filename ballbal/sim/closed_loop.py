@@ -254,6 +254,21 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
                      est_filter.initial_covariance(settings, spin))
 
 
+_THREADPOOLS: list[Any] = []
+
+
+def single_threaded_blas() -> Any:
+    """A context in which BLAS runs on one thread. The simulation's matrices are small (n <= 20):
+    OpenBLAS' extra threads (behind numpy, scipy and numba's ``@``) only wake up and spin, which
+    doubles the CPU time and, on a busy machine, slows the run (measured: ``loop_setup`` 28 ms
+    wall with two threads, 2 ms with one)."""
+    if not _THREADPOOLS:
+        from threadpoolctl import ThreadpoolController
+
+        _THREADPOOLS.append(ThreadpoolController())
+    return _THREADPOOLS[0].limit(limits=1, user_api="blas")
+
+
 def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | None = None,
                progress: Callable[[float], None] | None = None, chunk: int = 50
                ) -> dict[str, Any]:
@@ -347,15 +362,16 @@ def simulate(experiment: Any, design: Design | None = None, seed: int | None = N
     -------
     SimulationResult with the sampled true states, measurements, estimates, commands, metrics.
     """
-    design = design_experiment(experiment) if design is None else design
-    setup = loop_setup(experiment, design)
-    rng = np.random.default_rng(experiment.simulation.seed if seed is None else seed)
-    errors = draw_errors(experiment.noise, setup.n_frames + 1, rng)
-    warm_up(setup)
-    start = time.perf_counter()
-    raw = run_frames(setup, errors, progress=progress)
-    wall = time.perf_counter() - start
-    return assemble(experiment, design, setup, errors, raw, wall)
+    with single_threaded_blas():
+        design = design_experiment(experiment) if design is None else design
+        setup = loop_setup(experiment, design)
+        rng = np.random.default_rng(experiment.simulation.seed if seed is None else seed)
+        errors = draw_errors(experiment.noise, setup.n_frames + 1, rng)
+        warm_up(setup)
+        start = time.perf_counter()
+        raw = run_frames(setup, errors, progress=progress)
+        wall = time.perf_counter() - start
+        return assemble(experiment, design, setup, errors, raw, wall)
 
 
 def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: MeasurementErrors,

@@ -27,7 +27,7 @@ import numba
 from ballbal.model.plant import rhs
 from ballbal.model.stack import stack_buffer
 
-_jit = numba.njit(cache=True)
+_jit = numba.njit(cache=True, error_model="numpy")
 
 #: Shortest step (s) the error control may ask for before it accepts a step regardless.
 MIN_STEP = 1e-9

@@ -63,7 +63,7 @@ def _plate_kept(x, bound):
     return abs(x[15]) <= bound and abs(x[16]) <= bound
 
 
-@_jit
+@numba.njit(cache=True, nogil=True)
 def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_sample,
              integrator, tol, step_size, steps, gains, code, prm, K, Ki, x_ref, r_ref,
              ball_noise, ball_present, robot_noise,
@@ -105,6 +105,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     us, us_lin (N + 1, 5) commands; status (N + 1,) ball measurement status.
 
     Returns -1, or the number of periods completed when the run stopped (ball off the plate).
+    Releases the GIL: runs in Python threads (a batch) run in parallel.
     """
     n = xs.shape[1]
     h_sample = period / samples_per_frame
@@ -175,3 +176,4 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
             if not _plate_kept(x, stop_bound):
                 return k + 1
     return -1
+
