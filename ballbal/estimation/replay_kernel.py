@@ -14,7 +14,7 @@ entries and the update indexes rows instead of multiplying by H; nothing is allo
 Estimator state (a tuple, see :func:`new_estimator`): anchor x (n,) and P (n, n); ring buffers of
 the frames after the anchor: inputs (B, 5), measurements (B, 7, NaN absent), "ball not yet
 gated" flags (B,); integers [frames in buffer, gate has reference, gate reference frame,
-consecutive rejections]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
+consecutive rejections, present covariance wanted]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
 report [innovation x, innovation y, NIS] (3,) (NaN unless the measurement reached the gate); then
 scratch arrays (see :func:`new_estimator`).
 """
@@ -27,6 +27,7 @@ import numba
 import numpy as np
 
 from ballbal.estimation.transition import plant_step_into, transition_scratch
+from ballbal.model import plant
 
 _jit = numba.njit(cache=True)
 
@@ -40,8 +41,13 @@ N_COUNTERS = len(STATUS_NAMES)
 _M = 7
 
 
-def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int) -> tuple:
+def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
+                  present_covariance: bool = True) -> tuple:
     """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n).
+
+    ``present_covariance=False`` lets a step skip the covariance (and the Jacobian) of the present
+    frame when nothing is fused in it: the step then returns the covariance of the frame before.
+    The estimates are the same; a closed loop that only feeds back x uses it.
 
     After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
     A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
@@ -52,7 +58,8 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int) -> tuple:
     x0 = np.array(x0, dtype=float)
     n = x0.shape[0]
     return (x0, np.array(P0, dtype=float), np.zeros((b, 5)), np.full((b, _M), np.nan),
-            np.zeros(b, dtype=np.bool_), np.zeros(4, dtype=np.int64), np.zeros(2),
+            np.zeros(b, dtype=np.bool_), np.array([0, 0, 0, 0, int(present_covariance)]),
+            np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
             np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
             np.zeros((_M, _M)), np.zeros((2, _M)), np.zeros((3, _M), dtype=np.int64),
@@ -205,6 +212,14 @@ def _transition_into(x, u, linear, ad, bd, targs, F, scratch):
 
 
 @_jit
+def _state_only(x, u, linear, ad, bd, targs):
+    """The state one frame on, without its Jacobian."""
+    if linear:
+        return ad @ x + bd @ u
+    return plant.rk4(x, u, targs[0], targs[1], targs[2], targs[3], targs[4])
+
+
+@_jit
 def _gate(z, frame, nis, ints, last, d_max, nis_max, max_consecutive):
     """BallGate.check: 0 accepted, JUMP or INNOVATION (and the gate's state updated)."""
     reason = 0
@@ -287,9 +302,13 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     for i in range(count):
         time = oldest + i
         s = time % nb
+        z = bz[s]
+        if (time == now and time > complete and ints[4] == 0 and not bunj[s]
+                and not np.any(np.isfinite(z))):
+            x[:] = _state_only(x, bu[s], linear, ad, bd, targs)
+            break
         _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
         propagate(F, P, Q)
-        z = bz[s]
         if bunj[s]:
             report[0] = z[5] - x[state_row[5]]
             report[1] = z[6] - x[state_row[6]]

@@ -36,6 +36,38 @@ def transition_scratch(n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _times_plant_jacobian(X, A, gains, out):  # pragma: no cover - compiled
+    """out (k, n) <- X (k, n) @ A for the plant's A = df/dx (``plant.jacobians_into``).
+
+    A's rows are known but for the ball accelerations: the robot chain (pose' = rate,
+    rate' = acceleration, acceleration' = -k0 pose - k1 rate - k2 acceleration per axis, ``gains``
+    (5, 3)), the ball position' = its velocity, then dense rows from ``BALL_VEL`` on.
+    """
+    n = A.shape[0]
+    p, v, a = state.POSE.start, state.RATE.start, state.ACCEL.start
+    ball, ball_vel = state.BALL_POS.start, state.BALL_VEL.start
+    for i in range(X.shape[0]):
+        x = X[i]
+        o = out[i]
+        for c in range(n):
+            o[c] = 0.0
+        for axis in range(state.N_AXES):
+            o[v + axis] += x[p + axis]
+            o[a + axis] += x[v + axis]
+            w = x[a + axis]
+            o[p + axis] -= gains[axis, 0] * w
+            o[v + axis] -= gains[axis, 1] * w
+            o[a + axis] -= gains[axis, 2] * w
+        o[ball_vel] += x[ball]
+        o[ball_vel + 1] += x[ball + 1]
+        for j in range(ball_vel, n):  # no test for zeros: a branch here stops vectorisation
+            w = x[j]
+            row = A[j]
+            for c in range(n):
+                o[c] += w * row[c]
+
+
+@numba.njit(cache=True)
 def plant_step_into(x, u, dt, substeps, gains, code, prm, T_robot, F_robot, x_next, F,
                     scratch):  # pragma: no cover - compiled
     """Write the plant's RK4 step over the frame into x_next (n,) and its Jacobian into F (n, n).
@@ -50,27 +82,21 @@ def plant_step_into(x, u, dt, substeps, gains, code, prm, T_robot, F_robot, x_ne
         mid[i] = 0.5 * (x[i] + x_next[i])
     plant.jacobians_into(mid, gains, code, prm, A, B)
     # One RK4 step of the linearised system is T = sum_k (A h)^k / k!, k <= 4. The robot rows of
-    # T are constant (T_robot); the ball rows follow from rows_B(A^k) = rows_B(A^(k-1)) A, a
-    # product over A's nonzero entries (about 80 of n^2).
+    # T are constant (T_robot); the ball rows follow from rows_B(A^k) = rows_B(A^(k-1)) A.
     h = dt / substeps
     term, following = terms[0], terms[1]
-    for i in range(n - r):
+    nb = n - r
+    for i in range(nb):
         for c in range(n):
             term[i, c] = A[r + i, c] * h
             F[r + i, c] = term[i, c]
         F[r + i, r + i] += 1.0
     for k in range(2, 5):
-        following[:, :] = 0.0
+        _times_plant_jacobian(term, A, gains, following)
         scale = h / k
-        for j in range(n):
+        for i in range(nb):
             for c in range(n):
-                a = A[j, c]
-                if a != 0.0:
-                    a *= scale
-                    for i in range(n - r):
-                        following[i, c] += term[i, j] * a
-        for i in range(n - r):
-            for c in range(n):
+                following[i, c] *= scale
                 F[r + i, c] += following[i, c]
         term, following = following, term
     if substeps > 1:

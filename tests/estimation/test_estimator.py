@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -87,6 +89,23 @@ def test_plant_transition_is_the_plant_step_and_its_jacobian(params):
     np.testing.assert_allclose(F[:15], F_fd[:15], atol=1e-7)
     # Ball rows: A is frozen at the frame's midpoint, so agreement is to second order only.
     assert np.abs(F[15:] - F_fd[15:]).max() < 0.01 * np.abs(F_fd[15:]).max()
+    # ... and exactly the RK4 map of the linearisation there: sum_k (A h)^k / k!, k <= 4
+    A, _ = plant.jacobians(0.5 * (x + x_next), u, params)
+    T = sum(np.linalg.matrix_power(A * DT, k) / math.factorial(k) for k in range(5))
+    np.testing.assert_allclose(F, T, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("substeps", [2, 3])
+def test_plant_transition_with_substeps_is_the_product_of_their_maps(params, substeps):
+    rng = np.random.default_rng(5)
+    x = 0.02 * rng.standard_normal(params.n_states)
+    u = 0.02 * rng.standard_normal(5)
+    x_next, F = PlantTransition(params, DT, substeps)(x, u)
+    np.testing.assert_allclose(x_next, plant.step(x, u, DT, params, substeps=substeps))
+    A, _ = plant.jacobians(0.5 * (x + x_next), u, params)
+    h = DT / substeps
+    T = sum(np.linalg.matrix_power(A * h, k) / math.factorial(k) for k in range(5))
+    np.testing.assert_allclose(F, np.linalg.matrix_power(T, substeps), rtol=0, atol=1e-12)
 
 
 def test_wrapper_agrees_with_the_pure_functions(params):
@@ -225,3 +244,27 @@ def test_compiled_estimator_is_refused_for_a_model_it_cannot_run(params):
                            initial_covariance(settings, params.has_spin), compiled=True)
     assert not BallPlateEstimator(model, settings, np.zeros(params.n_states),
                                   initial_covariance(settings, params.has_spin)).compiled
+
+
+def test_skipping_the_present_covariance_leaves_the_estimates_unchanged(params):
+    """A closed loop that feeds back only x may skip the present frame's covariance."""
+    from ballbal.estimation import replay_kernel
+    from ballbal.estimation.gating import chi2_threshold
+
+    inputs, truth, taken = _rolling_ball_run(params, seed=8, frames=60)
+    settings = EstimatorSettings()
+    model = plant_model(params, settings, DT)
+    x0, P0 = np.zeros(params.n_states), initial_covariance(settings, params.has_spin)
+    states = [replay_kernel.new_estimator(x0, P0, 3, present_covariance=flag)
+              for flag in (True, False)]
+    n = params.n_states
+    for k in range(1, len(inputs)):
+        steps = [replay_kernel.estimator_step(
+            est, inputs[k], taken[k - 1, :5], True, taken[max(k - 3, 0), 5:], k >= 3, k, 1, 3,
+            False, np.zeros((n, n)), np.zeros((n, 5)), model.transition.kernel_args, model.Q,
+            model.H, model.R, model.R[5:, 5:].copy(), 0.04, chi2_threshold(0.999, 2), 25)
+            for est in states]
+        np.testing.assert_array_equal(steps[0][0], steps[1][0])
+        np.testing.assert_array_equal(states[0][1], states[1][1])  # the anchor's covariance
+        if k > 3:
+            assert not np.array_equal(steps[0][1], steps[1][1])
