@@ -204,6 +204,8 @@ def find_ball(
         return None
     centre, radius = 2.0 * blob[0] + 0.5, 2.0 * blob[1]
     size = (c1 - c0, r1 - r0)
+    # the fine window reaches edge_window_px beyond a coarse edge that the smoothing may put
+    # 2 px outside the blob; a few more pixels keep the demosaicing's crop border away
     crop = _crop_around(blob[2], int(np.ceil(params.edge_window_px)) + 8, *size)
     pts = silhouette_points(prob_half, colour_of(*crop), (crop[2], crop[0]), size, centre,
                             radius, params.n_rays, params.edge_window_px)
