@@ -40,6 +40,7 @@ from ballbal.model import plant, state
 from ballbal.model.params import ModelParams
 
 DELAY_MODES = ("replay", "augmented", "none")
+KINDS = ("ekf", "steady_state")
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +51,9 @@ class EstimatorSettings:
 
     Attributes
     ----------
+    kind : ``'ekf'`` (default), or ``'steady_state'``: the constant-gain Kalman filter of the
+        plant linearised at rest (:mod:`ballbal.estimation.steady_state`; fast, for Monte Carlo;
+        replay or no delay compensation).
     process_noise_ball : std of the ball's random acceleration (m/s^2).
     process_noise_robot : std of each plate axis' random jerk (m/s^3, rad/s^3).
     process_noise_spin : std of the spin's random angular acceleration (rad/s^2).
@@ -68,6 +72,7 @@ class EstimatorSettings:
     initial_std_spin : initial std of the spin (rad/s).
     """
 
+    kind: str = "ekf"
     process_noise_ball: float = 0.02
     process_noise_robot: float = 0.001
     process_noise_spin: float = 0.1
@@ -92,6 +97,11 @@ class EstimatorSettings:
             value = getattr(self, name)
             if not (_is_number(value) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        if self.kind == "steady_state" and self.delay_compensation == "augmented":
+            raise ValueError("kind steady_state compensates the delay by replay (or none), "
+                             "not 'augmented'")
         if self.delay_compensation not in DELAY_MODES:
             raise ValueError(f"delay_compensation must be one of {', '.join(DELAY_MODES)}, "
                              f"got {self.delay_compensation!r}")
@@ -161,6 +171,12 @@ def initial_covariance(settings: EstimatorSettings, spin: bool) -> np.ndarray:
     if spin:
         std[state.SPIN] = settings.initial_std_spin
     return np.diag(std**2)
+
+
+def linear_frame_model(params: ModelParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A_d (n, n), B_d (n, 5)): the plant linearised at rest, zero-order hold over ``dt`` s."""
+    a, b, _, _ = plant.linearize(params)
+    return plant.discretize(a, b, dt)
 
 
 def plant_model(params: ModelParams, settings: EstimatorSettings, dt: float,
@@ -246,6 +262,9 @@ class BallPlateEstimator:
         compensate = settings.delay_compensation != "none"
         self.compiled = compiled is not False and _compilable(model, settings, robot_rows,
                                                               ball_rows)
+        if settings.kind == "steady_state" and not self.compiled:
+            raise ValueError("the steady-state filter runs in the compiled estimator only: it "
+                             "needs the plant's filter model (plant_model)")
         if compiled and not self.compiled:
             raise ValueError("the compiled estimator needs the plant's filter model "
                              "(plant_model) and delay compensation 'replay' or 'none'")
@@ -270,7 +289,9 @@ class BallPlateEstimator:
             self._kernel = CompiledReplay(
                 model.transition.kernel_args, model.Q, model.H, model.R, self.x, self.P,
                 self._channels[_ROBOT].delay, self._channels[_BALL].delay, settings.d_max,
-                nis_max, settings.max_consecutive_rejections)
+                nis_max, settings.max_consecutive_rejections,
+                linear_frame_model(model.transition.params, model.transition.dt)
+                if settings.kind == "steady_state" else None)
 
     def step(self, u: np.ndarray, z_robot: np.ndarray | None,
              z_ball: np.ndarray | None) -> Estimate:

@@ -14,7 +14,7 @@ entries and the update indexes rows instead of multiplying by H; nothing is allo
 Estimator state (a tuple, see :func:`new_estimator`): anchor x (n,) and P (n, n); ring buffers of
 the frames after the anchor: inputs (B, 5), measurements (B, 7, NaN absent), "ball not yet
 gated" flags (B,); integers [frames in buffer, gate has reference, gate reference frame,
-consecutive rejections, present covariance wanted]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
+consecutive rejections, present covariance wanted, steady-state gains]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
 report [innovation x, innovation y, NIS] (3,) (NaN unless the measurement reached the gate); then
 scratch arrays (see :func:`new_estimator`).
 """
@@ -26,6 +26,7 @@ import math
 import numba
 import numpy as np
 
+from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.estimation.transition import plant_step_into, transition_scratch
 from ballbal.model import plant
 
@@ -42,28 +43,40 @@ _M = 7
 
 
 def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
-                  present_covariance: bool = True) -> tuple:
+                  present_covariance: bool = True,
+                  steady_state: tuple[np.ndarray, ...] | None = None) -> tuple:
     """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n).
 
     ``present_covariance=False`` lets a step skip the covariance (and the Jacobian) of the present
     frame when nothing is fused in it: the step then returns the covariance of the frame before.
     The estimates are the same; a closed loop that only feeds back x uses it.
 
+    ``steady_state = (A_d (n, n), B_d (n, 5), P, gains)``, the linear model over a frame and
+    :func:`ballbal.estimation.steady_state.steady_state_filter` of it, makes it the constant-gain
+    filter: every step then predicts with that linear model (whatever transition it is given),
+    fuses with the gain of the measurement pattern and keeps P.
+
     After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
     A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
     form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
-    of each output; last the scratch of ``transition.plant_step_into``.
+    of each output; the scratch of ``transition.plant_step_into``; last the steady-state gains
+    (3, n, 7) and linear model (n, n), (n, 5) (zero for the EKF).
     """
     b = max_delay + 1
     x0 = np.array(x0, dtype=float)
     n = x0.shape[0]
+    gains, ad, bd = np.zeros((3, n, _M)), np.zeros((n, n)), np.zeros((n, 5))
+    if steady_state is not None:
+        ad, bd, P0, gains = steady_state
     return (x0, np.array(P0, dtype=float), np.zeros((b, 5)), np.full((b, _M), np.nan),
-            np.zeros(b, dtype=np.bool_), np.array([0, 0, 0, 0, int(present_covariance)]),
+            np.zeros(b, dtype=np.bool_),
+            np.array([0, 0, 0, 0, int(present_covariance), int(steady_state is not None)]),
             np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
             np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
             np.zeros((_M, _M)), np.zeros((2, _M)), np.zeros((3, _M), dtype=np.int64),
-            transition_scratch(n))
+            transition_scratch(n), np.ascontiguousarray(gains, dtype=float),
+            np.ascontiguousarray(ad, dtype=float), np.ascontiguousarray(bd, dtype=float))
 
 
 @_jit
@@ -186,6 +199,28 @@ def selection_update(x, P, z, rows, k, R, scratch):
 
 
 @_jit
+def _constant_gain_update(x, z, state_row, gains, innovation):
+    """x (n,) += the steady-state gain of z's pattern (robot pose, ball, both) times the
+    innovation; a robot pose counts as present when all its rows are."""
+    robot = True
+    for r in range(5):
+        robot = robot and np.isfinite(z[r])
+    ball = np.isfinite(z[5]) and np.isfinite(z[6])
+    pattern = int(robot) + 2 * int(ball)
+    if pattern == 0:
+        return
+    for r in range(_M):
+        present = robot if r < 5 else ball
+        innovation[r] = z[r] - x[state_row[r]] if present else 0.0
+    G = gains[pattern - 1]
+    for i in range(x.shape[0]):
+        v = 0.0
+        for r in range(_M):
+            v += G[i, r] * innovation[r]
+        x[i] += v
+
+
+@_jit
 def _state_rows(H, state_row):
     """The state row each output of a selection H (m, n) reads; raises if H is not one."""
     for r in range(H.shape[0]):
@@ -268,7 +303,10 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     """
     ax, aP, bu, bz, bunj, ints, last, counts, report = est[:9]
     x, P, F, A, Kt, L, yw, ints_m = est[9:17]
-    tscratch = est[17]
+    tscratch, gains = est[17], est[18]
+    steady = ints[5] == 1
+    if steady:
+        linear, ad, bd = True, est[19], est[20]
     rows, out, state_row = ints_m[0], ints_m[1], ints_m[2]
     nb = bu.shape[0]
     _state_rows(H, state_row)
@@ -303,12 +341,15 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         time = oldest + i
         s = time % nb
         z = bz[s]
-        if (time == now and time > complete and ints[4] == 0 and not bunj[s]
+        if (time == now and time > complete and ints[4] == 0 and not steady and not bunj[s]
                 and not np.any(np.isfinite(z))):
             x[:] = _state_only(x, bu[s], linear, ad, bd, targs)
             break
-        _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
-        propagate(F, P, Q)
+        if steady:
+            x[:] = _state_only(x, bu[s], linear, ad, bd, targs)
+        else:
+            _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
+            propagate(F, P, Q)
         if bunj[s]:
             report[0] = z[5] - x[state_row[5]]
             report[1] = z[6] - x[state_row[6]]
@@ -327,7 +368,9 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
                 rows[k] = state_row[r]
                 out[k] = r
                 k += 1
-        if k > 0:
+        if steady:
+            _constant_gain_update(x, z, state_row, gains, yw[0])
+        elif k > 0:
             selection_update(x, P, z, rows, k, R, scratch)
         if time <= complete:
             ax[:] = x
@@ -347,14 +390,22 @@ class CompiledReplay:
     robot_delay, ball_delay : frames the estimator compensates (0, 0 for ``'none'``).
     d_max : jump test threshold (m) or None. nis_max : innovation gate bound (NIS) or None.
     max_consecutive : rejections in a row after which a measurement is accepted.
+    steady_state : (A_d (n, n), B_d (n, 5)) of the linearised plant over a frame to run the
+        steady-state filter (:mod:`ballbal.estimation.steady_state`), or None for the EKF.
     """
 
     def __init__(self, targs: tuple, Q: np.ndarray, H: np.ndarray, R: np.ndarray,
                  x0: np.ndarray, P0: np.ndarray, robot_delay: int, ball_delay: int,
-                 d_max: float | None, nis_max: float | None, max_consecutive: int) -> None:
+                 d_max: float | None, nis_max: float | None, max_consecutive: int,
+                 steady_state: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         n = Q.shape[0]
-        self._est = new_estimator(x0, P0, max(robot_delay, ball_delay))
-        self._fixed = (robot_delay, ball_delay, False, np.zeros((n, n)), np.zeros((n, 5)),
+        linear = steady_state is not None
+        ad, bd = (steady_state[0], steady_state[1]) if linear else (np.zeros((n, n)),
+                                                                    np.zeros((n, 5)))
+        self._est = new_estimator(x0, P0, max(robot_delay, ball_delay), steady_state=(
+            (ad, bd) + steady_state_filter(ad, Q, H, R) if linear else None))
+        self._fixed = (robot_delay, ball_delay, linear, np.ascontiguousarray(ad),
+                       np.ascontiguousarray(bd),
                        targs, np.ascontiguousarray(Q, dtype=float),
                        np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(R, dtype=float),
                        np.ascontiguousarray(R[5:7, 5:7], dtype=float),

@@ -39,6 +39,7 @@ from ballbal.control.design import Design, design_experiment
 from ballbal.estimation import filter as est_filter
 from ballbal.estimation import replay_kernel
 from ballbal.estimation.gating import chi2_threshold
+from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.model import plant
 from ballbal.model.ball import centre_and_normal, rotation
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
@@ -249,6 +250,9 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         max_consecutive=settings.max_consecutive_rejections,
         linear_twin=sim.linear, ad_sample=ad_s, bd_sample=bd_s, ad_frame=ad_f, bd_frame=bd_f,
         stop_bound=experiment.plate.half_size)
+    if settings.kind == "steady_state":
+        arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
+                                                                   arrays["H"], R)
     return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[sim.integrator],
                      sim.tolerance, period, initial_state(experiment),
                      est_filter.initial_covariance(settings, spin))
@@ -282,7 +286,9 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     delay = max(setup.arrays["comp_robot"], setup.arrays["comp_ball"])
     out = _outputs(s, f, n, setup.arrays["linear_twin"])
     out["xs"][0] = out["xls"][0] = x0
-    state = _LoopState(replay_kernel.new_estimator(x0, setup.P0, delay),
+    # the loop feeds back x only: the present frame's covariance is not needed
+    state = _LoopState(replay_kernel.new_estimator(x0, setup.P0, delay, present_covariance=False,
+                                                   steady_state=setup.arrays.get("steady_state")),
                        replay_kernel.new_estimator(x0, setup.P0, delay), np.zeros(4),
                        np.array([setup.period / setup.samples_per_frame]),
                        np.zeros(2, dtype=np.int64))
