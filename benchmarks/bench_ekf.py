@@ -6,7 +6,11 @@ Jacobian), the same Q, R, H and the same measurements. Measured:
 - plain step: one predict + one update with the 7 outputs;
 - delay-compensated step as the estimator runs it (ball 3 frames late, robot 1 frame, FIFO
   replay: 4 predicts + 3 updates per frame). ballbal's step also gates the ball (jump test and
-  innovation gate); the filterpy loop replays the same frames without gating.
+  innovation gate); the filterpy loop replays the same frames without gating. ballbal's rows:
+  ``BallPlateEstimator.step`` (the compiled replay kernel called from Python, as ``run`` does),
+  the same estimator on its generic Python path (``compiled=False``: FifoReplay over
+  ``ekf.predict``/``ekf.update``), and the kernel called from compiled code (as ``simulate``
+  does); then the steady-state filter (``estimator.kind: steady_state``).
 
     python benchmarks/bench_ekf.py [--steps N] [--variant physical|thesis]
 """
@@ -18,12 +22,14 @@ import os
 import time
 from collections import deque
 
+import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from ballbal.estimation import ekf
+from ballbal.estimation import ekf, replay_kernel
 from ballbal.estimation.filter import (BallPlateEstimator, EstimatorSettings, initial_covariance,
                                        plant_model)
+from ballbal.estimation.gating import chi2_threshold
 from ballbal.model import state
 from ballbal.model.params import BallParams, ModelParams
 
@@ -90,10 +96,10 @@ def main() -> None:
             f.update(z_all[k][:, None], lambda x: H, lambda x: H @ x)
         return args.steps
 
-    def ours_estimator(mode: str):
+    def ours_estimator(mode: str, compiled: bool | None = None, kind: str = "ekf"):
         def run() -> int:
-            est = BallPlateEstimator(model, EstimatorSettings(delay_compensation=mode),
-                                     np.zeros(n), P0)
+            est = BallPlateEstimator(model, EstimatorSettings(delay_compensation=mode, kind=kind),
+                                     np.zeros(n), P0, compiled=compiled)
             for k in range(args.steps):
                 est.step(inputs[k], robot[k], ball[k])
             return args.steps
@@ -135,6 +141,9 @@ def main() -> None:
          _best_of(filterpy_replay)),
     ]
     augmented = _best_of(ours_estimator("augmented"))
+    generic = _best_of(ours_estimator("replay", compiled=False))
+    steady = _best_of(ours_estimator("replay", kind="steady_state"))
+    kernel = _kernel_step(model, settings, P0, inputs, robot, ball)
 
     def transition_only() -> int:
         x = np.zeros(n)
@@ -149,10 +158,36 @@ def main() -> None:
     print(f"{'':40s} {'ballbal':>10s} {'filterpy':>10s} {'ratio':>7s}")
     for name, ours, theirs in rows:
         print(f"{name:40s} {ours * 1e6:8.1f}us {theirs * 1e6:8.1f}us {theirs / ours:6.2f}x")
+    print(f"{'  the same on the generic Python path':40s} {generic * 1e6:8.1f}us {'':10s} "
+          f"{rows[1][2] / generic:6.2f}x")
+    print(f"{'  the kernel alone, from compiled code':40s} {kernel * 1e6:8.1f}us {'':10s} "
+          f"{rows[1][2] / kernel:6.2f}x")
+    print(f"{'steady-state filter, replay':40s} {steady * 1e6:8.1f}us")
     print(f"{'augmented state (' + str(n + 11) + ' states)':40s} {augmented * 1e6:8.1f}us")
     print(f"{'(the shared transition x_next, F alone)':40s} {shared * 1e6:8.1f}us")
     print(f"target: delay-compensated step <= 100 us: "
           f"{'met' if rows[1][1] <= 100e-6 else 'NOT met'}")
+
+
+@numba.njit
+def _kernel_frames(est, inputs, robot, ball, targs, Q, H, R, R_ball, nis_max):
+    empty_a, empty_b = np.zeros((Q.shape[0], Q.shape[0])), np.zeros((Q.shape[0], 5))
+    for k in range(inputs.shape[0]):
+        replay_kernel.estimator_step(est, inputs[k], robot[k], True, ball[k], True, k + 1, 1, 3,
+                                     False, empty_a, empty_b, targs, Q, H, R, R_ball, 0.04,
+                                     nis_max, 25)
+
+
+def _kernel_step(model, settings, P0, inputs, robot, ball) -> float:
+    """Per-frame time of the replay kernel called from compiled code (best of 5, CPU time)."""
+    args = (inputs, robot, ball, model.transition.kernel_args, model.Q, model.H, model.R,
+            np.ascontiguousarray(model.R[5:, 5:]), chi2_threshold(settings.mahalanobis_gate, 2))
+
+    def run() -> int:
+        _kernel_frames(replay_kernel.new_estimator(np.zeros(model.n_states), P0, 3), *args)
+        return inputs.shape[0]
+    run()
+    return _best_of(run)
 
 
 if __name__ == "__main__":
