@@ -20,16 +20,9 @@ Latencies (s, one clock):
   to the first FRI answer sent after the loop handed the session the frame's command;
 - FRI answer: from receiving a KRC packet to sending its answer, every packet (``fri.csv``).
 
-:func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2): the lag tau that
-best explains the ball measured in W (stamped at arrival; the measurements the EKF fused) by
-the plate's measured position delayed by tau -- the ball moves with the plate, so the spread of
-``p_world - q(t - tau)`` about its mean is smallest at the true delay (a ball fixed to the plate
-makes it the camera noise; a ball held near its reference adds its small motion on the plate;
-at a wrong lag the plate's motion over the lag error adds). The largest 10 % are trimmed. It
-needs plate motion (a set-point step, a circle); the excitation is reported, and without enough
-of it (the spread one frame off its minimum less than :data:`MIN_DELAY_CONTRAST` times the
-minimum, or the minimum at an end of the searched lags) the delay is reported undetermined,
-with the reason, instead of a number. Then the
+:func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2; the method, for a
+ball fixed to the plate as in the thesis or balanced on it, in :mod:`ballbal.rig.delay`), or says
+why the run does not determine it (too little plate motion). Then the
 simulation overlay (thesis 5.4): the run's experiment simulated from the ball's state at the
 catch, over the same time, beside the run.
 """
@@ -275,63 +268,29 @@ def latency_text(doc: dict[str, Any]) -> str:
 
 # --- analysis ------------------------------------------------------------------------------------
 
-#: The delay is determined only where the fit one frame (20 ms) off the minimum is this much
-#: worse: a plate that hardly moves (a ball held at a still set-point) leaves the spread nearly
-#: flat over all lags (within ~4 % on the virtual rig), its minimum set by the ball's own small
-#: motion and the noise; a set-point step or a plate moving a few cm makes it 2 to 12 times worse.
-MIN_DELAY_CONTRAST = 1.2
+def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) -> dict[str, Any]:
+    """The vision delay (s) from the ball in W vs the plate's measured pose
+    (:func:`ballbal.rig.delay.estimate_delay` on the fused measurements while BALANCE), plus
+    the delay the frames' stamps say and the excitation (plate speed RMS, m/s)."""
+    from ballbal.rig.delay import estimate_delay
 
-
-def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005,
-                 frame: float = 0.02) -> dict[str, Any]:
-    """The vision delay (s) from the ball in W vs the plate's measured position; see the module
-    docstring. Returns the estimate (``delay_s``; None when undetermined, ``undetermined`` then
-    says why), the cost curve, its ``contrast`` (the cost one ``frame`` off the minimum over the
-    minimum) and the excitation (plate speed RMS, m/s)."""
     steps = run.steps
     t = steps["t"].to_numpy(float)
-    plate = steps[["msr_x_P", "msr_y_P", "msr_z_P"]].to_numpy(float)
+    pose = steps[[f"msr_{n}" for n in POSE_NAMES]].to_numpy(float)
     seen = steps[(steps["quality"] == "ok") & (steps["ball_status"] == "fused")
-                 & (steps["state"] == "BALANCE")]  # held: the ball moves with the plate
-    t_ball = seen["t"].to_numpy(float)
-    ball = seen[["p_world_x", "p_world_y", "p_world_z"]].to_numpy(float)
-    if len(t_ball) < 20:
-        raise UserError(f"{run.directory}: too few ball measurements ({len(t_ball)}) while the "
-                        f"ball was held (BALANCE) for the delay")
-    lags = np.arange(0.0, max_delay + step / 2, step)
-    cost = np.empty(len(lags))
-    for i, lag in enumerate(lags):
-        delayed = np.column_stack([np.interp(t_ball - lag, t, plate[:, k]) for k in range(3)])
-        residual = ball - delayed
-        residual -= residual.mean(axis=0)
-        squared = np.sort(np.sum(residual**2, axis=1))
-        cost[i] = float(np.mean(squared[:max(1, int(0.9 * len(squared)))]))  # trimmed
-    best = int(np.argmin(cost))
-    estimate = float(lags[best])
-    if 0 < best < len(lags) - 1:  # parabola through the minimum and its neighbours
-        c0, c1, c2 = cost[best - 1:best + 2]
-        denominator = c0 - 2 * c1 + c2
-        if denominator > 0:
-            estimate += step * 0.5 * (c0 - c2) / denominator
-    off = int(round(frame / step))
-    contrast = float(min(cost[max(best - off, 0)], cost[min(best + off, len(lags) - 1)])
-                     / max(cost[best], 1e-300))
-    undetermined = None
-    if contrast < MIN_DELAY_CONTRAST:
-        undetermined = (f"the fit one frame off the best lag is only {100 * (contrast - 1):.1f} % "
-                        f"worse (needs {100 * (MIN_DELAY_CONTRAST - 1):.0f} %): the plate moved "
-                        f"too little; a set-point step or a circle in the experiment excites it")
-    elif not off <= best < len(lags) - off:
-        undetermined = (f"the best lag {1e3 * lags[best]:.1f} ms lies within a frame of the "
-                        f"searched range's end (0..{1e3 * max_delay:g} ms)")
-    speed = np.linalg.norm(np.gradient(plate[:, :2], t, axis=0), axis=1)
+                 & (steps["state"] == "BALANCE")]
+    params = run.experiment.model_params
+    try:
+        found = estimate_delay(t, pose, seen["t"].to_numpy(float),
+                               seen[["p_world_x", "p_world_y"]].to_numpy(float), params.ball,
+                               params.plate.pivot_depth, max_delay, step)
+    except UserError as error:
+        raise UserError(f"{run.directory}: {error}") from None
+    speed = np.linalg.norm(np.gradient(pose[:, :2], t, axis=0), axis=1)
     stamped = (steps["t"] - steps["t_capture"]).to_numpy(float)
     stamped = stamped[np.isfinite(stamped)]
-    return {"delay_s": None if undetermined else estimate, "undetermined": undetermined,
-            "contrast": contrast,
-            "stamped_delay_s": float(np.median(stamped)) if stamped.size else None,
-            "plate_speed_rms_m_s": float(np.sqrt(np.mean(speed**2))),
-            "lags_s": lags, "cost": cost}
+    return {**found, "stamped_delay_s": float(np.median(stamped)) if stamped.size else None,
+            "plate_speed_rms_m_s": float(np.sqrt(np.mean(speed**2)))}
 
 
 def simulation_overlay(run: RunData) -> dict[str, Any] | None:
@@ -370,7 +329,8 @@ def analyze_run(directory: Path, figures: bool = True) -> dict[str, Any]:
     overlay = simulation_overlay(run)
     doc = {"vision_delay_s": delay["delay_s"],
            "vision_delay_undetermined": delay["undetermined"],
-           "delay_contrast": delay["contrast"], "stamped_delay_s": delay["stamped_delay_s"],
+           "delay_model": delay["model"], "delay_contrast": delay["contrast"],
+           "stamped_delay_s": delay["stamped_delay_s"],
            "configured_delay_s": configured[0] if configured else None,
            "plate_speed_rms_m_s": delay["plate_speed_rms_m_s"],
            "simulation_ball_rms_difference_m": (overlay["ball_rms_difference_m"]

@@ -104,3 +104,40 @@ def test_report_and_analysis_files(tmp_path):
 def test_not_a_run_directory_is_one_clear_error(tmp_path):
     with pytest.raises(UserError, match="not a run directory"):
         load_run(tmp_path)
+
+
+def test_vision_delay_of_a_ball_rolling_on_a_moving_plate():
+    """A ball balanced, not fixed: it rolls on the plate (the virtual rig's physics) while the
+    plate moves and tilts; the camera sees it 60 ms late. The rolling model finds the delay."""
+    from ballbal.config import default_experiment
+    from ballbal.rig.delay import estimate_delay
+    from ballbal.rig.virtual import VirtualBall
+
+    params = default_experiment().model_params
+    dt, delay = 0.002, 0.06
+    w = np.array([2.1, 2.9, 3.7, 3.1])  # rad/s: x_P, y_P (0.05 m), alpha_x, alpha_y (0.01 rad)
+    amp = np.array([0.05, 0.05, 0.01, 0.01])
+
+    def plate(t):  # (15,) pose, rate, acceleration; translations start at rest
+        q = np.concatenate([amp[:2] * (1 - np.cos(w[:2] * t)), [0.0], amp[2:] * np.cos(w[2:] * t)])
+        dq = np.concatenate([amp[:2] * w[:2] * np.sin(w[:2] * t), [0.0],
+                             -amp[2:] * w[2:] * np.sin(w[2:] * t)])
+        ddq = np.concatenate([amp[:2] * w[:2]**2 * np.cos(w[:2] * t), [0.0],
+                              -amp[2:] * w[2:]**2 * np.cos(w[2:] * t)])
+        return np.concatenate([HOME + q, dq, ddq])
+
+    ball = VirtualBall(params, substeps=2)
+    ball.place(0.0, 0.0, plate(0.0))
+    ticks = np.arange(0.0, 16.0, dt)
+    world = np.empty((len(ticks), 3))
+    for k, t in enumerate(ticks):
+        world[k] = ball.world_position(plate(t)[:5])
+        ball.step(plate(t), plate(t + dt), dt)
+    rng = np.random.default_rng(0)
+    t_frames = np.arange(1.0, 16.0, 0.02)  # arrival times; captured `delay` earlier
+    seen = np.column_stack([np.interp(t_frames - delay, ticks, world[:, k]) for k in range(2)])
+    poses = np.array([plate(t)[:5] for t in t_frames]) + rng.normal(0, 3e-5, (len(t_frames), 5))
+    found = estimate_delay(t_frames, poses, t_frames, seen + rng.normal(0, 5e-4, seen.shape),
+                           params.ball, params.plate.pivot_depth)
+    assert found["model"] == "rolling" and found["undetermined"] is None
+    assert abs(found["delay_s"] - delay) < 0.005
