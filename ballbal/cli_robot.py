@@ -22,7 +22,8 @@ def serve_virtual_krc(address: str, port: int, client_address: str, client_port:
     """
     import numpy as np
 
-    from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+    from ballbal.robot.krc_runner import run_krc
+    from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
     from ballbal.robot.transport import UdpTransport
 
     if not duration > 0:

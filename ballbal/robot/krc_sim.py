@@ -4,7 +4,8 @@
 one FRI cycle of ``cycle_time`` and returns the measurement packet to send (None while OFF);
 ``receive(data, now)`` takes a datagram from the PC. ``plate`` gives the plate's pose, rate and
 acceleration after each tick, so the virtual rig can embed the class and move a ball with them.
-:func:`run_krc` paces a simulator in real time on a transport (``ballbal virtual-krc``).
+:func:`~ballbal.robot.krc_runner.run_krc` (importable from here too) paces a simulator in real
+time on a transport (``ballbal virtual-krc``).
 
 What it does, per cycle (our design; KUKA's internals are not public):
 
@@ -45,8 +46,6 @@ from __future__ import annotations
 import collections
 import math
 import struct
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,7 +57,9 @@ from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
                                       KrcFault, KrlRequest, KrlStatus)
-from ballbal.robot.realtime import KRC_PRIORITY, freeze_gc, request_realtime
+from ballbal.robot.krc_runner import run_krc
+
+__all__ = ["KrcConfig", "KrcSimulator", "PlateState", "run_krc"]
 
 
 @dataclass(frozen=True)
@@ -395,61 +396,3 @@ def _frame_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """Translation distance (m) and rotation angle (rad) between two (3, 4) frames."""
     cos = (np.trace(a[:, :3] @ b[:, :3].T) - 1.0) / 2.0
     return float(np.linalg.norm(a[:, 3] - b[:, 3])), math.acos(min(1.0, max(-1.0, cos)))
-
-
-def run_krc(simulator: KrcSimulator, transport, duration: float,
-            clock: Callable[[], float] = time.perf_counter,
-            on_tick: Callable[[KrcSimulator], None] | None = None,
-            realtime_priority: bool = False, gc_freeze: bool = True) -> dict[str, int]:
-    """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
-
-    Sends each packet on its tick (and tells the simulator when it left, see
-    :meth:`KrcSimulator.sent`), takes answers as they arrive (waiting with ``select``), calls
-    ``on_tick(simulator)`` after each tick. ``realtime_priority``: ask for SCHED_FIFO
-    :data:`~ballbal.robot.realtime.KRC_PRIORITY` (one log line if refused); ``gc_freeze``: freeze
-    the heap built so far out of the garbage collector's reach first (see
-    :func:`~ballbal.robot.realtime.freeze_gc`). Returns the simulator's counters plus
-    ``overruns`` (ticks a whole cycle late, after which the cycle is stretched instead of sending
-    a burst), ``worst_tick_late_us``, ``foreign`` (datagrams from other addresses) and
-    ``realtime`` (1 if the priority asked for was granted). Ctrl-C (SIGINT) ends the run early
-    with the same report.
-    """
-    period = simulator.config.cycle_time
-    realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
-    if gc_freeze:
-        freeze_gc()
-    start = clock()
-    next_tick, overruns, worst_late = start, 0, 0.0
-    try:
-        while True:
-            now = clock()
-            if now >= next_tick:
-                worst_late = max(worst_late, now - next_tick)
-                while (data := transport.recv(0.0)) is not None:  # answers already queued
-                    simulator.receive(data, now)
-                if now - start >= duration and not simulator.closing:
-                    simulator.close()
-                packet = simulator.tick(now)
-                if packet is not None:
-                    transport.send(packet)
-                    simulator.sent(clock())
-                elif simulator.closing:
-                    break
-                if on_tick is not None:
-                    on_tick(simulator)
-                next_tick += period
-                if next_tick <= now:  # late by a whole cycle: stretch it rather than burst
-                    overruns += 1
-                    next_tick = now + period
-            else:
-                data = transport.recv(next_tick - now)
-                if data is not None:
-                    simulator.receive(data, clock())
-    except KeyboardInterrupt:  # Ctrl-C (SIGINT): stop at once, still report
-        pass
-    counts = dict(simulator.counts)
-    counts["overruns"] = overruns
-    counts["worst_tick_late_us"] = round(worst_late * 1e6)
-    counts["realtime"] = int(realtime)
-    counts["foreign"] = getattr(transport, "dropped_foreign", 0)
-    return counts

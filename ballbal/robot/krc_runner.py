@@ -1,0 +1,74 @@
+"""Real-time pacing of the simulated KRC: one tick per FRI cycle on a transport.
+
+:func:`run_krc` is the loop of ``ballbal virtual-krc`` and of the virtual rig's KRC thread; the
+controller itself (states, grading, the plate) is :class:`~ballbal.robot.krc_sim.KrcSimulator`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from ballbal.robot.realtime import KRC_PRIORITY, freeze_gc, request_realtime
+
+if TYPE_CHECKING:
+    from ballbal.robot.krc_sim import KrcSimulator
+
+
+def run_krc(simulator: KrcSimulator, transport, duration: float,
+            clock: Callable[[], float] = time.perf_counter,
+            on_tick: Callable[[KrcSimulator], None] | None = None,
+            realtime_priority: bool = False, gc_freeze: bool = True) -> dict[str, int]:
+    """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
+
+    Sends each packet on its tick (and tells the simulator when it left, see
+    :meth:`KrcSimulator.sent`), takes answers as they arrive (waiting with ``select``), calls
+    ``on_tick(simulator)`` after each tick. ``realtime_priority``: ask for SCHED_FIFO
+    :data:`~ballbal.robot.realtime.KRC_PRIORITY` (one log line if refused); ``gc_freeze``: freeze
+    the heap built so far out of the garbage collector's reach first (see
+    :func:`~ballbal.robot.realtime.freeze_gc`). Returns the simulator's counters plus
+    ``overruns`` (ticks a whole cycle late, after which the cycle is stretched instead of sending
+    a burst), ``worst_tick_late_us``, ``foreign`` (datagrams from other addresses) and
+    ``realtime`` (1 if the priority asked for was granted). Ctrl-C (SIGINT) ends the run early
+    with the same report.
+    """
+    period = simulator.config.cycle_time
+    realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
+    if gc_freeze:
+        freeze_gc()
+    start = clock()
+    next_tick, overruns, worst_late = start, 0, 0.0
+    try:
+        while True:
+            now = clock()
+            if now >= next_tick:
+                worst_late = max(worst_late, now - next_tick)
+                while (data := transport.recv(0.0)) is not None:  # answers already queued
+                    simulator.receive(data, now)
+                if now - start >= duration and not simulator.closing:
+                    simulator.close()
+                packet = simulator.tick(now)
+                if packet is not None:
+                    transport.send(packet)
+                    simulator.sent(clock())
+                elif simulator.closing:
+                    break
+                if on_tick is not None:
+                    on_tick(simulator)
+                next_tick += period
+                if next_tick <= now:  # late by a whole cycle: stretch it rather than burst
+                    overruns += 1
+                    next_tick = now + period
+            else:
+                data = transport.recv(next_tick - now)
+                if data is not None:
+                    simulator.receive(data, clock())
+    except KeyboardInterrupt:  # Ctrl-C (SIGINT): stop at once, still report
+        pass
+    counts = dict(simulator.counts)
+    counts["overruns"] = overruns
+    counts["worst_tick_late_us"] = round(worst_late * 1e6)
+    counts["realtime"] = int(realtime)
+    counts["foreign"] = getattr(transport, "dropped_foreign", 0)
+    return counts
