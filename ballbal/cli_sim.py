@@ -150,7 +150,7 @@ def register(app: typer.Typer) -> None:
     def batch(
         experiment: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Experiment YAML.")],
         runs: Annotated[int, typer.Option(min=1, max=100000, help="Number of runs (seeds).")] = 100,
-        workers: Annotated[int, typer.Option(min=1, max=64, help="Processes to use.")] = 2,
+        workers: Annotated[int, typer.Option(min=1, max=64, help="Worker threads (one per core is best).")] = 2,
         out: Annotated[Optional[Path], typer.Option(help="Also write DIR/<name>-batch/batch.json.")] = None,
     ) -> None:
         """Monte Carlo: many seeded runs of an experiment; summary statistics of the metrics."""
