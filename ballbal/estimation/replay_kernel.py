@@ -26,6 +26,7 @@ import math
 import numba
 import numpy as np
 
+from ballbal.estimation.ekf import _backward_transposed, _forward
 from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.estimation.transition import plant_step_into, transition_scratch
 from ballbal.model import plant
@@ -112,32 +113,6 @@ def _cholesky_inplace(L, k):
 
 
 @_jit
-def _solve_lower(L, k, B):
-    """B[:k] (k, c) <- L^-1 B[:k] in place."""
-    for i in range(k):
-        for a in range(i):
-            f = L[i, a]
-            for j in range(B.shape[1]):
-                B[i, j] -= f * B[a, j]
-        scale = 1.0 / L[i, i]
-        for j in range(B.shape[1]):
-            B[i, j] *= scale
-
-
-@_jit
-def _solve_upper_transposed(L, k, B):
-    """B[:k] (k, c) <- L^-T B[:k] in place."""
-    for i in range(k - 1, -1, -1):
-        for a in range(i + 1, k):
-            f = L[a, i]
-            for j in range(B.shape[1]):
-                B[i, j] -= f * B[a, j]
-        scale = 1.0 / L[i, i]
-        for j in range(B.shape[1]):
-            B[i, j] *= scale
-
-
-@_jit
 def selection_update(x, P, z, rows, k, R, scratch):
     """Joseph-form update in place with the outputs ``rows[:k]`` (state rows, H = I[rows]).
 
@@ -168,8 +143,8 @@ def selection_update(x, P, z, rows, k, R, scratch):
             v -= L[a, b] * w[b]
         w[a] = v / L[a, a]
         nis += w[a] * w[a]
-    _solve_lower(L, k, Kt)
-    _solve_upper_transposed(L, k, Kt)
+    _forward(L[:k, :k], Kt[:k])
+    _backward_transposed(L[:k, :k], Kt[:k])
     for c in range(n):
         v = 0.0
         for a in range(k):
