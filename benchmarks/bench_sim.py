@@ -82,6 +82,10 @@ def python_control_loop(e, design) -> tuple[float, float]:
     meas = np.zeros((frames + 1, 7))
     u_prev = np.zeros(5)
     db, dr = e.delay.ball_frames, e.delay.robot_frames
+    # load the compiled kernels it calls (plant.f, the estimator) before timing
+    plant.f(x, np.zeros(5), model)
+    est_filter.BallPlateEstimator(est_filter.plant_model(params, settings, period), settings,
+                                  x, est.P).step(np.zeros(5), x[:5], x[15:17])
     start, cpu = time.perf_counter(), time.process_time()
     for k in range(frames + 1):
         meas[k, :5] = x[:5] + errors.robot[k]
