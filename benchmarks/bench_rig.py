@@ -10,8 +10,9 @@ the virtual rig -- simulated KRC, ball, two rendered Bayer cameras -- in a third
 - FRI answer turnaround (KRC packet received -> answer sent, every packet at the 2 ms cycle
   while vision runs), p50 / p99 / max; target p99 <= 1 ms; and what the KRC saw: answers
   missed, quality;
-- the parts of a step (vision, estimator + controller), frames processed vs published, and the
-  machine's load average, which decides much of the rest on a shared 2-core host.
+- the parts of that latency (link -> loop, vision, estimator + controller, the wait for the
+  next FRI answer), frames processed vs published, the threads' priorities, and the machine's
+  load average, which decides much of the rest on a shared 2-core host.
 
     python benchmarks/bench_rig.py [--seconds 20]
 """
@@ -64,10 +65,18 @@ def main() -> None:
         p99 = 1e3 * float(np.nanpercentile(values, 99))
         print(f"{label:30s} {_stats(values)}   p99 / target {p99 / TARGETS_MS[key]:.2f} "
               f"(target {TARGETS_MS[key]:g} ms)")
-    vision = (steps["t_vision"] - steps["t"]).to_numpy(float)
-    control = (steps["t_command"] - steps["t_vision"]).to_numpy(float)
+    framed = steps[steps["frame_ok"] == 1]
+    handed = (framed["t"] - framed["t_publish"]).to_numpy(float)
+    vision = (framed["t_vision"] - framed["t"]).to_numpy(float)
+    control = (framed["t_command"] - framed["t_vision"]).to_numpy(float)
+    send = run.fri["t_send"].to_numpy(float)
+    index = np.searchsorted(send, framed["t_command"].to_numpy(float))
+    ok = index < len(send)
+    wait = send[index[ok]] - framed["t_command"].to_numpy(float)[ok]
+    print(f"{'  link -> loop (copy, wake-up)':30s} {_stats(handed)}")
     print(f"{'  vision (find + triangulate)':30s} {_stats(vision)}")
     print(f"{'  estimator + controller + send':30s} {_stats(control)}")
+    print(f"{'  command -> next FRI answer':30s} {_stats(wait)}   (the KRC's 2 ms cycle)")
     print(f"{'  CPU time of a step (thread)':30s} {_stats(steps['cpu_step'].to_numpy(float))}")
     frame_latency = (steps["t"] - steps["t_capture"]).to_numpy(float)
     print(f"{'capture -> arrival (rig: 60 ms)':30s} {_stats(frame_latency)}")
@@ -77,6 +86,11 @@ def main() -> None:
           f"{krc.get('missed')}, late {krc.get('late')}, faults {rig.get('krc_faults')}; "
           f"FRI quality per step {json.dumps(dict(steps['fri_quality'].value_counts()), default=int)}")
     print(f"states per step {json.dumps(dict(steps['state'].value_counts()), default=int)}")
+    granted = [e for e in run.events if e.get("message") == "priorities"]
+    print(f"priorities: loop {granted[0]['loop'] if granted else '?'}, FRI real-time "
+          f"{granted[0]['fri_realtime'] if granted else '?'}, cameras "
+          f"{json.dumps(rig.get('camera_priorities'))}, rig {rig.get('rig_priority')}; render "
+          f"p50 {1e3 * (rig.get('render_time') or {}).get('p50', float('nan')):.1f} ms")
 
 
 if __name__ == "__main__":

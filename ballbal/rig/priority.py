@@ -101,3 +101,20 @@ def request_priority(role: str | None, realtime: int | None = None,
 def is_realtime(got: str) -> bool:
     """True if :func:`request_priority` returned a SCHED_FIFO grant."""
     return got.startswith("SCHED_FIFO")
+
+
+def realtime_permitted() -> bool:
+    """True if this process may put threads on SCHED_FIFO (tried in a throwaway thread)."""
+    granted: list[bool] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            granted.append(True)
+        except (AttributeError, OSError):
+            granted.append(False)
+
+    thread = threading.Thread(target=probe, name="realtime-probe")
+    thread.start()
+    thread.join()
+    return granted[0]

@@ -22,6 +22,7 @@ import pytest
 
 from ballbal.rig.analyze import analyze_run
 from ballbal.rig.log import read_events, read_journal
+from ballbal.rig.priority import realtime_permitted
 from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 from ballbal.robot import limits as lim
@@ -46,10 +47,11 @@ RIG_PROCESSES = 4
 
 @pytest.fixture(scope="module")
 def e2e_run(tmp_path_factory):
-    if (os.cpu_count() or 1) < RIG_PROCESSES:
+    if (os.cpu_count() or 1) < RIG_PROCESSES and not realtime_permitted():
         pytest.skip(f"the virtual rig runs {RIG_PROCESSES} busy processes in real time; this host has "
-                    f"{os.cpu_count()} cores, so its frames and KRC ticks would come late and the loop "
-                    "could not be judged (the kill -9 and Ctrl-C test below runs everywhere)")
+                    f"{os.cpu_count()} cores and does not permit SCHED_FIFO (rig/priority.py), so "
+                    "its frames and KRC ticks would come late whenever other work runs and the "
+                    "loop could not be judged (the kill -9 and Ctrl-C test below runs everywhere)")
     root = tmp_path_factory.mktemp("e2e")
     experiment = root / "e2e.yaml"
     experiment.write_text(EXPERIMENT)
@@ -80,6 +82,16 @@ def e2e_run(tmp_path_factory):
     events = read_events(outcome.directory / "events.jsonl")
     _require_a_real_time_rig(steps, events)
     return outcome, steps, events, caught
+
+
+def test_the_rig_threads_got_the_priorities_asked_for(e2e_run):
+    outcome, steps, events, caught = e2e_run
+    granted = [e for e in events if e.get("message") == "priorities"][0]
+    rig = [e for e in events if e["kind"] == "end"][0]["rig"]
+    if (os.cpu_count() or 1) < RIG_PROCESSES:  # (where more cores made the run, it may not)
+        assert granted["loop"] == "SCHED_FIFO 5" and granted["fri_realtime"]
+        assert rig["camera_priorities"] == {"render": "SCHED_FIFO 2", "publish": "SCHED_FIFO 10"}
+    assert outcome.report["run"]["priorities"]["loop"] == granted["loop"]
 
 
 def _require_a_real_time_rig(steps, events):
