@@ -39,9 +39,11 @@ microseconds per 2 ms cycle.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
+from collections.abc import Iterator
 
 #: SCHED_FIFO priorities of the rig's threads (see the module docstring).
 KRC = 20
@@ -96,6 +98,27 @@ def request_priority(role: str | None, realtime: int | None = None,
         log.warning("%s: SCHED_FIFO %d not granted (%s); running at %s priority, latencies "
                     "may be higher on a busy host", role, realtime, reason, got)
     return got
+
+
+@contextlib.contextmanager
+def raised_priority(role: str | None, realtime: int | None = None,
+                    nice: int | None = None) -> Iterator[str]:
+    """:func:`request_priority` for the calling thread while the block runs, then its scheduling
+    as before (a process that goes on, e.g. a test session, must not start its later children
+    at a real-time priority: they would inherit it). Yields what the thread got."""
+    tid = threading.get_native_id()
+    try:
+        before = (os.sched_getscheduler(0), os.sched_getparam(0),
+                  os.getpriority(os.PRIO_PROCESS, tid))
+    except (AttributeError, OSError):
+        before = None
+    try:
+        yield request_priority(role, realtime, nice)
+    finally:
+        if before is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, before[0], before[1])
+                os.setpriority(os.PRIO_PROCESS, tid, before[2])
 
 
 def is_realtime(got: str) -> bool:

@@ -319,11 +319,12 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
-        loop_priority = _raise_priority()
+        loop_priority = stack.enter_context(_raised_priority())
         events.note(time.monotonic(), "priorities", fri_realtime=client.realtime,
                     loop=loop_priority, loop_realtime=is_realtime(loop_priority))
         gc.collect()  # the start-up heap out of the collector's reach: a full collection
         gc.freeze()   # of it would stop the loop for tens of milliseconds
+        stack.callback(gc.unfreeze)
         try:
             result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
                            status=line, should_stop=stop_requested.is_set, on_step=on_step)
@@ -348,12 +349,12 @@ def _leave_command_mode(client: Any) -> None:
     client.wait_for(lambda feedback: not feedback.commanding, 0.5)
 
 
-def _raise_priority() -> str:
-    """The loop thread's scheduling (:mod:`ballbal.rig.priority`): SCHED_FIFO
-    :data:`~ballbal.rig.priority.LOOP` when permitted, else nice -10 and one log line. Returns
-    what it got; nothing is restored: the process ends with the run."""
-    return priority.request_priority("ballbal run: the loop thread", realtime=priority.LOOP,
-                                     nice=-10)
+def _raised_priority() -> Any:
+    """The loop thread's scheduling while the run lasts (:mod:`ballbal.rig.priority`): SCHED_FIFO
+    :data:`~ballbal.rig.priority.LOOP` when permitted, else nice -10 and one log line; a context
+    manager yielding what it got."""
+    return priority.raised_priority("ballbal run: the loop thread", realtime=priority.LOOP,
+                                    nice=-10)
 
 
 def _rig_status(handle: Any) -> dict[str, Any] | None:
