@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ballbal.errors import UserError
-from ballbal.rig.priority import request_priority
+from ballbal.robot.realtime import request_priority
 
 if TYPE_CHECKING:
     import pandas

@@ -1,4 +1,4 @@
-"""Scheduling of the rig's threads: asked for, reported, never required.
+"""The priorities of the rig's threads (asked for through :mod:`ballbal.robot.realtime`).
 
 On a machine with few cores (the virtual rig runs four busy processes on two) what decides the
 latencies is which thread gets the CPU when two want it. Linux ``SCHED_FIFO`` threads run before
@@ -39,12 +39,6 @@ microseconds per 2 ms cycle.
 
 from __future__ import annotations
 
-import contextlib
-import logging
-import os
-import threading
-from collections.abc import Iterator
-
 #: SCHED_FIFO priorities of the rig's threads (see the module docstring).
 KRC = 20
 RIG_SERVICE = 19
@@ -56,88 +50,3 @@ SYNC = 6
 LOOP = 5
 READER = 4
 RENDER = 2
-
-log = logging.getLogger(__name__)
-
-
-def request_priority(role: str | None, realtime: int | None = None,
-                     nice: int | None = None) -> str:
-    """Put the calling thread on SCHED_FIFO ``realtime`` if permitted, else at ``nice``.
-
-    Parameters
-    ----------
-    role : what the thread does, for the log line; None: no log line (a helper thread whose
-        main thread reports for the process).
-    realtime : SCHED_FIFO priority (1..99), or None to ask for none.
-    nice : the fallback nice value of the thread (negative: ahead of normal work), or None.
-
-    Returns
-    -------
-    What the thread got: ``"SCHED_FIFO <p>"``, ``"nice <n>"`` or ``"normal"``. When SCHED_FIFO
-    was asked for and refused, one warning is logged.
-    """
-    reason = None
-    if realtime is not None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-            return f"SCHED_FIFO {realtime}"
-        except AttributeError:
-            reason = "this platform has no SCHED_FIFO"
-        except OSError as error:
-            reason = (error.strerror or str(error)) + (
-                " (needs root, CAP_SYS_NICE or an rtprio limit)" if error.errno == 1 else "")
-    got = "normal"
-    if nice is not None:
-        try:
-            tid = threading.get_native_id()
-            os.setpriority(os.PRIO_PROCESS, tid, nice)
-            got = f"nice {os.getpriority(os.PRIO_PROCESS, tid)}"
-        except (OSError, AttributeError):
-            pass
-    if reason is not None and role is not None:
-        log.warning("%s: SCHED_FIFO %d not granted (%s); running at %s priority, latencies "
-                    "may be higher on a busy host", role, realtime, reason, got)
-    return got
-
-
-@contextlib.contextmanager
-def raised_priority(role: str | None, realtime: int | None = None,
-                    nice: int | None = None) -> Iterator[str]:
-    """:func:`request_priority` for the calling thread while the block runs, then its scheduling
-    as before (a process that goes on, e.g. a test session, must not start its later children
-    at a real-time priority: they would inherit it). Yields what the thread got."""
-    tid = threading.get_native_id()
-    try:
-        before = (os.sched_getscheduler(0), os.sched_getparam(0),
-                  os.getpriority(os.PRIO_PROCESS, tid))
-    except (AttributeError, OSError):
-        before = None
-    try:
-        yield request_priority(role, realtime, nice)
-    finally:
-        if before is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, before[0], before[1])
-                os.setpriority(os.PRIO_PROCESS, tid, before[2])
-
-
-def is_realtime(got: str) -> bool:
-    """True if :func:`request_priority` returned a SCHED_FIFO grant."""
-    return got.startswith("SCHED_FIFO")
-
-
-def realtime_permitted() -> bool:
-    """True if this process may put threads on SCHED_FIFO (tried in a throwaway thread)."""
-    granted: list[bool] = []
-
-    def probe() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            granted.append(True)
-        except (AttributeError, OSError):
-            granted.append(False)
-
-    thread = threading.Thread(target=probe, name="realtime-probe")
-    thread.start()
-    thread.join()
-    return granted[0]

@@ -34,7 +34,7 @@ from typing import Any
 
 from ballbal.errors import UserError
 from ballbal.rig import priority
-from ballbal.rig.priority import is_realtime
+from ballbal.robot.realtime import is_realtime, raised_priority, request_priority
 from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.supervisor import State
 
@@ -168,7 +168,7 @@ class _CameraPairReader:
     def _run(self) -> None:
         from ballbal.vision.sources import stereo_pairs
 
-        priority.request_priority(None, realtime=priority.READER)  # beside the loop thread
+        request_priority(None, realtime=priority.READER)  # beside the loop thread
         for pair in stereo_pairs(*self._sources, self._pairer):
             frame = _PairFrame(pair.left, pair.right, pair.timestamp, self._clock())
             with self._ready:
@@ -353,7 +353,7 @@ def _raised_priority() -> Any:
     """The loop thread's scheduling while the run lasts (:mod:`ballbal.rig.priority`): SCHED_FIFO
     :data:`~ballbal.rig.priority.LOOP` when permitted, else nice -10 and one log line; a context
     manager yielding what it got."""
-    return priority.raised_priority("ballbal run: the loop thread", realtime=priority.LOOP,
+    return raised_priority("ballbal run: the loop thread", realtime=priority.LOOP,
                                     nice=-10)
 
 

@@ -54,7 +54,7 @@ from ballbal.config_schema import build
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
 from ballbal.rig import priority
-from ballbal.rig.priority import request_priority
+from ballbal.robot.realtime import request_priority
 from ballbal.rig.virtual_cameras import SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc

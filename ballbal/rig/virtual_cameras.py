@@ -37,7 +37,7 @@ from ballbal.errors import UserError
 from ballbal.robot.limits import frame_from_pose
 from ballbal.rig import priority
 from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
-from ballbal.rig.priority import request_priority
+from ballbal.robot.realtime import request_priority
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.vision.render import SceneLook, clutter_texture
 

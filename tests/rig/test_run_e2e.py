@@ -22,7 +22,7 @@ import pytest
 
 from ballbal.rig.analyze import analyze_run
 from ballbal.rig.log import read_events, read_journal
-from ballbal.rig.priority import realtime_permitted
+from ballbal.robot.realtime import realtime_permitted
 from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 from ballbal.robot import limits as lim
