@@ -37,11 +37,11 @@ from typing import Any
 import numpy as np
 
 from ballbal.errors import UserError
+from ballbal.estimation.replay_kernel import STATUS_NAMES
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, RATE, ACCEL, state_names
 from ballbal.rig.log import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
 from ballbal.sim.metrics import compute_metrics
 
-_STATUS = ("absent", "fused", "too_old", "jump", "innovation")  # estimation.replay_kernel.STATUS_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,7 +175,8 @@ def run_series(run: RunData) -> RunSeries | None:
     delay = experiment.delay.ball_frames  # a measurement was taken `delay` frames before it came
     measurements = np.full_like(measured, np.nan)
     measurements[:len(rows) - delay] = measured[delay:]
-    status = np.array([_STATUS.index(s) if s in _STATUS else 0 for s in rows["ball_status"]])
+    status = np.array([STATUS_NAMES.index(s) if s in STATUS_NAMES else 0
+                       for s in rows["ball_status"]])
     commands = rows[[f"cmd_{n}" for n in POSE_NAMES]].to_numpy(float) - run.home
     return RunSeries(experiment, t, states, reference, frame_t, measurements, estimates,
                      commands, status, source)
