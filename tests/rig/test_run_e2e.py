@@ -47,11 +47,13 @@ RIG_PROCESSES = 4
 
 @pytest.fixture(scope="module")
 def e2e_run(tmp_path_factory):
-    if (os.cpu_count() or 1) < RIG_PROCESSES and not realtime_permitted():
+    forced = os.environ.get("BALLBAL_E2E") == "1"
+    if (os.cpu_count() or 1) < RIG_PROCESSES and not (forced and realtime_permitted()):
         pytest.skip(f"the virtual rig runs {RIG_PROCESSES} busy processes in real time; this host has "
-                    f"{os.cpu_count()} cores and does not permit SCHED_FIFO (rig/priority.py), so "
-                    "its frames and KRC ticks would come late whenever other work runs and the "
-                    "loop could not be judged (the kill -9 and Ctrl-C test below runs everywhere)")
+                    f"{os.cpu_count()} cores: on 2 vCPUs with SCHED_FIFO the run passed at times "
+                    "but its FRI quality also fell below OK (PERFECT in 97.4 % of the steps), so "
+                    "it is not judged here unless BALLBAL_E2E=1 asks for it where SCHED_FIFO is "
+                    "permitted (the kill -9 and Ctrl-C test below runs everywhere)")
     root = tmp_path_factory.mktemp("e2e")
     experiment = root / "e2e.yaml"
     experiment.write_text(EXPERIMENT)
