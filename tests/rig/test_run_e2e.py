@@ -204,9 +204,13 @@ def _journal(root, name, timeout):
 
 
 def test_kill_loses_at_most_a_second_and_ctrl_c_levels(tmp_path):
-    killed, interrupted = _start(tmp_path, "killed"), _start(tmp_path, "interrupted")
+    # one after the other: on a fresh machine the first run compiles the kernels (a minute or
+    # more on 2 cores); two runs compiling side by side did not journal within 90 s
+    killed = _start(tmp_path, "killed")
+    interrupted = None
     try:
-        killed_journal = _journal(tmp_path, "killed", 90)
+        killed_journal = _journal(tmp_path, "killed", 300)
+        interrupted = _start(tmp_path, "interrupted")
         interrupted_journal = _journal(tmp_path, "interrupted", 60)
         kill_time = time.monotonic()
         os.kill(killed.pid, signal.SIGKILL)
@@ -215,7 +219,7 @@ def test_kill_loses_at_most_a_second_and_ctrl_c_levels(tmp_path):
         output = interrupted.communicate(timeout=30)[0]
     finally:
         for process in (killed, interrupted):
-            if process.poll() is None:
+            if process is not None and process.poll() is None:
                 process.kill()
     rows = read_journal(killed_journal)
     assert rows.attrs["dropped_lines"] <= 1 and rows["t"].notna().all()
