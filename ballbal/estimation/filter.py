@@ -274,8 +274,9 @@ class BallPlateEstimator:
         strategy = Augmented if settings.delay_compensation == "augmented" else FifoReplay
         self._strategy = strategy(model, np.asarray(x0, dtype=float),
                                   np.asarray(P0, dtype=float), self._channels)
-        self.gate = BallGate(settings.d_max, settings.mahalanobis_gate,
-                             settings.max_consecutive_rejections)
+        # the generic path's gate; the compiled kernel keeps its own (``counters`` counts both)
+        self._gate = BallGate(settings.d_max, settings.mahalanobis_gate,
+                              settings.max_consecutive_rejections)
         self.counters = Counters()
         self._ball = ball_rows
         self._R_ball = np.ascontiguousarray(model.R[ball_rows, ball_rows])
@@ -319,7 +320,7 @@ class BallPlateEstimator:
             if frame - self._channels[_BALL].delay <= 0:
                 self._report = ("too_old", _NO_INNOVATION, np.nan)
             elif not np.isfinite(z_ball).all():
-                self._report = (self.gate.check(z_ball, frame).value, _NO_INNOVATION, np.nan)
+                self._report = (self._gate.check(z_ball, frame).value, _NO_INNOVATION, np.nan)
                 z_ball = None
         if z_robot is not None:
             z_robot = np.ascontiguousarray(z_robot, dtype=float)
@@ -352,7 +353,7 @@ class BallPlateEstimator:
         z_ball = frame.z[ball]
         H = model.jacobian(x)[ball]
         innovation, _, nis = ekf.innovation(P, z_ball, model.output(x)[ball], H, self._R_ball)
-        reason = self.gate.check(z_ball, frame.time, nis)
+        reason = self._gate.check(z_ball, frame.time, nis)
         if reason is not None:
             frame.z[ball] = np.nan
             logger.debug("ball measurement of frame %d rejected (%s): z=%s, nis=%.3g",
