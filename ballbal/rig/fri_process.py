@@ -19,7 +19,10 @@ The two processes share one block of memory (:class:`_Block`, float64 words):
   period and its scheduling delay on top. The FRI thread never waits for the loop: a target
   caught mid-write is taken at the next packet;
 - the latest feedback (time, state, quality, power, commanding, KRL slots, measured and sent
-  frames), written by the relay under a sequence word, read by the loop without locks;
+  frames), written by the relay under a sequence word, read by the loop without locks. The
+  relay wakes when the FRI thread has sent an answer (an event set by :class:`FriTap`), so it
+  runs in the gap before the next KRC packet, once per packet, instead of polling (a relay
+  polling every 0.5 ms took a fifth of a core and could hold the lock when a packet came);
 - requests (command mode, monitor mode, stop) as counters;
 - the :class:`FriTap` ring of every answer (receive time, send time, cartPos),
   drained by the loop into ``fri.csv``.
@@ -35,6 +38,7 @@ import dataclasses
 import math
 import multiprocessing
 import os
+import threading
 import time
 from collections.abc import Callable
 from multiprocessing import shared_memory
@@ -42,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from ballbal.rig.priority import RELAY
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_client import Feedback, Statistics
 
@@ -86,11 +91,13 @@ class FriTap:
     ring, count : the (size, 14) float64 ring and the (1,) int64 counter to write into.
     on_packet : called (no arguments, in the FRI thread) when datagrams arrived, after their
         receive time is stamped and before the session answers them.
+    on_sent : called (no arguments, in the FRI thread) after each answer is sent and stamped.
     """
 
     def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192,
                  ring: np.ndarray | None = None, count: np.ndarray | None = None,
-                 on_packet: Callable[[], None] | None = None) -> None:
+                 on_packet: Callable[[], None] | None = None,
+                 on_sent: Callable[[], None] | None = None) -> None:
         self.transport = transport
         self._clock = clock
         self.ring = np.zeros((size, 14)) if ring is None else ring
@@ -98,6 +105,7 @@ class FriTap:
         self.count = np.zeros(1, dtype=np.int64) if count is None else count
         self._received = math.nan
         self._on_packet = on_packet
+        self._on_sent = on_sent
 
     @property
     def written(self) -> int:
@@ -135,6 +143,8 @@ class FriTap:
         row[0] = self._received
         row[2:] = np.frombuffer(data, "<f4", 12, _CART)
         self.count[0] += 1
+        if self._on_sent is not None:
+            self._on_sent()
         return ok
 
     def close(self) -> None:
@@ -195,16 +205,19 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
         return
     conn.send(("port", transport.local_address[1]))
     taker = _TargetTaker(c)
-    tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count, on_packet=taker)
+    answered = threading.Event()
+    tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count, on_packet=taker,
+                 on_sent=answered.set)
     config = ClientConfig(limits=CartesianLimits(**limits), ramp_time=ramp_time)
     client = FriClient(tap, config, clock=time.monotonic)
     session = taker.session = client.session
     client.start()
-    raise_to_realtime(priority=9)  # the relay: never preempted while it holds the lock
+    raise_to_realtime(priority=RELAY)  # the relay: never preempted while it holds the lock
     seen = {"start": 0.0, "stop": 0.0}
     try:
         while c[_STOP] == 0 and os.getppid() == parent:
-            time.sleep(relay_period)
+            answered.wait(relay_period)  # woken by each answer; requests at least this often
+            answered.clear()
             for key, word, request in (("start", _REQUEST_START, session.request_command_mode),
                                        ("stop", _REQUEST_STOP, session.request_monitor_mode)):
                 if c[word] != seen[key]:
@@ -247,13 +260,13 @@ class FriProcess:
     peer : (host, port or None) of the KRC.
     limits : the Cartesian limits every command passes.
     ramp_time : s of the velocity ramp after entering command mode.
-    relay_period : s between relays of requests and feedback (the feedback the loop reads is
-        at most this much older than the last packet; targets do not wait for the relay).
+    relay_period : s between relays of requests and feedback when no KRC packet comes (with
+        packets, the relay follows each answer; targets never wait for the relay).
     timeout : s to wait for the child to bind its port.
     """
 
     def __init__(self, local: tuple[str, int], peer: tuple[str, int | None], limits: Any,
-                 ramp_time: float = 0.5, relay_period: float = 0.0005,
+                 ramp_time: float = 0.5, relay_period: float = 0.005,
                  timeout: float = 30.0) -> None:
         self._shm = shared_memory.SharedMemory(create=True, size=_Block.size())
         self._block = _Block(self._shm)

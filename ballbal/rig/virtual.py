@@ -296,8 +296,7 @@ class VirtualRig:
             raise
 
     def _plate_vector(self) -> np.ndarray:
-        plate = self.krc.plate
-        return np.concatenate([plate.pose, plate.rate, plate.accel])
+        return self.krc.plate_vector
 
     # ---- KRC thread ---------------------------------------------------------------------------
     def _on_tick(self, krc: KrcSimulator) -> None:

@@ -39,6 +39,7 @@ from ballbal.rig import priority
 from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
 from ballbal.robot.realtime import request_priority
 from ballbal.rig.virtual_camera import VirtualCamera
+from ballbal.vision.geometry import transform_points
 from ballbal.vision.render import SceneLook, clutter_texture
 
 LOOPBACK = "127.0.0.1"
@@ -187,8 +188,12 @@ class CameraRig:
         self.priorities: dict[str, str] = {}
         self.counts = dict.fromkeys(("frames", "published", "dropped_images", "blackout_frames",
                                      "outliers", "late_publish", "skipped_frames"), 0)
-        for camera in self.cameras:  # compile and warm the renderer before the clock starts
-            camera.render(None, surface_frame(np.array([0.6, 0, 0.5, 0, 0]), 0.0), radius_m)
+        # compile (or load) and warm every pass of the renderer, the ball's too, before the
+        # clock starts and before the renderer's thread runs at a real-time priority
+        surface = surface_frame(np.array([0.6, 0, 0.5, 0, 0]), 0.0)
+        for camera in self.cameras:
+            for ball in (None, transform_points(surface, np.array([[0.0, 0.0, radius_m]]))[0]):
+                camera.render(ball, surface, radius_m)
 
     def render_frame(self, index: int, snap: CameraSnapshot) -> tuple | None:
         """(due time, link.publish arguments) of one frame, or None when it never arrives."""

@@ -22,30 +22,46 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
             realtime_priority: bool = False, gc_freeze: bool = True) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
-    Sends each packet on its tick (and tells the simulator when it left, see
-    :meth:`KrcSimulator.sent`), takes answers as they arrive (waiting with ``select``), calls
-    ``on_tick(simulator)`` after each tick. ``realtime_priority``: ask for SCHED_FIFO
-    :data:`~ballbal.robot.realtime.KRC_PRIORITY` (one log line if refused); ``gc_freeze``: freeze
-    the heap built so far out of the garbage collector's reach first (see
-    :func:`~ballbal.robot.realtime.freeze_gc`). Returns the simulator's counters plus
-    ``overruns`` (ticks a whole cycle late, after which the cycle is stretched instead of sending
-    a burst), ``worst_tick_late_us``, ``foreign`` (datagrams from other addresses) and
-    ``realtime`` (1 if the priority asked for was granted). Ctrl-C (SIGINT) ends the run early
-    with the same report.
+    Ticks on the absolute grid start + k T (a late tick does not shift the later ones); sends
+    each packet on its tick (and tells the simulator when it left, see
+    :meth:`KrcSimulator.sent`); takes answers as they arrive (waiting with ``select``), each
+    booked at its arrival at the socket where the transport knows it
+    (``transport.received_ago()``, the kernel's receive stamp), else when read: when this
+    thread is held up, answers that came in time stay in time -- the KRC's own stall is
+    counted as its lateness (below), never as the client's miss. Calls ``on_tick(simulator)``
+    after each tick. ``realtime_priority``: ask for SCHED_FIFO
+    :data:`~ballbal.robot.realtime.KRC_PRIORITY` (one log line if refused); ``gc_freeze``:
+    freeze the heap built so far out of the garbage collector's reach first (see
+    :func:`~ballbal.robot.realtime.freeze_gc`).
+
+    Returns the simulator's counters (``missed``: packets the client did not answer within a
+    cycle of their sending) plus the KRC's own timing: ``late_ticks`` (ticks started more
+    than half a cycle after their time), ``overruns`` (a whole cycle late, after which the
+    grid restarts instead of sending a burst), ``worst_tick_late_us``; ``foreign`` (datagrams
+    from other addresses) and ``realtime`` (1 if the priority asked for was granted). Ctrl-C
+    (SIGINT) ends the run early with the same report.
     """
     period = simulator.config.cycle_time
     realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
     if gc_freeze:
         freeze_gc()
+    ago = getattr(transport, "received_ago", None)
+
+    def arrived(now: float) -> float:
+        age = ago() if ago is not None else None
+        return now if age is None else now - age
+
     start = clock()
-    next_tick, overruns, worst_late = start, 0, 0.0
+    next_tick, overruns, late_ticks, worst_late = start, 0, 0, 0.0
     try:
         while True:
             now = clock()
             if now >= next_tick:
-                worst_late = max(worst_late, now - next_tick)
+                late = now - next_tick
+                worst_late = max(worst_late, late)
+                late_ticks += late > 0.5 * period
                 while (data := transport.recv(0.0)) is not None:  # answers already queued
-                    simulator.receive(data, now)
+                    simulator.receive(data, arrived(clock()))
                 if now - start >= duration and not simulator.closing:
                     simulator.close()
                 packet = simulator.tick(now)
@@ -57,16 +73,17 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
                 if on_tick is not None:
                     on_tick(simulator)
                 next_tick += period
-                if next_tick <= now:  # late by a whole cycle: stretch it rather than burst
+                if next_tick <= now:  # late by a whole cycle: restart the grid, no burst
                     overruns += 1
                     next_tick = now + period
             else:
                 data = transport.recv(next_tick - now)
                 if data is not None:
-                    simulator.receive(data, clock())
+                    simulator.receive(data, arrived(clock()))
     except KeyboardInterrupt:  # Ctrl-C (SIGINT): stop at once, still report
         pass
     counts = dict(simulator.counts)
+    counts["late_ticks"] = late_ticks
     counts["overruns"] = overruns
     counts["worst_tick_late_us"] = round(worst_late * 1e6)
     counts["realtime"] = int(realtime)

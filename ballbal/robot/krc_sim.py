@@ -12,7 +12,8 @@ What it does, per cycle (our design; KUKA's internals are not public):
 * link statistics over the last ``window`` (100) packets: a packet is answered when a valid
   command packet reflecting its counter arrives within one cycle of the packet's sending (on a
   real KRC, before the next packet; here a packet this process sent late keeps its full cycle,
-  so the simulator's own delays never count against the client); latency = arrival - send;
+  so the simulator's own delays never count against the client); latency = arrival - send
+  (arrival: when the answer reached the socket, see :func:`~ballbal.robot.krc_runner.run_krc`);
   jitter = mean |latency - mean|. Quality: PERFECT if answer rate >= 0.99 and mean latency
   < cycle/2 over a full window; OK >= 0.95; BAD >= 0.8; else UNACCEPTABLE;
 * states OFF -> MON (``friOpen`` after ``open_delay``) -> CMD -> MON, driven by the KRL handshake
@@ -169,6 +170,9 @@ class KrcSimulator:
         self._answered = np.zeros(w, dtype=bool)
         self._latency = np.zeros(w)
         self._n_window = 0
+        self._window_answered = 0  # answered packets in the window, and their latency sum
+        self._window_latency = 0.0
+        self._noise_scale = np.repeat(config.noise_std, (3, 2))
         self._deadline = config.cycle_time - 1e-9  # float slack: lockstep ticks land on it
         self.counts = dict.fromkeys(("sent", "answered", "missed", "rejected", "late",
                                      "faults"), 0)
@@ -189,6 +193,11 @@ class KrcSimulator:
         """The plate's true pose, rate and acceleration (each (5,)) after the last tick."""
         return PlateState(self._x[POSE].copy(), self._x[RATE].copy(), self._x[ACCEL].copy())
 
+    @property
+    def plate_vector(self) -> np.ndarray:
+        """(15,) a copy of the plate's [pose, rate, acceleration] after the last tick."""
+        return self._x.copy()
+
     # ---- the PC's answers --------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
         """Take one datagram from the PC; bad or late ones are counted and ignored."""
@@ -200,7 +209,9 @@ class KrcSimulator:
         answer_seq, refl = fp.read_header(data)[:2]
         for k, packet in enumerate(self._pending):
             if packet[0] == refl and packet[2] is None and now - packet[1] <= self._deadline:
-                packet[2], packet[3] = now - packet[1], answer_seq
+                # >= 0: an answer stamped at its arrival may beat the send time, which is
+                # taken just after the send call
+                packet[2], packet[3] = max(0.0, now - packet[1]), answer_seq
                 if all(later[2] is None for later in list(self._pending)[k + 1:]):
                     self._answer = data  # no newer packet answered yet: the newest command
                 return
@@ -251,9 +262,17 @@ class KrcSimulator:
 
     def _book_one(self, latency: float | None, answer_seq: int) -> None:
         i = self._n_window % self.config.window
+        if self._n_window >= self.config.window and self._answered[i]:  # leaves the window
+            self._window_answered -= 1
+            self._window_latency -= float(self._latency[i])
         self._answered[i] = latency is not None
         self._latency[i] = latency if latency is not None else 0.0
         self._n_window += 1
+        if latency is not None:
+            self._window_answered += 1
+            self._window_latency += latency
+        if i == 0:  # once per window, the sum afresh (no drift from adding and taking away)
+            self._window_latency = float(self._latency[self._answered].sum())
         if latency is not None:
             self.counts["answered"] += 1
             self._refl = answer_seq
@@ -265,9 +284,9 @@ class KrcSimulator:
     def _grade(self) -> None:
         cfg = self.config
         n = min(self._n_window, cfg.window)
-        rate = self._answered[:n].mean()
-        lat = self._latency[:n][self._answered[:n]]
-        mean_latency = lat.mean() if lat.size else math.inf
+        answered = self._window_answered
+        rate = answered / n
+        mean_latency = self._window_latency / answered if answered else math.inf
         if rate >= 0.99 and mean_latency < cfg.cycle_time / 2 and n == cfg.window:
             self.quality = fp.FriQuality.PERFECT
         elif rate >= 0.95:
@@ -279,8 +298,9 @@ class KrcSimulator:
         v = self._out.view
         v("intf.answer_rate")[0] = rate
         v("intf.miss_rate")[0] = 1.0 - rate
-        v("intf.latency")[0] = mean_latency if lat.size else 0.0
-        v("intf.jitter")[0] = np.abs(lat - lat.mean()).mean() if lat.size else 0.0
+        v("intf.latency")[0] = mean_latency if answered else 0.0
+        v("intf.jitter")[0] = (float(np.abs(self._latency[:n] - mean_latency)[
+            self._answered[:n]].mean()) if answered else 0.0)
         v("intf.miss_counter")[0] = self.counts["missed"]
 
     def _take_request(self) -> None:
@@ -376,14 +396,14 @@ class KrcSimulator:
         self.closing = True
 
     def _pack(self) -> bytes:
-        cfg, v = self.config, self._out.view
+        v = self._out.view
         self._out.write_header(self._seq, self._refl)
         v("intf.timestamp")[0] = self.time
         v("intf.state")[0] = self.state
         v("intf.quality")[0] = self.quality
         v("krl.int_data")[KRL_STATUS_INDEX] = self.status
         v("krl.int_data")[KRL_FAULT_INDEX] = self.fault
-        noise = np.repeat(cfg.noise_std, (3, 2)) * self._rng.standard_normal(N_AXES)
+        noise = self._noise_scale * self._rng.standard_normal(N_AXES)
         v("data.msr_cart_pos")[...] = lim.frame_from_pose(self._x[POSE] + noise)
         krl_frame = lim.frame_from_pose(self.krl_pose)
         v("data.cmd_cart_pos")[...] = krl_frame
@@ -393,6 +413,12 @@ class KrcSimulator:
 
 
 def _frame_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Translation distance (m) and rotation angle (rad) between two (3, 4) frames."""
-    cos = (np.trace(a[:, :3] @ b[:, :3].T) - 1.0) / 2.0
-    return float(np.linalg.norm(a[:, 3] - b[:, 3])), math.acos(min(1.0, max(-1.0, cos)))
+    """Translation distance (m) and rotation angle (rad) between two (3, 4) frames.
+
+    The angle from trace(R_a R_b^T) = sum of the elementwise products; plain floats (twelve
+    numbers: faster than numpy in the KRC's cycle)."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    cos = (sum(x * y for x, y in zip(a0[:3] + a1[:3] + a2[:3], b0[:3] + b1[:3] + b2[:3]))
+           - 1.0) / 2.0
+    return (math.dist((a0[3], a1[3], a2[3]), (b0[3], b1[3], b2[3])),
+            math.acos(min(1.0, max(-1.0, cos))))

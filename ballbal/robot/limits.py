@@ -172,10 +172,18 @@ def orthonormalize(rotation: np.ndarray) -> np.ndarray:
 
 
 def is_rigid_frame(frame: np.ndarray, tolerance: float = 1e-3) -> bool:
-    """True if the (3, 4) frame's rotation is orthonormal with det +1 within ``tolerance``."""
-    r = np.asarray(frame, dtype=float)[:, :3]
-    return (bool(np.all(np.abs(r @ r.T - np.eye(3)) < tolerance))
-            and abs(np.linalg.det(r) - 1.0) < tolerance)
+    """True if the (3, 4) frame's rotation is orthonormal with det +1 within ``tolerance``.
+
+    Plain floats (nine numbers, checked on every command the simulated KRC takes)."""
+    rows = [row[:3] for row in np.asarray(frame, dtype=float).tolist()]
+    for i in range(3):
+        for j in range(i, 3):
+            dot = rows[i][0] * rows[j][0] + rows[i][1] * rows[j][1] + rows[i][2] * rows[j][2]
+            if not abs(dot - (1.0 if i == j else 0.0)) < tolerance:  # NaN fails too
+                return False
+    (a, b, c), (d, e, f), (g, h, k) = rows
+    det = a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
+    return abs(det - 1.0) < tolerance
 
 
 def relative_coordinates(frame: np.ndarray, start: np.ndarray) -> np.ndarray:

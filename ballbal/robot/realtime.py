@@ -17,6 +17,11 @@ the vision and the controller. Three things delay it, and each has one remedy he
   test session) takes tens of milliseconds and runs in whichever thread allocates.
   :func:`freeze_gc` moves every object alive after start-up out of the collector's reach, so the
   collections that remain only scan what was allocated since (well under 1 ms).
+* **The compiler.** A numba kernel compiled (seconds) or loaded from its cache (tens of ms) in a
+  real-time thread keeps a core from every normal process for that long: compile and call
+  every kernel once before asking for a priority. Once a thread of the process has been granted
+  SCHED_FIFO, each compile or cache load (over 5 ms) that happens in a SCHED_FIFO thread logs
+  a warning naming the thread and the time it took (:func:`compiles_at_realtime` counts them).
 
 Priorities used by ballbal (higher runs first): the simulated KRC :data:`KRC_PRIORITY`, the FRI
 client thread :data:`FRI_PRIORITY`, threads that share a process with the client
@@ -29,7 +34,9 @@ import contextlib
 import gc
 import logging
 import os
+import sys
 import threading
+import time
 from collections.abc import Iterator
 
 KRC_PRIORITY = 20
@@ -59,6 +66,7 @@ def request_priority(role: str | None, realtime: int | None = None,
     if realtime is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+            _watch_compiles()
             return f"SCHED_FIFO {realtime}"
         except AttributeError:
             reason = "this platform has no SCHED_FIFO"
@@ -173,3 +181,53 @@ def freeze_gc() -> int:
     gc.collect()
     gc.freeze()
     return gc.get_freeze_count()
+
+
+_compile_watch: list = []  # the listener, once installed
+_COMPILE_NOTICED = 0.005  # s: shorter holds of the compiler lock (bookkeeping) are not reported
+_compiles_at_realtime = [0]
+
+
+def compiles_at_realtime() -> int:
+    """numba compiles or cache loads seen in SCHED_FIFO threads of this process so far."""
+    return _compiles_at_realtime[0]
+
+
+def _on_fifo() -> bool:
+    try:
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (AttributeError, OSError):
+        return False
+
+
+def _watch_compiles() -> None:
+    """Install (once, if numba is loaded) the listener behind the warning of the docstring."""
+    if _compile_watch or "numba" not in sys.modules:
+        return
+    from numba.core import event
+
+    class _Watch(event.Listener):
+        """Times numba's compiler lock (taken to compile or to load a cached kernel)."""
+
+        def __init__(self) -> None:
+            self._started = threading.local()
+
+        def on_start(self, _event) -> None:
+            depth = getattr(self._started, "depth", 0)
+            if depth == 0:
+                self._started.at = time.perf_counter() if _on_fifo() else None
+            self._started.depth = depth + 1
+
+        def on_end(self, _event) -> None:
+            self._started.depth -= 1
+            at = getattr(self._started, "at", None)
+            held = time.perf_counter() - at if at is not None else 0.0
+            if self._started.depth == 0 and held > _COMPILE_NOTICED:
+                _compiles_at_realtime[0] += 1
+                log.warning("a numba kernel was compiled or loaded in the real-time thread %r "
+                            "(%.0f ms at SCHED_FIFO): call it once before raising the priority",
+                            threading.current_thread().name, 1e3 * held)
+
+    _compile_watch.append(_Watch())
+    event.register("numba:compiler_lock", _compile_watch[0])
+

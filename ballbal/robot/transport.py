@@ -8,6 +8,11 @@ Both have the same small interface, used by the client (PC side) and the simulat
   FRI client does) it goes to the source address of the last accepted datagram; otherwise to the
   configured peer address.
 * ``drain() -> list[bytes]``: the datagrams already queued, without waiting.
+* ``received_ago() -> float | None``: how long ago (s) the datagram ``recv`` returned last
+  arrived at the socket, from the kernel's receive timestamp (Linux ``SO_TIMESTAMPNS``); None
+  where the kernel gives none. The simulated KRC books an answer at its arrival, not at the
+  moment its own thread got round to reading it: a KRC thread held up for a while must not
+  turn answers that came in time into late ones.
 
 The peer filter: a peer given as ``(host, port)`` accepts only that address; ``(host, None)``
 accepts any port of that host (the KRC's own port is configured on the KRC, so the PC may not
@@ -19,6 +24,8 @@ from __future__ import annotations
 import collections
 import select
 import socket
+import struct
+import sys
 import threading
 import time
 
@@ -26,6 +33,9 @@ from ballbal.robot.fri_protocol import DEFAULT_PORT
 
 DEFAULT_HOST = "127.0.0.1"
 _MAX_DATAGRAM = 65536
+#: SO_TIMESTAMPNS (= SCM_TIMESTAMPNS) on Linux; Python names it from 3.12 only.
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+_TIMESPEC = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec
 
 Address = tuple[str, int]
 
@@ -42,6 +52,10 @@ class _Endpoint:
         while (data := self.recv(0.0)) is not None:
             queued.append(data)
         return queued
+
+    def received_ago(self) -> float | None:
+        """s since the last datagram ``recv`` returned arrived; None: not known here."""
+        return None
 
 
 class UdpTransport(_Endpoint):
@@ -76,6 +90,15 @@ class UdpTransport(_Endpoint):
         self._view = memoryview(self._buffer)
         self._socket.setblocking(False)
         self._readable = (self._socket,)
+        self._arrival: float | None = None  # CLOCK_REALTIME of the last datagram returned, s
+        self._stamped = False
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                self._socket.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                pass
+        self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
         self.dropped_foreign = 0
         self.send_errors = 0
 
@@ -100,7 +123,12 @@ class UdpTransport(_Endpoint):
         deadline = None if timeout is None else time.perf_counter() + timeout
         while True:
             try:
-                size, address = self._socket.recvfrom_into(self._buffer)
+                if self._stamped:
+                    size, ancillary, _, address = self._socket.recvmsg_into(
+                        (self._buffer,), self._ancillary)
+                else:
+                    size, address = self._socket.recvfrom_into(self._buffer)
+                    ancillary = ()
             except BlockingIOError:
                 if deadline is None:
                     select.select(self._readable, (), ())
@@ -110,7 +138,23 @@ class UdpTransport(_Endpoint):
                     return None
                 continue
             if self._accept(address):
+                self._arrival = None
+                for level, kind, value in ancillary:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                        seconds, nanoseconds = _TIMESPEC.unpack_from(value)
+                        self._arrival = seconds + 1e-9 * nanoseconds
                 return bytes(self._view[:size])
+
+    def received_ago(self) -> float | None:
+        """s since the last datagram :meth:`recv` returned arrived (kernel timestamp), or None.
+
+        The stamp is wall-clock time (the kernel's only receive clock); an age that is negative
+        or over a second (a clock step in between) is not trusted and gives None.
+        """
+        if self._arrival is None:
+            return None
+        age = time.time() - self._arrival
+        return age if 0.0 <= age < 1.0 else None
 
     def fileno(self) -> int:
         """The socket's file descriptor (for ``select``)."""

@@ -207,3 +207,29 @@ def test_garbage_over_udp_is_counted_and_valid_packets_still_answered() -> None:
     assert stats.received == 300 and stats.dropped_foreign == 200
     krc.close()
     stranger.close()
+
+
+def test_a_stall_of_the_krc_is_its_lateness_not_the_clients_miss() -> None:
+    """The KRC thread sleeps 20 ms right after sending a packet (as a host stalls it): the
+    client's answer reaches the KRC's socket in time and is booked at its arrival (the kernel's
+    receive stamp), so nothing is missed; the stall is counted as the KRC's own late tick."""
+    from ballbal.robot.krc_runner import run_krc
+    from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+
+    client_transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
+    krc_transport = UdpTransport((LOOPBACK, 0), peer=client_transport.local_address,
+                                 reply_to_sender=False)
+    ticks = [0]
+
+    def stall_once(sim: KrcSimulator) -> None:
+        ticks[0] += 1
+        if ticks[0] == 400:   # MON and PERFECT by then
+            time.sleep(0.02)
+
+    with client_transport, krc_transport, FriClient(client_transport):
+        report = run_krc(KrcSimulator(KrcConfig()), krc_transport, 1.2, on_tick=stall_once)
+    assert report["worst_tick_late_us"] >= 15_000 and report["late_ticks"] >= 1
+    assert report["overruns"] >= 1                   # the grid restarted, no burst of packets
+    if report["worst_tick_late_us"] < 40_000:        # (a host that stalls the test as well
+        assert report["missed"] == 0 and report["late"] == 0   # may lose answers for real)
+    assert report["answered"] >= 0.95 * report["sent"]

@@ -67,3 +67,28 @@ def test_freeze_gc_takes_the_start_up_heap_out_of_collections() -> None:
         assert sum(gc.get_count()) < 100                # nothing left waiting for a collection
     finally:
         gc.unfreeze()
+
+
+def test_a_kernel_compiled_at_real_time_priority_is_reported(caplog) -> None:
+    import numba
+
+    result = {}
+
+    def compile_at_fifo() -> None:
+        result["granted"] = realtime.request_realtime(1, "compiling thread")
+        before = realtime.compiles_at_realtime()
+        numba.njit(lambda x: x + 1)(1)          # a fresh kernel: compiled here, at SCHED_FIFO
+        result["counted"] = realtime.compiles_at_realtime() - before
+        realtime.drop_realtime()
+        numba.njit(lambda x: x + 2)(1)          # at normal priority: not reported
+        result["after"] = realtime.compiles_at_realtime() - before
+
+    with caplog.at_level(logging.WARNING, logger="ballbal.robot.realtime"):
+        thread = threading.Thread(target=compile_at_fifo, name="compiling")
+        thread.start()
+        thread.join()
+    if not result["granted"]:
+        pytest.skip("SCHED_FIFO is not permitted on this host")
+    assert result["counted"] == 1 and result["after"] == 1
+    lines = [r.getMessage() for r in caplog.records if "numba kernel" in r.getMessage()]
+    assert len(lines) == 1 and "'compiling'" in lines[0] and "SCHED_FIFO" in lines[0]

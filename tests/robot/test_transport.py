@@ -53,3 +53,19 @@ def test_memory_pair_filters_and_delivers() -> None:
     assert krc.recv(0.1) == b"cmd"
     pc.close()
     assert not krc.send(b"lost")
+
+
+def test_udp_tells_how_long_ago_a_datagram_arrived() -> None:
+    import sys
+    import time
+
+    with UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", None)) as a:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
+            peer.sendto(b"answer", a.local_address)
+            time.sleep(0.05)                   # it waits in the socket, as for a busy reader
+            assert a.recv(1.0) == b"answer"
+            age = a.received_ago()
+    if not sys.platform.startswith("linux"):
+        assert age is None or age >= 0
+        return
+    assert 0.045 <= age < 0.5
