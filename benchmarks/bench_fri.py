@@ -4,10 +4,13 @@
    client (``FriClient``, its own thread) in this process with a 50 Hz controller moving the plate
    in a circle, while another process (or thread, ``--load thread``) keeps a core busy with
    image-processing work (Bayer demosaicing, blur, HSV threshold, moments on 659 x 493 frames).
-   Prints receive -> send p50 / p99 / max and the answers the KRC missed (target: p99 <= 1 ms,
-   0 missed), and which of the KRC, the FRI thread and the controller thread got the real-time
-   priority they asked for (``--no-realtime``: none is asked for; ``--pin``: the load on the
-   last CPU, the KRC and the client on the others).
+   Prints receive -> send p50 / p99 / max, the answers the client missed (target: p99 <= 1 ms,
+   0 missed) and, apart from them, the simulated KRC's own late ticks (its stalls: a packet it
+   sent late still gives the client a full cycle, and an answer is booked when it reached the
+   KRC's socket, not when the KRC got round to reading it), and which of the KRC, the FRI
+   thread and the controller thread got the real-time priority they asked for
+   (``--no-realtime``: none is asked for; ``--pin``: the load on the last CPU, the KRC and the
+   client on the others).
 2. The issue's 30 s loopback scenario against ``ballbal virtual-krc`` in its own process (the
    CI test runs a ~6 s version at the same 2 ms): handshake, PERFECT
    throughout, 5 cm / 5 deg moves back and forth without an interpolation error, a 0.5 m jump
@@ -144,11 +147,14 @@ def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
           f"{stats.realtime}, controller {bool(controller)}): n={stats.answered} "
           f"p50={stats.turnaround_p50 * 1e6:.0f} us p99={stats.turnaround_p99 * 1e6:.0f} us "
           f"max={stats.turnaround_max * 1e6:.0f} us (target p99 <= 1000 us)")
-    print(f"  KRC: sent={counts.get('sent')} answered={counts.get('answered')} "
-          f"missed={counts.get('missed')} late={counts.get('late')} faults={counts.get('faults')}"
-          f" overruns={counts.get('overruns')} worst tick lateness="
-          f"{counts.get('worst_tick_late_us')} us; still in CMD at the end: "
+    print(f"  client misses (packets the client did not answer within a cycle of their sending, "
+          f"each answer booked at its arrival at the KRC's socket): missed={counts.get('missed')}"
+          f" of sent={counts.get('sent')}, answered={counts.get('answered')}, late answers="
+          f"{counts.get('late')}, KRC faults={counts.get('faults')}; still in CMD at the end: "
           f"{final.state == fp.FriState.CMD} (target: missed=0)")
+    print(f"  KRC's own lateness (its stalls, not the client's): ticks more than half a cycle "
+          f"late={counts.get('late_ticks')}, a whole cycle late={counts.get('overruns')}, worst "
+          f"tick lateness={counts.get('worst_tick_late_us')} us")
     print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
           f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")

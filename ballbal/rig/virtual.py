@@ -11,8 +11,8 @@ What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_
   rate and acceleration (linear between two ticks). The ball state is in the plate frame P,
   relative to the plate the KRC moves. Off the plate (|x_B| or |y_B| > half size) it is gone.
 * **Cameras** (:mod:`virtual_cameras`, a child process, so that rendering never holds the KRC's
-  interpreter lock): after every tick the KRC thread writes the plate pose and the ball's centre
-  into a shared snapshot block; at ``frame_rate_hz`` the camera process renders the newest into
+  interpreter lock): after every tick the KRC thread writes the plate pose and the ball's
+  position on it into a shared snapshot block; at ``frame_rate_hz`` the camera process renders the newest into
   two Bayer frames with the shipped virtual-rig calibration (:mod:`virtual_camera`) and puts
   them on the camera link (:mod:`camera_link`) at capture time + ``latency`` (+ jitter).
 * **Faults**: scheduled in :class:`VirtualRigSettings` or sent at run time as JSON lines to the
@@ -288,7 +288,9 @@ class VirtualRig:
         self._ticks: deque = deque(maxlen=1 << 16)
         self.krc_counts: dict[str, int] = {}
         self.priority: str | None = None  # what run()'s thread got
-        self.block = SnapshotBlock()
+        ball_params = self.ball.params  # (the block is read in the camera process; here in tests)
+        self.block = SnapshotBlock(world_position=lambda xy, pose: ball_model.ball_world_position(
+            xy, pose, ball_params))
         try:
             self.cameras = cameras(self.block.name)
         except BaseException:
@@ -320,7 +322,7 @@ class VirtualRig:
                 self.ball.place(value[0], value[1], plate)
         ball = None if self.ball.state is None else self.ball.state.copy()
         self.snapshot = Snapshot(now, plate[:5], plate[5:10], ball)
-        self.block.write(now, plate[:5], self.ball.world_position(plate[:5]))
+        self.block.write(now, plate[:5], None if ball is None else ball[:2])
 
     def _run_krc(self) -> None:
         self.krc_counts = run_krc(self.krc, self.transport, math.inf, clock=self._clock,

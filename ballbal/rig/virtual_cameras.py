@@ -4,8 +4,10 @@ Rendering two frames every 20 ms is Python and compiled code; in the KRC's proce
 share the interpreter lock with the FRI cycle, and a rendering thread preempted while holding
 the lock delays the KRC by milliseconds. So the rig's process starts this one
 (:class:`CameraProcess`) and the two meet in a small shared-memory block
-(:class:`SnapshotBlock`): the KRC thread writes the plate pose and the ball's centre in W after
-every tick (seqlock, as the camera link), the camera process reads the newest at each capture.
+(:class:`SnapshotBlock`): the KRC thread writes the plate pose and the ball's position on the
+plate after every tick (seqlock, as the camera link), the camera process reads the newest at
+each capture and works out the ball's centre in W from them (the model's geometry, at 50 Hz
+instead of in every 2 ms KRC cycle).
 
 :class:`CameraRig` is the camera side proper, usable in-process for tests: at ``frame_rate_hz``
 it renders a snapshot into two Bayer frames (:class:`~ballbal.rig.virtual_camera.VirtualCamera`),
@@ -45,7 +47,7 @@ from ballbal.vision.render import SceneLook, clutter_texture
 LOOPBACK = "127.0.0.1"
 #: s: a frame whose trigger time passed by more than this while the previous one rendered is lost.
 _CAPTURE_TOLERANCE = 0.003
-_SNAP = struct.Struct("<Qd5d3d")  # seq, time, pose q (5), ball centre in W (3; NaN: no ball)
+_SNAP = struct.Struct("<Qd5d2d")  # seq, time, pose q (5), ball (x_B, y_B) in P (NaN: no ball)
 
 
 def surface_frame(pose: np.ndarray, pivot_depth: float) -> np.ndarray:
@@ -87,20 +89,30 @@ class CameraSnapshot:
 
 
 class SnapshotBlock:
-    """The newest plate pose and ball centre, shared between the KRC and the camera process."""
+    """The newest plate pose and ball position, shared between the KRC and the camera process.
 
-    def __init__(self, name: str | None = None) -> None:
+    Parameters
+    ----------
+    name : the block to attach to (the reader's side); None creates one (the writer's side).
+    world_position : the reader's ``world_position(ball_xy (2,), pose (5,)) -> (3,)``, the
+        ball's centre in W for its position (x_B, y_B) in P on the plate at pose q
+        (:func:`ballbal.model.ball.ball_world_position`); needed by :meth:`read` only.
+    """
+
+    def __init__(self, name: str | None = None, world_position=None) -> None:
         self._owner = name is None
         self._shm = (shared_memory.SharedMemory(create=True, size=_SNAP.size) if name is None
                      else attach_shared_memory(name))
         self.name = self._shm.name
         self._seq = 0
+        self._world_position = world_position
 
-    def write(self, t: float, pose: np.ndarray, ball_world: np.ndarray | None) -> None:
-        """Publish one snapshot (the writer is one thread)."""
+    def write(self, t: float, pose: np.ndarray, ball_xy: np.ndarray | None) -> None:
+        """Publish one snapshot: time (s), pose q (5,), the ball's (x_B, y_B) in P or None
+        (the writer is one thread)."""
         buf, self._seq = self._shm.buf, self._seq + 1
         struct.pack_into("<Q", buf, 0, 2 * self._seq + 1)
-        ball = (math.nan,) * 3 if ball_world is None else tuple(ball_world)
+        ball = (math.nan,) * 2 if ball_xy is None else (float(ball_xy[0]), float(ball_xy[1]))
         _SNAP.pack_into(buf, 0, 2 * self._seq + 1, t, *pose, *ball)
         struct.pack_into("<Q", buf, 0, 2 * self._seq + 2)
 
@@ -111,8 +123,9 @@ class SnapshotBlock:
             if seq == 0:
                 return None
             if seq % 2 == 0 and struct.unpack_from("<Q", self._shm.buf, 0)[0] == seq:
-                ball = np.array(values[5:])
-                return CameraSnapshot(t, np.array(values[:5]), None if np.isnan(ball).any() else ball)
+                pose, ball = np.array(values[:5]), np.array(values[5:])
+                return CameraSnapshot(t, pose, None if np.isnan(ball).any()
+                                      else self._world_position(ball, pose))
 
     def close(self) -> None:
         """Detach; the creator also removes the block."""
@@ -307,12 +320,16 @@ class CameraRig:
 
 def camera_process_main() -> None:
     """Entry of the camera process: ``python -c ... '<JSON config>'`` (see CameraProcess)."""
+    from ballbal.model.ball import ball_world_position
+    from ballbal.model.params import BallParams, ModelParams, PlateParams
     from ballbal.vision.calib_file import load_stereo_rig
 
     config = json.loads(sys.argv[1])
     settings = CameraSettings.from_mapping(config["settings"])
     sys.setswitchinterval(1e-3)
-    snapshots = SnapshotBlock(config["snapshot"])
+    params = ModelParams(ball=BallParams(**config["ball"]), plate=PlateParams(**config["plate"]))
+    snapshots = SnapshotBlock(config["snapshot"],
+                              lambda xy, pose: ball_world_position(xy, pose, params))
     control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     control.bind((LOOPBACK, 0))
     try:
@@ -367,7 +384,8 @@ class CameraProcess:
     ----------
     config : what :func:`camera_process_main` needs: ``settings`` (mapping), ``snapshot``
         (block name), ``link`` (camera link name), ``calibration`` (path), ``radius``,
-        ``pivot_depth``.
+        ``pivot_depth``, and the ball's and the plate's parameters ``ball``, ``plate``
+        (mappings of :class:`~ballbal.model.params.BallParams` and ``PlateParams``).
     timeout : s to wait for the process to be ready.
     """
 

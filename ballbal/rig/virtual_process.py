@@ -69,7 +69,8 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
     params = experiment.model_params
     cameras = {"settings": dataclasses.asdict(settings), "link": name,
                "calibration": str(calibration), "radius": params.ball.radius,
-               "pivot_depth": params.plate.pivot_depth}
+               "pivot_depth": params.plate.pivot_depth, "ball": dataclasses.asdict(params.ball),
+               "plate": dataclasses.asdict(params.plate)}
     try:
         load_stereo_rig(calibration)  # a bad file is a one-line error here, not in the child
         rig = VirtualRig(experiment, settings, transport,

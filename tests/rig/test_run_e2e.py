@@ -22,7 +22,7 @@ import pytest
 
 from ballbal.rig.analyze import analyze_run
 from ballbal.rig.log import read_events, read_journal
-from ballbal.robot.realtime import realtime_permitted
+from ballbal.robot.realtime import compiles_at_realtime, realtime_permitted
 from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 from ballbal.robot import limits as lim
@@ -43,17 +43,17 @@ rig:
 
 #: Processes of a virtual-rig run: the rig (KRC and physics), its cameras, the loop, the FRI client.
 RIG_PROCESSES = 4
+COMPILED_AT_REALTIME = "numba kernel was compiled or loaded in the real-time thread"
 
 
 @pytest.fixture(scope="module")
 def e2e_run(tmp_path_factory):
-    forced = os.environ.get("BALLBAL_E2E") == "1"
-    if (os.cpu_count() or 1) < RIG_PROCESSES and not (forced and realtime_permitted()):
-        pytest.skip(f"the virtual rig runs {RIG_PROCESSES} busy processes in real time; this host has "
-                    f"{os.cpu_count()} cores: on 2 vCPUs with SCHED_FIFO the run passed at times "
-                    "but its FRI quality also fell below OK (PERFECT in 97.4 % of the steps), so "
-                    "it is not judged here unless BALLBAL_E2E=1 asks for it where SCHED_FIFO is "
-                    "permitted (the kill -9 and Ctrl-C test below runs everywhere)")
+    if (os.cpu_count() or 1) < RIG_PROCESSES and not realtime_permitted():
+        pytest.skip(f"the virtual rig runs {RIG_PROCESSES} busy processes; on {os.cpu_count()} "
+                    "cores they keep real time only with SCHED_FIFO, which this host does not "
+                    "permit (root, CAP_SYS_NICE or an rtprio limit; the kill -9 and Ctrl-C test "
+                    "below runs everywhere)")
+    compiled_before = compiles_at_realtime()
     root = tmp_path_factory.mktemp("e2e")
     experiment = root / "e2e.yaml"
     experiment.write_text(EXPERIMENT)
@@ -83,6 +83,8 @@ def e2e_run(tmp_path_factory):
     steps = read_journal(outcome.directory / "journal.csv")
     events = read_events(outcome.directory / "events.jsonl")
     _require_a_real_time_rig(steps, events)
+    caught["compiled_at_realtime"] = compiles_at_realtime() - compiled_before  # the loop thread
+    caught["rig_output"] = rig["handle"].output  # the rig's and its cameras' log lines
     return outcome, steps, events, caught
 
 
@@ -94,6 +96,12 @@ def test_the_rig_threads_got_the_priorities_asked_for(e2e_run):
         assert granted["loop"] == "SCHED_FIFO 5" and granted["fri_realtime"]
         assert rig["camera_priorities"] == {"render": "SCHED_FIFO 2", "publish": "SCHED_FIFO 10"}
     assert outcome.report["run"]["priorities"]["loop"] == granted["loop"]
+
+
+def test_no_kernel_was_compiled_at_real_time_priority(e2e_run):
+    outcome, steps, events, caught = e2e_run
+    assert caught["compiled_at_realtime"] == 0
+    assert not [line for line in caught["rig_output"] if COMPILED_AT_REALTIME in line]
 
 
 def _require_a_real_time_rig(steps, events):
@@ -126,12 +134,7 @@ def test_catch_hold_and_step(e2e_run):
     assert np.allclose(followed["msr_y_P"] - home_y, 0.2, atol=0.01)
     assert np.hypot(followed["true_x_B"], followed["true_y_B"]).max() < 0.03
     nominal = steps[(steps["t"] > catch) & (steps["t"] < caught["faults_at"])]
-    # PERFECT all along on a quiet host; a 2-core host that also runs other work can hold a
-    # real-time thread back for a few ms now and then (steal time, a non-preemptible guest
-    # kernel), which the KRC grades as a step down for a moment: never below OK, no fault.
-    perfect = (nominal["fri_quality"] == 3).mean()
-    print(f"FRI quality PERFECT in {100 * perfect:.2f} % of {len(nominal)} steps")
-    assert (nominal["fri_quality"] >= 2).all() and perfect >= 0.99, perfect
+    assert (nominal["fri_quality"] == 3).all(), nominal["fri_quality"].value_counts()  # PERFECT
     end = [e for e in events if e["kind"] == "end"][0]
     assert end["rig"]["krc_faults"] == []  # no interpolation error, no limit, no quality fault
 
