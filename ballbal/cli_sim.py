@@ -110,14 +110,45 @@ def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
     return directory
 
 
-def run_batch(experiment_path: Path, runs: int, out: Path | None, workers: int) -> dict:
+def _with_models(experiment: Any, plant: str | None, estimator: str | None) -> Any:
+    """The experiment with ``simulation.plant`` / ``estimator.kind`` replaced where given."""
+    import dataclasses
+
+    from ballbal.errors import UserError
+    from ballbal.estimation.filter import KINDS
+    from ballbal.experiment_sections import PLANTS
+
+    for option, value, allowed in (("--plant", plant, PLANTS), ("--estimator", estimator, KINDS)):
+        if value is not None and value not in allowed:
+            raise UserError(f"{option}: {value!r} is not one of {', '.join(allowed)}")
+    try:
+        if plant is not None:
+            experiment = dataclasses.replace(experiment, simulation=dataclasses.replace(
+                experiment.simulation, plant=plant))
+        if estimator is not None:
+            experiment = dataclasses.replace(experiment, estimator=dataclasses.replace(
+                experiment.estimator, kind=estimator))
+    except ValueError as error:
+        raise UserError(f"{experiment.source}: {error}") from None
+    return experiment
+
+
+def run_batch(experiment_path: Path, runs: int, out: Path | None, workers: int,
+              plant: str | None = None, estimator: str | None = None,
+              progress: bool = True) -> dict:
     """Monte Carlo over seeds (and the experiment's initial-state spread); prints statistics."""
     from ballbal.config import load_experiment
     from ballbal.sim.batch import batch_summary, simulate_batch
 
-    experiment = load_experiment(experiment_path)
+    experiment = _with_models(load_experiment(experiment_path), plant, estimator)
     design = _design(experiment, None)
-    result = simulate_batch(experiment, design, runs=runs, workers=workers)
+    if progress:
+        bar, callback = _progress_bar(f"{runs} runs of {experiment.name}")
+        with bar:
+            result = simulate_batch(experiment, design, runs=runs, workers=workers,
+                                    progress=callback)
+    else:
+        result = simulate_batch(experiment, design, runs=runs, workers=workers)
     text, document = batch_summary(result)
     print(text)
     if out is not None:
@@ -152,6 +183,11 @@ def register(app: typer.Typer) -> None:
         runs: Annotated[int, typer.Option(min=1, max=100000, help="Number of runs (seeds).")] = 100,
         workers: Annotated[int, typer.Option(min=1, max=64, help="Worker threads (one per core is best).")] = 2,
         out: Annotated[Optional[Path], typer.Option(help="Also write DIR/<name>-batch/batch.json.")] = None,
+        plant: Annotated[Optional[str], typer.Option(
+            help="Override simulation.plant: nonlinear | linear.")] = None,
+        estimator: Annotated[Optional[str], typer.Option(
+            help="Override estimator.kind: ekf | steady_state (linear + steady_state + replay: "
+                 "the fast lockstep engine).")] = None,
     ) -> None:
         """Monte Carlo: many seeded runs of an experiment; summary statistics of the metrics."""
-        run_batch(experiment, runs, out, workers)
+        run_batch(experiment, runs, out, workers, plant, estimator, progress=sys.stderr.isatty())

@@ -133,18 +133,24 @@ class DelaySettings:
 
 #: ``simulation.integrator`` choices (see ``SimulationSettings``).
 INTEGRATORS = ("dopri5", "rk4")
+#: ``simulation.plant`` choices (see ``SimulationSettings``).
+PLANTS = ("nonlinear", "linear")
 
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    """``simulation:`` length (s), plant integrator, seed, output rate, linear twin.
+    """``simulation:`` length (s), plant, its integrator, seed, output rate, linear twin.
 
-    ``integrator``: ``dopri5`` (default) integrates the plant adaptively between control
+    ``plant``: ``nonlinear`` (default) simulates the model's equations of motion; ``linear`` the
+    plant linearised at rest, stepped exactly (zero-order hold) -- thesis ch. 4's linear model,
+    fast enough for large Monte Carlo studies. ``linear: true`` runs the linearised loop beside
+    the nonlinear one (ignored with ``plant: linear``). ``integrator``: ``dopri5`` (default) integrates the plant adaptively between control
     instants (Dormand-Prince 5(4)) to a local error of ``tolerance`` per step, relative to
     max(1, |x_i|) of each state in SI units; ``rk4`` uses fixed steps of ``dt`` (s).
     """
 
     duration: float = 20.0
+    plant: str = "nonlinear"
     integrator: str = "dopri5"
     tolerance: float = 1e-6
     dt: float = 0.001
@@ -155,6 +161,8 @@ class SimulationSettings:
     def __post_init__(self) -> None:
         if not 0 < self.duration <= 3600:
             raise ValueError(f"duration: must lie in (0, 3600] s, got {self.duration!r}")
+        if self.plant not in PLANTS:
+            raise ValueError(f"plant: must be {' or '.join(PLANTS)}, got {self.plant!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator: must be {' or '.join(INTEGRATORS)}, got "
                              f"{self.integrator!r}")

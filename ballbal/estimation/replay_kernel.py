@@ -30,6 +30,8 @@ from ballbal.estimation.ekf import _backward_transposed, _forward
 from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.estimation.transition import plant_step_into, transition_scratch
 from ballbal.model import plant
+from ballbal.model.sparse_step import sparse_affine, sparse_affine_step
+from ballbal.model.stack import stack_buffer
 
 _jit = numba.njit(cache=True)
 
@@ -61,7 +63,7 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
     form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
     of each output; the scratch of ``transition.plant_step_into``; last the steady-state gains
-    (3, n, 7) and linear model (n, n), (n, 5) (zero for the EKF).
+    (3, n, 7) and linear model (``model.sparse_step.sparse_affine``; zero for the EKF).
     """
     b = max_delay + 1
     x0 = np.array(x0, dtype=float)
@@ -75,9 +77,16 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
             np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
             np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
-            np.zeros((_M, _M)), np.zeros((2, _M)), np.zeros((3, _M), dtype=np.int64),
+            np.zeros((_M, _M)), np.zeros((2, _M)), _integer_scratch(),
             transition_scratch(n), np.ascontiguousarray(gains, dtype=float),
-            np.ascontiguousarray(ad, dtype=float), np.ascontiguousarray(bd, dtype=float))
+            *sparse_affine(ad, bd))
+
+
+def _integer_scratch() -> np.ndarray:
+    """(3, 7) rows present, outputs present, state row of each output (-1: H not read yet)."""
+    ints = np.zeros((3, _M), dtype=np.int64)
+    ints[2] = -1
+    return ints
 
 
 @_jit
@@ -188,9 +197,10 @@ def _constant_gain_update(x, z, state_row, gains, innovation):
         present = robot if r < 5 else ball
         innovation[r] = z[r] - x[state_row[r]] if present else 0.0
     G = gains[pattern - 1]
+    first, stop = (0 if robot else 5), (_M if ball else 5)  # the columns of absent outputs are 0
     for i in range(x.shape[0]):
         v = 0.0
-        for r in range(_M):
+        for r in range(first, stop):
             v += G[i, r] * innovation[r]
         x[i] += v
 
@@ -215,18 +225,28 @@ def _transition_into(x, u, linear, ad, bd, targs, F, scratch):
     """x (n,) <- the state one frame on; F (n, n) <- its Jacobian (``transition.plant_step_into``,
     or the linear model ad (n, n), bd (n, 5))."""
     if linear:
-        x[:] = ad @ x + bd @ u
+        _linear_step(x, u, ad, bd)
         F[:, :] = ad
     else:
         plant_step_into(x.copy(), u, *targs, x, F, scratch)
 
 
 @_jit
+def _linear_step(x, u, ad, bd):
+    """x (n,) <- ad x + bd u in place, allocation-free."""
+    n = x.shape[0]
+    before = stack_buffer(20)[:n]
+    before[:] = x
+    plant.affine_into(ad, before, bd, u, x)
+
+
+@_jit
 def _state_only(x, u, linear, ad, bd, targs):
-    """The state one frame on, without its Jacobian."""
+    """x (n,) <- the state one frame on, in place, without its Jacobian."""
     if linear:
-        return ad @ x + bd @ u
-    return plant.rk4(x, u, targs[0], targs[1], targs[2], targs[3], targs[4])
+        _linear_step(x, u, ad, bd)
+    else:
+        plant.rk4_inplace(x, u, targs[0] / targs[1], targs[1], targs[2], targs[3], targs[4])
 
 
 @_jit
@@ -278,13 +298,12 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     """
     ax, aP, bu, bz, bunj, ints, last, counts, report = est[:9]
     x, P, F, A, Kt, L, yw, ints_m = est[9:17]
-    tscratch, gains = est[17], est[18]
+    tscratch, gains, row_start, column, value = est[17:22]
     steady = ints[5] == 1
-    if steady:
-        linear, ad, bd = True, est[19], est[20]
     rows, out, state_row = ints_m[0], ints_m[1], ints_m[2]
     nb = bu.shape[0]
-    _state_rows(H, state_row)
+    if state_row[0] < 0:  # first step: read H once
+        _state_rows(H, state_row)
     max_delay = max(robot_delay, ball_delay)
     slot = now % nb
     bu[slot, :] = u
@@ -309,7 +328,10 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             bunj[s] = True
     complete = now - max_delay
     x[:] = ax
-    P[:, :] = aP
+    if steady:
+        P = aP  # constant: read, never written
+    else:
+        P[:, :] = aP
     count = ints[0]
     scratch = (A, Kt, L, yw, out)
     for i in range(count):
@@ -318,10 +340,10 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         z = bz[s]
         if (time == now and time > complete and ints[4] == 0 and not steady and not bunj[s]
                 and not np.any(np.isfinite(z))):
-            x[:] = _state_only(x, bu[s], linear, ad, bd, targs)
+            _state_only(x, bu[s], linear, ad, bd, targs)
             break
         if steady:
-            x[:] = _state_only(x, bu[s], linear, ad, bd, targs)
+            sparse_affine_step(x, bu[s], row_start, column, value)
         else:
             _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
             propagate(F, P, Q)
@@ -349,7 +371,8 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             selection_update(x, P, z, rows, k, R, scratch)
         if time <= complete:
             ax[:] = x
-            aP[:, :] = P
+            if not steady:
+                aP[:, :] = P
             ints[0] -= 1
     counts[status] += 1
     return x, P, status

@@ -118,6 +118,21 @@ def jacobians_into(x, gains, code, prm, a_out, b_out):
                 a_out[17 + r, col] += jac[r, j]
 
 
+@_jit
+def affine_into(a, x, b, u, out):
+    """out (n,) <- a x + b u for a (n, n), x (n,), b (n, m), u (m,): a discrete linear model's
+    step, allocation-free; out must not be x. Each row is summed in column order, x's columns
+    then u's (as ``sparse_step.sparse_affine_step``: the zeros it skips add nothing)."""
+    n = x.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += a[i, j] * x[j]
+        for j in range(u.shape[0]):
+            acc += b[i, j] * u[j]
+        out[i] = acc
+
+
 @numba.njit(cache=True, parallel=True)
 def rhs_batch(xs, us, gains, code, prm, out):
     """Row-wise ``rhs`` for a batch: xs (k, n), us (k, 5) -> out (k, n), on all cores."""
@@ -257,4 +272,4 @@ def _check_state(x: np.ndarray, n: int) -> None:
 
 __all__ = ["f", "h", "jacobians", "step", "linearize", "discretize", "output_matrix",
            "equilibrium", "compiled", "CompiledModel", "rhs", "rk4", "rk4_inplace", "jacobians_into",
-           "rhs_batch", "robot_matrices", "ACCEL"]
+           "rhs_batch", "affine_into", "robot_matrices", "ACCEL"]

@@ -1,12 +1,21 @@
 """Monte Carlo: many seeded runs of one experiment, in parallel threads.
 
-Each run is the closed loop of :mod:`ballbal.sim.closed_loop` (same compiled kernel, same
-estimator) with its own seed ``simulation.seed + i`` and, if asked, an initial state drawn around
-the experiment's (Gaussian, std per state name). The runs are split into one contiguous block
-per worker thread: the compiled loop releases the GIL, so the threads' loops run in parallel
-(no processes to start, nothing to pickle) and only their short Python set-up and metrics
-take turns. The linearised twin is off and the output is sampled at the control rate, since
-only the metrics are kept. A run's result does not depend on the thread it ran in.
+Run i uses seed ``simulation.seed + i`` (its measurement errors are those ``simulate`` draws
+for that seed) and, if asked, an initial state drawn around the experiment's (Gaussian, std per
+state name). The runs are split into blocks, handed to worker threads; the compiled loops
+release the GIL, so the threads run in parallel (no processes to start, nothing to pickle) and
+only their short Python set-up and metrics take turns. The linearised twin is off and the output
+is sampled at the control rate, since only the metrics are kept. A run's result does not depend
+on the thread or the block it ran in.
+
+Two engines:
+
+- the closed loop of :mod:`ballbal.sim.closed_loop`, run after run (same compiled kernel, same
+  estimator as ``simulate``): any plant, integrator and estimator;
+- for ``simulation.plant: linear`` with ``estimator.kind: steady_state`` and the replay,
+  :mod:`ballbal.sim.lockstep`: all runs of a block advance together, vectorised over runs, and
+  their metrics are computed together (``metrics.batch_metrics``). It gives the same runs (a
+  test compares them) at a fraction of the cost.
 
 ``simulate_batch`` returns a :class:`BatchResult` (per-run metrics as arrays);
 ``batch_summary`` turns it into text and a JSON-ready document.
@@ -16,16 +25,21 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ballbal.control.design import Design
-from ballbal.model.state import state_names
-from ballbal.sim.closed_loop import (assemble, draw_errors, initial_state, loop_setup,
+from ballbal.estimation.replay_kernel import STATUS_NAMES
+from ballbal.model.sparse_step import sparse_affine
+from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
+from ballbal.sim.closed_loop import (LoopSetup, assemble, draw_errors, initial_state, loop_setup,
                                      run_frames, single_threaded_blas, warm_up)
+from ballbal.sim.lockstep import run_lockstep
+from ballbal.sim.metrics import batch_metrics, compute_metrics
 from ballbal.sim.output import ball_estimation_rms
 
 #: Per-run quantities kept (metrics.json keys, plus the estimator's ball error).
@@ -44,6 +58,7 @@ class BatchResult:
     values : name -> (R,) array of each ``KEYS`` quantity (NaN where undefined, e.g. never settled).
     ball_on_plate : (R,) bool. completed : (R,) bool.
     simulated_seconds : total simulated time. wall_time : s. workers : threads used.
+    engine : ``'lockstep'`` (vectorised over runs) or ``'per-run'``.
     """
 
     experiment: Any
@@ -55,6 +70,19 @@ class BatchResult:
     simulated_seconds: float
     wall_time: float
     workers: int
+    engine: str = "per-run"
+
+
+#: Runs a block of the lockstep engine advances together.
+LOCKSTEP_BLOCK = 64
+#: Runs a block of the per-run engine hands to a thread at once.
+PER_RUN_BLOCK = 8
+
+
+def lockstep_applies(experiment: Any) -> bool:
+    """Whether the vectorised engine simulates this experiment (see the module docstring)."""
+    return (experiment.simulation.plant == "linear" and experiment.estimator.kind == "steady_state"
+            and experiment.estimator.delay_compensation == "replay")
 
 
 def _batch_experiment(experiment: Any) -> Any:
@@ -63,22 +91,93 @@ def _batch_experiment(experiment: Any) -> Any:
     return dataclasses.replace(experiment, simulation=sim)
 
 
-def _run_block(experiment: Any, design: Design, setup: Any, seeds: np.ndarray,
+def _row(metrics: dict[str, Any], estimation_rms: float, completed: bool, seconds: float
+         ) -> dict[str, Any]:
+    metrics = metrics | {"ball_estimation_rms_m": estimation_rms}
+    return {"values": [metrics.get(k) for k in KEYS], "on": metrics["ball_on_plate"],
+            "completed": completed, "seconds": seconds}
+
+
+def _run_block(experiment: Any, design: Design, setup: LoopSetup, seeds: np.ndarray,
                initial: np.ndarray) -> list[dict[str, Any]]:
     rows = []
     for seed, x0 in zip(seeds, initial):
         errors = draw_errors(experiment.noise, setup.n_frames + 1, np.random.default_rng(seed))
         raw = run_frames(setup, errors, x0=x0)
         result = assemble(experiment, design, setup, errors, raw, 0.0)
-        m = result.metrics.to_dict()
-        m["ball_estimation_rms_m"] = ball_estimation_rms(result)
-        rows.append({"values": [m.get(k) for k in KEYS], "on": m["ball_on_plate"],
-                     "completed": result.completed, "seconds": float(result.t[-1])})
+        rows.append(_row(result.metrics.to_dict(), ball_estimation_rms(result),
+                         result.completed, float(result.t[-1])))
     return rows
 
 
+def _lockstep_arrays(setup: LoopSetup) -> dict[str, Any]:
+    """The lockstep kernel's fixed arguments from a loop set-up (plant sampled per period)."""
+    a = setup.arrays
+    ad, bd, P, gains = a["steady_state"]
+    rows = np.argmax(a["H"], axis=1)
+    return dict(plant_rows=sparse_affine(a["ad_sample"], a["bd_sample"]),
+                frame_rows=sparse_affine(ad, bd), gains=gains, state_row=rows.astype(np.int64),
+                s_ball=np.ascontiguousarray(P[np.ix_(rows[5:], rows[5:])] + a["R_ball"]))
+
+
+def _run_lockstep_block(experiment: Any, setup: LoopSetup, fixed: dict[str, Any],
+                        reference: np.ndarray, seeds: np.ndarray, initial: np.ndarray
+                        ) -> list[dict[str, Any]]:
+    f, runs, a = setup.n_frames + 1, len(seeds), setup.arrays
+    errors = [draw_errors(experiment.noise, f, np.random.default_rng(seed)) for seed in seeds]
+    n = initial.shape[1]
+    xs, xhat, us = np.empty((f, n, runs)), np.empty((f, 2, runs)), np.empty((f, 5, runs))
+    status = np.zeros((f, runs), dtype=np.int64)
+    counts, done = np.zeros((len(STATUS_NAMES), runs), dtype=np.int64), np.zeros(runs, np.int64)
+    run_lockstep(np.ascontiguousarray(initial.T), np.stack([e.ball for e in errors]),
+                 ~np.stack([e.dropout for e in errors]), np.stack([e.robot for e in errors]),
+                 fixed["plant_rows"],
+                 fixed["frame_rows"], fixed["gains"], fixed["state_row"], fixed["s_ball"],
+                 a["K"], a["Ki"], a["x_ref"], a["r_ref"], setup.period, a["robot_delay"],
+                 a["ball_delay"], a["d_max"], a["nis_max"], a["max_consecutive"],
+                 a["stop_bound"], xs, xhat, us, status, counts, done)
+    t = np.arange(f) * setup.period
+    spec, plate_ref = experiment.metrics, reference[:, POSE] if experiment.trajectory.plate else None
+    rejected = counts[STATUS_NAMES.index("jump")] + counts[STATUS_NAMES.index("innovation")]
+    complete = np.flatnonzero(done == setup.n_frames)
+    estimation = np.sqrt(np.nanmean(np.sum((xhat - xs[:, BALL_POS]) ** 2, axis=1), axis=0))
+    ball = xs[:, BALL_POS][:, :, complete].transpose(0, 2, 1)
+    batch = batch_metrics(t, ball, reference[:, BALL_POS],
+                          xs[:, POSE][:, :, complete].transpose(0, 2, 1),
+                          xs[:, ACCEL][:, :, complete].transpose(0, 2, 1), spec)
+    on = np.all(np.abs(ball) <= spec.plate_half_size, axis=(0, 2))
+    rows: list[dict[str, Any]] = [{}] * runs
+    for j, r in enumerate(complete):
+        m = {"settling_time_s": batch["settling_time"][j],
+             "overshoot_percent": batch["overshoot_percent"][j],
+             "steady_state_error_m": batch["steady_state_error"][j],
+             "rms_error_m": batch["rms_error"][j], "max_tilt_rad": batch["max_tilt"][j],
+             "max_plate_acceleration_m_s2": batch["max_plate_acceleration"][j],
+             "rejected_total_count": rejected[r], "ball_on_plate": bool(on[j])}
+        rows[r] = _row({k: (float(v) if np.isfinite(v) else None) if k != "ball_on_plate"
+                        else v for k, v in m.items()}, float(estimation[r]), True, float(t[-1]))
+    for r in np.flatnonzero(done < setup.n_frames):  # stopped early: each on its own samples
+        samples = int(np.flatnonzero(np.isfinite(xs[:, :, r]).all(axis=1))[-1]) + 1
+        cut = xs[:samples, :, r]
+        m = compute_metrics(t[:samples], cut[:, BALL_POS], reference[:samples, BALL_POS],
+                            cut[:, POSE], cut[:, ACCEL], spec,
+                            plate_reference=None if plate_ref is None else plate_ref[:samples],
+                            rejected={"jump": int(counts[STATUS_NAMES.index("jump"), r]),
+                                      "innovation": int(counts[STATUS_NAMES.index("innovation"),
+                                                               r])})
+        error = xhat[:samples, :, r] - cut[:, BALL_POS]
+        rows[r] = _row(m.to_dict(), float(np.sqrt(np.mean(np.sum(error ** 2, axis=1)))), False,
+                       float(t[samples - 1]))
+    return rows
+
+
+#: ``simulate_batch`` engines.
+ENGINES = ("auto", "lockstep", "per-run")
+
+
 def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
-                   initial_spread: dict[str, float] | None = None) -> BatchResult:
+                   initial_spread: dict[str, float] | None = None, engine: str = "auto",
+                   progress: Callable[[float], None] | None = None) -> BatchResult:
     """Simulate ``runs`` seeded runs of ``experiment`` on ``workers`` threads.
 
     Parameters
@@ -88,7 +187,12 @@ def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
     workers : threads (one per core is best).
     initial_spread : std (SI) by state name of a Gaussian spread of the initial state around the
         experiment's, drawn from ``default_rng(simulation.seed)``; None for none.
+    engine : ``'auto'`` (lockstep where it applies, see ``lockstep_applies``), ``'lockstep'``
+        or ``'per-run'``.
+    progress : called with the fraction of runs done after each block.
     """
+    if engine not in ENGINES:
+        raise ValueError(f"engine: must be one of {', '.join(ENGINES)}, got {engine!r}")
     if runs < 1:
         raise ValueError(f"runs: must be >= 1, got {runs}")
     experiment = _batch_experiment(experiment)
@@ -102,21 +206,44 @@ def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
         initial[:, names.index(name)] += rng.normal(0.0, std, runs)
     seeds = experiment.simulation.seed + np.arange(runs)
     workers = max(1, min(workers, runs))
-    bounds = np.linspace(0, runs, workers + 1).astype(int)
+    lockstep = lockstep_applies(experiment) and engine != "per-run"
+    if engine == "lockstep" and not lockstep:
+        raise ValueError("engine: lockstep needs simulation.plant: linear, estimator.kind: "
+                         "steady_state and estimator.delay_compensation: replay")
+    size = LOCKSTEP_BLOCK if lockstep else PER_RUN_BLOCK
+    blocks = [(a, min(a + size, runs)) for a in range(0, runs, size)]
     with single_threaded_blas():
         setup = loop_setup(experiment, design)
-        warm_up(setup)
+        if lockstep:
+            fixed = _lockstep_arrays(setup)
+            t = np.arange(setup.n_frames + 1) * setup.period
+            reference = experiment.reference.states(t, experiment.model_params.has_spin)
+            _run_lockstep_block(experiment, setup, fixed, reference, seeds[:1], initial[:1])
+
+            def block(a: int, b: int) -> list[dict[str, Any]]:
+                return _run_lockstep_block(experiment, setup, fixed, reference, seeds[a:b],
+                                           initial[a:b])
+        else:
+            warm_up(setup)
+
+            def block(a: int, b: int) -> list[dict[str, Any]]:
+                return _run_block(experiment, design, setup, seeds[a:b], initial[a:b])
         start = time.perf_counter()
         with ThreadPoolExecutor(workers) as pool:
-            parts = [pool.submit(_run_block, experiment, design, setup, seeds[a:b], initial[a:b])
-                     for a, b in zip(bounds, bounds[1:])]
+            parts = [pool.submit(block, a, b) for a, b in blocks]
+            finished = 0
+            for part in as_completed(parts):
+                finished += len(part.result())
+                if progress is not None:
+                    progress(finished / runs)
             rows = [row for part in parts for row in part.result()]
         wall = time.perf_counter() - start
     values = {key: np.array([np.nan if r["values"][j] is None else r["values"][j] for r in rows],
                             dtype=float) for j, key in enumerate(KEYS)}
     return BatchResult(experiment, seeds, initial, values,
                        np.array([r["on"] for r in rows]), np.array([r["completed"] for r in rows]),
-                       float(sum(r["seconds"] for r in rows)), wall, workers)
+                       float(sum(r["seconds"] for r in rows)), wall, workers,
+                       "lockstep" if lockstep else "per-run")
 
 
 def batch_summary(result: BatchResult) -> tuple[str, dict[str, Any]]:
@@ -135,9 +262,12 @@ def batch_summary(result: BatchResult) -> tuple[str, dict[str, Any]]:
            "ball_on_plate_fraction": float(result.ball_on_plate.mean()),
            "completed_fraction": float(result.completed.mean()), "statistics": stats,
            "simulated_seconds": result.simulated_seconds, "wall_time_s": result.wall_time,
-           "simulated_seconds_per_wall_second": rate, "workers": result.workers}
+           "simulated_seconds_per_wall_second": rate, "workers": result.workers,
+           "engine": result.engine, "plant": result.experiment.simulation.plant,
+           "estimator": result.experiment.estimator.kind}
     lines = [f"{result.experiment.name}: {runs} runs (seeds {doc['seeds'][0]}..{doc['seeds'][1]}) "
-             f"on {result.workers} threads, {result.simulated_seconds:.0f} s simulated in "
+             f"on {result.workers} threads ({result.engine} engine), "
+             f"{result.simulated_seconds:.0f} s simulated in "
              f"{result.wall_time:.1f} s ({rate:.0f} simulated s per s)",
              f"  ball stayed on the plate in {100 * doc['ball_on_plate_fraction']:.1f} % of runs",
              "",

@@ -120,7 +120,9 @@ def draw_errors(noise: Any, n_frames: int, rng: np.random.Generator) -> Measurem
     ball = rng.normal(0.0, noise.ball_std, (n_frames, 2))
     outlier = rng.random(n_frames) < noise.outlier_rate
     angle = rng.uniform(0.0, 2 * np.pi, n_frames)
-    ball[outlier] += noise.outlier_magnitude * np.stack([np.cos(angle), np.sin(angle)], 1)[outlier]
+    hit = np.flatnonzero(outlier)
+    ball[hit, 0] += noise.outlier_magnitude * np.cos(angle[hit])
+    ball[hit, 1] += noise.outlier_magnitude * np.sin(angle[hit])
     dropout = rng.random(n_frames) < noise.dropout_rate
     robot = rng.normal(0.0, noise.robot_std, (n_frames, 5))
     return MeasurementErrors(ball, outlier, dropout, robot)
@@ -248,12 +250,14 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         nis_max=(chi2_threshold(settings.mahalanobis_gate, 2)
                  if settings.mahalanobis_gate is not None else np.inf),
         max_consecutive=settings.max_consecutive_rejections,
-        linear_twin=sim.linear, ad_sample=ad_s, bd_sample=bd_s, ad_frame=ad_f, bd_frame=bd_f,
+        linear_twin=sim.linear and sim.plant == "nonlinear", ad_sample=ad_s, bd_sample=bd_s,
+        ad_frame=ad_f, bd_frame=bd_f,
         stop_bound=experiment.plate.half_size)
     if settings.kind == "steady_state":
         arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
                                                                    arrays["H"], R)
-    return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[sim.integrator],
+    integrator = "linear" if sim.plant == "linear" else sim.integrator
+    return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[integrator],
                      sim.tolerance, period, initial_state(experiment),
                      est_filter.initial_covariance(settings, spin))
 
@@ -393,7 +397,7 @@ def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: Measurem
     t = np.arange(samples) * (setup.period / setup.samples_per_frame)
     spin = experiment.model_params.has_spin
     reference = experiment.reference.states(t, spin)
-    linear = experiment.simulation.linear
+    linear = setup.arrays["linear_twin"]
     xs = raw["xs"][:samples]
     xls = raw["xls"][:samples] if linear else None
     plate_ref = reference[:, POSE] if experiment.trajectory.plate else None

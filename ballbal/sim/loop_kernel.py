@@ -20,14 +20,15 @@ import numba
 import numpy as np
 
 from ballbal.estimation.replay_kernel import estimator_step
-from ballbal.model.plant import rhs, rk4_inplace
+from ballbal.model.plant import affine_into, rhs, rk4_inplace
 from ballbal.sim.integrator import dopri5_hold
 
 _jit = numba.njit(cache=True)
 
 
-#: ``integrator`` codes of ``run_loop``.
-INTEGRATORS = {"rk4": 0, "dopri5": 1}
+#: ``integrator`` codes of ``run_loop``: the nonlinear plant by RK4 or Dormand-Prince, or the
+#: linearised plant stepped exactly over each sample (``simulation.plant: linear``).
+INTEGRATORS = {"rk4": 0, "dopri5": 1, "linear": 2}
 
 
 @_jit
@@ -38,19 +39,6 @@ def _command(r, K, xh, x_ref, Ki, integ, out):
         acc = r[i] - Ki[i, 0] * integ[0] - Ki[i, 1] * integ[1]
         for j in range(n):
             acc -= K[i, j] * (xh[j] - x_ref[j])
-        out[i] = acc
-
-
-@_jit
-def _affine(a, x, b, u, out):
-    """out (n,) = a x + b u for a (n, n), b (n, 5); out must not be x."""
-    n = x.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += a[i, j] * x[j]
-        for j in range(5):
-            acc += b[i, j] * u[j]
         out[i] = acc
 
 
@@ -95,8 +83,8 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     targs : the arguments of the EKF transition ``estimation.transition.plant_step_kernel`` after (x, u).
     Q (n, n), H (7, n), R (7, 7), R_ball (2, 2) : filter matrices. d_max (m, <= 0 disables),
     nis_max (inf disables), max_consecutive : the ball gate.
-    linear_twin : run the linearised loop too. ad_sample, bd_sample : its ZOH model over one
-    sample interval; ad_frame, bd_frame : over one period (the twin's Kalman filter).
+    linear_twin : run the linearised loop too. ad_sample, bd_sample : the linearised plant's ZOH
+    model over one sample interval (the twin's plant, and the plant for ``integrator`` 2); ad_frame, bd_frame : over one period (the twin's Kalman filter).
     stop_bound : stop when |x_B| or |y_B| exceeds it (m) or the state is not finite.
     integ : (4,) integrated ball position errors of the loop and the twin.
 
@@ -163,16 +151,19 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
         if integrator == 1:  # the input jumped: the first stage afresh
             rhs(x, u, gains, code, prm, k1)
         for j in range(samples_per_frame):
-            if integrator == 1:
+            i = k * samples_per_frame + j + 1
+            if integrator == 2:
+                affine_into(ad_sample, x, bd_sample, u, xs[i])
+                x[:] = xs[i]
+            elif integrator == 1:
                 step_size[0] = dopri5_hold(x, u, h_sample, step_size[0], gains, code, prm, tol,
                                            k1, steps)
             else:
                 rk4_inplace(x, u, h_sample / substeps_per_sample, substeps_per_sample, gains,
                             code, prm)
-            i = k * samples_per_frame + j + 1
             xs[i] = x
             if linear_twin:
-                _affine(ad_sample, xls[i - 1], bd_sample, us_lin[k], xls[i])
+                affine_into(ad_sample, xls[i - 1], bd_sample, us_lin[k], xls[i])
             if not _plate_kept(x, stop_bound):
                 return k + 1
     return -1

@@ -142,51 +142,63 @@ def _json_value(value: float | int | bool | None) -> float | int | bool | None:
 
 # --- the single metrics -------------------------------------------------------------------------
 
-def settling_time(t: np.ndarray, error: np.ndarray, band: float, start: float) -> float:
+def settling_time(t: np.ndarray, error: np.ndarray, band: float | np.ndarray,
+                  start: float) -> float | np.ndarray:
     """Time after ``start`` from which ``error`` stays within ``band``.
 
     Parameters
     ----------
     t : (n,) increasing sample times, s.
-    error : (n,) error size (>= 0); a non-finite sample counts as outside the band.
-    band : band half-width, same unit as ``error``.
+    error : (n,) error size (>= 0), or (n, R) for R runs; a non-finite sample counts as outside
+        the band.
+    band : band half-width, same unit as ``error`` (scalar, or (R,) per run).
     start : the step time, s.
 
     Returns
     -------
     Settling time in s after ``start`` (0 if always inside, inf if the last sample is outside),
-    the band entry linearly interpolated between the last sample outside and the next.
+    the band entry linearly interpolated between the last sample outside and the next; a float,
+    or (R,) for R runs.
     """
     after = t >= start
-    t, error = t[after], error[after]
-    outside = np.flatnonzero(~(error <= band))
-    if outside.size == 0:
-        return 0.0
-    i = outside[-1]
-    if i == len(t) - 1:
-        return float("inf")
-    e0, e1 = error[i], error[i + 1]
-    fraction = (e0 - band) / (e0 - e1) if np.isfinite(e0) else 1.0
-    return float(t[i] + fraction * (t[i + 1] - t[i]) - start)
+    t, error = t[after], np.asarray(error)[after]
+    band = np.asarray(band, dtype=float)
+    outside = ~(error <= band)
+    last = len(t) - 1
+    i = last - np.argmax(outside[::-1], axis=0)  # the last sample outside
+    following = np.minimum(i + 1, last)
+    e0 = np.take_along_axis(error, i[None], axis=0)[0]
+    e1 = np.take_along_axis(error, following[None], axis=0)[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fraction = np.where(np.isfinite(e0), (e0 - band) / (e0 - e1), 1.0)
+        entry = t[i] + fraction * (t[following] - t[i]) - start
+    result = np.where(outside.any(axis=0), np.where(i == last, np.inf, entry), 0.0)
+    return float(result) if result.ndim == 0 else result
 
 
 def overshoot_percent(t: np.ndarray, y: np.ndarray, initial: np.ndarray, final: np.ndarray,
-                      start: float) -> float | None:
+                      start: float) -> float | None | np.ndarray:
     """Overshoot of a step response, percent of the step; None for a zero step.
 
     Parameters
     ----------
     t : (n,) sample times, s.
-    y : (n, k) the response.
-    initial, final : (k,) the reference before and after the step.
+    y : (n, k) the response, or (n, R, k) for R runs.
+    initial, final : (k,) the reference before and after the step (or (R, k)).
     start : the step time, s; only samples at or after it count.
+
+    Returns a float (None for a zero step), or (R,) for R runs (NaN for a zero step).
     """
     delta = np.asarray(final, dtype=float) - np.asarray(initial, dtype=float)
-    size = float(np.linalg.norm(delta))
-    if size == 0:
-        return None
-    progress = (y[t >= start] - initial) @ (delta / size)
-    return float(max(0.0, np.nanmax(progress) - size) / size * 100.0)
+    size = np.linalg.norm(delta, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        progress = np.sum((y[t >= start] - initial) * (delta / size[..., None]), axis=-1)
+        furthest = np.max(np.where(np.isnan(progress), -np.inf, progress), axis=0)
+        result = np.maximum(0.0, furthest - size) / size * 100.0
+    result = np.where(size == 0, np.nan, result)
+    if np.ndim(result) == 0:
+        return None if size == 0 else float(result)
+    return result
 
 
 def time_mean(t: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -198,8 +210,8 @@ def time_mean(t: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 
 def plate_tilt(pose: np.ndarray) -> np.ndarray:
-    """Angle (n,) between the plate normal and z_W for poses (n, 5), rad."""
-    return np.arccos(np.clip(np.cos(pose[:, 3]) * np.cos(pose[:, 4]), -1.0, 1.0))
+    """Angle (n, ...) between the plate normal and z_W for poses (n, ..., 5), rad."""
+    return np.arccos(np.clip(np.cos(pose[..., 3]) * np.cos(pose[..., 4]), -1.0, 1.0))
 
 
 def first_time_off_plate(t: np.ndarray, ball_position: np.ndarray,
@@ -216,17 +228,39 @@ def step_response(t: np.ndarray, y: np.ndarray, reference: np.ndarray,
 
     The step runs from the reference just before ``start`` to its last sample; if the reference
     does not step (a regulation run), from the response at ``start`` to the reference.
+    For R runs at once, ``y`` is (n, R, k) and ``reference`` (n, 1, k) (shared) or (n, R, k);
+    the fields are then (R,) arrays (overshoot NaN for a zero step).
     """
     before = np.flatnonzero(t < start)
     final = reference[-1]
     initial = reference[before[-1]] if before.size else reference[0]
     if np.array_equal(initial, final):
         initial = y[np.flatnonzero(t >= start)[0]]
-    size = float(np.linalg.norm(final - initial))
-    band = max(spec.band_m, spec.band_fraction * size)
-    error = np.linalg.norm(y - reference, axis=1)
+    size = np.linalg.norm(final - initial, axis=-1)
+    band = np.maximum(spec.band_m, spec.band_fraction * size)
+    error = np.linalg.norm(y - reference, axis=-1)
+    if size.ndim == 0:
+        size, band = float(size), float(band)
     return StepResponse(settling_time(t, error, band, start), band, size,
                         overshoot_percent(t, y, initial, final, start))
+
+
+def _summary(t: np.ndarray, ball: np.ndarray, ref: np.ndarray, pose: np.ndarray,
+             acc: np.ndarray, spec: MetricsSpec, start: float, rms_from: float
+             ) -> dict[str, np.ndarray | float]:
+    """The run-size metrics of one run (arrays (n, k)) or of R runs (arrays (n, R, k), the
+    reference (n, 1, k)): each a float, or an (R,) array."""
+    error = ball - ref
+    last = t >= t[-1] - spec.window
+    rms_part = t >= rms_from
+    return dict(
+        steady_state_error=np.linalg.norm(time_mean(t[last], error[last]), axis=-1),
+        rms_error=np.sqrt(time_mean(t[rms_part], np.sum(error[rms_part] ** 2, axis=-1))),
+        max_tilt=np.max(plate_tilt(pose), axis=0),
+        max_abs_alpha_x=np.max(np.abs(pose[..., 3]), axis=0),
+        max_abs_alpha_y=np.max(np.abs(pose[..., 4]), axis=0),
+        max_plate_acceleration=np.max(np.linalg.norm(acc[..., :3], axis=-1), axis=0),
+        max_plate_angular_acceleration=np.max(np.linalg.norm(acc[..., 3:], axis=-1), axis=0))
 
 
 # --- all of them --------------------------------------------------------------------------------
@@ -269,31 +303,50 @@ def compute_metrics(t: np.ndarray, ball_position: np.ndarray, ball_reference: np
 
     start = t[0] if spec.step_time is None else spec.step_time
     rms_from = t[0] if spec.rms_from is None else spec.rms_from
-    error = ball - ref
-    last = t >= t[-1] - spec.window
-    rms_part = t >= rms_from
     plate_step = None
     if plate_reference is not None:
         plate_ref = _array("plate_reference", plate_reference, n, 5)
         plate_step = step_response(t, pose[:, :3], plate_ref[:, :3], spec, start)
     left = first_time_off_plate(t, ball, spec.plate_half_size)
+    summary = {k: float(v) for k, v in _summary(t, ball, ref, pose, acc, spec, start,
+                                                rms_from).items()}
     return Metrics(
         duration=float(t[-1] - t[0]),
         step_time=float(start),
         ball=step_response(t, ball, ref, spec, start),
         band_fraction=spec.band_fraction,
-        steady_state_error=float(np.linalg.norm(time_mean(t[last], error[last]))),
         window=spec.window,
-        rms_error=float(np.sqrt(time_mean(t[rms_part], np.sum(error[rms_part] ** 2, axis=1)))),
         rms_from=float(rms_from),
-        max_tilt=float(np.max(plate_tilt(pose))),
-        max_abs_alpha_x=float(np.max(np.abs(pose[:, 3]))),
-        max_abs_alpha_y=float(np.max(np.abs(pose[:, 4]))),
-        max_plate_acceleration=float(np.max(np.linalg.norm(acc[:, :3], axis=1))),
-        max_plate_angular_acceleration=float(np.max(np.linalg.norm(acc[:, 3:], axis=1))),
         ball_on_plate=left is None,
         left_plate_at=left,
         plate_half_size=spec.plate_half_size,
         plate=plate_step,
         rejected=counts,
+        **summary,
     )
+
+
+def batch_metrics(t: np.ndarray, ball_position: np.ndarray, ball_reference: np.ndarray,
+                  plate_pose: np.ndarray, plate_acceleration: np.ndarray,
+                  spec: MetricsSpec = MetricsSpec()) -> dict[str, np.ndarray]:
+    """The metrics of R complete runs sampled at the same times, as ``compute_metrics``.
+
+    Parameters
+    ----------
+    t : (n,) sample times, s. ball_position : (n, R, 2). ball_reference : (n, 2), shared.
+    plate_pose, plate_acceleration : (n, R, 5).
+
+    Returns
+    -------
+    name -> (R,) array: ``settling_time`` (s, inf if never), ``band`` (m), ``step_size`` (m),
+    ``overshoot_percent`` (NaN for a zero step) and the fields of ``Metrics`` from
+    ``steady_state_error`` to ``max_plate_angular_acceleration``.
+    """
+    start = t[0] if spec.step_time is None else spec.step_time
+    rms_from = t[0] if spec.rms_from is None else spec.rms_from
+    ref = np.asarray(ball_reference, dtype=float)[:, None, :]
+    step = step_response(t, ball_position, ref, spec, start)
+    return dict(settling_time=step.settling_time, band=step.band, step_size=step.step_size,
+                overshoot_percent=step.overshoot_percent,
+                **_summary(t, ball_position, ref, plate_pose, plate_acceleration, spec, start,
+                           rms_from))

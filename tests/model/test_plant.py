@@ -128,3 +128,22 @@ def test_generated_code_is_what_the_derivation_gives(variant):
         fresh = np.array(evaluate(*b, *plate_args, *prm, *acc), dtype=float).ravel()
         assert np.allclose(generated, fresh, rtol=1e-10, atol=1e-12)
     assert len(JACOBIAN_STATE_INDEX) == len(derive.JACOBIAN_WRT)
+
+
+def test_sparse_affine_step_equals_the_dense_step_bit_for_bit():
+    from ballbal.model.sparse_step import sparse_affine, sparse_affine_step
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(20, 20)) * (rng.random((20, 20)) < 0.2)
+    b = rng.normal(size=(20, 5)) * (rng.random((20, 5)) < 0.3)
+    packed = sparse_affine(a, b)
+    assert len(packed[2]) == np.count_nonzero(a) + np.count_nonzero(b)
+    x, u = rng.normal(size=20), rng.normal(size=5)
+    dense = np.empty(20)
+    plant.affine_into(a, x, b, u, dense)
+    np.testing.assert_allclose(dense, a @ x + b @ u, rtol=1e-13, atol=1e-14)
+    y = x.copy()
+    sparse_affine_step(y, u, *packed)
+    np.testing.assert_array_equal(y, dense)
+    with pytest.raises(ValueError, match="n \\+ m must be <= 32"):
+        sparse_affine(np.zeros((30, 30)), np.zeros((30, 5)))

@@ -128,3 +128,23 @@ def _design(e):
     from ballbal.control.design import design_experiment
 
     return design_experiment(e)
+
+
+def test_linear_plant_is_the_exact_zero_order_hold_of_the_linearisation():
+    from ballbal.model import plant as plant_model
+
+    e = default_experiment(simulation={"duration": 1.0, "plant": "linear", "sample_rate_hz": 100},
+                           initial={"x_B": 0.05, "dy_B": 0.1})
+    result = simulate(e)
+    assert result.linear_states is None  # the twin would be the plant itself
+    a, b, _, _ = plant_model.linearize(e.model_params)
+    dt = result.t[1] - result.t[0]
+    ad, bd = plant_model.discretize(a, b, dt)
+    u = result.held(result.commands)
+    predicted = result.states[:-1] @ ad.T + u[:-1] @ bd.T
+    np.testing.assert_allclose(result.states[1:], predicted, rtol=0, atol=1e-12)
+    nonlinear = simulate(default_experiment(simulation={"duration": 1.0, "sample_rate_hz": 100},
+                                            initial={"x_B": 0.05, "dy_B": 0.1}))
+    # near rest the two plants agree closely, but not exactly
+    gap = np.max(np.abs(result.states[:, 15:17] - nonlinear.states[:, 15:17]))
+    assert 1e-9 < gap < 2e-3

@@ -179,3 +179,28 @@ def test_bad_shapes_and_times_are_rejected():
     with pytest.raises(ValueError, match=r"^rejected.jump: "):
         compute_metrics(t, np.zeros((5, 2)), np.zeros((5, 2)), np.zeros((5, 5)),
                         np.zeros((5, 5)), rejected={"jump": -1})
+
+
+def test_batch_metrics_equal_the_metrics_of_each_run():
+    from ballbal.sim.metrics import batch_metrics
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 6.0, 301)
+    runs = 5
+    reference = np.zeros((len(t), 2))
+    reference[t >= 1.0] = [0.1, -0.05]
+    decay = np.exp(-np.outer(np.clip(t - 1.0, 0, None), rng.uniform(0.5, 3.0, runs)))
+    ball = reference[:, None, :] * (1 - decay[..., None] * np.cos(3 * t)[:, None, None])
+    ball += rng.normal(0, 0.002, ball.shape)
+    pose = rng.normal(0, 0.02, (len(t), runs, 5))
+    acc = rng.normal(0, 1.0, (len(t), runs, 5))
+    spec = MetricsSpec(band_fraction=0.05, step_time=1.0, window=1.0)
+    batch = batch_metrics(t, ball, reference, pose, acc, spec)
+    for r in range(runs):
+        one = compute_metrics(t, ball[:, r], reference, pose[:, r], acc[:, r], spec)
+        assert batch["settling_time"][r] == pytest.approx(one.ball.settling_time, abs=1e-12)
+        assert batch["overshoot_percent"][r] == pytest.approx(one.ball.overshoot_percent, abs=1e-9)
+        for name in ("steady_state_error", "rms_error", "max_tilt", "max_plate_acceleration",
+                     "max_plate_angular_acceleration", "max_abs_alpha_x"):
+            assert batch[name][r] == pytest.approx(getattr(one, name), rel=1e-12), name
+    assert len(set(np.round(batch["settling_time"], 6))) == runs  # the runs differ
