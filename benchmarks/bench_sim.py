@@ -13,10 +13,13 @@ linearised twin off. Measured in one run and printed as ratios:
    continuous plant with a discrete controller), the same measurements, ballbal's
    ``BallPlateEstimator`` (replay) and the same LQR; ``--peer-seconds`` simulated, the rate scaled.
 3. where the time of one 20 ms control step goes (each kernel timed alone from Python).
-4. batch: ``sim.batch.simulate_batch`` over ``--runs`` seeds on ``--workers`` threads,
-   simulated seconds per wall second.
+4. batch: ``sim.batch.simulate_batch`` on ``--workers`` threads, simulated seconds per wall
+   second: the nonlinear plant with the EKF and with the steady-state filter (``--runs`` runs,
+   the per-run engine), and the linear plant with the steady-state filter (``--lockstep-runs``,
+   the lockstep engine vectorised over runs).
 
     python benchmarks/bench_sim.py [--repeat 3] [--peer-seconds 2] [--runs 40] [--workers 2]
+                                   [--lockstep-runs 2000]
 """
 
 from __future__ import annotations
@@ -165,6 +168,7 @@ def main() -> None:
     parser.add_argument("--peer-seconds", type=float, default=2.0)
     parser.add_argument("--runs", type=int, default=40)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--lockstep-runs", type=int, default=2000)
     args = parser.parse_args()
 
     e20 = experiment(20.0)
@@ -189,16 +193,28 @@ def main() -> None:
     print("where the CPU time of one control step goes (each piece alone, incl. call overhead):")
     for name, us in breakdown(e20, design).items():
         print(f"  {name:<50} {us:8.1f} us")
+    print("batch: 20 s runs of the same experiment, seeds 0.. (target >= 20,000 simulated s per"
+          " wall s on 2 cores); wall rate | rate from CPU time on idle cores:")
+    for plant_kind, kind, runs in (("nonlinear", "ekf", args.runs),
+                                   ("nonlinear", "steady_state", args.runs),
+                                   ("linear", "steady_state", args.lockstep_runs)):
+        batch_rate(e20, design, plant_kind, kind, runs, args.workers)
+
+
+def batch_rate(e, design, plant_kind: str, kind: str, runs: int, workers: int) -> None:
+    """One batch of ``runs`` runs: simulated seconds per wall second, and per CPU second x workers."""
+    e = dataclasses.replace(e, simulation=dataclasses.replace(e.simulation, plant=plant_kind),
+                            estimator=dataclasses.replace(e.estimator, kind=kind))
+    simulate_batch(e, design, runs=min(runs, 4), workers=workers)  # load the compiled kernels
     cpu_before = time.process_time()
-    result = simulate_batch(e20, design, runs=args.runs, workers=args.workers)
+    result = simulate_batch(e, design, runs=runs, workers=workers)
     cpu = time.process_time() - cpu_before
     rate = result.simulated_seconds / result.wall_time
-    per_run_ms = cpu / args.runs * 1e3
-    print(f"batch: {args.runs} runs x 20 s on {result.workers} threads in {result.wall_time:.2f} s:"
-          f" {rate:.0f} simulated s per wall s (target >= 20,000); CPU {cpu:.2f} s, i.e."
-          f" {result.simulated_seconds / max(cpu, 1e-9) * result.workers:.0f} per wall s on "
-          f"{result.workers} idle cores ({per_run_ms:.1f} ms CPU per run; 20,000 on 2 cores needs "
-          "<= 2 ms per 20 s run, i.e. 2 us per control step for plant, estimator and the rest)")
+    cpu_rate = result.simulated_seconds / max(cpu, 1e-9) * result.workers
+    print(f"  {plant_kind:>9} plant, {kind:<12} ({result.engine:>8} engine) {runs:6d} runs in "
+          f"{result.wall_time:6.2f} s: {rate:8.0f} | {cpu_rate:8.0f} simulated s per s "
+          f"({cpu / runs * 1e3:.2f} ms CPU per run)")
+
 
 if __name__ == "__main__":
     main()
