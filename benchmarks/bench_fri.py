@@ -154,7 +154,9 @@ def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
           f"{final.state == fp.FriState.CMD} (target: missed=0)")
     print(f"  KRC's own lateness (its stalls, not the client's): ticks more than half a cycle "
           f"late={counts.get('late_ticks')}, a whole cycle late={counts.get('overruns')}, worst "
-          f"tick lateness={counts.get('worst_tick_late_us')} us")
+          f"tick lateness={counts.get('worst_tick_late_us')} us; of the client's misses "
+          f"{counts.get('missed_near_late_ticks')} fell within 2 cycles after such a late tick "
+          f"(the host held up the KRC too)")
     print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
           f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")

@@ -82,9 +82,13 @@ def main() -> None:
     print(f"{'capture -> arrival (rig: 60 ms)':30s} {_stats(frame_latency)}")
     print(f"frames: processed {int((steps['frame_ok'] == 1).sum())}, published by the rig "
           f"{camera.get('published')}, skipped by the rig's renderer {camera.get('skipped_frames')}")
-    print(f"KRC: sent {krc.get('sent')}, answered {krc.get('answered')}, missed "
-          f"{krc.get('missed')}, late {krc.get('late')}, faults {rig.get('krc_faults')}; "
+    timing = rig.get("krc_timing", {})
+    print(f"KRC: sent {krc.get('sent')}, answered {krc.get('answered')}, missed by the client "
+          f"{krc.get('missed')}, late answers {krc.get('late')}, faults {rig.get('krc_faults')}; "
           f"FRI quality per step {json.dumps(dict(steps['fri_quality'].value_counts()), default=int)}")
+    print(f"KRC's own lateness: ticks > 1 ms late {timing.get('late_ticks')}, a cycle late "
+          f"{timing.get('overruns')}, worst {timing.get('worst_tick_late_us')} us; misses within "
+          f"2 cycles after them {timing.get('missed_near_late_ticks')}")
     print(f"states per step {json.dumps(dict(steps['state'].value_counts()), default=int)}")
     granted = [e for e in run.events if e.get("message") == "priorities"]
     print(f"priorities: loop {granted[0]['loop'] if granted else '?'}, FRI real-time "

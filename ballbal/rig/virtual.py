@@ -26,7 +26,7 @@ What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_
       {"push": [vx, vy]}      the ball's velocity in P changes by (vx, vy) m/s
       {"remove_ball": true}   the ball is taken off the plate
       {"place_ball": [x, y]}  a ball is put on the plate at (x, y) in P, at rest on it
-      {"status": true}        time, ball, KRC state, counters, KRC cycle jitter
+      {"status": true}        time, ball, KRC state, counters, KRC cycle jitter and lateness
       {"stop": true}          end the run
 
 Times in the schedule are seconds from the rig's start (``t0`` of the ready line).
@@ -287,6 +287,7 @@ class VirtualRig:
                                  self._plate_before[5:10].copy(), None)
         self._ticks: deque = deque(maxlen=1 << 16)
         self.krc_counts: dict[str, int] = {}
+        self.krc_timing: dict[str, int] = {}  # the KRC's own lateness, see run_krc
         self.priority: str | None = None  # what run()'s thread got
         ball_params = self.ball.params  # (the block is read in the camera process; here in tests)
         self.block = SnapshotBlock(world_position=lambda xy, pose: ball_model.ball_world_position(
@@ -326,7 +327,8 @@ class VirtualRig:
 
     def _run_krc(self) -> None:
         self.krc_counts = run_krc(self.krc, self.transport, math.inf, clock=self._clock,
-                                  on_tick=self._on_tick, realtime_priority=True)
+                                  on_tick=self._on_tick, realtime_priority=True,
+                                  timing=self.krc_timing)
 
     def cycle_jitter(self) -> dict[str, float]:
         """KRC tick intervals vs the cycle: p50, p99 and max of |interval - cycle|, s."""
@@ -372,7 +374,8 @@ class VirtualRig:
             "krc_state": fp.FriState(self.krc.state).name,
             "krc_quality": fp.FriQuality(self.krc.quality).name,
             "krc_faults": [f.name for _, f in self.krc.faults],
-            "krc_counts": dict(self.krc.counts), "fri_lost": self.transport.lost,
+            "krc_counts": dict(self.krc.counts), "krc_timing": dict(self.krc_timing),
+            "fri_lost": self.transport.lost,
             "camera_counts": cameras.get("camera_counts"), "cycle_jitter": self.cycle_jitter(),
             "render_time": cameras.get("render_time"),
             "camera_priorities": cameras.get("camera_priorities"),

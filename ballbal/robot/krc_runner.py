@@ -6,6 +6,7 @@ controller itself (states, grading, the plate) is :class:`~ballbal.robot.krc_sim
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -19,7 +20,8 @@ if TYPE_CHECKING:
 def run_krc(simulator: KrcSimulator, transport, duration: float,
             clock: Callable[[], float] = time.perf_counter,
             on_tick: Callable[[KrcSimulator], None] | None = None,
-            realtime_priority: bool = False, gc_freeze: bool = True) -> dict[str, int]:
+            realtime_priority: bool = False, gc_freeze: bool = True,
+            timing: dict[str, int] | None = None) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
     Ticks on the absolute grid start + k T (a late tick does not shift the later ones); sends
@@ -37,9 +39,14 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
     Returns the simulator's counters (``missed``: packets the client did not answer within a
     cycle of their sending) plus the KRC's own timing: ``late_ticks`` (ticks started more
     than half a cycle after their time), ``overruns`` (a whole cycle late, after which the
-    grid restarts instead of sending a burst), ``worst_tick_late_us``; ``foreign`` (datagrams
-    from other addresses) and ``realtime`` (1 if the priority asked for was granted). Ctrl-C
-    (SIGINT) ends the run early with the same report.
+    grid restarts instead of sending a burst), ``worst_tick_late_us``, and
+    ``missed_near_late_ticks``: of the missed packets, those booked within two cycles after a
+    late tick of the KRC's (the host held this thread up as well: a stall of the whole host
+    rather than of the client alone; they are in ``missed`` all the same); ``foreign``
+    (datagrams from other addresses) and ``realtime`` (1 if the priority asked for was
+    granted). ``timing``: a dict kept up to date with the timing counters while the run goes
+    on (for a status read from another thread). Ctrl-C (SIGINT) ends the run early with the
+    same report.
     """
     period = simulator.config.cycle_time
     realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
@@ -51,20 +58,27 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
         age = ago() if ago is not None else None
         return now if age is None else now - age
 
+    timing = {} if timing is None else timing
+    timing.update(late_ticks=0, overruns=0, worst_tick_late_us=0, missed_near_late_ticks=0)
     start = clock()
-    next_tick, overruns, late_ticks, worst_late = start, 0, 0, 0.0
+    next_tick, late_until = start, -math.inf
     try:
         while True:
             now = clock()
             if now >= next_tick:
                 late = now - next_tick
-                worst_late = max(worst_late, late)
-                late_ticks += late > 0.5 * period
+                if late > 0.5 * period:
+                    timing["late_ticks"] += 1
+                    late_until = now + 2 * period
+                timing["worst_tick_late_us"] = max(timing["worst_tick_late_us"], round(late * 1e6))
                 while (data := transport.recv(0.0)) is not None:  # answers already queued
                     simulator.receive(data, arrived(clock()))
                 if now - start >= duration and not simulator.closing:
                     simulator.close()
+                missed = simulator.counts["missed"]
                 packet = simulator.tick(now)
+                if now <= late_until:
+                    timing["missed_near_late_ticks"] += simulator.counts["missed"] - missed
                 if packet is not None:
                     transport.send(packet)
                     simulator.sent(clock())
@@ -74,7 +88,7 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
                     on_tick(simulator)
                 next_tick += period
                 if next_tick <= now:  # late by a whole cycle: restart the grid, no burst
-                    overruns += 1
+                    timing["overruns"] += 1
                     next_tick = now + period
             else:
                 data = transport.recv(next_tick - now)
@@ -83,9 +97,7 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
     except KeyboardInterrupt:  # Ctrl-C (SIGINT): stop at once, still report
         pass
     counts = dict(simulator.counts)
-    counts["late_ticks"] = late_ticks
-    counts["overruns"] = overruns
-    counts["worst_tick_late_us"] = round(worst_late * 1e6)
+    counts.update(timing)
     counts["realtime"] = int(realtime)
     counts["foreign"] = getattr(transport, "dropped_foreign", 0)
     return counts
