@@ -42,7 +42,6 @@ import socket
 import sys
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -285,7 +284,10 @@ class VirtualRig:
         self._plate_before = self._plate_vector()
         self.snapshot = Snapshot(self.t0, self._plate_before[:5].copy(),
                                  self._plate_before[5:10].copy(), None)
-        self._ticks: deque = deque(maxlen=1 << 16)
+        # the KRC's tick times, a ring the status reads with one copy (a deque turned into an
+        # array item by item held the interpreter lock, and so the KRC, for 30 ms)
+        self._ticks = np.zeros(1 << 16)
+        self._n_ticks = 0
         self.krc_counts: dict[str, int] = {}
         self.krc_timing: dict[str, int] = {}  # the KRC's own lateness, see run_krc
         self.priority: str | None = None  # what run()'s thread got
@@ -304,7 +306,8 @@ class VirtualRig:
     # ---- KRC thread ---------------------------------------------------------------------------
     def _on_tick(self, krc: KrcSimulator) -> None:
         now = self._clock()
-        self._ticks.append(now)
+        self._ticks[self._n_ticks % len(self._ticks)] = now
+        self._n_ticks += 1
         t = now - self.t0
         plate = self._plate_vector()
         self.ball.step(self._plate_before, plate, self.settings.cycle_time)
@@ -332,7 +335,8 @@ class VirtualRig:
 
     def cycle_jitter(self) -> dict[str, float]:
         """KRC tick intervals vs the cycle: p50, p99 and max of |interval - cycle|, s."""
-        ticks = np.array(self._ticks)
+        n, size = self._n_ticks, len(self._ticks)
+        ticks = self._ticks[:n].copy() if n <= size else np.roll(self._ticks, -(n % size))
         return percentiles(np.abs(np.diff(ticks) - self.settings.cycle_time) if len(ticks) > 1
                            else [])
 

@@ -161,8 +161,11 @@ class CameraFaults:
 
 
 def percentiles(values) -> dict[str, float]:
-    """p50, p99, max (NaN when empty) and count of some durations, s."""
-    values = np.asarray(values, dtype=float)
+    """p50, p99, max (NaN when empty) and count of some durations, s (a sequence, or a deque:
+    read with ``fromiter``, since ``np.asarray`` indexes a deque item by item, ms for
+    thousands, holding the interpreter lock the real-time threads of the process need)."""
+    values = (np.fromiter(values, float, len(values)) if isinstance(values, deque)
+              else np.asarray(values, dtype=float))
     if values.size == 0:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
     p50, p99 = np.percentile(values, [50, 99])

@@ -361,3 +361,22 @@ def _alive(pid: int) -> bool:
             return stat.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_cycle_jitter_reads_the_newest_ticks_of_its_ring():
+    now = [0.0]
+    transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", 9), reply_to_sender=False)
+    rig = VirtualRig(EXPERIMENT, VirtualRigSettings(), transport, lambda block: _NoCameras(),
+                     clock=lambda: now[0])
+    try:
+        rig._ticks = np.zeros(8)                 # a small ring: 20 ticks wrap it twice
+        for k in range(40):
+            now[0] = 0.002 * k + (0.001 if k >= 35 else 0.0)  # the 36th tick 1 ms late
+            rig._on_tick(rig.krc)
+            if k == 19:
+                assert rig.cycle_jitter()["n"] == 7 and rig.cycle_jitter()["max"] < 1e-9
+        jitter = rig.cycle_jitter()
+        assert jitter["n"] == 7 and abs(jitter["max"] - 0.001) < 1e-9
+    finally:
+        rig.close()
+        transport.close()
