@@ -176,7 +176,8 @@ def main() -> None:
     ours, ours_cpu, loop_only = ballbal_loop(e20, design, args.repeat)
     e_peer = experiment(args.peer_seconds)
     scale = 20.0 / args.peer_seconds
-    peer, peer_cpu = (v * scale for v in python_control_loop(e_peer, design))
+    with closed_loop.single_threaded_blas():  # as ballbal's loop: idle BLAS threads would spin
+        peer, peer_cpu = (v * scale for v in python_control_loop(e_peer, design))
     print(f"machine load average (1 min): {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print("20 s nonlinear closed loop, EKF (replay) + delay, noise, LQR at 50 Hz (wall | CPU):")
     print(f"  ballbal compiled loop      {ours * 1e3:9.1f} | {ours_cpu * 1e3:9.1f} ms   "

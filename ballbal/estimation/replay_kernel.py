@@ -14,7 +14,8 @@ entries and the update indexes rows instead of multiplying by H; nothing is allo
 Estimator state (a tuple, see :func:`new_estimator`): anchor x (n,) and P (n, n); ring buffers of
 the frames after the anchor: inputs (B, 5), measurements (B, 7, NaN absent), "ball not yet
 gated" flags (B,); integers [frames in buffer, gate has reference, gate reference frame,
-consecutive rejections, present covariance wanted, steady-state gains]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
+consecutive rejections, present covariance wanted, steady-state gains, cached prior valid, its
+frame]; the gate reference (2,); counters (as ``STATUS_NAMES``); the last ball
 report [innovation x, innovation y, NIS] (3,) (NaN unless the measurement reached the gate); then
 scratch arrays (see :func:`new_estimator`).
 """
@@ -62,8 +63,9 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
     A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
     form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
-    of each output; the scratch of ``transition.plant_step_into``; last the steady-state gains
-    (3, n, 7) and linear model (``model.sparse_step.sparse_affine``; zero for the EKF).
+    of each output; the scratch of ``transition.plant_step_into``; the steady-state gains
+    (3, n, 7) and linear model (``model.sparse_step.sparse_affine``; zero for the EKF); last the
+    cached prior x (n,), P (n, n) of the frame after the anchor (see ``estimator_step``).
     """
     b = max_delay + 1
     x0 = np.array(x0, dtype=float)
@@ -73,13 +75,13 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
         ad, bd, P0, gains = steady_state
     return (x0, np.array(P0, dtype=float), np.zeros((b, 5)), np.full((b, _M), np.nan),
             np.zeros(b, dtype=np.bool_),
-            np.array([0, 0, 0, 0, int(present_covariance), int(steady_state is not None)]),
+            np.array([0, 0, 0, 0, int(present_covariance), int(steady_state is not None), 0, 0]),
             np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
             np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
             np.zeros((_M, _M)), np.zeros((2, _M)), _integer_scratch(),
             transition_scratch(n), np.ascontiguousarray(gains, dtype=float),
-            *sparse_affine(ad, bd))
+            *sparse_affine(ad, bd), np.zeros(n), np.zeros((n, n)))
 
 
 def _integer_scratch() -> np.ndarray:
@@ -228,7 +230,9 @@ def _transition_into(x, u, linear, ad, bd, targs, F, scratch):
         _linear_step(x, u, ad, bd)
         F[:, :] = ad
     else:
-        plant_step_into(x.copy(), u, *targs, x, F, scratch)
+        before = stack_buffer(20)[:x.shape[0]]
+        before[:] = x
+        plant_step_into(before, u, *targs, x, F, scratch)
 
 
 @_jit
@@ -298,7 +302,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     """
     ax, aP, bu, bz, bunj, ints, last, counts, report = est[:9]
     x, P, F, A, Kt, L, yw, ints_m = est[9:17]
-    tscratch, gains, row_start, column, value = est[17:22]
+    tscratch, gains, row_start, column, value, cached_x, cached_P = est[17:24]
     steady = ints[5] == 1
     rows, out, state_row = ints_m[0], ints_m[1], ints_m[2]
     nb = bu.shape[0]
@@ -334,6 +338,9 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         P[:, :] = aP
     count = ints[0]
     scratch = (A, Kt, L, yw, out)
+    # The frame after the anchor is predicted from the anchor alone: the first prediction of
+    # the next step repeats it exactly (same anchor, same input), so it is kept (ints[6], [7]).
+    anchored = False
     for i in range(count):
         time = oldest + i
         s = time % nb
@@ -344,9 +351,17 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             break
         if steady:
             sparse_affine_step(x, bu[s], row_start, column, value)
+        elif i == 0 and ints[6] == 1 and ints[7] == time:
+            x[:] = cached_x  # predicted from the same anchor with the same input last step
+            P[:, :] = cached_P
         else:
             _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
             propagate(F, P, Q)
+            if anchored:
+                cached_x[:] = x
+                cached_P[:, :] = P
+                ints[6], ints[7] = 1, time
+        anchored = False
         if bunj[s]:
             report[0] = z[5] - x[state_row[5]]
             report[1] = z[6] - x[state_row[6]]
@@ -374,6 +389,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             if not steady:
                 aP[:, :] = P
             ints[0] -= 1
+            anchored = True
     counts[status] += 1
     return x, P, status
 

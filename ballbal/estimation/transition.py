@@ -77,7 +77,8 @@ def plant_step_into(x, u, dt, substeps, gains, code, prm, T_robot, F_robot, x_ne
     A, B, mid, terms = scratch
     n = x.shape[0]
     r = T_robot.shape[0]
-    x_next[:] = plant.rk4(x, u, dt, substeps, gains, code, prm)
+    x_next[:] = x
+    plant.rk4_inplace(x_next, u, dt / substeps, substeps, gains, code, prm)
     for i in range(n):
         mid[i] = 0.5 * (x[i] + x_next[i])
     plant.jacobians_into(mid, gains, code, prm, A, B)
