@@ -133,22 +133,50 @@ def _with_models(experiment: Any, plant: str | None, estimator: str | None) -> A
     return experiment
 
 
+def parse_spread(text: str | None, spin: bool) -> dict[str, float]:
+    """``--spread x_B=0.02,dx_B=0.05`` -> {state name: std (SI)}; a mistake is one UserError."""
+    from ballbal.errors import UserError
+    from ballbal.model.state import state_names, unit
+
+    names = state_names(spin)
+    spread: dict[str, float] = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        name = name.strip()
+        if name not in names:
+            raise UserError(f"--spread: {name!r} is not a state; allowed: {', '.join(names)}")
+        try:
+            std = float(value)
+        except ValueError:
+            raise UserError(f"--spread: {name}={value!r} needs a number (std in "
+                            f"{unit(name)})") from None
+        if not (std >= 0 and std < float("inf")):
+            raise UserError(f"--spread: {name}={value!r} must be a finite std >= 0 "
+                            f"({unit(name)})")
+        spread[name] = std
+    return spread
+
+
 def run_batch(experiment_path: Path, runs: int, out: Path | None, workers: int,
               plant: str | None = None, estimator: str | None = None,
-              progress: bool = True) -> dict:
-    """Monte Carlo over seeds (and the experiment's initial-state spread); prints statistics."""
+              spread: str | None = None, progress: bool = True) -> dict:
+    """Monte Carlo over seeds and, with ``spread``, initial states; prints statistics."""
     from ballbal.config import load_experiment
     from ballbal.sim.batch import batch_summary, simulate_batch
 
     experiment = _with_models(load_experiment(experiment_path), plant, estimator)
+    initial_spread = parse_spread(spread, experiment.model_params.has_spin)
     design = _design(experiment, None)
     if progress:
         bar, callback = _progress_bar(f"{runs} runs of {experiment.name}")
         with bar:
             result = simulate_batch(experiment, design, runs=runs, workers=workers,
-                                    progress=callback)
+                                    initial_spread=initial_spread, progress=callback)
     else:
-        result = simulate_batch(experiment, design, runs=runs, workers=workers)
+        result = simulate_batch(experiment, design, runs=runs, workers=workers,
+                                initial_spread=initial_spread)
     text, document = batch_summary(result)
     print(text)
     if out is not None:
@@ -188,6 +216,10 @@ def register(app: typer.Typer) -> None:
         estimator: Annotated[Optional[str], typer.Option(
             help="Override estimator.kind: ekf | steady_state (linear + steady_state + replay: "
                  "the fast lockstep engine).")] = None,
+        spread: Annotated[Optional[str], typer.Option(
+            help="Initial states drawn around the experiment's: Gaussian std per state, SI, "
+                 "e.g. x_B=0.02,dx_B=0.05.")] = None,
     ) -> None:
         """Monte Carlo: many seeded runs of an experiment; summary statistics of the metrics."""
-        run_batch(experiment, runs, out, workers, plant, estimator, progress=sys.stderr.isatty())
+        run_batch(experiment, runs, out, workers, plant, estimator, spread,
+                  progress=sys.stderr.isatty())

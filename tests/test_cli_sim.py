@@ -70,3 +70,28 @@ def test_batch_prints_statistics_and_writes_them(short, tmp_path):
     doc = json.loads((tmp_path / "short-batch" / "batch.json").read_text())
     assert doc["runs"] == 3 and doc["ball_on_plate_fraction"] == 1.0
     assert doc["statistics"]["rms_error_m"]["defined"] == 3
+
+
+def test_batch_of_the_linear_plant_with_a_spread_of_initial_states(short, tmp_path):
+    result = runner.invoke(app, ["batch", str(short), "--runs", "5", "--plant", "linear",
+                                 "--estimator", "steady_state", "--spread", "x_B=0.02, dy_B=0.05",
+                                 "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "lockstep engine" in result.stdout
+    doc = json.loads((tmp_path / "short-batch" / "batch.json").read_text())
+    assert (doc["engine"], doc["plant"], doc["estimator"]) == ("lockstep", "linear", "steady_state")
+    assert set(doc["initial_state_std"]) == {"x_B", "dy_B"}
+    assert 0.003 < doc["initial_state_std"]["x_B"] < 0.06
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--spread", "x_Q=0.1"], "'x_Q' is not a state"),
+    (["--spread", "x_B=wide"], "needs a number (std in m)"),
+    (["--spread", "dx_B=-1"], "must be a finite std >= 0 (m/s)"),
+    (["--plant", "rigid"], "--plant: 'rigid' is not one of nonlinear, linear"),
+    (["--estimator", "ukf"], "--estimator: 'ukf' is not one of ekf, steady_state"),
+])
+def test_batch_options_report_a_mistake_in_one_line(short, args, message):
+    result = runner.invoke(app, ["batch", str(short), "--runs", "2", *args])
+    assert result.exit_code == 1
+    assert message in result.output and "Traceback" not in result.output

@@ -257,7 +257,10 @@ def batch_summary(result: BatchResult) -> tuple[str, dict[str, Any]]:
             "p50": float(np.percentile(finite, 50)), "p95": float(np.percentile(finite, 95)),
             "max": float(finite.max())} if finite.size else {})
     rate = result.simulated_seconds / result.wall_time if result.wall_time > 0 else None
+    spread = result.initial.std(axis=0) if runs > 1 else np.zeros(result.initial.shape[1])
+    names = state_names(result.initial.shape[1] == 20)
     doc = {"experiment": result.experiment.name, "runs": runs,
+           "initial_state_std": {names[i]: float(v) for i, v in enumerate(spread) if v > 0},
            "seeds": [int(result.seeds[0]), int(result.seeds[-1])],
            "ball_on_plate_fraction": float(result.ball_on_plate.mean()),
            "completed_fraction": float(result.completed.mean()), "statistics": stats,
