@@ -290,6 +290,7 @@ class VirtualRig:
         self._n_ticks = 0
         self.krc_counts: dict[str, int] = {}
         self.krc_timing: dict[str, int] = {}  # the KRC's own lateness, see run_krc
+        self.krc_late_at: list[tuple[float, float]] = []  # (time, lateness) of its late ticks
         self.priority: str | None = None  # what run()'s thread got
         ball_params = self.ball.params  # (the block is read in the camera process; here in tests)
         self.block = SnapshotBlock(world_position=lambda xy, pose: ball_model.ball_world_position(
@@ -331,7 +332,7 @@ class VirtualRig:
     def _run_krc(self) -> None:
         self.krc_counts = run_krc(self.krc, self.transport, math.inf, clock=self._clock,
                                   on_tick=self._on_tick, realtime_priority=True,
-                                  timing=self.krc_timing)
+                                  timing=self.krc_timing, late_at=self.krc_late_at)
 
     def cycle_jitter(self) -> dict[str, float]:
         """KRC tick intervals vs the cycle: p50, p99 and max of |interval - cycle|, s."""
@@ -379,6 +380,7 @@ class VirtualRig:
             "krc_quality": fp.FriQuality(self.krc.quality).name,
             "krc_faults": [f.name for _, f in self.krc.faults],
             "krc_counts": dict(self.krc.counts), "krc_timing": dict(self.krc_timing),
+            "krc_late_at": list(self.krc_late_at),
             "fri_lost": self.transport.lost,
             "camera_counts": cameras.get("camera_counts"), "cycle_jitter": self.cycle_jitter(),
             "render_time": cameras.get("render_time"),

@@ -17,11 +17,16 @@ if TYPE_CHECKING:
     from ballbal.robot.krc_sim import KrcSimulator
 
 
+#: Late ticks whose times ``run_krc`` keeps (their count goes on beyond).
+LATE_KEPT = 1000
+
+
 def run_krc(simulator: KrcSimulator, transport, duration: float,
             clock: Callable[[], float] = time.perf_counter,
             on_tick: Callable[[KrcSimulator], None] | None = None,
             realtime_priority: bool = False, gc_freeze: bool = True,
-            timing: dict[str, int] | None = None) -> dict[str, int]:
+            timing: dict[str, int] | None = None,
+            late_at: list[tuple[float, float]] | None = None) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
     Ticks on the absolute grid start + k T (a late tick does not shift the later ones); sends
@@ -45,8 +50,9 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
     rather than of the client alone; they are in ``missed`` all the same); ``foreign``
     (datagrams from other addresses) and ``realtime`` (1 if the priority asked for was
     granted). ``timing``: a dict kept up to date with the timing counters while the run goes
-    on (for a status read from another thread). Ctrl-C (SIGINT) ends the run early with the
-    same report.
+    on (for a status read from another thread); ``late_at``: a list that gets (time, lateness)
+    in s of the first :data:`LATE_KEPT` late ticks. Ctrl-C (SIGINT) ends the run early with
+    the same report.
     """
     period = simulator.config.cycle_time
     realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
@@ -70,6 +76,8 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
                 if late > 0.5 * period:
                     timing["late_ticks"] += 1
                     late_until = now + 2 * period
+                    if late_at is not None and len(late_at) < LATE_KEPT:
+                        late_at.append((now, late))
                 timing["worst_tick_late_us"] = max(timing["worst_tick_late_us"], round(late * 1e6))
                 while (data := transport.recv(0.0)) is not None:  # answers already queued
                     simulator.receive(data, arrived(clock()))
