@@ -33,7 +33,7 @@ import numpy as np
 
 from ballbal.estimation import ekf
 from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel, Frame
-from ballbal.estimation.gating import BallGate, Reason, chi2_threshold
+from ballbal.estimation.gating import JUMP_REFERENCES, BallGate, Reason, chi2_threshold
 from ballbal.estimation.replay_kernel import CompiledReplay
 from ballbal.estimation.transition import PlantTransition
 from ballbal.model import plant, state
@@ -62,7 +62,10 @@ class EstimatorSettings:
     delay_compensation : ``'replay'`` (thesis 2.6.1), ``'augmented'`` or ``'none'``.
     ball_delay_frames : frames from taking a ball image to its measurement arriving.
     robot_delay_frames : frames from measuring a robot pose to it arriving.
-    d_max : jump test threshold between accepted ball measurements (m); None disables it.
+    d_max : jump test threshold (m); None disables it.
+    jump_reference : what the jump test compares a ball measurement with: ``'measurement'``
+        (default; the thesis: the last accepted one, ``d_max`` per frame between them) or
+        ``'prediction'`` (the filter's predicted ball position at the measurement's time).
     mahalanobis_gate : innovation gate probability in (0, 1); None disables it.
     max_consecutive_rejections : rejections in a row after which a ball measurement is
         accepted regardless (re-acquisition).
@@ -82,6 +85,7 @@ class EstimatorSettings:
     ball_delay_frames: int = 3
     robot_delay_frames: int = 1
     d_max: float | None = 0.04
+    jump_reference: str = "measurement"
     mahalanobis_gate: float | None = 0.999
     max_consecutive_rejections: int = 25
     initial_std_robot: float = 0.01
@@ -112,6 +116,9 @@ class EstimatorSettings:
         if self.d_max is not None and not (_is_number(self.d_max) and np.isfinite(self.d_max)
                                            and self.d_max > 0):
             raise ValueError(f"d_max must be a positive distance in m, got {self.d_max!r}")
+        if self.jump_reference not in JUMP_REFERENCES:
+            raise ValueError(f"jump_reference must be one of {', '.join(JUMP_REFERENCES)}, got "
+                             f"{self.jump_reference!r}")
         if self.mahalanobis_gate is not None and not (_is_number(self.mahalanobis_gate)
                                                       and 0.0 < self.mahalanobis_gate < 1.0):
             raise ValueError(f"mahalanobis_gate must be a probability in (0, 1), got "
@@ -276,7 +283,7 @@ class BallPlateEstimator:
                                   np.asarray(P0, dtype=float), self._channels)
         # the generic path's gate; the compiled kernel keeps its own (``counters`` counts both)
         self._gate = BallGate(settings.d_max, settings.mahalanobis_gate,
-                              settings.max_consecutive_rejections)
+                              settings.max_consecutive_rejections, settings.jump_reference)
         self.counters = Counters()
         self._ball = ball_rows
         self._R_ball = np.ascontiguousarray(model.R[ball_rows, ball_rows])
@@ -292,7 +299,8 @@ class BallPlateEstimator:
                 self._channels[_ROBOT].delay, self._channels[_BALL].delay, settings.d_max,
                 nis_max, settings.max_consecutive_rejections,
                 linear_frame_model(model.transition.params, model.transition.dt)
-                if settings.kind == "steady_state" else None)
+                if settings.kind == "steady_state" else None,
+                jump_from_prediction=settings.jump_reference == "prediction")
 
     def step(self, u: np.ndarray, z_robot: np.ndarray | None,
              z_ball: np.ndarray | None) -> Estimate:
@@ -352,8 +360,9 @@ class BallPlateEstimator:
         ball = self._ball
         z_ball = frame.z[ball]
         H = model.jacobian(x)[ball]
-        innovation, _, nis = ekf.innovation(P, z_ball, model.output(x)[ball], H, self._R_ball)
-        reason = self._gate.check(z_ball, frame.time, nis)
+        predicted = model.output(x)[ball]
+        innovation, _, nis = ekf.innovation(P, z_ball, predicted, H, self._R_ball)
+        reason = self._gate.check(z_ball, frame.time, nis, predicted)
         if reason is not None:
             frame.z[ball] = np.nan
             logger.debug("ball measurement of frame %d rejected (%s): z=%s, nis=%.3g",

@@ -60,9 +60,22 @@ def jump_exceeds(z: np.ndarray, z_last: np.ndarray, frames_elapsed: int, d_max: 
     return any(abs(a - b) > limit for a, b in zip(np.asarray(z).tolist(), z_last.tolist()))
 
 
+def jump_from_prediction_exceeds(z: np.ndarray, predicted: np.ndarray, d_max: float) -> bool:
+    """Jump test against the filter: is any coordinate more than ``d_max`` from the predicted
+    position at the measurement's time? Unlike the thesis' test it does not compare two noisy
+    measurements, follows a moving ball, and one accepted outlier does not make the next good
+    measurements look like jumps."""
+    return any(abs(a - b) > d_max for a, b in zip(np.asarray(z).tolist(),
+                                                    np.asarray(predicted).tolist()))
+
+
 def innovation_exceeds(nis: float, dof: int, probability: float) -> bool:
     """Innovation gate: is the NIS beyond the chi-square ``probability`` quantile?"""
     return bool(nis > chi2_threshold(probability, dof))
+
+
+#: What the jump test compares a ball measurement with (see ``BallGate``).
+JUMP_REFERENCES = ("measurement", "prediction")
 
 
 @dataclass
@@ -74,11 +87,14 @@ class BallGate:
     d_max : jump threshold per frame (m); None disables the jump test.
     probability : innovation gate probability in (0, 1); None disables the gate.
     max_consecutive : rejections in a row after which the next measurement is accepted.
+    jump_reference : ``'measurement'`` (the thesis: against the last accepted measurement,
+        ``d_max`` per elapsed frame) or ``'prediction'`` (against the predicted position).
     """
 
     d_max: float | None = 0.04
     probability: float | None = 0.999
     max_consecutive: int = 25
+    jump_reference: str = "measurement"
     counts: dict[Reason, int] = field(default_factory=lambda: {r: 0 for r in Reason})
     last_accepted: np.ndarray | None = None
     last_frame: int = 0
@@ -91,15 +107,21 @@ class BallGate:
             chi2_threshold(self.probability, 1)
         if self.max_consecutive < 1:
             raise ValueError(f"max_consecutive must be >= 1, got {self.max_consecutive}")
+        if self.jump_reference not in JUMP_REFERENCES:
+            raise ValueError(f"jump_reference must be one of {', '.join(JUMP_REFERENCES)}, got "
+                             f"{self.jump_reference!r}")
 
-    def check(self, z: np.ndarray, frame: int, nis: float | None = None) -> Reason | None:
+    def check(self, z: np.ndarray, frame: int, nis: float | None = None,
+              predicted: np.ndarray | None = None) -> Reason | None:
         """Decide on measurement ``z`` (k,) of time ``frame``; count and return a rejection.
 
         ``nis`` is the squared Mahalanobis distance of its innovation (None skips the innovation
-        gate). Returns None when accepted; the accepted value becomes the jump test's reference.
+        gate); ``predicted`` (k,) the filter's prediction of z (the jump test's reference with
+        ``jump_reference='prediction'``; None skips it). Returns None when accepted; the
+        accepted value becomes the thesis' jump test's reference.
         """
         z = np.asarray(z, dtype=float)
-        reason = self._reason(z, frame, nis)
+        reason = self._reason(z, frame, nis, predicted)
         if reason is Reason.NON_FINITE or (reason is not None
                                            and self.consecutive < self.max_consecutive):
             self.counts[reason] += 1
@@ -110,11 +132,16 @@ class BallGate:
         self.consecutive = 0
         return None
 
-    def _reason(self, z: np.ndarray, frame: int, nis: float | None) -> Reason | None:
+    def _reason(self, z: np.ndarray, frame: int, nis: float | None,
+                predicted: np.ndarray | None) -> Reason | None:
         if not math.isfinite(z.sum()):
             return Reason.NON_FINITE
-        if self.d_max is not None and self.last_accepted is not None and jump_exceeds(
-                z, self.last_accepted, frame - self.last_frame, self.d_max):
+        if self.d_max is not None and self.jump_reference == "measurement":
+            if self.last_accepted is not None and jump_exceeds(
+                    z, self.last_accepted, frame - self.last_frame, self.d_max):
+                return Reason.JUMP
+        elif self.d_max is not None and predicted is not None and jump_from_prediction_exceeds(
+                z, predicted, self.d_max):
             return Reason.JUMP
         if self.probability is not None and nis is not None and innovation_exceeds(
                 nis, z.shape[0], self.probability):

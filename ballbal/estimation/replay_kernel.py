@@ -48,7 +48,8 @@ _M = 7
 
 def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
                   present_covariance: bool = True,
-                  steady_state: tuple[np.ndarray, ...] | None = None) -> tuple:
+                  steady_state: tuple[np.ndarray, ...] | None = None,
+                  jump_from_prediction: bool = False) -> tuple:
     """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n).
 
     ``present_covariance=False`` lets a step skip the covariance (and the Jacobian) of the present
@@ -59,6 +60,10 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     :func:`ballbal.estimation.steady_state.steady_state_filter` of it, makes it the constant-gain
     filter: every step then predicts with that linear model (whatever transition it is given),
     fuses with the gain of the measurement pattern and keeps P.
+
+    ``jump_from_prediction`` makes the jump test compare a ball measurement with the predicted
+    ball position (``gating.BallGate``'s ``jump_reference='prediction'``), not the last accepted
+    measurement.
 
     After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
     A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
@@ -75,7 +80,8 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
         ad, bd, P0, gains = steady_state
     return (x0, np.array(P0, dtype=float), np.zeros((b, 5)), np.full((b, _M), np.nan),
             np.zeros(b, dtype=np.bool_),
-            np.array([0, 0, 0, 0, int(present_covariance), int(steady_state is not None), 0, 0]),
+            np.array([0, 0, 0, 0, int(present_covariance), int(steady_state is not None), 0, 0,
+                      int(jump_from_prediction)]),
             np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
             np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
@@ -254,10 +260,16 @@ def _state_only(x, u, linear, ad, bd, targs):
 
 
 @_jit
-def _gate(z, frame, nis, ints, last, d_max, nis_max, max_consecutive):
-    """BallGate.check: 0 accepted, JUMP or INNOVATION (and the gate's state updated)."""
+def gate_ball(z, innovation, frame, nis, ints, last, d_max, nis_max, max_consecutive):
+    """``gating.BallGate.check`` for the ball measurement z (2,) of ``frame`` with its innovation
+    (2,) and NIS: 0 accepted, JUMP or INNOVATION. The gate's state lives in the estimator's
+    integers ``ints`` (has a reference [1], its frame [2], rejections in a row [3], jump test
+    against the prediction [8]) and ``last`` (2,), the last accepted measurement."""
     reason = 0
-    if d_max > 0 and ints[1] == 1:
+    if d_max > 0 and ints[8] == 1:
+        if max(abs(innovation[0]), abs(innovation[1])) > d_max:
+            reason = JUMP
+    elif d_max > 0 and ints[1] == 1:
         elapsed = max(frame - ints[2], 1)
         if max(abs(z[0] - last[0]), abs(z[1] - last[1])) > d_max * elapsed:
             reason = JUMP
@@ -366,7 +378,8 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             report[0] = z[5] - x[state_row[5]]
             report[1] = z[6] - x[state_row[6]]
             report[2] = _ball_nis(P, report, state_row[5:7], R_ball)
-            reason = _gate(z[5:7], time, report[2], ints, last, d_max, nis_max, max_consecutive)
+            reason = gate_ball(z[5:7], report, time, report[2], ints, last, d_max, nis_max,
+                               max_consecutive)
             if reason == 0:
                 status = FUSED
             else:
@@ -406,18 +419,21 @@ class CompiledReplay:
     max_consecutive : rejections in a row after which a measurement is accepted.
     steady_state : (A_d (n, n), B_d (n, 5)) of the linearised plant over a frame to run the
         steady-state filter (:mod:`ballbal.estimation.steady_state`), or None for the EKF.
+    jump_from_prediction : the jump test against the prediction (see ``new_estimator``).
     """
 
     def __init__(self, targs: tuple, Q: np.ndarray, H: np.ndarray, R: np.ndarray,
                  x0: np.ndarray, P0: np.ndarray, robot_delay: int, ball_delay: int,
                  d_max: float | None, nis_max: float | None, max_consecutive: int,
-                 steady_state: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 steady_state: tuple[np.ndarray, np.ndarray] | None = None,
+                 jump_from_prediction: bool = False) -> None:
         n = Q.shape[0]
         linear = steady_state is not None
         ad, bd = (steady_state[0], steady_state[1]) if linear else (np.zeros((n, n)),
                                                                     np.zeros((n, 5)))
         self._est = new_estimator(x0, P0, max(robot_delay, ball_delay), steady_state=(
-            (ad, bd) + steady_state_filter(ad, Q, H, R) if linear else None))
+            (ad, bd) + steady_state_filter(ad, Q, H, R) if linear else None),
+            jump_from_prediction=jump_from_prediction)
         self._fixed = (robot_delay, ball_delay, linear, np.ascontiguousarray(ad),
                        np.ascontiguousarray(bd),
                        targs, np.ascontiguousarray(Q, dtype=float),

@@ -134,17 +134,19 @@ def _run_lockstep_block(experiment: Any, setup: LoopSetup, fixed: dict[str, Any]
                  fixed["plant_rows"],
                  fixed["frame_rows"], fixed["gains"], fixed["state_row"], fixed["s_ball"],
                  a["K"], a["Ki"], a["x_ref"], a["r_ref"], setup.period, a["robot_delay"],
-                 a["ball_delay"], a["d_max"], a["nis_max"], a["max_consecutive"],
+                 a["ball_delay"], a["d_max"], a["jump_from_prediction"], a["nis_max"],
+                 a["max_consecutive"],
                  a["stop_bound"], xs, xhat, us, status, counts, done)
     t = np.arange(f) * setup.period
     spec, plate_ref = experiment.metrics, reference[:, POSE] if experiment.trajectory.plate else None
     rejected = counts[STATUS_NAMES.index("jump")] + counts[STATUS_NAMES.index("innovation")]
     complete = np.flatnonzero(done == setup.n_frames)
     estimation = np.sqrt(np.nanmean(np.sum((xhat - xs[:, BALL_POS]) ** 2, axis=1), axis=0))
-    ball = xs[:, BALL_POS][:, :, complete].transpose(0, 2, 1)
-    batch = batch_metrics(t, ball, reference[:, BALL_POS],
-                          xs[:, POSE][:, :, complete].transpose(0, 2, 1),
-                          xs[:, ACCEL][:, :, complete].transpose(0, 2, 1), spec)
+    def per_run(rows: slice) -> np.ndarray:  # (F, runs completed, k), contiguous
+        return np.ascontiguousarray(xs[:, rows][:, :, complete].transpose(0, 2, 1))
+
+    ball = per_run(BALL_POS)
+    batch = batch_metrics(t, ball, reference[:, BALL_POS], per_run(POSE), per_run(ACCEL), spec)
     on = np.all(np.abs(ball) <= spec.plate_half_size, axis=(0, 2))
     rows: list[dict[str, Any]] = [{}] * runs
     for j, r in enumerate(complete):

@@ -250,6 +250,7 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         nis_max=(chi2_threshold(settings.mahalanobis_gate, 2)
                  if settings.mahalanobis_gate is not None else np.inf),
         max_consecutive=settings.max_consecutive_rejections,
+        jump_from_prediction=settings.jump_reference == "prediction",
         linear_twin=sim.linear and sim.plant == "nonlinear", ad_sample=ad_s, bd_sample=bd_s,
         ad_frame=ad_f, bd_frame=bd_f,
         stop_bound=experiment.plate.half_size)
@@ -291,9 +292,12 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     out = _outputs(s, f, n, setup.arrays["linear_twin"])
     out["xs"][0] = out["xls"][0] = x0
     # the loop feeds back x only: the present frame's covariance is not needed
+    jump = setup.arrays["jump_from_prediction"]
     state = _LoopState(replay_kernel.new_estimator(x0, setup.P0, delay, present_covariance=False,
-                                                   steady_state=setup.arrays.get("steady_state")),
-                       replay_kernel.new_estimator(x0, setup.P0, delay), np.zeros(4),
+                                                   steady_state=setup.arrays.get("steady_state"),
+                                                   jump_from_prediction=jump),
+                       replay_kernel.new_estimator(x0, setup.P0, delay, jump_from_prediction=jump),
+                       np.zeros(4),
                        np.array([setup.period / setup.samples_per_frame]),
                        np.zeros(2, dtype=np.int64))
     total = setup.n_frames + 1

@@ -18,9 +18,10 @@ step for step (a test compares them run by run):
 - the estimator's replay (thesis 2.6.1): from its anchor (the estimate at the newest frame whose
   measurements have all arrived) it predicts frame by frame to the present with the linear model
   over a frame and fuses what has arrived with the constant gain of the measurement pattern; a
-  ball measurement is gated when it arrives (the thesis' jump test ``d_max`` against the last
-  accepted one, then the innovation gate on the constant innovation covariance; after
-  ``max_consecutive`` rejections in a row one is accepted);
+  ball measurement is gated when it arrives (the jump test ``d_max`` against the last accepted
+  one, the thesis', or against the prediction, ``estimator.jump_reference``; then the
+  innovation gate on the constant innovation covariance; after ``max_consecutive`` rejections
+  in a row one is accepted);
 - the command ``u_k = r_k - K (x_hat_k - x_ref,k) - K_i z_k`` with the integrated ball error z;
 - a run stops (and its arrays keep NaN from there) when its ball passes ``stop_bound`` or its
   state stops being finite.
@@ -36,7 +37,8 @@ import math
 import numba
 import numpy as np
 
-from ballbal.estimation.replay_kernel import ABSENT, FUSED, INNOVATION, JUMP, NON_FINITE, TOO_OLD
+from ballbal.estimation.replay_kernel import ABSENT, FUSED, NON_FINITE, TOO_OLD, gate_ball
+from ballbal.model.stack import stack_buffer
 
 
 @numba.njit(cache=True)
@@ -59,7 +61,7 @@ def _sparse_rows(row_start, column, value, x, u, out, n):
 @numba.njit(cache=True, nogil=True)
 def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_rows, gains,
                  state_row, s_ball, K, Ki, x_ref, r_ref, period, robot_delay, ball_delay,
-                 d_max, nis_max, max_consecutive, stop_bound,
+                 d_max, jump_from_prediction, nis_max, max_consecutive, stop_bound,
                  xs, xhat, us, status, counts, done):
     """Simulate R runs of F - 1 periods together, writing the outputs in place.
 
@@ -74,8 +76,9 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
         each output reads. s_ball : (2, 2) the ball's innovation covariance.
     K (5, n), Ki (5, 2) : controller. x_ref (F, n), r_ref (F, 5) : references per frame.
     period : T (s). robot_delay, ball_delay : frames from taking a measurement to its arrival
-        (also the delays compensated). d_max (m, <= 0 disables), nis_max, max_consecutive : the
-        ball gate. stop_bound : m.
+        (also the delays compensated). d_max (m, <= 0 disables), jump_from_prediction (the
+        jump test against the predicted position, not the last accepted measurement), nis_max,
+        max_consecutive : the ball gate. stop_bound : m.
 
     Outputs (``status``/``counts`` pre-filled with 0; the others are written everywhere, NaN
     after a run stopped): xs (F, n, R) plant states;
@@ -87,17 +90,17 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
     nb = max_delay + 1
     anchor, work, spare = np.empty((n, runs)), np.empty((n, runs)), np.empty((n, runs))
     fused = np.zeros((nb, runs), dtype=np.bool_)
-    has_ref = np.zeros(runs, dtype=np.bool_)
-    ref_frame = np.zeros(runs, dtype=np.int64)
-    consecutive = np.zeros(runs, dtype=np.int64)
-    last = np.zeros((2, runs))
+    # each run's gate state, laid out as the estimator's (``replay_kernel.gate_ball``)
+    gate_ints = np.zeros((runs, 9), dtype=np.int64)
+    gate_ints[:, 8] = int(jump_from_prediction)
+    gate_last = np.zeros((runs, 2))
     innovation = np.zeros((7, runs))
     integ = np.zeros((2, runs))
     active = np.ones(runs, dtype=np.bool_)
     # the innovation covariance is constant: its Cholesky factor once
     l00 = math.sqrt(s_ball[0, 0])
     l10 = 0.5 * (s_ball[1, 0] + s_ball[0, 1]) / l00
-    l11 = math.sqrt(s_ball[1, 1] - l10 * l10)
+    chol = (l00, l10, math.sqrt(s_ball[1, 1] - l10 * l10))
     rb0, rb1 = state_row[5], state_row[6]
     anchor[:, :] = x0
     xs[0] = x0
@@ -116,35 +119,15 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
                 work, spare = spare, work
                 robot = t <= k - robot_delay
                 ball_arrives = t == kb
-                for r in range(runs):
-                    if ball_arrives:
-                        fused[t % nb, r] = False
-                        if ball_present[r, t]:
-                            z0, z1 = xs[t, 15, r] + ball_noise[r, t, 0], xs[t, 16, r] + ball_noise[r, t, 1]
-                            if not (math.isfinite(z0) and math.isfinite(z1)):
-                                status[k, r] = NON_FINITE
-                                consecutive[r] += 1
-                            else:
-                                y0, y1 = z0 - work[rb0, r], z1 - work[rb1, r]
-                                w0 = y0 / l00
-                                w1 = (y1 - l10 * w0) / l11
-                                reason = 0
-                                if d_max > 0 and has_ref[r]:
-                                    elapsed = max(t - ref_frame[r], 1)
-                                    if max(abs(z0 - last[0, r]), abs(z1 - last[1, r])) > d_max * elapsed:
-                                        reason = JUMP
-                                if reason == 0 and w0 * w0 + w1 * w1 > nis_max:
-                                    reason = INNOVATION
-                                if reason != 0 and consecutive[r] >= max_consecutive:
-                                    reason = 0
-                                if reason == 0:
-                                    last[0, r], last[1, r] = z0, z1
-                                    has_ref[r], ref_frame[r], consecutive[r] = True, t, 0
-                                    fused[t % nb, r] = True
-                                    status[k, r] = FUSED
-                                else:
-                                    consecutive[r] += 1
-                                    status[k, r] = reason
+                for r in range(runs if ball_arrives else 0):
+                    fused[t % nb, r] = False
+                    if ball_present[r, t]:
+                        z0 = xs[t, 15, r] + ball_noise[r, t, 0]
+                        z1 = xs[t, 16, r] + ball_noise[r, t, 1]
+                        status[k, r] = _judge(r, t, z0, z1, work[rb0, r], work[rb1, r], chol,
+                                              gate_ints, gate_last, d_max, nis_max,
+                                              max_consecutive)
+                        fused[t % nb, r] = status[k, r] == FUSED
                 _fuse(work, t, robot, t <= kb, fused[t % nb], xs, robot_noise, ball_noise, gains,
                       state_row, innovation)
                 if t <= k - max_delay:
@@ -188,6 +171,25 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
                 us[k, i, r] = np.nan
             xhat[k, 0, r], xhat[k, 1, r] = np.nan, np.nan
             status[k, r] = ABSENT
+
+
+@numba.njit(cache=True)
+def _judge(r, t, z0, z1, x0, x1, chol, gate_ints, gate_last, d_max, nis_max, max_consecutive):
+    """Run r's ball measurement (z0, z1) of frame t against the prediction (x0, x1): the status
+    FUSED, JUMP, INNOVATION or NON_FINITE, from ``replay_kernel.gate_ball`` with the run's gate
+    state (``gate_ints[r]``, ``gate_last[r]``); ``chol`` = (l00, l10, l11), the Cholesky factor
+    of the (constant) innovation covariance."""
+    if not (math.isfinite(z0) and math.isfinite(z1)):
+        gate_ints[r, 3] += 1
+        return NON_FINITE
+    z, y = stack_buffer(2), stack_buffer(2)
+    z[0], z[1] = z0, z1
+    y[0], y[1] = z0 - x0, z1 - x1
+    w0 = y[0] / chol[0]
+    w1 = (y[1] - chol[1] * w0) / chol[2]
+    reason = gate_ball(z, y, t, w0 * w0 + w1 * w1, gate_ints[r], gate_last[r], d_max, nis_max,
+                       max_consecutive)
+    return FUSED if reason == 0 else reason
 
 
 @numba.njit(cache=True)

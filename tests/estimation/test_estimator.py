@@ -200,14 +200,16 @@ def test_covariance_stays_symmetric_positive_definite_on_the_plant(params):
             assert np.linalg.eigvalsh(P).min() > 0, (mode, k)
 
 
-@pytest.mark.parametrize("mode", ["replay", "none"])
-def test_compiled_estimator_equals_the_generic_steps(params, mode):
+@pytest.mark.parametrize("mode, jump_reference", [("replay", "measurement"),
+                                                   ("none", "measurement"),
+                                                   ("replay", "prediction")])
+def test_compiled_estimator_equals_the_generic_steps(params, mode, jump_reference):
     """The compiled replay against FifoReplay + BallGate + ekf.predict/update in Python, on a
     rolling ball with outliers, a non-finite frame, dropouts and measurements from before the
     start: estimates, covariances, statuses, innovations and counts."""
     inputs, truth, taken = _rolling_ball_run(params, seed=4, frames=120)
     rng = np.random.default_rng(4)
-    settings = EstimatorSettings(delay_compensation=mode)
+    settings = EstimatorSettings(delay_compensation=mode, jump_reference=jump_reference)
     model = plant_model(params, settings, DT)
     x0, P0 = np.zeros(params.n_states), initial_covariance(settings, params.has_spin)
     compiled = BallPlateEstimator(model, settings, x0, P0)

@@ -7,7 +7,8 @@ import pytest
 from estimation_models import constant_velocity
 
 from ballbal.estimation.filter import BallPlateEstimator, EstimatorSettings
-from ballbal.estimation.gating import BallGate, Reason, chi2_threshold, jump_exceeds
+from ballbal.estimation.gating import (BallGate, Reason, chi2_threshold, jump_exceeds,
+                                      jump_from_prediction_exceeds)
 
 
 def test_jump_test_is_per_coordinate_and_scales_with_elapsed_frames():
@@ -105,3 +106,25 @@ def test_estimator_rejects_injected_outliers_with_either_gate(gates):
     ungated = EstimatorSettings(delay_compensation="replay", d_max=None, mahalanobis_gate=None)
     _, _, estimates_ungated = _run(ungated, dirty)
     assert np.sqrt(np.mean((estimates_ungated[50:] - truth[50:]) ** 2)) > 2 * rms
+
+
+def test_jump_test_against_the_prediction_follows_a_moving_ball_and_forgets_an_outlier():
+    assert not jump_from_prediction_exceeds(np.array([0.139, 0.0]), np.array([0.1, 0.0]), 0.04)
+    assert jump_from_prediction_exceeds(np.array([0.1, -0.041]), np.array([0.1, 0.0]), 0.04)
+    # a ball rolling at 3 m/s moves 6 cm per 50 Hz frame: the thesis' test rejects every frame
+    # (until max_consecutive forces one in), the prediction's follows it
+    path = np.column_stack([0.06 * np.arange(1, 11), np.zeros(10)])
+    thesis = BallGate(d_max=0.04, probability=None, max_consecutive=25)
+    against_prediction = BallGate(d_max=0.04, probability=None, jump_reference="prediction")
+    thesis.check(np.zeros(2), 0)
+    assert all(thesis.check(z, k) is Reason.JUMP for k, z in enumerate(path, start=1))
+    assert all(against_prediction.check(z, k, predicted=z + 0.005) is None
+               for k, z in enumerate(path, start=1))
+    # after an outlier forced in, the thesis' test rejects the good measurements that follow
+    forced = BallGate(d_max=0.04, probability=None, max_consecutive=1)
+    forced.check(np.zeros(2), 0)
+    assert forced.check(np.array([0.3, 0.0]), 1) is Reason.JUMP
+    assert forced.check(np.array([0.3, 0.0]), 2) is None  # accepted: 1 rejection in a row
+    assert forced.check(np.array([0.0, 0.0]), 3) is Reason.JUMP
+    with pytest.raises(ValueError, match="jump_reference must be one of measurement, prediction"):
+        BallGate(jump_reference="previous")

@@ -31,8 +31,10 @@ def _linear_experiment(**sections):
     return default_experiment(**(base | sections))
 
 
-def test_lockstep_engine_gives_the_runs_of_the_per_run_engine():
-    e = _linear_experiment()
+@pytest.mark.parametrize("jump_reference", ["measurement", "prediction"])
+def test_lockstep_engine_gives_the_runs_of_the_per_run_engine(jump_reference):
+    e = _linear_experiment(estimator={"kind": "steady_state", "mahalanobis_gate": 0.999,
+                                      "jump_reference": jump_reference})
     design = design_experiment(e)
     spread = {"y_B": 0.03, "dx_B": 0.05}
     fast = simulate_batch(e, design, runs=7, workers=2, initial_spread=spread)
