@@ -15,9 +15,11 @@ Example::
     robot: {poles: [-20, -20, -20]}     # rad/s, every axis; axis_poles: {z_P: [...]}
     controller: {rate_hz: 50, design: discrete, q: {x_B: 20}, r: 0.3}
     estimator: {kind: ekf, delay_compensation: replay}   # kind: steady_state (constant gains)
+    #   d_max: 0.04, jump_reference: measurement (the thesis) | prediction, mahalanobis_gate: 0.999
     noise: {ball_std: 0.015, outlier_rate: 0.0, dropout_rate: 0.0}
     delay: {ball_frames: 3, robot_frames: 1}
     simulation: {duration: 20, seed: 0, integrator: dopri5, tolerance: 1.0e-6}  # rk4: dt: 0.001
+    #   plant: nonlinear | linear (the linearisation, stepped exactly)
     initial: {x_B: 0.1, y_B: 0.1}
     trajectory:
       ball: [{kind: circle, radius: 0.1, period: 10}]
