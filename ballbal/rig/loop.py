@@ -155,6 +155,8 @@ def warm_up(experiment: Any, period: float) -> None:
                                x0, initial_covariance(settings, spin))
     for _ in range(experiment.delay.ball_frames + 2):
         spare.step(np.zeros(5), np.zeros(5), np.zeros(2))
+    spare.step(np.zeros(5), np.zeros(5), None)  # and the steps without a ball or a pose
+    spare.step(np.zeros(5), None, None)
 
 
 def journal_columns(spin: bool) -> tuple[str, ...]:

@@ -306,7 +306,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         vision = Vision(*inputs.cameras, inputs.colour_model, experiment.ball.radius)
         first = reader.read(2.0)
         if first is not None:  # the first calls of the vision stage are slow: not in the loop
-            vision.see(first, None)
+            seen = vision.see(first, None)[2].p_world  # the whole image, then its region of
+            vision.see(first, seen)                     # interest (None: the whole again)
         loop = RigLoop(experiment, inputs.design, vision, client, settings, journal,
                        events, clock=time.monotonic)
         client.request_command_mode()
