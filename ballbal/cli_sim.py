@@ -40,7 +40,7 @@ def _progress_bar(label: str):
 
 def summary(result: Any, directory: Path) -> str:
     """The one-screen summary of a run."""
-    from ballbal.sim.closed_loop import FRICTION_COEFFICIENT
+    from ballbal.sim.contact import FRICTION_COEFFICIENT
     from ballbal.sim.output import ball_estimation_rms
 
     m = result.metrics.to_dict()

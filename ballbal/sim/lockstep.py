@@ -199,7 +199,7 @@ def _fuse(work, t, robot, ball_arrived, fused, xs, robot_noise, ball_noise, gain
     times its innovation (measured minus estimated plate pose and ball position). The robot
     pose is present for all runs or none (``robot``); a run's ball when it has arrived
     (``ball_arrived``) and its gate accepted it (``fused`` (R,)). Summed in the order of
-    ``replay_kernel._constant_gain_update``, so each run's numbers are the same."""
+    ``row_update.constant_gain_update``, so each run's numbers are the same."""
     n, runs = work.shape
     if robot:
         for i in range(5):

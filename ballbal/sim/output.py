@@ -15,7 +15,7 @@ Files:
   belong to) and ``ball_status`` (what the estimator did with the ball measurement that
   arrived at that instant: fused, absent, too_old, jump, innovation).
 - ``metrics.json``: the nonlinear run's metrics (``sim.metrics``) at the top level, plus
-  ``rolling_contact_holds`` (``closed_loop.ContactCheck``) and ``stable`` (the run completed,
+  ``rolling_contact_holds`` (``contact.ContactCheck``) and ``stable`` (the run completed,
   the ball stayed on the plate and its rolling contact could hold); the twin's metrics under
   ``linear``; under ``run``: completed, end time, estimator counts, the RMS ball estimation
   error, the contact check's numbers, the wall time and the real-time factor.
@@ -33,7 +33,8 @@ import pandas as pd
 from ballbal.config import dump_experiment
 from ballbal.designs import save_design
 from ballbal.model.state import BALL_POS, INPUT_NAMES, OUTPUT_NAMES, POSE_NAMES
-from ballbal.sim.closed_loop import FRICTION_COEFFICIENT, SimulationResult
+from ballbal.sim.closed_loop import SimulationResult
+from ballbal.sim.contact import FRICTION_COEFFICIENT
 from ballbal.estimation.replay_kernel import STATUS_NAMES
 
 CSV_FLOAT_FORMAT = "%.9g"
