@@ -89,6 +89,10 @@ def main() -> None:
     print(f"KRC's own lateness: ticks > 1 ms late {timing.get('late_ticks')}, a cycle late "
           f"{timing.get('overruns')}, worst {timing.get('worst_tick_late_us')} us; misses within "
           f"2 cycles after them {timing.get('missed_near_late_ticks')}")
+    t_first = float(steps["t"].iloc[0])
+    late = sorted(rig.get("krc_late_at", []), key=lambda tl: -tl[1])[:6]
+    print("  worst late ticks (s from the loop's first step: ms late): "
+          + (", ".join(f"{t - t_first:+.1f}: {1e3 * dt:.1f}" for t, dt in late) or "none"))
     print(f"states per step {json.dumps(dict(steps['state'].value_counts()), default=int)}")
     granted = [e for e in run.events if e.get("message") == "priorities"]
     print(f"priorities: loop {granted[0]['loop'] if granted else '?'}, FRI real-time "

@@ -12,8 +12,10 @@ instead of in every 2 ms KRC cycle).
 :class:`CameraRig` is the camera side proper, usable in-process for tests: at ``frame_rate_hz``
 it renders a snapshot into two Bayer frames (:class:`~ballbal.rig.virtual_camera.VirtualCamera`),
 applies the camera faults (blackouts, dropouts, outliers, latency jitter) and a publishing
-thread puts each frame on the camera link at capture time + latency. Commands are JSON objects
-over UDP 127.0.0.1 (forwarded by the rig's control socket): ``{"start": t0}``,
+thread puts each frame on the camera link at capture time + latency. The scene is taken at
+each trigger and drawn a little later (:func:`render_delay`), between the loop's steps.
+Commands are JSON objects over UDP 127.0.0.1 (forwarded by the rig's control socket):
+``{"start": t0}``,
 ``{"fault": ...}``, ``{"status": true}``, ``{"stop": true}``.
 """
 
@@ -160,6 +162,17 @@ class CameraFaults:
         return any(start <= t < start + duration for start, duration in self.blackouts)
 
 
+def render_delay(latency: float, period: float) -> float:
+    """s from a frame's trigger to its rendering: a quarter period after the publication
+    instants (trigger + latency, on the same grid), so that the renderer's few ms of CPU fall
+    between the loop's steps instead of on them (with a 60 ms latency at 50 Hz every frame is
+    published as a later one is triggered: rendered at once, the two coincide on a 2-core host).
+    The frame is the scene at the trigger all the same. 0 when the latency is below a period."""
+    if latency < period:
+        return 0.0
+    return (latency + 0.25 * period) % period
+
+
 def percentiles(values) -> dict[str, float]:
     """p50, p99, max (NaN when empty) and count of some durations, s (a sequence, or a deque:
     read with ``fromiter``, since ``np.asarray`` indexes a deque item by item, ms for
@@ -197,6 +210,7 @@ class CameraRig:
         self.faults = CameraFaults(rngs[3], settings.dropout_rate, settings.outlier_rate,
                                    settings.latency_jitter, list(settings.blackouts))
         self.t0 = clock()
+        self.render_delay = render_delay(settings.latency, 1.0 / settings.frame_rate_hz)
         self.stop_event = threading.Event()
         self._pending: deque = deque()
         self._pending_ready = threading.Condition()
@@ -256,6 +270,8 @@ class CameraRig:
             index += 1
             if snap is None:
                 continue
+            if self.render_delay > 0 and self.stop_event.wait(self.render_delay):
+                break  # (the scene is the one at the trigger; only the drawing waits)
             started = time.perf_counter()
             frame = self.render_frame(index - 1, snap)
             self._render_times.append(time.perf_counter() - started)
