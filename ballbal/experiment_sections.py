@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from ballbal.control.mpc import MpcSettings
 from ballbal.model.state import INPUT_NAMES, POSE_NAMES, state_names
 
 
@@ -44,6 +45,10 @@ class RobotSection:
         return tuple(tuple(self.axis_poles.get(name, self.poles)) for name in POSE_NAMES)
 
 
+#: ``controller.kind`` choices.
+CONTROLLER_KINDS = ("lqr", "mpc")
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
     """``controller:`` LQR at ``rate_hz``; ``design`` discrete (default) or continuous (thesis).
@@ -51,6 +56,12 @@ class ControllerSettings:
     ``q`` maps state names to weights (defaults ``DEFAULT_Q``); ``r`` is the input weight, one
     number for all five inputs or a mapping by input name (thesis: 0.3). ``integral`` adds
     integral action on the ball position with weight ``integral_weight``.
+
+    ``kind``: ``lqr`` (default), or ``mpc``: the constrained model predictive controller of
+    ``control.mpc`` with the same weights and rate, the LQR's Riccati solution as terminal cost
+    and the bounds of ``mpc`` (horizon in steps, |tilt| <= max_tilt rad, |plate acceleration|
+    <= max_acceleration m/s^2) -- the thesis' future work (3.3); simulated (``simulate``,
+    ``batch``), not yet run on the rig.
     """
 
     rate_hz: float = 50.0
@@ -59,6 +70,8 @@ class ControllerSettings:
     r: float | dict[str, float] = 0.3
     integral: bool = False
     integral_weight: float = 10.0
+    kind: str = "lqr"
+    mpc: MpcSettings = field(default_factory=MpcSettings)
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -80,6 +93,10 @@ class ControllerSettings:
                 raise ValueError(f"{key}: an input weight must be > 0, got {weight!r}")
         if not self.integral_weight >= 0:
             raise ValueError(f"integral_weight: must be >= 0, got {self.integral_weight!r}")
+        if self.kind not in CONTROLLER_KINDS:
+            raise ValueError(f"kind: must be {' or '.join(CONTROLLER_KINDS)}, got {self.kind!r}")
+        if self.kind == "mpc" and self.integral:
+            raise ValueError("integral: integral action is the LQR's; the MPC has none")
 
     @property
     def sample_time(self) -> float:

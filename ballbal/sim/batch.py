@@ -12,7 +12,7 @@ Two engines:
 
 - the closed loop of :mod:`ballbal.sim.closed_loop`, run after run (same compiled kernel, same
   estimator as ``simulate``): any plant, integrator and estimator;
-- for ``simulation.plant: linear`` with ``estimator.kind: steady_state`` and the replay,
+- for ``simulation.plant: linear`` with ``estimator.kind: steady_state``, the replay and the LQR,
   :mod:`ballbal.sim.lockstep`: all runs of a block advance together, vectorised over runs, and
   their metrics are computed together (``metrics.batch_metrics``). It gives the same runs (a
   test compares them) at a fraction of the cost.
@@ -82,7 +82,8 @@ PER_RUN_BLOCK = 8
 def lockstep_applies(experiment: Any) -> bool:
     """Whether the vectorised engine simulates this experiment (see the module docstring)."""
     return (experiment.simulation.plant == "linear" and experiment.estimator.kind == "steady_state"
-            and experiment.estimator.delay_compensation == "replay")
+            and experiment.estimator.delay_compensation == "replay"
+            and experiment.controller.kind == "lqr")
 
 
 def _batch_experiment(experiment: Any) -> Any:
@@ -211,7 +212,8 @@ def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
     lockstep = lockstep_applies(experiment) and engine != "per-run"
     if engine == "lockstep" and not lockstep:
         raise ValueError("engine: lockstep needs simulation.plant: linear, estimator.kind: "
-                         "steady_state and estimator.delay_compensation: replay")
+                         "steady_state, estimator.delay_compensation: replay and "
+                         "controller.kind: lqr")
     size = LOCKSTEP_BLOCK if lockstep else PER_RUN_BLOCK
     blocks = [(a, min(a + size, runs)) for a in range(0, runs, size)]
     with single_threaded_blas():

@@ -102,6 +102,8 @@ class SimulationResult:
     contact : the rolling-contact check of the nonlinear run.
     wall_time : seconds the loop took.
     integrator_steps : (accepted, rejected) steps of ``dopri5`` ((0, 0) for ``rk4``).
+    mpc_fallbacks : instants the model predictive controller's QP failed and the bounded LQR
+        move was used (None without ``controller.kind: mpc``).
     """
 
     experiment: Any
@@ -126,6 +128,7 @@ class SimulationResult:
     contact: ContactCheck
     wall_time: float
     integrator_steps: tuple[int, int] = (0, 0)
+    mpc_fallbacks: int | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -152,6 +155,7 @@ class LoopSetup:
     period: float
     x0: np.ndarray
     P0: np.ndarray
+    mpc: Callable[[], Any] | None = None
 
 
 def initial_state(experiment: Any) -> np.ndarray:
@@ -203,16 +207,23 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
                  if settings.mahalanobis_gate is not None else np.inf),
         max_consecutive=settings.max_consecutive_rejections,
         jump_from_prediction=settings.jump_reference == "prediction",
-        linear_twin=sim.linear and sim.plant == "nonlinear", ad_sample=ad_s, bd_sample=bd_s,
+        linear_twin=sim.linear and sim.plant == "nonlinear" and experiment.controller.kind == "lqr",
+        ad_sample=ad_s, bd_sample=bd_s,
         ad_frame=ad_f, bd_frame=bd_f,
         stop_bound=experiment.plate.half_size)
     if settings.kind == "steady_state":
         arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
                                                                    arrays["H"], R)
     integrator = "linear" if sim.plant == "linear" else sim.integrator
+    mpc = None
+    if experiment.controller.kind == "mpc":
+        from ballbal.control.mpc import mpc_for_design
+
+        def mpc():  # a fresh controller per run: its solver warm-starts from its last solution
+            return mpc_for_design(params, design, experiment.controller.mpc)
     return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[integrator],
                      sim.tolerance, period, initial_state(experiment),
-                     est_filter.initial_covariance(settings, spin))
+                     est_filter.initial_covariance(settings, spin), mpc)
 
 
 _THREADPOOLS: list[Any] = []
@@ -253,14 +264,18 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
                        np.array([setup.period / setup.samples_per_frame]),
                        np.zeros(2, dtype=np.int64))
     total = setup.n_frames + 1
-    step = total if progress is None else chunk
-    stopped = -1
-    for k in range(0, total, step):
-        stopped = _call_loop(setup, errors, state, out, k, min(k + step, total))
-        if progress is not None:
-            progress(min(k + step, total) / total)
-        if stopped >= 0:
-            break
+    if setup.mpc is not None:
+        stopped, out["mpc_fallbacks"] = _run_mpc_frames(setup, errors, state, out, progress,
+                                                        chunk)
+    else:
+        step = total if progress is None else chunk
+        stopped = -1
+        for k in range(0, total, step):
+            stopped = _call_loop(setup, errors, state, out, k, min(k + step, total))
+            if progress is not None:
+                progress(min(k + step, total) / total)
+            if stopped >= 0:
+                break
     out["frames_done"] = setup.n_frames if stopped < 0 else int(stopped)
     out["counters"] = dict(zip(replay_kernel.STATUS_NAMES, (int(c) for c in state.est[7])))
     out["steps"] = (int(state.steps[0]), int(state.steps[1]))
@@ -276,6 +291,27 @@ class _LoopState:
     integ: np.ndarray
     step_size: np.ndarray
     steps: np.ndarray
+
+
+def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
+                    out: dict[str, Any], progress: Callable[[float], None] | None,
+                    chunk: int) -> tuple[int, int]:
+    """The loop frame by frame with the model predictive controller between the compiled
+    estimate and the plant: (the ``run_loop`` stop code, the controller's fallbacks to the LQR)."""
+    mpc, a = setup.mpc(), setup.arrays
+    n_design = mpc.n
+    total = setup.n_frames + 1
+    stopped = -1
+    for k in range(total):
+        _call_loop(setup, errors, state, out, k, k + 1, estimate_only=True)
+        x_dev = out["xhat"][k, :n_design] - a["x_ref"][k, :n_design]
+        out["us"][k] = a["r_ref"][k] + mpc.move(x_dev, a["r_ref"][k], a["x_ref"][k, 3:5])
+        stopped = _call_loop(setup, errors, state, out, k, k + 1, command_given=True)
+        if progress is not None and ((k + 1) % chunk == 0 or k + 1 == total):
+            progress((k + 1) / total)
+        if stopped >= 0:
+            break
+    return stopped, mpc.failures
 
 
 def _outputs(s: int, f: int, n: int, linear: bool) -> dict[str, np.ndarray]:
@@ -299,7 +335,8 @@ def warm_up(setup: LoopSetup) -> None:
 
 
 def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
-               out: dict[str, Any], k_start: int, k_stop: int) -> int:
+               out: dict[str, Any], k_start: int, k_stop: int, estimate_only: bool = False,
+               command_given: bool = False) -> int:
     a = setup.arrays
     return loop_kernel.run_loop(
         k_start, k_stop, setup.n_frames, setup.period, setup.samples_per_frame,
@@ -309,7 +346,8 @@ def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
         a["robot_delay"], a["ball_delay"], state.est, a["comp_robot"], a["comp_ball"], a["targs"],
         a["Q"], a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
         a["max_consecutive"], a["linear_twin"], a["ad_sample"], a["bd_sample"], a["ad_frame"],
-        a["bd_frame"], state.est_lin, a["stop_bound"], state.integ, out["xs"], out["xls"],
+        a["bd_frame"], state.est_lin, a["stop_bound"], state.integ, estimate_only,
+        command_given, out["xs"], out["xls"],
         out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"])
 
 
@@ -378,4 +416,4 @@ def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: Measurem
         status=raw["status"][:frames], counters=raw["counters"], completed=completed,
         metrics=metrics(xs), linear_metrics=metrics(xls) if linear else None,
         contact=contact_check(t, xs, experiment.model_params), wall_time=wall,
-        integrator_steps=raw["steps"])
+        integrator_steps=raw["steps"], mpc_fallbacks=raw.get("mpc_fallbacks"))

@@ -51,6 +51,63 @@ def _plate_kept(x, bound):
     return abs(x[15]) <= bound and abs(x[16]) <= bound
 
 
+@_jit
+def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_present,
+                          robot_noise, robot_delay, ball_delay, est, comp_robot, comp_ball, targs,
+                          Q, H, R, R_ball, d_max, nis_max, max_consecutive, linear_twin,
+                          ad_frame, bd_frame, est_lin, integ, estimate_only, xls, meas, xhat,
+                          xhat_lin, us, us_lin, status, samples_per_frame, zr, zb, empty,
+                          empty_b):
+    """Frame k of ``run_loop`` up to the command: the measurements taken at the plant state x
+    (n,), those arriving, the estimates, and (unless ``estimate_only``, then True is returned)
+    the commands u_k of the loop and the twin. zr (5,), zb (2,), empty (n, n), empty_b (n, 5)
+    are scratch."""
+    # measurements taken now, and those that arrive now
+    for i in range(5):
+        meas[k, i] = x[i] + robot_noise[k, i]
+    for i in range(2):
+        meas[k, 5 + i] = x[15 + i] + ball_noise[k, i] if ball_present[k] else np.nan
+    if k == 0:
+        xh = est[0]
+        xh_l = est_lin[0]
+    else:
+        kr, kb = k - robot_delay, k - ball_delay
+        has_r = kr >= 0
+        has_b = kb >= 0 and ball_present[kb]
+        if has_r:
+            zr[:] = meas[kr, :5]
+        if has_b:
+            zb[:] = meas[kb, 5:7]
+        xh, _, st = estimator_step(est, us[k - 1], zr, has_r, zb, has_b, k, comp_robot,
+                                   comp_ball, False, empty, empty_b, targs, Q, H, R,
+                                   R_ball, d_max, nis_max, max_consecutive)
+        status[k] = st
+        if linear_twin:
+            if has_r:
+                for i in range(5):
+                    zr[i] = xls[kr * samples_per_frame, i] + robot_noise[kr, i]
+            if has_b:
+                for i in range(2):
+                    zb[i] = xls[kb * samples_per_frame, 15 + i] + ball_noise[kb, i]
+            xh_l, _, _ = estimator_step(est_lin, us_lin[k - 1], zr, has_r, zb, has_b, k,
+                                        comp_robot, comp_ball, True, ad_frame, bd_frame,
+                                        targs, Q, H, R, R_ball, d_max, nis_max,
+                                        max_consecutive)
+    xhat[k] = xh
+    if linear_twin:
+        xhat_lin[k] = xh_l
+    if estimate_only:
+        return True
+    _command(r_ref[k], K, xh, x_ref[k], Ki, integ[:2], us[k])
+    for i in range(2):
+        integ[i] += period * (xh[15 + i] - x_ref[k, 15 + i])
+    if linear_twin:
+        _command(r_ref[k], K, xh_l, x_ref[k], Ki, integ[2:], us_lin[k])
+        for i in range(2):
+            integ[2 + i] += period * (xh_l[15 + i] - x_ref[k, 15 + i])
+    return False
+
+
 @numba.njit(cache=True, nogil=True)
 def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_sample,
              integrator, tol, step_size, steps, gains, code, prm, K, Ki, x_ref, r_ref,
@@ -58,7 +115,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
              robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
              d_max, nis_max, max_consecutive,
              linear_twin, ad_sample, bd_sample, ad_frame, bd_frame, est_lin,
-             stop_bound, integ,
+             stop_bound, integ, estimate_only, command_given,
              xs, xls, meas, xhat, xhat_lin, us, us_lin, status):
     """Simulate frames ``k_start <= k < k_stop`` of ``n_frames`` periods, writing in place.
 
@@ -87,6 +144,10 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     model over one sample interval (the twin's plant, and the plant for ``integrator`` 2); ad_frame, bd_frame : over one period (the twin's Kalman filter).
     stop_bound : stop when |x_B| or |y_B| exceeds it (m) or the state is not finite.
     integ : (4,) integrated ball position errors of the loop and the twin.
+    estimate_only : stop after frame ``k_start``'s estimate (return -2): the caller computes the
+    command (a model predictive controller) into ``us[k_start]`` and resumes with
+    ``command_given``, which skips the measurements, the estimate and the command of frame
+    ``k_start`` and holds ``us[k_start]`` over its period.
 
     Outputs: xs, xls (S, n) true states of the nonlinear plant and the twin; meas (N + 1, 7)
     measurements taken at each frame (NaN when dropped); xhat, xhat_lin (N + 1, n) estimates;
@@ -104,46 +165,15 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     x, k1 = np.empty(n), np.empty(n)
     for k in range(k_start, min(k_stop, n_frames + 1)):
         x[:] = xs[k * samples_per_frame]
-        # measurements taken now, and those that arrive now
-        for i in range(5):
-            meas[k, i] = x[i] + robot_noise[k, i]
-        for i in range(2):
-            meas[k, 5 + i] = x[15 + i] + ball_noise[k, i] if ball_present[k] else np.nan
-        if k == 0:
-            xh = est[0]
-            xh_l = est_lin[0]
-        else:
-            kr, kb = k - robot_delay, k - ball_delay
-            has_r = kr >= 0
-            has_b = kb >= 0 and ball_present[kb]
-            if has_r:
-                zr[:] = meas[kr, :5]
-            if has_b:
-                zb[:] = meas[kb, 5:7]
-            xh, _, st = estimator_step(est, us[k - 1], zr, has_r, zb, has_b, k, comp_robot,
-                                       comp_ball, False, empty, empty_b, targs, Q, H, R,
-                                       R_ball, d_max, nis_max, max_consecutive)
-            status[k] = st
-            if linear_twin:
-                if has_r:
-                    for i in range(5):
-                        zr[i] = xls[kr * samples_per_frame, i] + robot_noise[kr, i]
-                if has_b:
-                    for i in range(2):
-                        zb[i] = xls[kb * samples_per_frame, 15 + i] + ball_noise[kb, i]
-                xh_l, _, _ = estimator_step(est_lin, us_lin[k - 1], zr, has_r, zb, has_b, k,
-                                            comp_robot, comp_ball, True, ad_frame, bd_frame,
-                                            targs, Q, H, R, R_ball, d_max, nis_max,
-                                            max_consecutive)
-        xhat[k] = xh
-        _command(r_ref[k], K, xh, x_ref[k], Ki, integ[:2], us[k])
-        for i in range(2):
-            integ[i] += period * (xh[15 + i] - x_ref[k, 15 + i])
-        if linear_twin:
-            xhat_lin[k] = xh_l
-            _command(r_ref[k], K, xh_l, x_ref[k], Ki, integ[2:], us_lin[k])
-            for i in range(2):
-                integ[2 + i] += period * (xh_l[15 + i] - x_ref[k, 15 + i])
+        if not (command_given and k == k_start):
+            stopped = _estimate_and_command(
+                k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_present, robot_noise,
+                robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
+                d_max, nis_max, max_consecutive, linear_twin, ad_frame, bd_frame, est_lin,
+                integ, estimate_only, xls, meas, xhat, xhat_lin, us, us_lin, status,
+                samples_per_frame, zr, zb, empty, empty_b)
+            if stopped:
+                return -2
         if k == n_frames:
             return -1
         # the plant over the period, zero-order hold

@@ -94,7 +94,10 @@ def metrics_document(result: SimulationResult) -> dict[str, Any]:
         "contact_first_violated_at_s": contact.first_violation,
         "wall_time_s": result.wall_time,
         "real_time_factor": end / result.wall_time if result.wall_time > 0 else None,
+        "controller": result.experiment.controller.kind,
     }
+    if result.mpc_fallbacks is not None:
+        doc["run"]["mpc_fallbacks"] = result.mpc_fallbacks
     if result.linear_metrics is not None:
         doc["linear"] = result.linear_metrics.to_dict()
     return doc

@@ -148,3 +148,32 @@ def test_linear_plant_is_the_exact_zero_order_hold_of_the_linearisation():
     # near rest the two plants agree closely, but not exactly
     gap = np.max(np.abs(result.states[:, 15:17] - nonlinear.states[:, 15:17]))
     assert 1e-9 < gap < 2e-3
+
+
+def test_model_predictive_controller_keeps_the_tilt_bound_the_lqr_breaks():
+    sections = dict(initial={"x_B": 0.15, "y_B": 0.1}, simulation={"duration": 4.0})
+    lqr = simulate(default_experiment(**sections))
+    mpc = simulate(default_experiment(controller={"kind": "mpc", "mpc": {"max_tilt": 0.05}},
+                                      **sections))
+    assert np.max(np.abs(lqr.commands[:, 3:5])) > 0.07  # the LQR asks for more tilt
+    assert np.max(np.abs(mpc.commands[:, 3:5])) <= 0.05 + 1e-6
+    assert np.max(np.abs(mpc.states[:, 3:5])) <= 0.05
+    assert mpc.completed and mpc.metrics.ball_on_plate and mpc.mpc_fallbacks == 0
+    assert mpc.linear_states is None and lqr.mpc_fallbacks is None
+
+
+def test_model_predictive_controller_without_active_bounds_runs_the_lqr_loop():
+    sections = dict(initial={"x_B": 0.03}, simulation={"duration": 2.0})
+    lqr = simulate(default_experiment(**sections))
+    mpc = simulate(default_experiment(controller={"kind": "mpc", "mpc": {"max_tilt": 1.0,
+                                                                         "max_acceleration": 100.0}},
+                                      **sections))
+    np.testing.assert_allclose(mpc.commands, lqr.commands, atol=1e-4)
+    np.testing.assert_allclose(mpc.states[:, 15:17], lqr.states[:, 15:17], atol=1e-4)
+
+
+def test_model_predictive_controller_has_no_integral_action():
+    from ballbal.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="integral action is the LQR's"):
+        default_experiment(controller={"kind": "mpc", "integral": True})
