@@ -155,7 +155,7 @@ class LoopSetup:
     period: float
     x0: np.ndarray
     P0: np.ndarray
-    mpc: Callable[[], Any] | None = None
+    mpc: Callable[[], Any] | None = None  # makes the model predictive controller of a run
 
 
 def initial_state(experiment: Any) -> np.ndarray:
@@ -215,15 +215,15 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
                                                                    arrays["H"], R)
     integrator = "linear" if sim.plant == "linear" else sim.integrator
-    mpc = None
+    new_mpc = None
     if experiment.controller.kind == "mpc":
         from ballbal.control.mpc import mpc_for_design
 
-        def mpc():  # a fresh controller per run: its solver warm-starts from its last solution
+        def new_mpc():  # a fresh controller per run: its solver warm-starts from its last solution
             return mpc_for_design(params, design, experiment.controller.mpc)
     return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[integrator],
                      sim.tolerance, period, initial_state(experiment),
-                     est_filter.initial_covariance(settings, spin), mpc)
+                     est_filter.initial_covariance(settings, spin), new_mpc)
 
 
 _THREADPOOLS: list[Any] = []

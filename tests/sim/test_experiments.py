@@ -34,7 +34,7 @@ def test_experiment_runs_and_is_stable_where_the_thesis_says_so(path):
         return
     assert result.completed and doc["ball_on_plate"] and doc["rolling_contact_holds"], doc
     assert doc["stable"] is True
-    if experiment.simulation.linear:
+    if result.linear_metrics is not None:  # the twin (not with the MPC)
         assert doc["linear"]["ball_on_plate"]
     if not experiment.trajectory.ball and not experiment.trajectory.plate:
         # regulation: the ball ends near the centre (1 cm, the noisy runs' band)
