@@ -27,6 +27,7 @@ ball's centre passes the plate's edge (``plate.half_size``) or the state stops b
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -215,12 +216,11 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
                                                                    arrays["H"], R)
     integrator = "linear" if sim.plant == "linear" else sim.integrator
-    new_mpc = None
+    new_mpc = None  # a fresh controller per run: its solver warm-starts from its last solution
     if experiment.controller.kind == "mpc":
         from ballbal.control.mpc import mpc_for_design
 
-        def new_mpc():  # a fresh controller per run: its solver warm-starts from its last solution
-            return mpc_for_design(params, design, experiment.controller.mpc)
+        new_mpc = functools.partial(mpc_for_design, params, design, experiment.controller.mpc)
     return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[integrator],
                      sim.tolerance, period, initial_state(experiment),
                      est_filter.initial_covariance(settings, spin), new_mpc)
