@@ -107,11 +107,9 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
     for r in range(runs):
         done[r] = frames - 1
     for k in range(frames):
-        if k == 0:
-            work[:, :] = anchor
-        else:
+        work[:, :] = anchor
+        if k > 0:  # frame 0 has only the initial estimate
             first = max(1, k - max_delay)
-            work[:, :] = anchor
             kb = k - ball_delay
             for t in range(first, k + 1):
                 _sparse_rows(frame_rows[0], frame_rows[1], frame_rows[2], work, us[t - 1],
@@ -132,10 +130,9 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
                       state_row, innovation)
                 if t <= k - max_delay:
                     anchor[:, :] = work
-            if kb <= 0:
-                for r in range(runs):
-                    if kb == 0 and ball_present[r, 0]:
-                        status[k, r] = TOO_OLD
+            for r in range(runs if kb == 0 else 0):  # taken at frame 0: before the filter
+                if ball_present[r, 0]:
+                    status[k, r] = TOO_OLD
         for r in range(runs):
             if active[r]:
                 if k > 0:
