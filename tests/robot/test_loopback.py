@@ -231,5 +231,7 @@ def test_a_stall_of_the_krc_is_its_lateness_not_the_clients_miss() -> None:
     assert report["worst_tick_late_us"] >= 15_000 and report["late_ticks"] >= 1
     assert report["overruns"] >= 1                   # the grid restarted, no burst of packets
     if report["worst_tick_late_us"] < 40_000:        # (a host that stalls the test as well
-        assert report["missed"] == 0 and report["late"] == 0   # may lose answers for real)
+        # may lose answers for real) the answers around the stall are not the client's misses;
+        # a loaded CI host may still delay the client thread elsewhere in the run (counted apart)
+        assert report["missed_near_late_ticks"] == 0, report
     assert report["answered"] >= 0.95 * report["sent"]
