@@ -39,6 +39,7 @@ from ballbal.estimation import replay_kernel
 from ballbal.model import plant
 from ballbal.sim import closed_loop, loop_kernel
 from ballbal.sim.batch import simulate_batch
+from ballbal.sim.measurements import draw_errors
 from ballbal.sim.integrator import dopri5_hold
 
 
@@ -75,7 +76,7 @@ def python_control_loop(e, design) -> tuple[float, float]:
         est_filter.plant_model(params, settings, period), settings,
         closed_loop.initial_state(e), est_filter.initial_covariance(settings, params.has_spin))
     frames = int(round(e.simulation.duration / period))
-    errors = closed_loop.draw_errors(e.noise, frames + 1, np.random.default_rng(0))
+    errors = draw_errors(e.noise, frames + 1, np.random.default_rng(0))
     t_frames = np.arange(frames + 1) * period
     x_ref = e.reference.states(t_frames, params.has_spin)
     r_ref = e.reference.command(t_frames)

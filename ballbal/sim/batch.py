@@ -36,9 +36,10 @@ from ballbal.control.design import Design
 from ballbal.estimation.replay_kernel import STATUS_NAMES
 from ballbal.model.sparse_step import sparse_affine
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
-from ballbal.sim.closed_loop import (LoopSetup, assemble, draw_errors, initial_state, loop_setup,
+from ballbal.sim.closed_loop import (LoopSetup, assemble, initial_state, loop_setup,
                                      run_frames, single_threaded_blas, warm_up)
 from ballbal.sim.lockstep import run_lockstep
+from ballbal.sim.measurements import draw_errors
 from ballbal.sim.metrics import batch_metrics, compute_metrics
 from ballbal.sim.output import ball_estimation_rms
 

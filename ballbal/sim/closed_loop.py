@@ -45,42 +45,12 @@ from ballbal.model import plant
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
 from ballbal.sim import loop_kernel
 from ballbal.sim.contact import ContactCheck, contact_check
+from ballbal.sim.measurements import MeasurementErrors, draw_errors
 from ballbal.sim.metrics import Metrics, compute_metrics
 
 SUPPORTED_DELAY_MODES = ("replay", "none")
 #: RK4 steps per frame of the EKF's prediction (as ``estimation.filter.plant_model``'s default).
 EKF_SUBSTEPS = 1
-@dataclass(frozen=True)
-class MeasurementErrors:
-    """The drawn measurement errors of one run, per frame (F frames).
-
-    Attributes
-    ----------
-    ball : (F, 2) camera error of x_B, y_B (noise plus outliers), m.
-    outlier : (F,) bool frames with an outlier.
-    dropout : (F,) bool frames without a ball measurement.
-    robot : (F, 5) error of the measured plate pose, m and rad.
-    """
-
-    ball: np.ndarray
-    outlier: np.ndarray
-    dropout: np.ndarray
-    robot: np.ndarray
-
-
-def draw_errors(noise: Any, n_frames: int, rng: np.random.Generator) -> MeasurementErrors:
-    """Measurement errors for ``n_frames`` frames from the ``noise`` settings, in a fixed order."""
-    ball = rng.normal(0.0, noise.ball_std, (n_frames, 2))
-    outlier = rng.random(n_frames) < noise.outlier_rate
-    angle = rng.uniform(0.0, 2 * np.pi, n_frames)
-    hit = np.flatnonzero(outlier)
-    ball[hit, 0] += noise.outlier_magnitude * np.cos(angle[hit])
-    ball[hit, 1] += noise.outlier_magnitude * np.sin(angle[hit])
-    dropout = rng.random(n_frames) < noise.dropout_rate
-    robot = rng.normal(0.0, noise.robot_std, (n_frames, 5))
-    return MeasurementErrors(ball, outlier, dropout, robot)
-
-
 @dataclass(frozen=True)
 class SimulationResult:
     """A simulated run. S samples at ``t``, F frames at ``frame_t``; n states (``state_names``).
