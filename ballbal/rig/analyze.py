@@ -18,7 +18,10 @@ Latencies (s, one clock):
 
 - frame -> FRI command: from the frame's publication on the camera link (its arrival at the PC)
   to the first FRI answer sent after the loop handed the session the frame's command;
-- FRI answer: from receiving a KRC packet to sending its answer, every packet (``fri.csv``).
+- FRI answer: from receiving a KRC packet to sending its answer, every packet (``fri.csv``);
+- FRI wake-up: from the packet's arrival at the socket (the kernel's stamp) to the FRI thread
+  receiving it: the host's scheduling delay of a real-time thread that was waiting for it. A
+  few ms of it mean the host itself stalled (a busy or virtual machine), not ballbal's code.
 
 :func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2; the method, for a
 ball fixed to the plate as in the thesis or balanced on it, in :mod:`ballbal.rig.delay`), or says
@@ -99,10 +102,13 @@ def latencies(run: RunData) -> dict[str, np.ndarray]:
     arrival = framed["t_publish"].to_numpy(float)
     arrival = np.where(np.isfinite(arrival), arrival, framed["t"].to_numpy(float))
     out = {"loop": (framed["t_command"] - framed["t"]).to_numpy(float),
-           "frame_to_fri": np.full(len(framed), np.nan), "fri_answer": np.zeros(0)}
+           "frame_to_fri": np.full(len(framed), np.nan), "fri_answer": np.zeros(0),
+           "fri_wakeup": np.zeros(0)}
     if not run.fri.empty:
-        send = run.fri["t_send"].to_numpy(float)
-        out["fri_answer"] = send - run.fri["t_recv"].to_numpy(float)
+        send, receive = run.fri["t_send"].to_numpy(float), run.fri["t_recv"].to_numpy(float)
+        out["fri_answer"] = send - receive
+        if "t_arrival" in run.fri:  # (journals written before the column have no stamp)
+            out["fri_wakeup"] = receive - run.fri["t_arrival"].to_numpy(float)
         index = np.searchsorted(send, framed["t_command"].to_numpy(float), side="left")
         ok = index < len(send)
         out["frame_to_fri"][ok] = send[index[ok]] - arrival[ok]
@@ -220,7 +226,8 @@ def run_metrics(run: RunData, series: RunSeries | None) -> dict[str, Any]:
                        if priorities else None),
         "latency": {"frame_to_fri_command": _percentiles(lat["frame_to_fri"]),
                     "loop_arrival_to_command": _percentiles(lat["loop"]),
-                    "fri_answer": _percentiles(lat["fri_answer"])},
+                    "fri_answer": _percentiles(lat["fri_answer"]),
+                    "fri_wakeup": _percentiles(lat["fri_wakeup"])},
     }
     return doc
 
@@ -257,8 +264,9 @@ def latency_text(doc: dict[str, Any]) -> str:
     else:
         lines.append("ball: never balanced")
     for key, label in (("frame_to_fri_command", "frame arrival -> FRI command"),
-                       ("fri_answer", "FRI answer turnaround")):
-        v = doc["run"]["latency"][key]
+                       ("fri_answer", "FRI answer turnaround"),
+                       ("fri_wakeup", "FRI thread wake-up (host)")):
+        v = doc["run"]["latency"].get(key, {"n": 0})
         if v["n"]:
             lines.append(f"{label}: p50 {v['p50_ms']:.2f} ms, p99 {v['p99_ms']:.2f} ms, "
                          f"max {v['max_ms']:.2f} ms ({v['n']} samples)")

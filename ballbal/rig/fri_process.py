@@ -60,26 +60,34 @@ _FB_STATUS, _FB_FAULT, _FB_VALID = 16, 17, 18
 _FB_MSR, _FB_SENT, _START_FRAME = slice(20, 32), slice(32, 44), slice(44, 56)
 _START_VALID, _REALTIME, _COUNT = 56, 57, 58
 _CONTROL_WORDS = 64
+#: The tap ring's row: receive and send time, ``cartPos`` sent, arrival time (see FriTap).
+RECV, SEND, CART, ARRIVAL = 0, 1, slice(2, 14), 14
+ROW_WIDTH = 15
 
 
 class _Block:
-    """Views of the shared block: control words (64,), the tap ring (RING, 14), its counter."""
+    """Views of the shared block: control words (64,), the tap ring (RING, 15), its counter."""
 
     def __init__(self, shm: shared_memory.SharedMemory) -> None:
         self.shm = shm
         self.control = np.ndarray((_CONTROL_WORDS,), np.float64, shm.buf, 0)
         self.count = np.ndarray((1,), np.int64, shm.buf, 8 * _COUNT)
-        self.ring = np.ndarray((RING, 14), np.float64, shm.buf, 8 * _CONTROL_WORDS)
+        self.ring = np.ndarray((RING, ROW_WIDTH), np.float64, shm.buf, 8 * _CONTROL_WORDS)
 
     @staticmethod
     def size() -> int:
-        return 8 * (_CONTROL_WORDS + RING * 14)
+        return 8 * (_CONTROL_WORDS + RING * ROW_WIDTH)
 
 
 class FriTap:
     """Wraps the FRI transport inside the FRI thread: stamps and keeps every answer sent.
 
-    Each answer is one row of ``ring`` (size, 14): receive time, send time, ``cartPos`` (12).
+    Each answer is one row of ``ring`` (size, 15): receive time, send time, ``cartPos`` (12),
+    arrival time (columns ``RECV``, ``SEND``, ``CART``, ``ARRIVAL``). The receive time is when
+    the FRI thread got the packet from the socket; the arrival time is when the packet reached
+    the socket (the kernel's receive stamp, moved to ``clock``; NaN where the transport has no
+    stamp). Arrival -> receive is the host's wake-up delay of the FRI thread: milliseconds of it
+    mean the host held a real-time thread up, which no code of ours can answer for.
     ``count`` (1,) counts the rows written; rows below it (mod size) are complete. Both arrays
     may be given, e.g. views of shared memory read by another process.
 
@@ -88,7 +96,7 @@ class FriTap:
     transport : the FRI client's transport (``recv``, ``drain``, ``send``).
     clock : the loop's monotonic clock, s.
     size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
-    ring, count : the (size, 14) float64 ring and the (1,) int64 counter to write into.
+    ring, count : the (size, 15) float64 ring and the (1,) int64 counter to write into.
     on_packet : called (no arguments, in the FRI thread) when datagrams arrived, after their
         receive time is stamped and before the session answers them.
     on_sent : called (no arguments, in the FRI thread) after each answer is sent and stamped.
@@ -100,10 +108,10 @@ class FriTap:
                  on_sent: Callable[[], None] | None = None) -> None:
         self.transport = transport
         self._clock = clock
-        self.ring = np.zeros((size, 14)) if ring is None else ring
+        self.ring = np.zeros((size, ROW_WIDTH)) if ring is None else ring
         self.size = len(self.ring)
         self.count = np.zeros(1, dtype=np.int64) if count is None else count
-        self._received = math.nan
+        self._received = self._arrived = math.nan
         self._on_packet = on_packet
         self._on_sent = on_sent
 
@@ -115,18 +123,21 @@ class FriTap:
     def recv(self, timeout: float | None) -> bytes | None:
         data = self.transport.recv(timeout)
         if data is not None:
-            self._received = self._clock()
-            if self._on_packet is not None:
-                self._on_packet()
+            self._stamp()
         return data
 
     def drain(self) -> Any:
         queued = self.transport.drain()
         if queued:
-            self._received = self._clock()
-            if self._on_packet is not None:
-                self._on_packet()
+            self._stamp()
         return queued
+
+    def _stamp(self) -> None:
+        self._received = self._clock()
+        age = self.transport.received_ago()
+        self._arrived = self._received - age if age is not None else math.nan
+        if self._on_packet is not None:
+            self._on_packet()
 
     @property
     def dropped_foreign(self) -> int:
@@ -139,9 +150,10 @@ class FriTap:
     def send(self, data: bytes | bytearray | memoryview) -> bool:
         ok = self.transport.send(data)
         row = self.ring[int(self.count[0]) % self.size]
-        row[1] = self._clock()
-        row[0] = self._received
-        row[2:] = np.frombuffer(data, "<f4", 12, _CART)
+        row[SEND] = self._clock()
+        row[RECV] = self._received
+        row[CART] = np.frombuffer(data, "<f4", 12, _CART)
+        row[ARRIVAL] = self._arrived
         self.count[0] += 1
         if self._on_sent is not None:
             self._on_sent()
@@ -151,7 +163,7 @@ class FriTap:
         self.transport.close()
 
     def rows(self, start: int) -> tuple[int, np.ndarray]:
-        """(end, rows) of answers ``start .. end - 1``: (k, 14) recv time, send time, cartPos."""
+        """(end, rows) of answers ``start .. end - 1``: (k, 15) rows of the ring."""
         end = self.written
         start = max(start, end - self.size)
         return end, self.ring[np.arange(start, end) % self.size]
@@ -390,8 +402,8 @@ class _RingReader:
 
 
 def turnaround(rows: np.ndarray) -> tuple[float, float]:
-    """p50 and p99 (s) of receive -> send over tap rows (k, 14); NaN without rows."""
+    """p50 and p99 (s) of receive -> send over tap rows (k, 15); NaN without rows."""
     if not len(rows):
         return math.nan, math.nan
-    p50, p99 = np.percentile(rows[:, 1] - rows[:, 0], [50, 99])
+    p50, p99 = np.percentile(rows[:, SEND] - rows[:, RECV], [50, 99])
     return float(p50), float(p99)

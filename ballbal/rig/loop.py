@@ -77,7 +77,8 @@ class FrameReader(Protocol):
 
 
 #: Columns of the FRI journal (``fri.csv``): one row per answer, see ``rig/fri_process.FriTap``.
-FRI_COLUMNS = ("t_recv", "t_send") + tuple(f"cart_{r}{c}" for r in range(3) for c in range(4))
+FRI_COLUMNS = (("t_recv", "t_send") + tuple(f"cart_{r}{c}" for r in range(3) for c in range(4))
+               + ("t_arrival",))
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
 from ballbal.rig.log import Journal, read_events, read_journal, EventLog
-from ballbal.rig.fri_process import FriTap
+from ballbal.rig.fri_process import ARRIVAL, CART, RECV, SEND, FriTap
 from ballbal.rig.loop import FRI_COLUMNS, PoseHistory, RigLoop, journal_columns
 from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
@@ -136,7 +136,8 @@ def test_journal_columns_and_fri_tap(experiment):
         tap.send(answer)
     end, rows = tap.rows(0)
     assert end == 6 and rows.shape == (4, len(FRI_COLUMNS))  # the ring keeps the newest 4
-    assert np.all(rows[:, 1] > rows[:, 0]) and np.allclose(rows[:, 2:], frame)
+    assert np.all(rows[:, SEND] > rows[:, RECV]) and np.allclose(rows[:, CART], frame)
+    assert np.isnan(rows[:, ARRIVAL]).all()  # a memory transport has no kernel stamp
 
 
 def test_pose_history_interpolates_and_holds_the_ends():
@@ -177,20 +178,22 @@ def test_fri_process_relays_targets_feedback_and_answers():
         rng = np.random.default_rng(0)
         for k in range(12):
             time.sleep(0.002 * rng.random())
-            held = fri.tap.rows(fri.tap.written - 1)[1][-1, 2:]
+            held = fri.tap.rows(fri.tap.written - 1)[1][-1, CART]
             assert fri.set_target_pose(HOME + np.array([0.0, 0.0005 * ((k + 1) % 2), 0, 0, 0]))
             handed = time.monotonic()
             time.sleep(0.01)
             rows = fri.tap.rows(fri.tap.written - 20)[1]
-            assert not np.allclose(rows[rows[:, 0] > handed][0, 2:], held, rtol=0, atol=1e-9), k
+            assert not np.allclose(rows[rows[:, RECV] > handed][0, CART], held, rtol=0, atol=1e-9), k
             assert fri.wait_for(lambda f: np.allclose(  # settled: the pose is held again
-                fri.tap.rows(fri.tap.written - 2)[1][0, 2:],
-                fri.tap.rows(fri.tap.written - 2)[1][1, 2:], rtol=0, atol=0), 1.0)
+                fri.tap.rows(fri.tap.written - 2)[1][0, CART],
+                fri.tap.rows(fri.tap.written - 2)[1][1, CART], rtol=0, atol=0), 1.0)
         target = HOME + np.array([0.0, 0.01, 0.0, 0.02, 0.0])
         assert fri.set_target_pose(target) and not fri.set_target_pose(np.full(5, np.nan))
         assert fri.wait_for(lambda f: np.allclose(f.msr_pose, target, atol=5e-4), 2.0)
         end, rows = fri.tap.rows(0)
-        assert end > 200 and np.all(rows[:, 1] >= rows[:, 0])
+        assert end > 200 and np.all(rows[:, SEND] >= rows[:, RECV])
+        wakeup = rows[:, RECV] - rows[:, ARRIVAL]  # the kernel's stamp, on the loop's clock
+        assert np.isfinite(wakeup).all() and np.median(wakeup) < 1e-3 and wakeup.min() > -2e-4
         assert np.isfinite(turnaround(rows)).all()
         stats = fri.statistics()
         assert stats is not None and stats.answered >= end - 5

@@ -219,10 +219,11 @@ def test_a_stall_of_the_krc_is_its_lateness_not_the_clients_miss() -> None:
     client_transport = UdpTransport((LOOPBACK, 0), peer=(LOOPBACK, None))
     krc_transport = UdpTransport((LOOPBACK, 0), peer=client_transport.local_address,
                                  reply_to_sender=False)
-    ticks = [0]
+    ticks, missed = [0], {}
 
     def stall_once(sim: KrcSimulator) -> None:
         ticks[0] += 1
+        missed[ticks[0]] = sim.counts["missed"]
         if ticks[0] == 400:   # MON and PERFECT by then
             time.sleep(0.02)
 
@@ -231,7 +232,8 @@ def test_a_stall_of_the_krc_is_its_lateness_not_the_clients_miss() -> None:
     assert report["worst_tick_late_us"] >= 15_000 and report["late_ticks"] >= 1
     assert report["overruns"] >= 1                   # the grid restarted, no burst of packets
     if report["worst_tick_late_us"] < 40_000:        # (a host that stalls the test as well
-        # may lose answers for real) the answers around the stall are not the client's misses;
-        # a loaded CI host may still delay the client thread elsewhere in the run (counted apart)
-        assert report["missed_near_late_ticks"] == 0, report
+        # may lose answers for real) the answer to the packet sent before the stall, booked in
+        # the two ticks after it, is not a miss; the host's own stalls elsewhere in the run
+        # may cost answers (a loaded CI host did), so only these two ticks are judged
+        assert missed[402] == missed[400], report
     assert report["answered"] >= 0.95 * report["sent"]
