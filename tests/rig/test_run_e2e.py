@@ -7,6 +7,12 @@ together; then a 300 ms camera blackout, which must end in FAULT and a level pla
 command in ``fri.csv`` is checked against the limits, and ``analyze`` must find the rig's
 configured 60 ms vision delay within one frame. A second test kills ``run`` (SIGKILL) and
 interrupts another one (SIGINT) and reads their journals back.
+
+The virtual rig is real time on a host that may not be: a shared virtual machine now and then
+holds up even its highest-priority threads for milliseconds. A run that such a stall spoiled
+(:func:`_host_trouble` says when, from the host stalls the rig and the FRI client record) is
+run once more; a host that spoils both runs skips the tests with the reason, and never passes
+them.
 """
 
 from __future__ import annotations
@@ -46,6 +52,12 @@ RIG_PROCESSES = 4
 COMPILED_AT_REALTIME = "numba kernel was compiled or loaded in the real-time thread"
 
 
+#: Runs tried before the test gives up on a host that stalls real-time threads (each ~40 s).
+ATTEMPTS = 2
+#: A real-time thread of the rig or the FRI client held up this long (s) is a host stall.
+STALL = 1e-3
+
+
 @pytest.fixture(scope="module")
 def e2e_run(tmp_path_factory):
     if (os.cpu_count() or 1) < RIG_PROCESSES and not realtime_permitted():
@@ -55,6 +67,25 @@ def e2e_run(tmp_path_factory):
                     "below runs everywhere)")
     compiled_before = compiles_at_realtime()
     root = tmp_path_factory.mktemp("e2e")
+    troubles = []
+    for attempt in range(1, ATTEMPTS + 1):
+        run = _run_once(root / f"attempt-{attempt}")
+        trouble = _host_trouble(*run)
+        if trouble is None:
+            break
+        troubles.append(f"run {attempt}: {trouble}")
+        print(f"e2e {troubles[-1]}")
+    else:
+        pytest.skip(f"the host could not keep real time (load average {os.getloadavg()[0]:.1f})"
+                    f", the loop cannot be judged: {'; '.join(troubles)}")
+    outcome, steps, events, caught = run
+    caught["compiled_at_realtime"] = compiles_at_realtime() - compiled_before  # the loop thread
+    caught["retried_for"] = troubles
+    return run
+
+
+def _run_once(root):
+    root.mkdir()
     experiment = root / "e2e.yaml"
     experiment.write_text(EXPERIMENT)
     rig = {}
@@ -82,10 +113,58 @@ def e2e_run(tmp_path_factory):
                           on_rig_ready=lambda handle: rig.update(handle=handle))
     steps = read_journal(outcome.directory / "journal.csv")
     events = read_events(outcome.directory / "events.jsonl")
-    _require_a_real_time_rig(steps, events)
-    caught["compiled_at_realtime"] = compiles_at_realtime() - compiled_before  # the loop thread
     caught["rig_output"] = rig["handle"].output  # the rig's and its cameras' log lines
+    caught["host_stalls"] = _host_stalls(outcome.directory, events)
     return outcome, steps, events, caught
+
+
+def _host_stalls(directory, events):
+    """Times (s) when the host held up a real-time thread waiting for its moment by more than
+    :data:`STALL`: the simulated KRC's late ticks (the highest priority of all), and the FRI
+    client thread's wake-ups, from a packet's arrival at its socket (the kernel's stamp) to
+    its receive. Neither thread was busy then: only the host can hold them up."""
+    rig = [e for e in events if e["kind"] == "end"][0]["rig"]
+    krc = [t for t, late in rig["krc_late_at"] if late > STALL]
+    fri = read_journal(directory / "fri.csv")
+    woken = fri["t_recv"].to_numpy(float)
+    late = woken - fri["t_arrival"].to_numpy(float) > STALL
+    return np.sort(np.concatenate([krc, woken[late]]))
+
+
+def _near(stalls, t, before):
+    """Whether a host stall came in the ``before`` s up to time t."""
+    return bool(((stalls <= t) & (stalls > t - before)).any())
+
+
+def _host_trouble(outcome, steps, events, caught):
+    """Why the host, not ballbal, made this run unfit to judge, or None.
+
+    The rig itself could not keep real time (under 90 % of its 50 Hz frames published, or its
+    KRC's cycle jitter p99 over 1 ms: then frames come late and ticks late, whatever the loop
+    does), or the supervisor left BALANCE before the scheduled blackout for a cause that a
+    stall of the host explains: the FRI quality fell within 0.5 s after a host stall (the
+    answers lost in it), or vision was lost while the rig's cameras captured nothing (a gap in
+    the frames' capture times). Any other fault is the loop's and fails the tests.
+    """
+    rig = [e for e in events if e["kind"] == "end"][0]["rig"]
+    seconds = steps["t"].iloc[-1] - steps["t"].iloc[0]
+    published = rig["camera_counts"]["published"] / (50.0 * seconds)
+    jitter = rig["cycle_jitter"]["p99"]
+    if published < 0.9 or jitter > 1e-3:
+        return (f"the virtual rig published {published:.0%} of its frames, KRC cycle jitter "
+                f"p99 {1e3 * jitter:.2f} ms")
+    stalls, until = caught["host_stalls"], caught.get("blackout_at", np.inf)
+    captured = steps["t_capture"].dropna().to_numpy(float)
+    for e in events:
+        if e["kind"] != "transition" or e["to"] != "FAULT" or e["t"] >= until:
+            continue
+        if e["cause"].startswith("FRI quality") and _near(stalls, e["t"], 0.5):
+            return f"{e['cause']} at {e['t']:.2f} s, after a host stall"
+        window = captured[(captured > e["t"] - 1.0) & (captured <= e["t"])]
+        if e["cause"].startswith("vision lost") and (
+                window.size < 2 or np.diff(window).max() > 0.1):
+            return f"{e['cause']} at {e['t']:.2f} s, the rig's cameras stalled"
+    return None
 
 
 def test_the_rig_threads_got_the_priorities_asked_for(e2e_run):
@@ -102,21 +181,6 @@ def test_no_kernel_was_compiled_at_real_time_priority(e2e_run):
     outcome, steps, events, caught = e2e_run
     assert caught["compiled_at_realtime"] == 0
     assert not [line for line in caught["rig_output"] if COMPILED_AT_REALTIME in line]
-
-
-def _require_a_real_time_rig(steps, events):
-    """Skip (never pass) when the virtual rig itself could not keep real time on this host:
-    then its frames come late or not at all and its KRC ticks late, whatever the loop does.
-    The rig's own counters decide: at least 90 % of the 50 Hz frames published, KRC cycle
-    jitter p99 below 1 ms."""
-    rig = [e for e in events if e["kind"] == "end"][0]["rig"]
-    seconds = steps["t"].iloc[-1] - steps["t"].iloc[0]
-    published = rig["camera_counts"]["published"] / (50.0 * seconds)
-    jitter = rig["cycle_jitter"]["p99"]
-    if published < 0.9 or jitter > 1e-3:
-        pytest.skip(f"the virtual rig could not keep real time here (published {published:.0%}"
-                    f" of its frames, KRC cycle jitter p99 {1e3 * jitter:.2f} ms, load "
-                    f"average {os.getloadavg()[0]:.1f}): the loop cannot be judged")
 
 
 def test_catch_hold_and_step(e2e_run):
@@ -136,17 +200,16 @@ def test_catch_hold_and_step(e2e_run):
     nominal = steps[(steps["t"] > catch) & (steps["t"] < caught["faults_at"])]
     end = [e for e in events if e["kind"] == "end"][0]
     # PERFECT but for the host: a shared 2-core VM now and then holds up even the simulated
-    # KRC, the highest priority of all (its own late ticks, in the rig's status), and the FRI
-    # thread with it; the answers lost in such a stall grade the link OK for the 100-packet
+    # KRC, the highest priority of all, or the FRI thread waiting for a packet (both seen
+    # as host stalls); the answers lost in such a stall grade the link OK for the 100-packet
     # window after it. Never below OK; PERFECT in >= 99 % of the steps even counting the dips
-    # that no KRC late tick explains (a full test run on 2 cores saw 8 of 1325 such steps once,
-    # the FRI thread itself held up).
-    stalls = np.array([t for t, late in end["rig"]["krc_late_at"]])
+    # that no host stall explains.
+    stalls = caught["host_stalls"]
     below = nominal[nominal["fri_quality"] < 3]
-    unexplained = [t for t in below["t"] if not ((stalls <= t) & (stalls > t - 0.25)).any()]
+    unexplained = [t for t in below["t"] if not _near(stalls, t, 0.25)]
     print(f"FRI quality below PERFECT in {len(below)} of {len(nominal)} steps, "
-          f"{len(unexplained)} of them not within 0.25 s after one of the KRC's {len(stalls)} "
-          f"late ticks (host stalls)")
+          f"{len(unexplained)} of them not within 0.25 s after one of {len(stalls)} host "
+          f"stalls; runs retried: {caught['retried_for']}")
     assert (nominal["fri_quality"] >= 2).all(), below["fri_quality"]
     assert len(unexplained) <= 0.01 * len(nominal), below["fri_quality"]
     assert end["rig"]["krc_faults"] == []  # no interpolation error, no limit, no quality fault
