@@ -141,10 +141,10 @@ def _host_trouble(outcome, steps, events, caught):
 
     The rig itself could not keep real time (under 90 % of its 50 Hz frames published, or its
     KRC's cycle jitter p99 over 1 ms: then frames come late and ticks late, whatever the loop
-    does), or the supervisor left BALANCE before the scheduled blackout for a cause that a
-    stall of the host explains: the FRI quality fell within 0.5 s after a host stall (the
-    answers lost in it), or vision was lost while the rig's cameras captured nothing (a gap in
-    the frames' capture times). Any other fault is the loop's and fails the tests.
+    does); or the FRI quality fell below OK within 0.5 s after a host stall (the answers lost
+    in it: the supervisor faults, or the KRC leaves command mode before the catch); or the
+    supervisor lost vision before the scheduled blackout while the rig's cameras captured
+    nothing (a gap in the frames' capture times). Any other fault is the loop's and fails.
     """
     rig = [e for e in events if e["kind"] == "end"][0]["rig"]
     seconds = steps["t"].iloc[-1] - steps["t"].iloc[0]
@@ -153,17 +153,19 @@ def _host_trouble(outcome, steps, events, caught):
     if published < 0.9 or jitter > 1e-3:
         return (f"the virtual rig published {published:.0%} of its frames, KRC cycle jitter "
                 f"p99 {1e3 * jitter:.2f} ms")
-    stalls, until = caught["host_stalls"], caught.get("blackout_at", np.inf)
+    stalls = caught["host_stalls"]
+    for t, quality in steps.loc[steps["fri_quality"] < 2, ["t", "fri_quality"]].to_numpy():
+        if _near(stalls, t, 0.5):
+            return (f"FRI quality {quality:.0f} at {t:.2f} s, after one of {len(stalls)} host "
+                    f"stalls (worst KRC tick {1e-3 * rig['krc_timing']['worst_tick_late_us']:.1f}"
+                    f" ms late)")
     captured = steps["t_capture"].dropna().to_numpy(float)
     for e in events:
-        if e["kind"] != "transition" or e["to"] != "FAULT" or e["t"] >= until:
-            continue
-        if e["cause"].startswith("FRI quality") and _near(stalls, e["t"], 0.5):
-            return f"{e['cause']} at {e['t']:.2f} s, after a host stall"
-        window = captured[(captured > e["t"] - 1.0) & (captured <= e["t"])]
-        if e["cause"].startswith("vision lost") and (
-                window.size < 2 or np.diff(window).max() > 0.1):
-            return f"{e['cause']} at {e['t']:.2f} s, the rig's cameras stalled"
+        if (e["kind"] == "transition" and e["cause"].startswith("vision lost")
+                and e["t"] < caught.get("blackout_at", np.inf)):
+            window = captured[(captured > e["t"] - 1.0) & (captured <= e["t"])]
+            if window.size < 2 or np.diff(window).max() > 0.1:
+                return f"{e['cause']} at {e['t']:.2f} s, the rig's cameras stalled"
     return None
 
 
