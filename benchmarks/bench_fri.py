@@ -5,7 +5,9 @@
    in a circle, while another process (or thread, ``--load thread``) keeps a core busy with
    image-processing work (Bayer demosaicing, blur, HSV threshold, moments on 659 x 493 frames).
    Prints receive -> send p50 / p99 / max, the answers the client missed (target: p99 <= 1 ms,
-   0 missed) and, apart from them, the simulated KRC's own late ticks (its stalls: a packet it
+   0 missed), the FRI thread's wake-up delays (a packet's arrival at the socket, the kernel's
+   stamp, to its receive: the host's scheduling delay of a waiting real-time thread) with the
+   packets skipped after the host held it up, and, apart from them, the simulated KRC's own late ticks (its stalls: a packet it
    sent late still gives the client a full cycle, and an answer is booked when it reached the
    KRC's socket, not when the KRC got round to reading it), and which of the KRC, the FRI
    thread and the controller thread got the real-time priority they asked for
@@ -157,6 +159,12 @@ def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
           f"tick lateness={counts.get('worst_tick_late_us')} us; of the client's misses "
           f"{counts.get('missed_near_late_ticks')} fell within 2 cycles after such a late tick "
           f"(the host held up the KRC too)")
+    print(f"  FRI thread's wake-up (a packet's arrival at its socket -> received; the host's "
+          f"scheduling delay of the waiting thread): p50={stats.wakeup_p50 * 1e6:.0f} us "
+          f"p99={stats.wakeup_p99 * 1e6:.0f} us max={stats.wakeup_max * 1e6:.0f} us; held up "
+          f"> {ClientConfig().held_up_after * 1e3:g} ms: {stats.held_up} times, and the "
+          f"{stats.held_up_stale} packets that queued up meanwhile were skipped for the newest "
+          f"(answers the KRC missed through the host)")
     print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
           f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")

@@ -139,6 +139,9 @@ class FriTap:
         if self._on_packet is not None:
             self._on_packet()
 
+    def received_ago(self) -> float | None:
+        return self.transport.received_ago()
+
     @property
     def dropped_foreign(self) -> int:
         return self.transport.dropped_foreign

@@ -99,7 +99,9 @@ class ClientConfig:
     cart_stiffness : (6,) N/m, Nm/rad, order X Y Z, Rz Ry Rx.
     cart_damping : (6,) normalised damping.
     max_sample_time : s, the largest ``desiredCmdSampleTime`` accepted.
-    turnaround_window : number of turnaround samples kept for the percentiles.
+    turnaround_window : number of turnaround (and wake-up) samples kept for the percentiles.
+    held_up_after : s from a packet's arrival at the socket to the FRI thread receiving it
+        beyond which the host held the waiting thread up (counted, see ``Statistics``).
     """
 
     limits: lim.CartesianLimits = lim.CartesianLimits()
@@ -109,9 +111,10 @@ class ClientConfig:
     cart_damping: tuple[float, ...] = (0.7,) * 6
     max_sample_time: float = 0.1
     turnaround_window: int = 1 << 16
+    held_up_after: float = 1e-3
 
     def __post_init__(self) -> None:
-        for name in ("ramp_time", "controller_timeout", "max_sample_time"):
+        for name in ("ramp_time", "controller_timeout", "max_sample_time", "held_up_after"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
@@ -152,8 +155,13 @@ class Feedback:
 class Statistics:
     """Counters since the session began; turnaround percentiles over the last window (s).
 
-    ``realtime``: the FRI thread runs at the SCHED_FIFO priority it asked for (set by
-    :class:`FriClient`; False for a bare session)."""
+    ``wakeup_*``: from a packet's arrival at the socket (the kernel's receive stamp) to the FRI
+    thread receiving it, over the same window (NaN where the transport has no stamp). The
+    thread was waiting for the packet, so this is the host's scheduling delay: ``held_up``
+    counts the wake-ups later than ``ClientConfig.held_up_after``, ``held_up_stale`` the
+    packets that queued up meanwhile and were skipped for the newest (each one an answer the
+    KRC misses, through no code of ours). ``realtime``: the FRI thread runs at the SCHED_FIFO
+    priority it asked for (set by :class:`FriClient`; False for a bare session)."""
 
     received: int
     answered: int
@@ -173,6 +181,11 @@ class Statistics:
     turnaround_max: float
     krc_answer_rate: float
     krc_miss_counter: int
+    wakeup_p50: float = math.nan
+    wakeup_p99: float = math.nan
+    wakeup_max: float = math.nan
+    held_up: int = 0
+    held_up_stale: int = 0
     dropped_foreign: int = 0
     send_errors: int = 0
     realtime: bool = False
@@ -235,9 +248,11 @@ class FriSession:
         self._sent = np.zeros(48, dtype=np.uint8)
         self._turnaround = np.full(config.turnaround_window, np.nan)
         self._n_turnaround = 0
+        self._wakeup = np.full(config.turnaround_window, np.nan)
+        self._n_wakeup = 0
         self._counts = dict.fromkeys(
             ("received", "answered", "rejected", "missed_sequence", "stale", "late",
-             "rejected_targets", "entries", "refused", "lost"), 0)
+             "rejected_targets", "entries", "refused", "lost", "held_up", "held_up_stale"), 0)
         self._rejected_by_field: dict[str, int] = {}
         self._shaped = dict.fromkeys((v.name for v in _VIOLATION_NAMES), 0)
         self._quality = dict.fromkeys((q.name for q in fp.FriQuality), 0)
@@ -295,6 +310,15 @@ class FriSession:
         """Record one receive -> send time (called by the thread that owns the socket)."""
         self._turnaround[self._n_turnaround % self._turnaround.size] = seconds
         self._n_turnaround += 1
+
+    def record_wakeup(self, seconds: float, stale: int) -> None:
+        """Record one arrival -> receive time and the valid packets skipped for a newer one
+        at that wake-up (called by the thread that owns the socket)."""
+        self._wakeup[self._n_wakeup % self._wakeup.size] = seconds
+        self._n_wakeup += 1
+        if seconds > self.config.held_up_after:
+            self._counts["held_up"] += 1
+            self._counts["held_up_stale"] += stale
 
     def count_stale(self, n: int) -> None:
         """Count valid measurement packets skipped because a newer one was queued."""
@@ -444,13 +468,14 @@ class FriSession:
             c = dict(self._counts)
             n = min(self._n_turnaround, self._turnaround.size)
             turn = self._turnaround[:n].copy()
+            woken = self._wakeup[:min(self._n_wakeup, self._wakeup.size)].copy()
             data = self._latest
         rate, misses = math.nan, 0
         if data is not None:
             rate = _F32.unpack_from(data, _O["intf.answer_rate"])[0]
             misses = struct.unpack_from("<I", data, _O["intf.miss_counter"])[0]
-        p50, p99, worst = (np.percentile(turn, [50, 99]).tolist() + [turn.max()]) if n else (
-            math.nan, math.nan, math.nan)
+        p50, p99, worst = _percentiles(turn)
+        wake50, wake99, wake_max = _percentiles(woken)
         return Statistics(
             received=c["received"], answered=c["answered"], rejected=c["rejected"],
             rejected_by_field=dict(self._rejected_by_field),
@@ -459,7 +484,17 @@ class FriSession:
             shaped=dict(self._shaped), command_entries=c["entries"],
             entries_refused=c["refused"], command_mode_lost=c["lost"],
             quality_seen=dict(self._quality), turnaround_p50=p50, turnaround_p99=p99,
-            turnaround_max=float(worst), krc_answer_rate=rate, krc_miss_counter=misses)
+            turnaround_max=worst, krc_answer_rate=rate, krc_miss_counter=misses,
+            wakeup_p50=wake50, wakeup_p99=wake99, wakeup_max=wake_max, held_up=c["held_up"],
+            held_up_stale=c["held_up_stale"])
+
+
+def _percentiles(values: np.ndarray) -> tuple[float, float, float]:
+    """p50, p99 and max of ``values`` (NaN for none)."""
+    if not values.size:
+        return math.nan, math.nan, math.nan
+    p50, p99 = np.percentile(values, [50, 99])
+    return float(p50), float(p99), float(values.max())
 
 
 def _rotvec(w: np.ndarray) -> np.ndarray:
@@ -543,20 +578,26 @@ class FriClient:
 
     def _serve(self) -> None:
         session, transport, clock = self.session, self.transport, self._clock
+        received_ago = getattr(transport, "received_ago", lambda: None)
         while not self._stop.is_set():
             data = transport.recv(0.05)
             if data is None:
                 continue
             t0 = clock()
+            woken = received_ago()  # the oldest queued packet's age: the wake-up delay
             queued = transport.drain()
+            stale = 0
             if queued:  # answer the newest valid packet; older valid ones are stale
                 valid = [d for d in (data, *queued) if session.screen(d)]
                 if not valid:
                     continue
-                session.count_stale(len(valid) - 1)
+                stale = len(valid) - 1
+                session.count_stale(stale)
                 answer = session.receive(valid[-1], t0, screened=True)
             else:
                 answer = session.receive(data, t0)
+            if woken is not None:
+                session.record_wakeup(woken, stale)
             if answer is not None:
                 transport.send(answer)
                 session.record_turnaround(clock() - t0)

@@ -285,3 +285,51 @@ def test_feedback_reports_the_krl_slots_and_the_measured_pose() -> None:
     assert feedback.quality == 2 and feedback.state == 1 and not feedback.commanding
     np.testing.assert_allclose(feedback.msr_pose, [0.5, 0.0, 0.375, 0.0, 0.0], atol=1e-7)
     np.testing.assert_allclose(feedback.sent_frame, HOME, atol=1e-7)
+
+
+def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_packets_counted():
+    """Wake-ups are timed from the packet's arrival at the socket: one on time, one after the
+    host held the thread up 5 ms while three packets queued (the newest answered, two skipped:
+    answers the KRC misses through the host, counted as such)."""
+    import threading
+
+    from ballbal.robot.fri_client import FriClient
+    from ballbal.robot.transport import memory_pair
+
+    class HeldUp:
+        """The client's transport; ``go`` lets the FRI thread take what is queued."""
+        dropped_foreign = send_errors = 0
+
+        def __init__(self, inner) -> None:
+            self.inner, self.go, self.age = inner, threading.Event(), 0.0
+
+        def recv(self, timeout):
+            if not self.go.wait(timeout):
+                return None
+            self.go.clear()
+            return self.inner.recv(0.0)
+
+        def drain(self):
+            return self.inner.drain()
+
+        def send(self, data):
+            return self.inner.send(data)
+
+        def received_ago(self):
+            return self.age
+
+    krc, pc = memory_pair()
+    transport = HeldUp(pc)
+    with FriClient(transport) as client:
+        for seqs, age in (((0,), 2e-4), ((1, 2, 3), 5e-3)):
+            for seq in seqs:
+                krc.send(measurement(seq))
+            transport.age = age
+            transport.go.set()
+            answer = krc.recv(1.0)
+            assert answer is not None and struct.unpack_from("<H", answer, 2)[0] == seqs[-1]
+            assert krc.recv(0.05) is None  # one answer per wake-up
+        stats = client.statistics()
+    assert stats.answered == 2 and stats.stale == 2
+    assert stats.held_up == 1 and stats.held_up_stale == 2
+    assert stats.wakeup_max == pytest.approx(5e-3) and stats.wakeup_p50 == pytest.approx(2.6e-3)
