@@ -51,6 +51,7 @@ from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
 from ballbal.rig.settings import RigSettings
 from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
+from ballbal.robot.fri_client import KrcFault
 from ballbal.vision.detect import find_ball
 from ballbal.vision.triangulate import Quality, to_plate, triangulate
 
@@ -230,6 +231,10 @@ class RigLoop:
         self._late = (experiment.delay.ball_frames + 1.0) * self.period
         self._frame_index: int | None = None  # camera index of the last frame processed
         self._quality_ok_at = -math.inf  # when the FRI quality was last OK or better
+        self._was_commanding = False
+        #: Why the KRC left command mode under the loop (None while it commands or never did):
+        #: the robot then holds its pose on its own, and ``drive`` ends the run.
+        self.command_lost: str | None = None
         self.last: dict[str, Any] = {}
 
     # -- pieces ---------------------------------------------------------------------------------
@@ -281,6 +286,17 @@ class RigLoop:
         broken &= lim.Violation.WORKSPACE | lim.Violation.TILT | lim.Violation.YAW
         return bin(int(broken)).count("1")
 
+    def _lose_command_mode(self, t: float, feedback: Any) -> None:
+        fault = getattr(feedback, "fault", 0) if feedback is not None else 0
+        try:
+            name = KrcFault(fault).name
+        except ValueError:
+            name = str(fault)
+        self.command_lost = f"the KRC left command mode (fault {name}); the robot holds its pose"
+        if self.events is not None:
+            self.events.note(t, "command mode lost", fault=name,
+                             quality=int(feedback.quality) if feedback is not None else None)
+
     # -- one step -------------------------------------------------------------------------------
 
     def step(self, frame: StereoFrameLike | None, t: float | None = None) -> State:
@@ -290,6 +306,9 @@ class RigLoop:
         feedback = self.fri.feedback()
         commanding = bool(feedback is not None and feedback.commanding)
         quality = int(feedback.quality) if commanding else 0
+        if self._was_commanding and not commanding and self.command_lost is None:
+            self._lose_command_mode(t, feedback)
+        self._was_commanding = commanding
         if quality >= FRI_QUALITY_OK:
             self._quality_ok_at = t
         dip = commanding and t - self._quality_ok_at < self.settings.fri_quality_persistence

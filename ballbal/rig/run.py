@@ -59,7 +59,9 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
           clock: Callable[[], float] = time.monotonic) -> DriveResult:
     """Run ``loop`` (a :class:`~ballbal.rig.loop.RigLoop`) on ``reader``'s frames for
     ``duration`` s or until ``should_stop()``, then level the plate (supervisor stop) and
-    return once it is STOPPED (or after ``stop_timeout``).
+    return once it is STOPPED (or after ``stop_timeout``). If the KRC leaves command mode
+    under the loop (its own safety stop: lost answers, a limit, an interpolation error), the
+    run ends at once with that reason: the robot holds its pose, nothing can level the plate.
 
     Each iteration takes the newest frame (older unread ones are skipped: they would only add
     latency), or steps without one when none came within ``settings.frame_timeout``; then
@@ -85,6 +87,8 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
         if on_step is not None:
             on_step(loop)
         now = clock()
+        if loop.command_lost is not None:  # nothing to level with: the KRC holds the robot
+            return DriveResult(loop.steps, now - start, False, loop.command_lost)
         if stopping_since is None and (now - start >= duration or should_stop()):
             if now - start < duration:
                 reason = "stop requested"

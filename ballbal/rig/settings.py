@@ -115,8 +115,11 @@ class RigSettings:
         (about 1.5 frames: a lost frame must count as one for the supervisor).
     status_rate_hz : refresh rate of the live status line.
     fri_quality_persistence : s for which the FRI quality must stay below OK before the
-        supervisor hears of it (the KRC grades the last 100 packets: with 1 % packet loss a
-        window with 5 misses, BAD, comes every few seconds and passes within milliseconds).
+        supervisor hears of it. The KRC grades the last 100 packets (0.2 s at 2 ms): one burst
+        of lost answers (a PC held up for 10 ms, or 1 % packet loss putting 5 misses in one
+        window) grades BAD for up to that window and then passes. Longer than the window, the
+        supervisor faults only when answers keep getting lost; the KRC itself still leaves
+        command mode after 10 answers missed in a row.
     """
 
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
@@ -127,7 +130,7 @@ class RigSettings:
     home_pose: tuple[float, float, float, float, float] | None = None
     frame_timeout: float = 0.03
     status_rate_hz: float = 5.0
-    fri_quality_persistence: float = 0.1
+    fri_quality_persistence: float = 0.25
 
     def __post_init__(self) -> None:
         _positive("frame_timeout", self.frame_timeout)

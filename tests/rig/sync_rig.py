@@ -83,6 +83,7 @@ class SyncRig:
             self.x[BALL_POS] = ball
         self.delay = delay
         self.packet_loss = 0.0
+        self.stalls: list[tuple[float, float]] = []  # (from, to) s: the PC answers nothing
         self.dropout_rate = 0.0
         self.blackout: tuple[float, float] | None = None
         self._frames: deque[Frame] = deque()
@@ -101,7 +102,8 @@ class SyncRig:
         """One FRI cycle of 2 ms."""
         self.t += CYCLE
         packet = self.krc.tick(self.t)
-        if packet is not None and self.rng.random() >= self.packet_loss:
+        stalled = any(start <= self.t < end for start, end in self.stalls)
+        if packet is not None and self.rng.random() >= self.packet_loss and not stalled:
             answer = self.session.receive(packet, self.t)
             if answer is not None:
                 self.sent.append((self.t, np.frombuffer(bytes(answer), "<f4", 12, 172)

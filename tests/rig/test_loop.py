@@ -18,7 +18,7 @@ from ballbal.rig.loop import FRI_COLUMNS, PoseHistory, RigLoop, journal_columns
 from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig
+from ballbal.robot.fri_client import ClientConfig, KrcFault
 from ballbal.robot.transport import memory_pair
 
 from sync_rig import CYCLE, HOME, FakeVision, RigReader, SyncRig, start_commanding
@@ -111,6 +111,56 @@ def test_dropouts_outliers_and_packet_loss_keep_the_ball_on(experiment, design, 
     assert loop.counts["rejected"] > 3  # the outliers were seen and gated
     assert (rows["ball_status"] == "absent").sum() > 20  # dropped frames
     assert rig.krc.faults == []
+
+
+def test_one_burst_of_lost_answers_does_not_fault_the_balance(experiment, design, tmp_path):
+    """The PC held up 12 ms answers nothing for 6 cycles: the KRC grades BAD for its 100-packet
+    window and stays in command mode; the supervisor, told of a quality below OK only once it
+    lasts longer than that window, keeps balancing."""
+    def stall(rig):
+        rig.stalls = [(3.0, 3.012)]
+
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 5.0, setup=stall)
+    assert (rows["fri_quality"] < 2).any()  # the dip happened
+    states = [e["to"] for e in events if e["kind"] == "transition"]
+    assert states[0] == "BALANCE" and "FAULT" not in states
+    assert rig.krc.faults == [] and loop.command_lost is None and result.reason == (
+        "duration reached")
+
+
+def test_answers_that_keep_getting_lost_fault_the_balance(experiment, design, tmp_path):
+    """From 3 s on, 8 % of the answers are lost: the quality stays BAD past the KRC's window,
+    and the supervisor faults on it (the KRC, never 10 missed in a row, stays in command)."""
+    def lossy(loop):
+        if loop.last["t"] > 3.0:
+            rig.packet_loss = 0.08
+
+    rig = None
+
+    def keep(r):
+        nonlocal rig
+        rig = r
+
+    rig_, loop, result, rows, events = run(experiment, design, tmp_path, 5.0, setup=keep,
+                                           on_step=lossy)
+    faults = [e for e in events if e["kind"] == "transition" and e["to"] == "FAULT"]
+    assert faults and faults[0]["cause"].startswith("FRI quality")
+    assert 3.25 < faults[0]["t"] < 4.0 and loop.command_lost is None
+
+
+def test_the_krc_leaving_command_mode_ends_the_run(experiment, design, tmp_path):
+    """40 ms without answers: the KRC leaves command mode (10 missed in a row) and holds the
+    robot; the run ends at once with the KRC's reason, journaled."""
+    def stall(rig):
+        rig.stalls = [(3.0, 3.04)]
+
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 6.0, setup=stall)
+    assert [fault for _, fault in rig.krc.faults] == [KrcFault.QUALITY]
+    assert result.reason == loop.command_lost and "fault QUALITY" in result.reason
+    assert not result.stopped_cleanly and result.duration < 4.0
+    (lost,) = [e for e in events if e.get("message") == "command mode lost"]
+    assert lost["fault"] == "QUALITY" and 3.0 < lost["t"] < 3.2
+    assert rows["commanding"].iloc[-1] == 0 and (rows["commanding"] == 1).sum() > 100
 
 
 def test_no_ball_keeps_the_plate_home(experiment, design, tmp_path):
