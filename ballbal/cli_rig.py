@@ -52,8 +52,10 @@ def register(app: typer.Typer) -> None:
         except KeyboardInterrupt:  # before the loop ran: nothing was commanded yet
             print("error: interrupted while starting the run", file=sys.stderr)
             raise typer.Exit(code=130) from None
-        ending = "plate levelled" if outcome.stopped_cleanly else "NOT levelled in time"
-        print(f"run ended ({outcome.reason}, {ending}); wrote {outcome.directory}")
+        ending = "plate levelled" if outcome.stopped_cleanly else "plate NOT levelled"
+        print(f"run ended ({outcome.reason}; {ending}); wrote {outcome.directory}")
+        if not outcome.stopped_cleanly:
+            raise typer.Exit(code=1)
 
     @app.command()
     @report_user_errors

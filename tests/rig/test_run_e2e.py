@@ -286,6 +286,20 @@ def _journal(root, name, timeout):
     raise AssertionError(f"no journal of {name} after {timeout} s")
 
 
+def _ended_by_a_host_stall(run_dir):
+    """Why a run ended by itself, when the KRC left command mode after the host held the FRI
+    thread up (for more than :data:`STALL` five times over, its own statistics say): ten
+    answers missed in a row, whatever the code does. None otherwise."""
+    ends = [e for e in read_events(run_dir / "events.jsonl") if e["kind"] == "end"]
+    if not ends or not ends[0]["reason"].startswith("the KRC left command mode"):
+        return None
+    fri = ends[0]["fri"] or {}
+    held = np.nanmax([fri.get("wakeup_max", np.nan), fri.get("turnaround_max", np.nan), 0.0])
+    if held <= 5 * STALL:
+        return None
+    return f"{ends[0]['reason']}: the host held the FRI thread up {1e3 * held:.0f} ms"
+
+
 def test_kill_loses_at_most_a_second_and_ctrl_c_levels(tmp_path):
     # one after the other: on a fresh machine the first run compiles the kernels (a minute or
     # more on 2 cores); two runs compiling side by side did not journal within 90 s
@@ -304,6 +318,10 @@ def test_kill_loses_at_most_a_second_and_ctrl_c_levels(tmp_path):
         for process in (killed, interrupted):
             if process is not None and process.poll() is None:
                 process.kill()
+    for journal in (killed_journal, interrupted_journal):
+        excuse = _ended_by_a_host_stall(journal.parent)
+        if excuse is not None:
+            pytest.skip(f"{journal.parent.name} ended before its signal: {excuse}")
     rows = read_journal(killed_journal)
     assert rows.attrs["dropped_lines"] <= 1 and rows["t"].notna().all()
     assert rows["t"].iloc[-1] >= kill_time - 1.0  # the journal reaches to within 1 s of the kill
