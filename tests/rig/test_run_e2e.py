@@ -275,12 +275,15 @@ def _start(root, name):
                             text=True)
 
 
-def _journal(root, name, timeout):
+def _journal(root, name, timeout, process):
+    """The journal of run ``name`` once it spans 3 s, or as it is if the run ended first."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         found = sorted((root / "runs").glob(f"{name}-*/journal.csv"))
         rows = read_journal(found[0]) if found else None
         if rows is not None and len(rows) > 10 and rows["t"].iloc[-1] - rows["t"].iloc[0] > 3:
+            return found[0]
+        if process.poll() is not None and found:
             return found[0]
         time.sleep(0.2)
     raise AssertionError(f"no journal of {name} after {timeout} s")
@@ -300,31 +303,43 @@ def _ended_by_a_host_stall(run_dir):
     return f"{ends[0]['reason']}: the host held the FRI thread up {1e3 * held:.0f} ms"
 
 
+def _skip_if_ended_by_a_host_stall(journal):
+    excuse = _ended_by_a_host_stall(journal.parent)
+    if excuse is not None:
+        pytest.skip(f"{journal.parent.name} ended before its signal: {excuse}")
+
+
+def _stop(process):
+    if process.poll() is None:
+        process.kill()
+        process.wait(10)
+
+
 def test_kill_loses_at_most_a_second_and_ctrl_c_levels(tmp_path):
-    # one after the other: on a fresh machine the first run compiles the kernels (a minute or
-    # more on 2 cores); two runs compiling side by side did not journal within 90 s
+    # one run at a time: on a fresh machine the first one compiles the kernels (a minute or
+    # more on 2 cores), and two virtual rigs side by side overload 2 cores (a KRC left command
+    # mode for the answers they cost)
     killed = _start(tmp_path, "killed")
-    interrupted = None
     try:
-        killed_journal = _journal(tmp_path, "killed", 300)
-        interrupted = _start(tmp_path, "interrupted")
-        interrupted_journal = _journal(tmp_path, "interrupted", 60)
+        killed_journal = _journal(tmp_path, "killed", 300, killed)
         kill_time = time.monotonic()
         os.kill(killed.pid, signal.SIGKILL)
-        interrupted.send_signal(signal.SIGINT)
         killed.wait(10)
-        output = interrupted.communicate(timeout=30)[0]
     finally:
-        for process in (killed, interrupted):
-            if process is not None and process.poll() is None:
-                process.kill()
-    for journal in (killed_journal, interrupted_journal):
-        excuse = _ended_by_a_host_stall(journal.parent)
-        if excuse is not None:
-            pytest.skip(f"{journal.parent.name} ended before its signal: {excuse}")
+        _stop(killed)
+    _skip_if_ended_by_a_host_stall(killed_journal)
     rows = read_journal(killed_journal)
     assert rows.attrs["dropped_lines"] <= 1 and rows["t"].notna().all()
     assert rows["t"].iloc[-1] >= kill_time - 1.0  # the journal reaches to within 1 s of the kill
+    time.sleep(1.0)  # the killed run's rig notices its parent gone and stops
+    interrupted = _start(tmp_path, "interrupted")
+    try:
+        interrupted_journal = _journal(tmp_path, "interrupted", 60, interrupted)
+        interrupted.send_signal(signal.SIGINT)
+        output = interrupted.communicate(timeout=30)[0]
+    finally:
+        _stop(interrupted)
+    _skip_if_ended_by_a_host_stall(interrupted_journal)
     assert interrupted.returncode == 0, output
     events = read_events(interrupted_journal.parent / "events.jsonl")
     assert any(e.get("cause") == "stop requested" for e in events)
