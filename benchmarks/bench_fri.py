@@ -162,9 +162,10 @@ def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
     print(f"  FRI thread's wake-up (a packet's arrival at its socket -> received; the host's "
           f"scheduling delay of the waiting thread): p50={stats.wakeup_p50 * 1e6:.0f} us "
           f"p99={stats.wakeup_p99 * 1e6:.0f} us max={stats.wakeup_max * 1e6:.0f} us; held up "
-          f"> {ClientConfig().held_up_after * 1e3:g} ms: {stats.held_up} times, and the "
-          f"{stats.held_up_stale} packets that queued up meanwhile were skipped for the newest "
-          f"(answers the KRC missed through the host)")
+          f"> {ClientConfig().held_up_after * 1e3:g} ms (woken late, or off the CPU in an "
+          f"answer): {stats.held_up} times; the {stats.held_up_stale} packets that queued up "
+          f"meanwhile were skipped for the newest (answers missed while the thread was not "
+          f"running)")
     print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
           f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")

@@ -157,10 +157,13 @@ class Statistics:
 
     ``wakeup_*``: from a packet's arrival at the socket (the kernel's receive stamp) to the FRI
     thread receiving it, over the same window (NaN where the transport has no stamp). The
-    thread was waiting for the packet, so this is the host's scheduling delay: ``held_up``
-    counts the wake-ups later than ``ClientConfig.held_up_after``, ``held_up_stale`` the
-    packets that queued up meanwhile and were skipped for the newest (each one an answer the
-    KRC misses, through no code of ours). ``realtime``: the FRI thread runs at the SCHED_FIFO
+    thread was waiting for the packet, so this is the host's scheduling delay. ``held_up``
+    counts the times the thread was held up for longer than ``ClientConfig.held_up_after``:
+    woken that late, or off the CPU that long in the middle of an answer (its wall time less
+    its CPU time: preempted by the host, or waiting for the interpreter lock);
+    ``held_up_stale`` the packets that queued up meanwhile and were skipped for the newest
+    (each one an answer the KRC misses because the thread was not running, not because an
+    answer took long to compute). ``realtime``: the FRI thread runs at the SCHED_FIFO
     priority it asked for (set by :class:`FriClient`; False for a bare session)."""
 
     received: int
@@ -311,12 +314,13 @@ class FriSession:
         self._turnaround[self._n_turnaround % self._turnaround.size] = seconds
         self._n_turnaround += 1
 
-    def record_wakeup(self, seconds: float, stale: int) -> None:
+    def record_wakeup(self, seconds: float, stale: int, held_before: bool = False) -> None:
         """Record one arrival -> receive time and the valid packets skipped for a newer one
-        at that wake-up (called by the thread that owns the socket)."""
+        at that wake-up; ``held_before``: the host held the thread up in the middle of the
+        previous answer (called by the thread that owns the socket)."""
         self._wakeup[self._n_wakeup % self._wakeup.size] = seconds
         self._n_wakeup += 1
-        if seconds > self.config.held_up_after:
+        if seconds > self.config.held_up_after or held_before:
             self._counts["held_up"] += 1
             self._counts["held_up_stale"] += stale
 
@@ -579,11 +583,12 @@ class FriClient:
     def _serve(self) -> None:
         session, transport, clock = self.session, self.transport, self._clock
         received_ago = getattr(transport, "received_ago", lambda: None)
+        held_up_after, held = session.config.held_up_after, False
         while not self._stop.is_set():
             data = transport.recv(0.05)
             if data is None:
                 continue
-            t0 = clock()
+            t0, cpu0 = clock(), time.thread_time()
             woken = received_ago()  # the oldest queued packet's age: the wake-up delay
             queued = transport.drain()
             stale = 0
@@ -597,10 +602,14 @@ class FriClient:
             else:
                 answer = session.receive(data, t0)
             if woken is not None:
-                session.record_wakeup(woken, stale)
+                session.record_wakeup(woken, stale, held)
+            held = False
             if answer is not None:
                 transport.send(answer)
-                session.record_turnaround(clock() - t0)
+                spent = clock() - t0
+                session.record_turnaround(spent)
+                # off the CPU for most of it: the host (or a lock) held the thread up
+                held = spent - (time.thread_time() - cpu0) > held_up_after
 
     @property
     def running(self) -> bool:

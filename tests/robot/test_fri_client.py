@@ -290,8 +290,10 @@ def test_feedback_reports_the_krl_slots_and_the_measured_pose() -> None:
 def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_packets_counted():
     """Wake-ups are timed from the packet's arrival at the socket: one on time, one after the
     host held the thread up 5 ms while three packets queued (the newest answered, two skipped:
-    answers the KRC misses through the host, counted as such)."""
+    answers the KRC misses through the host, counted as such); then an answer during which
+    the thread was off the CPU for 5 ms, and the packet skipped at the wake-up after it."""
     import threading
+    import time
 
     from ballbal.robot.fri_client import FriClient
     from ballbal.robot.transport import memory_pair
@@ -301,7 +303,7 @@ def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_pack
         dropped_foreign = send_errors = 0
 
         def __init__(self, inner) -> None:
-            self.inner, self.go, self.age = inner, threading.Event(), 0.0
+            self.inner, self.go, self.age, self.pause = inner, threading.Event(), 0.0, 0.0
 
         def recv(self, timeout):
             if not self.go.wait(timeout):
@@ -313,6 +315,7 @@ def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_pack
             return self.inner.drain()
 
         def send(self, data):
+            time.sleep(self.pause)  # off the CPU in the middle of an answer
             return self.inner.send(data)
 
         def received_ago(self):
@@ -321,15 +324,17 @@ def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_pack
     krc, pc = memory_pair()
     transport = HeldUp(pc)
     with FriClient(transport) as client:
-        for seqs, age in (((0,), 2e-4), ((1, 2, 3), 5e-3)):
+        for seqs, age, pause in (((0,), 2e-4, 0.0), ((1, 2, 3), 5e-3, 0.0), ((4,), 2e-4, 5e-3),
+                                 ((5, 6), 2e-4, 0.0)):
             for seq in seqs:
                 krc.send(measurement(seq))
-            transport.age = age
+            transport.age, transport.pause = age, pause
             transport.go.set()
             answer = krc.recv(1.0)
             assert answer is not None and struct.unpack_from("<H", answer, 2)[0] == seqs[-1]
             assert krc.recv(0.05) is None  # one answer per wake-up
         stats = client.statistics()
-    assert stats.answered == 2 and stats.stale == 2
-    assert stats.held_up == 1 and stats.held_up_stale == 2
-    assert stats.wakeup_max == pytest.approx(5e-3) and stats.wakeup_p50 == pytest.approx(2.6e-3)
+    assert stats.answered == 4 and stats.stale == 3
+    assert stats.held_up == 2 and stats.held_up_stale == 3
+    assert stats.wakeup_max == pytest.approx(5e-3) and stats.wakeup_p50 == pytest.approx(2e-4)
+    assert stats.turnaround_max > 5e-3
