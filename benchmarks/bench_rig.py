@@ -6,7 +6,8 @@ the virtual rig -- simulated KRC, ball, two rendered Bayer cameras -- in a third
 
 - frame arrival -> FRI command (frame published on the camera link -> the first FRI answer that
   carries the frame's command), p50 / p99 / max; target p99 <= 5 ms (the thesis' vision delay,
-  for scale: 60 ms);
+  for scale: 60 ms); and the same over the frames with no host stall shortly before their
+  command (``rig/analyze.host_stalls``: what the loop takes where the host kept real time);
 - FRI answer turnaround (KRC packet received -> answer sent, every packet at the 2 ms cycle
   while vision runs), p50 / p99 / max; target p99 <= 1 ms; and what the KRC saw: answers
   missed, quality;
@@ -27,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ballbal.rig.analyze import latencies, load_run
+from ballbal.rig.analyze import HOST_STALL, STALL_REACH, latencies, load_run
 from ballbal.rig.run import execute_run
 
-TARGETS_MS = {"frame_to_fri": 5.0, "fri_answer": 1.0}
+TARGETS_MS = {"frame_to_fri": 5.0, "frame_to_fri_clear": 5.0, "fri_answer": 1.0}
 
 
 def _stats(values: np.ndarray) -> str:
@@ -60,6 +61,7 @@ def main() -> None:
           f"(load average before {load_before[0]:.2f}, after {os.getloadavg()[0]:.2f}, "
           f"{os.cpu_count()} cores)")
     for key, label in (("frame_to_fri", "frame arrival -> FRI command"),
+                       ("frame_to_fri_clear", f"  no host stall {1e3 * STALL_REACH:g} ms before"),
                        ("fri_answer", "FRI answer turnaround")):
         values = lat[key]
         p99 = 1e3 * float(np.nanpercentile(values, 99))
@@ -73,6 +75,8 @@ def main() -> None:
     index = np.searchsorted(send, framed["t_command"].to_numpy(float))
     ok = index < len(send)
     wait = send[index[ok]] - framed["t_command"].to_numpy(float)[ok]
+    print(f"host stalls (a waiting real-time thread held up > {1e3 * HOST_STALL:g} ms: the FRI "
+          f"thread's wake-ups, the KRC's ticks): {lat['host_stalls'].size}")
     print(f"{'  link -> loop (copy, wake-up)':30s} {_stats(handed)}")
     print(f"{'  vision (find + triangulate)':30s} {_stats(vision)}")
     print(f"{'  estimator + controller + send':30s} {_stats(control)}")

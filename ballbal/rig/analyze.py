@@ -23,6 +23,12 @@ Latencies (s, one clock):
   receiving it: the host's scheduling delay of a real-time thread that was waiting for it. A
   few ms of it mean the host itself stalled (a busy or virtual machine), not ballbal's code.
 
+Host stalls (:func:`host_stalls`): the times a real-time thread that waited for its moment was
+held up for more than :data:`HOST_STALL`, the FRI thread's wake-ups and (virtual rig) the
+simulated KRC's late ticks. The frame -> FRI command latency is also given over the frames with
+no host stall in the :data:`STALL_REACH` s before their command went out: what the loop itself
+takes where the host kept real time.
+
 :func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2; the method, for a
 ball fixed to the plate as in the thesis or balanced on it, in :mod:`ballbal.rig.delay`), or says
 why the run does not determine it (too little plate motion). Then the
@@ -95,8 +101,32 @@ def _percentiles(values: np.ndarray) -> dict[str, float | int | None]:
             "max_ms": 1e3 * float(values.max())}
 
 
+#: A real-time thread held up this long (s) while it waited marks a stall of the host.
+HOST_STALL = 1e-3
+#: s before a frame's command within which a host stall counts against its latency.
+STALL_REACH = 0.05
+
+
+def host_stalls(run: RunData, threshold: float = HOST_STALL) -> np.ndarray:
+    """Sorted times (s, the loop's clock) when the host held up a real-time thread waiting for
+    its moment by more than ``threshold``: the FRI thread's wake-ups (``fri.csv``, arrival ->
+    receive) and the virtual rig's KRC ticks (its first late ticks, in the run's end event).
+    Neither thread was busy then: only the host (or a busier real-time thread) held it up."""
+    times = []
+    if not run.fri.empty and "t_arrival" in run.fri:
+        woken = run.fri["t_recv"].to_numpy(float)
+        times.append(woken[woken - run.fri["t_arrival"].to_numpy(float) > threshold])
+    end = [e for e in run.events if e.get("kind") == "end"]
+    rig = (end[0].get("rig") or {}) if end else {}
+    times.append(np.array([t for t, late in rig.get("krc_late_at", []) if late > threshold],
+                          dtype=float))
+    return np.sort(np.concatenate(times))
+
+
 def latencies(run: RunData) -> dict[str, np.ndarray]:
-    """Per-step frame -> FRI command and per-packet FRI answer times (s), see the docstring."""
+    """Per-step frame -> FRI command and per-packet FRI answer times (s), see the docstring;
+    ``frame_to_fri_clear``: frame -> FRI command of the frames with no host stall in the
+    :data:`STALL_REACH` s before their command was sent."""
     steps = run.steps
     framed = steps[steps["frame_ok"] == 1]
     arrival = framed["t_publish"].to_numpy(float)
@@ -112,6 +142,12 @@ def latencies(run: RunData) -> dict[str, np.ndarray]:
         index = np.searchsorted(send, framed["t_command"].to_numpy(float), side="left")
         ok = index < len(send)
         out["frame_to_fri"][ok] = send[index[ok]] - arrival[ok]
+    stalls = host_stalls(run)
+    sent = arrival + out["frame_to_fri"]
+    stalled = (np.searchsorted(stalls, sent, side="right")
+               > np.searchsorted(stalls, sent - STALL_REACH, side="right"))
+    out["frame_to_fri_clear"] = out["frame_to_fri"][~stalled]
+    out["host_stalls"] = stalls
     return out
 
 
@@ -224,7 +260,10 @@ def run_metrics(run: RunData, series: RunSeries | None) -> dict[str, Any]:
         "end": end[0] if end else None,
         "priorities": ({k: priorities[0].get(k) for k in ("loop", "loop_realtime", "fri_realtime")}
                        if priorities else None),
+        "host_stalls": int(lat["host_stalls"].size),
         "latency": {"frame_to_fri_command": _percentiles(lat["frame_to_fri"]),
+                    "frame_to_fri_command_without_host_stalls":
+                        _percentiles(lat["frame_to_fri_clear"]),
                     "loop_arrival_to_command": _percentiles(lat["loop"]),
                     "fri_answer": _percentiles(lat["fri_answer"]),
                     "fri_wakeup": _percentiles(lat["fri_wakeup"])},
@@ -264,6 +303,8 @@ def latency_text(doc: dict[str, Any]) -> str:
     else:
         lines.append("ball: never balanced")
     for key, label in (("frame_to_fri_command", "frame arrival -> FRI command"),
+                       ("frame_to_fri_command_without_host_stalls",
+                        f"  (no host stall within {1e3 * STALL_REACH:g} ms)"),
                        ("fri_answer", "FRI answer turnaround"),
                        ("fri_wakeup", "FRI thread wake-up (host)")):
         v = doc["run"]["latency"].get(key, {"n": 0})

@@ -10,7 +10,8 @@ import pytest
 
 from ballbal.errors import UserError
 from ballbal.model.state import POSE_NAMES, state_names
-from ballbal.rig.analyze import analyze_run, latencies, load_run, report_run, vision_delay
+from ballbal.rig.analyze import (STALL_REACH, analyze_run, host_stalls, latencies, load_run,
+                                 report_run, vision_delay)
 from ballbal.rig.loop import FRI_COLUMNS, journal_columns
 
 HOME = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
@@ -52,13 +53,39 @@ def write_run(directory, delay=0.06, n=600, period=0.02, seed=0, motion=0.03):
     frame.to_csv(directory / "journal.csv", index=False)
     send = np.arange(t[0], t[-1] + 0.01, 0.002)  # an FRI answer every 2 ms, 0.1 ms after receipt
     fri = pd.DataFrame(0.0, index=range(len(send)), columns=FRI_COLUMNS)
-    fri["t_send"], fri["t_recv"] = send, send - 1e-4
+    fri["t_send"], fri["t_recv"], fri["t_arrival"] = send, send - 1e-4, send - 1.5e-4
     fri.to_csv(directory / "fri.csv", index=False)
     events = [{"t": t[0], "kind": "note", "message": "loop start", "home": HOME.tolist()},
               {"t": t[0], "kind": "note", "message": "virtual rig started",
                "settings": {"latency": delay}}]
     (directory / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
     return directory
+
+
+def test_host_stalls_are_the_fri_threads_late_wake_ups_and_the_krcs_late_ticks(tmp_path):
+    """One packet taken 3 ms after it arrived, one KRC tick 4 ms late (one 0.6 ms late is not
+    a stall): two stalls, and the frames whose command went out within STALL_REACH after one
+    leave the latency 'without host stalls'."""
+    directory = write_run(tmp_path)
+    fri = pd.read_csv(directory / "fri.csv")
+    k = len(fri) // 2
+    fri.loc[k, "t_arrival"] = fri.loc[k, "t_recv"] - 0.003
+    fri.to_csv(directory / "fri.csv", index=False)
+    woken_late, tick_late = float(fri.loc[k, "t_recv"]), float(fri.loc[k // 2, "t_recv"])
+    end = {"t": 200.0, "kind": "end", "rig": {"krc_late_at": [[tick_late, 0.004],
+                                                              [tick_late + 1.0, 0.0006]]}}
+    with open(directory / "events.jsonl", "a") as events:
+        events.write(json.dumps(end) + "\n")
+    run = load_run(directory)
+    assert np.allclose(host_stalls(run), [tick_late, woken_late])
+    lat = latencies(run)
+    frames_hit = 2 * STALL_REACH / 0.02  # 2.5 frames after each stall
+    dropped = np.isfinite(lat["frame_to_fri"]).sum() - np.isfinite(lat["frame_to_fri_clear"]).sum()
+    assert frames_hit - 1 <= dropped <= frames_hit + 1
+    doc = report_run(directory, figures=False, echo=False)
+    assert doc["run"]["host_stalls"] == 2
+    assert doc["run"]["latency"]["frame_to_fri_command_without_host_stalls"]["n"] == (
+        doc["run"]["latency"]["frame_to_fri_command"]["n"] - dropped)
 
 
 @pytest.mark.parametrize("delay", [0.04, 0.06, 0.1])

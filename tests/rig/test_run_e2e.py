@@ -26,7 +26,7 @@ import time
 import numpy as np
 import pytest
 
-from ballbal.rig.analyze import analyze_run
+from ballbal.rig.analyze import HOST_STALL, analyze_run, host_stalls, load_run
 from ballbal.rig.log import read_events, read_journal
 from ballbal.robot.realtime import compiles_at_realtime, realtime_permitted
 from ballbal.rig.run import execute_run
@@ -54,8 +54,6 @@ COMPILED_AT_REALTIME = "numba kernel was compiled or loaded in the real-time thr
 
 #: Runs tried before the test gives up on a host that stalls real-time threads (each ~40 s).
 ATTEMPTS = 2
-#: A real-time thread of the rig or the FRI client held up this long (s) is a host stall.
-STALL = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -114,21 +112,8 @@ def _run_once(root):
     steps = read_journal(outcome.directory / "journal.csv")
     events = read_events(outcome.directory / "events.jsonl")
     caught["rig_output"] = rig["handle"].output  # the rig's and its cameras' log lines
-    caught["host_stalls"] = _host_stalls(outcome.directory, events)
+    caught["host_stalls"] = host_stalls(load_run(outcome.directory))
     return outcome, steps, events, caught
-
-
-def _host_stalls(directory, events):
-    """Times (s) when the host held up a real-time thread waiting for its moment by more than
-    :data:`STALL`: the simulated KRC's late ticks (the highest priority of all), and the FRI
-    client thread's wake-ups, from a packet's arrival at its socket (the kernel's stamp) to
-    its receive. Neither thread was busy then: only the host can hold them up."""
-    rig = [e for e in events if e["kind"] == "end"][0]["rig"]
-    krc = [t for t, late in rig["krc_late_at"] if late > STALL]
-    fri = read_journal(directory / "fri.csv")
-    woken = fri["t_recv"].to_numpy(float)
-    late = woken - fri["t_arrival"].to_numpy(float) > STALL
-    return np.sort(np.concatenate([krc, woken[late]]))
 
 
 def _near(stalls, t, before):
@@ -291,14 +276,14 @@ def _journal(root, name, timeout, process):
 
 def _ended_by_a_host_stall(run_dir):
     """Why a run ended by itself, when the KRC left command mode after the host held the FRI
-    thread up (for more than :data:`STALL` five times over, its own statistics say): ten
+    thread up (for more than five times ``HOST_STALL``, its own statistics say): ten
     answers missed in a row, whatever the code does. None otherwise."""
     ends = [e for e in read_events(run_dir / "events.jsonl") if e["kind"] == "end"]
     if not ends or not ends[0]["reason"].startswith("the KRC left command mode"):
         return None
     fri = ends[0]["fri"] or {}
     held = np.nanmax([fri.get("wakeup_max", np.nan), fri.get("turnaround_max", np.nan), 0.0])
-    if held <= 5 * STALL:
+    if held <= 5 * HOST_STALL:
         return None
     return f"{ends[0]['reason']}: the host held the FRI thread up {1e3 * held:.0f} ms"
 
