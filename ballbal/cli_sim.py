@@ -80,7 +80,7 @@ def summary(result: Any, directory: Path) -> str:
         f"  ball estimate RMS err  {mm(ball_estimation_rms(result))}",
         f"  rolling contact        {'holds' if result.contact.holds else 'FAILS'} (needs friction "
         f"{result.contact.max_friction_ratio:.2f}, assumed {FRICTION_COEFFICIENT})",
-        f"  ball measurements      " + ", ".join(f"{k} {v}" for k, v in result.counters.items()),
+        "  ball measurements      " + ", ".join(f"{k} {v}" for k, v in result.counters.items()),
     ]
     if result.linear_metrics is not None:
         lin = result.linear_metrics.to_dict()

@@ -40,7 +40,8 @@ import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, FriClient, FriSession, KrcFault
+from ballbal.robot.fri_client import ClientConfig, FriSession, KrcFault
+from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.realtime import (CONTROLLER_PRIORITY, FRI_PRIORITY, drop_realtime,
                                     pin_to_cpus, request_realtime)
 from ballbal.robot.transport import UdpTransport

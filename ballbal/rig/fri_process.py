@@ -5,7 +5,7 @@ Why a process: in one Python process the FRI thread needs the interpreter lock t
 the loop thread holds it for the pure-Python parts of vision and estimation. On a busy machine
 the operating system preempts the loop thread *while it holds the lock*, and the FRI thread,
 although real-time, waits: answers come late, the KRC's quality drops. In a process of its own
-the FRI thread (SCHED_FIFO when permitted, as in :class:`~ballbal.robot.fri_client.FriClient`)
+the FRI thread (SCHED_FIFO when permitted, as in :class:`~ballbal.robot.fri_thread.FriClient`)
 shares the lock only with this module's small relay thread, also real-time and asleep but for a
 few microseconds per millisecond.
 
@@ -206,7 +206,8 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
            ramp_time: float, relay_period: float, parent: int, conn) -> None:
     """The child: the FRI client on a UDP transport (taking targets at each packet), and the
     relay of requests and feedback to the shared block."""
-    from ballbal.robot.fri_client import ClientConfig, FriClient, raise_to_realtime
+    from ballbal.robot.fri_client import ClientConfig
+    from ballbal.robot.fri_thread import FriClient, raise_to_realtime
     from ballbal.robot.limits import CartesianLimits
     from ballbal.robot.transport import UdpTransport
 

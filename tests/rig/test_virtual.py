@@ -24,7 +24,7 @@ from ballbal.rig.virtual_cameras import CameraRig, CameraSnapshot
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.fri_client import FriClient
+from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport
 from ballbal.vision.ball_model import load_colour_model
 from ballbal.vision.calib_file import load_stereo_rig

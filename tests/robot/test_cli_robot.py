@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from ballbal.cli import app
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.fri_client import FriClient
+from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport
 
 

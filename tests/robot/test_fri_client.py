@@ -250,7 +250,7 @@ def test_long_seeded_stream_keeps_the_limits_while_moving() -> None:
 
 
 def test_client_thread_answers_over_the_memory_pair_and_stops_on_a_socket_error() -> None:
-    from ballbal.robot.fri_client import FriClient
+    from ballbal.robot.fri_thread import FriClient
     from ballbal.robot.transport import memory_pair
 
     krc, pc = memory_pair()
@@ -295,7 +295,7 @@ def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_pack
     import threading
     import time
 
-    from ballbal.robot.fri_client import FriClient
+    from ballbal.robot.fri_thread import FriClient
     from ballbal.robot.transport import memory_pair
 
     class HeldUp:

@@ -12,7 +12,7 @@ import pytest
 from fri_helpers import measurement
 
 from ballbal.robot import realtime
-from ballbal.robot.fri_client import FriClient
+from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import memory_pair
 
 
