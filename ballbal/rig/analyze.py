@@ -107,12 +107,25 @@ HOST_STALL = 1e-3
 STALL_REACH = 0.05
 
 
+#: s a frame's copy out of the camera link may take, beside the loop's wake-up.
+FRAME_COPY = 1e-3
+
+
 def host_stalls(run: RunData, threshold: float = HOST_STALL) -> np.ndarray:
     """Sorted times (s, the loop's clock) when the host held up a real-time thread waiting for
     its moment by more than ``threshold``: the FRI thread's wake-ups (``fri.csv``, arrival ->
-    receive) and the virtual rig's KRC ticks (its first late ticks, in the run's end event).
-    Neither thread was busy then: only the host (or a busier real-time thread) held it up."""
+    receive), the virtual rig's KRC ticks (its first late ticks, in the run's end event), and
+    the loop's wake-ups for a frame it was waiting for (its step began more than ``threshold``
+    plus :data:`FRAME_COPY` after the frame's publication, the previous step long done).
+    None of these threads was busy then: only the host (or a busier real-time thread) held
+    it up."""
     times = []
+    steps = run.steps
+    if {"t_publish", "t_command"} <= set(steps.columns) and len(steps) > 1:
+        t, published = steps["t"].to_numpy(float), steps["t_publish"].to_numpy(float)
+        done_before = np.concatenate([[np.inf], steps["t_command"].to_numpy(float)[:-1]])
+        waiting = done_before < published  # (NaN compares False: no frame, no wake-up)
+        times.append(t[waiting & (t - published > threshold + FRAME_COPY)])
     if not run.fri.empty and "t_arrival" in run.fri:
         woken = run.fri["t_recv"].to_numpy(float)
         times.append(woken[woken - run.fri["t_arrival"].to_numpy(float) > threshold])

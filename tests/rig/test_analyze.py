@@ -64,9 +64,15 @@ def write_run(directory, delay=0.06, n=600, period=0.02, seed=0, motion=0.03):
 
 def test_host_stalls_are_the_fri_threads_late_wake_ups_and_the_krcs_late_ticks(tmp_path):
     """One packet taken 3 ms after it arrived, one KRC tick 4 ms late (one 0.6 ms late is not
-    a stall): two stalls, and the frames whose command went out within STALL_REACH after one
-    leave the latency 'without host stalls'."""
+    a stall), one frame taken 3.5 ms after its publication by a loop waiting for it: three
+    stalls, and the frames whose command went out within STALL_REACH after one leave the
+    latency 'without host stalls'."""
     directory = write_run(tmp_path)
+    journal = pd.read_csv(directory / "journal.csv")
+    j = len(journal) // 3  # (apart from the two others)
+    journal.loc[j, "t_publish"] = journal.loc[j, "t"] - 0.0035
+    journal.to_csv(directory / "journal.csv", index=False)
+    frame_late = float(journal.loc[j, "t"])
     fri = pd.read_csv(directory / "fri.csv")
     k = len(fri) // 2
     fri.loc[k, "t_arrival"] = fri.loc[k, "t_recv"] - 0.003
@@ -77,13 +83,13 @@ def test_host_stalls_are_the_fri_threads_late_wake_ups_and_the_krcs_late_ticks(t
     with open(directory / "events.jsonl", "a") as events:
         events.write(json.dumps(end) + "\n")
     run = load_run(directory)
-    assert np.allclose(host_stalls(run), [tick_late, woken_late])
+    assert np.allclose(host_stalls(run), sorted([tick_late, woken_late, frame_late]))
     lat = latencies(run)
-    frames_hit = 2 * STALL_REACH / 0.02  # 2.5 frames after each stall
+    frames_hit = 3 * STALL_REACH / 0.02  # 2.5 frames after each stall
     dropped = np.isfinite(lat["frame_to_fri"]).sum() - np.isfinite(lat["frame_to_fri_clear"]).sum()
     assert frames_hit - 1 <= dropped <= frames_hit + 1
     doc = report_run(directory, figures=False, echo=False)
-    assert doc["run"]["host_stalls"] == 2
+    assert doc["run"]["host_stalls"] == 3
     assert doc["run"]["latency"]["frame_to_fri_command_without_host_stalls"]["n"] == (
         doc["run"]["latency"]["frame_to_fri_command"]["n"] - dropped)
 
