@@ -292,7 +292,8 @@ class RigLoop:
             name = KrcFault(fault).name
         except ValueError:
             name = str(fault)
-        self.command_lost = f"the KRC left command mode (fault {name}); the robot holds its pose"
+        reported = f"fault {name}" if fault else "no fault reported"
+        self.command_lost = f"the KRC left command mode ({reported}); the robot holds its pose"
         if self.events is not None:
             self.events.note(t, "command mode lost", fault=name,
                              quality=int(feedback.quality) if feedback is not None else None)
