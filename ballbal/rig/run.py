@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import math
 import signal
 import threading
 import time
@@ -99,10 +98,11 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
             return DriveResult(loop.steps, now - start, state is State.STOPPED, reason)
 
 
-def _turnaround(fri: Any) -> tuple[float, float]:
+def _turnaround(fri: Any) -> tuple[float, float, int] | None:
+    """The FRI answer's p50 and p99 (s) and the FRI thread's hold-ups, for the status line."""
     stats = fri.statistics()
-    return (math.nan, math.nan) if stats is None else (stats.turnaround_p50,
-                                                       stats.turnaround_p99)
+    return None if stats is None else (stats.turnaround_p50, stats.turnaround_p99,
+                                       stats.held_up)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -290,14 +290,14 @@ def test_status_line_shows_state_ball_quality_latency_and_counters():
     last = {"state": State.BALANCE, "ball": np.array([0.004, -0.002]), "quality": 3,
             "latency": 0.0021}
     counts = {"frames": 615, "missing_frames": 3, "rejected": 2, "limit_violations": 0}
-    assert line.update(last, counts, lambda: (8e-5, 3.1e-4))
+    assert line.update(last, counts, lambda: (8e-5, 3.1e-4, 2))
     now[0] = 1.0
     assert not line.update(last, counts)  # not a terminal: a line every 2 s
     now[0] = 2.5
     assert line.update(last, counts)
     text = stream.getvalue().splitlines()[0]
     for part in ("BALANCE", "+0.004 -0.002 m", "FRI PERFECT", "loop  2.1 ms",
-                 "FRI 0.08/0.31 ms", "frames 615 lost 3 rej 2 lim 0"):
+                 "FRI 0.08/0.31 ms  held 2", "frames 615 lost 3 rej 2 lim 0"):
         assert part in text, text
 
 
