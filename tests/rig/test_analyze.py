@@ -10,8 +10,8 @@ import pytest
 
 from ballbal.errors import UserError
 from ballbal.model.state import POSE_NAMES, state_names
-from ballbal.rig.analyze import (STALL_REACH, analyze_run, host_stalls, latencies, load_run,
-                                 report_run, vision_delay)
+from ballbal.rig.analyze import analyze_run, load_run, report_run, vision_delay
+from ballbal.rig.latency import STALL_REACH, host_stalls, latencies
 from ballbal.rig.loop import FRI_COLUMNS, journal_columns
 
 HOME = np.array([0.6, 0.0, 0.5, 0.0, 0.0])

@@ -26,7 +26,8 @@ import time
 import numpy as np
 import pytest
 
-from ballbal.rig.analyze import HOST_STALL, analyze_run, host_stalls, load_run
+from ballbal.rig.analyze import analyze_run, load_run
+from ballbal.rig.latency import HOST_STALL, host_stalls
 from ballbal.rig.log import read_events, read_journal
 from ballbal.robot.realtime import compiles_at_realtime, realtime_permitted
 from ballbal.rig.run import execute_run
