@@ -13,18 +13,18 @@ The two processes share one block of memory (:class:`_Block`, float64 words):
 
 - the target pose, written by the loop under a sequence word (odd while writing). The FRI
   thread itself takes it into the session when a KRC packet arrives, before it computes the
-  answer (:class:`FriTap`'s ``on_packet``), so a new target rides on the very next answer: the
+  answer (:class:`~ballbal.rig.fri_tap.FriTap`'s ``on_packet``), so a new target rides on the very next answer: the
   frame -> command latency gains nothing from the hand-over but the wait for that packet (at
   most one FRI cycle), where a relay thread polling every ``relay_period`` added up to that
   period and its scheduling delay on top. The FRI thread never waits for the loop: a target
   caught mid-write is taken at the next packet;
 - the latest feedback (time, state, quality, power, commanding, KRL slots, measured and sent
   frames), written by the relay under a sequence word, read by the loop without locks. The
-  relay wakes when the FRI thread has sent an answer (an event set by :class:`FriTap`), so it
+  relay wakes when the FRI thread has sent an answer (an event set by ``FriTap``), so it
   runs in the gap before the next KRC packet, once per packet, instead of polling (a relay
   polling every 0.5 ms took a fifth of a core and could hold the lock when a packet came);
 - requests (command mode, monitor mode, stop) as counters;
-- the :class:`FriTap` ring of every answer (receive time, send time, cartPos),
+- the :class:`~ballbal.rig.fri_tap.FriTap` ring of every answer (receive time, send time, cartPos),
   drained by the loop into ``fri.csv``.
 
 :class:`FriProcess` is the loop's side: ``set_target_pose``, ``feedback``, ``statistics``,
@@ -35,7 +35,6 @@ ring's reader). The child watches its parent and stops when the parent dies.
 from __future__ import annotations
 
 import dataclasses
-import math
 import multiprocessing
 import os
 import threading
@@ -46,12 +45,12 @@ from typing import Any
 
 import numpy as np
 
+from ballbal.rig.fri_tap import ROW_WIDTH, FriTap
 from ballbal.rig.priority import RELAY
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_client import Feedback, Statistics
 
 RING = 8192
-_CART = fp.CMD_OFFSET["cmd.cart_pos"]
 # word offsets in the control block
 _TARGET_SEQ, _TARGET = 0, slice(1, 6)
 _REQUEST_START, _REQUEST_STOP, _STOP = 6, 7, 8
@@ -60,9 +59,6 @@ _FB_STATUS, _FB_FAULT, _FB_VALID = 16, 17, 18
 _FB_MSR, _FB_SENT, _START_FRAME = slice(20, 32), slice(32, 44), slice(44, 56)
 _START_VALID, _REALTIME, _COUNT = 56, 57, 58
 _CONTROL_WORDS = 64
-#: The tap ring's row: receive and send time, ``cartPos`` sent, arrival time (see FriTap).
-RECV, SEND, CART, ARRIVAL = 0, 1, slice(2, 14), 14
-ROW_WIDTH = 15
 
 
 class _Block:
@@ -77,99 +73,6 @@ class _Block:
     @staticmethod
     def size() -> int:
         return 8 * (_CONTROL_WORDS + RING * ROW_WIDTH)
-
-
-class FriTap:
-    """Wraps the FRI transport inside the FRI thread: stamps and keeps every answer sent.
-
-    Each answer is one row of ``ring`` (size, 15): receive time, send time, ``cartPos`` (12),
-    arrival time (columns ``RECV``, ``SEND``, ``CART``, ``ARRIVAL``). The receive time is when
-    the FRI thread got the packet from the socket; the arrival time is when the packet reached
-    the socket (the kernel's receive stamp, moved to ``clock``; NaN where the transport has no
-    stamp). Arrival -> receive is the host's wake-up delay of the FRI thread: milliseconds of it
-    mean the host held a real-time thread up, which no code of ours can answer for.
-    ``count`` (1,) counts the rows written; rows below it (mod size) are complete. Both arrays
-    may be given, e.g. views of shared memory read by another process.
-
-    Parameters
-    ----------
-    transport : the FRI client's transport (``recv``, ``drain``, ``send``).
-    clock : the loop's monotonic clock, s.
-    size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
-    ring, count : the (size, 15) float64 ring and the (1,) int64 counter to write into.
-    on_packet : called (no arguments, in the FRI thread) when datagrams arrived, after their
-        receive time is stamped and before the session answers them.
-    on_sent : called (no arguments, in the FRI thread) after each answer is sent and stamped.
-    """
-
-    def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192,
-                 ring: np.ndarray | None = None, count: np.ndarray | None = None,
-                 on_packet: Callable[[], None] | None = None,
-                 on_sent: Callable[[], None] | None = None) -> None:
-        self.transport = transport
-        self._clock = clock
-        self.ring = np.zeros((size, ROW_WIDTH)) if ring is None else ring
-        self.size = len(self.ring)
-        self.count = np.zeros(1, dtype=np.int64) if count is None else count
-        self._received = self._arrived = math.nan
-        self._on_packet = on_packet
-        self._on_sent = on_sent
-
-    @property
-    def written(self) -> int:
-        """Answers recorded so far."""
-        return int(self.count[0])
-
-    def recv(self, timeout: float | None) -> bytes | None:
-        data = self.transport.recv(timeout)
-        if data is not None:
-            self._stamp()
-        return data
-
-    def drain(self) -> Any:
-        queued = self.transport.drain()
-        if queued:
-            self._stamp()
-        return queued
-
-    def _stamp(self) -> None:
-        self._received = self._clock()
-        age = self.transport.received_ago()
-        self._arrived = self._received - age if age is not None else math.nan
-        if self._on_packet is not None:
-            self._on_packet()
-
-    def received_ago(self) -> float | None:
-        return self.transport.received_ago()
-
-    @property
-    def dropped_foreign(self) -> int:
-        return self.transport.dropped_foreign
-
-    @property
-    def send_errors(self) -> int:
-        return self.transport.send_errors
-
-    def send(self, data: bytes | bytearray | memoryview) -> bool:
-        ok = self.transport.send(data)
-        row = self.ring[int(self.count[0]) % self.size]
-        row[SEND] = self._clock()
-        row[RECV] = self._received
-        row[CART] = np.frombuffer(data, "<f4", 12, _CART)
-        row[ARRIVAL] = self._arrived
-        self.count[0] += 1
-        if self._on_sent is not None:
-            self._on_sent()
-        return ok
-
-    def close(self) -> None:
-        self.transport.close()
-
-    def rows(self, start: int) -> tuple[int, np.ndarray]:
-        """(end, rows) of answers ``start .. end - 1``: (k, 15) rows of the ring."""
-        end = self.written
-        start = max(start, end - self.size)
-        return end, self.ring[np.arange(start, end) % self.size]
 
 
 def _read_consistent(control: np.ndarray, seq: int, part: slice | int) -> Any:
@@ -390,7 +293,7 @@ class FriProcess:
 
 
 class _RingReader:
-    """The loop's view of the child's :class:`FriTap` ring (``rows``)."""
+    """The loop's view of the child's ``FriTap`` ring (``rows``)."""
 
     def __init__(self, block: _Block) -> None:
         self._ring, self._count = block.ring, block.count
@@ -403,11 +306,3 @@ class _RingReader:
         end = self.written
         start = max(start, end - RING)
         return end, self._ring[np.arange(start, end) % RING].copy()
-
-
-def turnaround(rows: np.ndarray) -> tuple[float, float]:
-    """p50 and p99 (s) of receive -> send over tap rows (k, 15); NaN without rows."""
-    if not len(rows):
-        return math.nan, math.nan
-    p50, p99 = np.percentile(rows[:, SEND] - rows[:, RECV], [50, 99])
-    return float(p50), float(p99)

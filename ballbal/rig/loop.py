@@ -40,8 +40,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -52,8 +51,10 @@ from ballbal.rig.settings import RigSettings
 from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import KrcFault
-from ballbal.vision.detect import find_ball
-from ballbal.vision.triangulate import Quality, to_plate, triangulate
+from ballbal.vision.triangulate import Quality, to_plate
+
+if TYPE_CHECKING:
+    from ballbal.rig.vision_stage import Vision
 
 _HISTORY = 256  # FRI feedback samples kept (one per step): 5 s at 50 Hz
 _MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
@@ -75,39 +76,6 @@ class FrameReader(Protocol):
     def read(self, timeout: float | None) -> StereoFrameLike | None: ...
 
     def latest(self) -> StereoFrameLike | None: ...
-
-
-#: Columns of the FRI journal (``fri.csv``): one row per answer, see ``rig/fri_process.FriTap``.
-FRI_COLUMNS = (("t_recv", "t_send") + tuple(f"cart_{r}{c}" for r in range(3) for c in range(4))
-               + ("t_arrival",))
-
-
-@dataclass(frozen=True)
-class Vision:
-    """The vision stage: the calibrated pair, the ball's colour model and radius.
-
-    :meth:`see` is all the loop asks of it (tests put a fake in its place).
-    """
-
-    left_camera: Any
-    right_camera: Any
-    colour_model: Any
-    radius: float
-
-    def _find(self, view: Any, camera: Any, predicted: np.ndarray | None):
-        if view is None:
-            return None
-        found = find_ball(view.image, camera, self.colour_model, self.radius, predicted)
-        if found is None and predicted is not None:  # lost in the region of interest
-            found = find_ball(view.image, camera, self.colour_model, self.radius)
-        return found
-
-    def see(self, frame: StereoFrameLike, predicted_world: np.ndarray | None):
-        """(left view, right view, stereo measurement in W) of one frame; the views are None
-        where the ball was not found. ``predicted_world`` (3,) centres the regions of interest."""
-        left = self._find(frame.left, self.left_camera, predicted_world)
-        right = self._find(frame.right, self.right_camera, predicted_world)
-        return left, right, triangulate(left, right, self.left_camera, self.right_camera)
 
 
 class PoseHistory:

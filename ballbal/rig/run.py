@@ -65,7 +65,7 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
     Each iteration takes the newest frame (older unread ones are skipped: they would only add
     latency), or steps without one when none came within ``settings.frame_timeout``; then
     appends the FRI answers of the tap (``rows(start) -> (end, rows)``, see
-    ``rig/fri_process``) to ``fri_journal`` and refreshes ``status``.
+    ``rig/fri_tap``) to ``fri_journal`` and refreshes ``status``.
     """
     start = clock()
     timeout = loop.settings.frame_timeout
@@ -239,7 +239,9 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     from ballbal.rig import analyze
     from ballbal.rig.log import Journal, RunDirectory
     from ballbal.rig.fri_process import FriProcess
-    from ballbal.rig.loop import FRI_COLUMNS, RigLoop, Vision, journal_columns, warm_up
+    from ballbal.rig.fri_tap import FRI_COLUMNS
+    from ballbal.rig.loop import RigLoop, journal_columns, warm_up
+    from ballbal.rig.vision_stage import Vision
     from ballbal.rig.status import StatusLine
 
     if rig == "real":

@@ -12,7 +12,8 @@ from ballbal.errors import UserError
 from ballbal.model.state import POSE_NAMES, state_names
 from ballbal.rig.analyze import analyze_run, load_run, report_run, vision_delay
 from ballbal.rig.latency import STALL_REACH, host_stalls, latencies
-from ballbal.rig.loop import FRI_COLUMNS, journal_columns
+from ballbal.rig.fri_tap import FRI_COLUMNS
+from ballbal.rig.loop import journal_columns
 
 HOME = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
 

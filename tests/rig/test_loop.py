@@ -13,8 +13,8 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
 from ballbal.rig.log import Journal, read_events, read_journal, EventLog
-from ballbal.rig.fri_process import ARRIVAL, CART, RECV, SEND, FriTap
-from ballbal.rig.loop import FRI_COLUMNS, PoseHistory, RigLoop, journal_columns
+from ballbal.rig.fri_tap import ARRIVAL, CART, FRI_COLUMNS, RECV, SEND, FriTap
+from ballbal.rig.loop import PoseHistory, RigLoop, journal_columns
 from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
@@ -220,7 +220,8 @@ def test_fri_process_relays_targets_feedback_and_answers():
     import threading
     import time
 
-    from ballbal.rig.fri_process import FriProcess, turnaround
+    from ballbal.rig.fri_process import FriProcess
+    from ballbal.rig.fri_tap import turnaround
     from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
     from ballbal.robot.transport import UdpTransport
 
