@@ -131,18 +131,14 @@ def test_one_burst_of_lost_answers_does_not_fault_the_balance(experiment, design
 def test_answers_that_keep_getting_lost_fault_the_balance(experiment, design, tmp_path):
     """From 3 s on, 8 % of the answers are lost: the quality stays BAD past the KRC's window,
     and the supervisor faults on it (the KRC, never 10 missed in a row, stays in command)."""
+    held = {}
+
     def lossy(loop):
         if loop.last["t"] > 3.0:
-            rig.packet_loss = 0.08
+            held["rig"].packet_loss = 0.08
 
-    rig = None
-
-    def keep(r):
-        nonlocal rig
-        rig = r
-
-    rig_, loop, result, rows, events = run(experiment, design, tmp_path, 5.0, setup=keep,
-                                           on_step=lossy)
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 5.0,
+                                          setup=lambda r: held.update(rig=r), on_step=lossy)
     faults = [e for e in events if e["kind"] == "transition" and e["to"] == "FAULT"]
     assert faults and faults[0]["cause"].startswith("FRI quality")
     assert 3.25 < faults[0]["t"] < 4.0 and loop.command_lost is None
