@@ -29,7 +29,10 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
             late_at: list[tuple[float, float]] | None = None) -> dict[str, int]:
     """Run ``simulator`` in real time on ``transport`` for ``duration`` s, then ``friClose``.
 
-    Ticks on the absolute grid start + k T (a late tick does not shift the later ones); sends
+    Ticks on the absolute grid start + k T (a little lateness does not shift the later ticks);
+    after a tick more than half a cycle late the grid restarts from that tick, so two packets
+    never leave less than half a cycle apart (a real KRC keeps its cycle; a packet right after
+    a late one would find its predecessor's answer still on the way and count it missed); sends
     each packet on its tick (and tells the simulator when it left, see
     :meth:`KrcSimulator.sent`); takes answers as they arrive (waiting with ``select``), each
     booked at its arrival at the socket where the transport knows it
@@ -43,16 +46,15 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
 
     Returns the simulator's counters (``missed``: packets the client did not answer within a
     cycle of their sending) plus the KRC's own timing: ``late_ticks`` (ticks started more
-    than half a cycle after their time), ``overruns`` (a whole cycle late, after which the
-    grid restarts instead of sending a burst), ``worst_tick_late_us``, and
-    ``missed_near_late_ticks``: of the missed packets, those booked within two cycles after a
-    late tick of the KRC's (the host held this thread up as well: a stall of the whole host
-    rather than of the client alone; they are in ``missed`` all the same); ``foreign``
-    (datagrams from other addresses) and ``realtime`` (1 if the priority asked for was
-    granted). ``timing``: a dict kept up to date with the timing counters while the run goes
-    on (for a status read from another thread); ``late_at``: a list that gets (time, lateness)
-    in s of the first :data:`LATE_KEPT` late ticks. Ctrl-C (SIGINT) ends the run early with
-    the same report.
+    than half a cycle after their time), ``overruns`` (of those, the ticks a whole cycle
+    late), ``worst_tick_late_us``, and ``missed_near_late_ticks``: of the missed packets,
+    those booked within two cycles after a late tick of the KRC's (the host held this thread
+    up as well: a stall of the whole host rather than of the client alone; they are in
+    ``missed`` all the same); ``foreign`` (datagrams from other addresses) and ``realtime``
+    (1 if the priority asked for was granted). ``timing``: a dict kept up to date with the
+    timing counters while the run goes on (for a status read from another thread);
+    ``late_at``: a list that gets (time, lateness) in s of the first :data:`LATE_KEPT` late
+    ticks. Ctrl-C (SIGINT) ends the run early with the same report.
     """
     period = simulator.config.cycle_time
     realtime = request_realtime(KRC_PRIORITY, "simulated KRC") if realtime_priority else False
@@ -95,8 +97,8 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
                 if on_tick is not None:
                     on_tick(simulator)
                 next_tick += period
-                if next_tick <= now:  # late by a whole cycle: restart the grid, no burst
-                    timing["overruns"] += 1
+                if late > 0.5 * period:  # restart the grid: packets never bunch up
+                    timing["overruns"] += int(next_tick <= now)
                     next_tick = now + period
             else:
                 data = transport.recv(next_tick - now)

@@ -218,3 +218,40 @@ def test_a_packet_sent_late_keeps_its_full_cycle_for_the_answer() -> None:
     # answered: the last packet of the run, the late one answered after 1.8 ms, both on time
     assert sim.counts["answered"] - answered == 4 and sim.counts["missed"] - missed == 1
     assert sim.counts["late"] == 1
+
+
+def test_after_a_late_tick_the_pacing_restarts_its_grid_and_never_bunches_packets() -> None:
+    """``run_krc`` on a simulated clock, three ticks held up so that the next one starts
+    0.7 ms late (a little: the grid holds), 1.3 ms late (more than half a cycle: the grid
+    restarts from that tick) and 5 ms late (a whole cycle too). Packets never leave less than
+    half a cycle apart; on the old absolute grid the 1.3 ms tick's successor would have left
+    0.7 ms after it, with the late packet's answer still on its way."""
+    from ballbal.robot.krc_runner import run_krc
+
+    period = KrcConfig().cycle_time
+    clock = [100.0]
+    sent: list[float] = []
+    delays = {300: period + 0.7e-3, 400: period + 1.3e-3, 500: period + 5e-3}
+    ticks = [0]
+
+    class Transport:
+        def send(self, data: bytes) -> None:
+            sent.append(clock[0])
+
+        def recv(self, timeout: float):
+            clock[0] += timeout          # nobody answers: the wait runs out
+            return None
+
+    def hold_up(sim: KrcSimulator) -> None:
+        ticks[0] += 1
+        clock[0] += delays.get(ticks[0], 0.0)
+
+    report = run_krc(KrcSimulator(KrcConfig()), Transport(), 1.5, clock=lambda: clock[0],
+                     on_tick=hold_up, gc_freeze=False)
+    gaps = np.diff(sent)
+    assert report["late_ticks"] == 2 and report["overruns"] == 1, report
+    assert gaps.min() >= 0.5 * period - 1e-9, gaps.min()
+    short = gaps[gaps < period - 1e-9]
+    np.testing.assert_allclose(short, [period - 0.7e-3], atol=1e-9)   # only the grid kept
+    np.testing.assert_allclose(np.sort(gaps)[-3:], [period + 0.7e-3, period + 1.3e-3,
+                                                    period + 5e-3], atol=1e-9)
