@@ -50,7 +50,7 @@ from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
 from ballbal.rig.settings import RigSettings
 from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import KrcFault
+from ballbal.robot.krl_handshake import KrcFault
 from ballbal.vision.triangulate import Quality, to_plate
 
 if TYPE_CHECKING:

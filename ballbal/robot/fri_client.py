@@ -21,17 +21,8 @@ Per measurement packet the session
   the commanded twist over the FRI sample time on *every* cycle (not only when a new twist
   arrives), and drops a twist older than ``controller_timeout`` (the pose is held).
 
-KRL handshake (one convention; ``krc_sim`` implements the KRL side):
-
-* ``cmd.krl.int_data[15]`` (``$FRI_FRM_INT[16]``): the PC's request, :class:`KrlRequest`
-  START = 10 (go to CMD), STOP = 20 (go to MON), written on every answer;
-* ``msr.krl.int_data[15]`` (``$FRI_TO_INT[16]``): KRL status, :class:`KrlStatus`;
-* ``msr.krl.int_data[14]`` (``$FRI_TO_INT[15]``): the last fault, :class:`KrcFault`.
-
-KRL calls ``friStart`` only at PERFECT quality. After a fault (interpolation error, limit,
-quality lost) KRL ignores START until it has seen another request; the client, when it loses
-command mode, switches its request to STOP and counts it, so command mode is re-entered only
-when the user asks again.
+KRL handshake: :mod:`ballbal.robot.krl_handshake` (requests START/STOP through the ``krl``
+int slots; KRL's status and last fault come back the same way).
 
 Threads: a controller (e.g. 50 Hz) calls ``set_target_pose``/``set_target_frame``/``set_twist``
 and ``feedback``/``statistics`` from its own thread; they take one lock, as does the FRI thread
@@ -46,43 +37,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-
-KRL_REQUEST_INDEX = 15
-KRL_STATUS_INDEX = 15
-KRL_FAULT_INDEX = 14  # right before the status: feedback() reads both at once
-
-
-class KrlRequest(IntEnum):
-    """What the PC asks KRL for (``$FRI_FRM_INT[16]``)."""
-
-    NONE = 0
-    START = 10
-    STOP = 20
-
-
-class KrlStatus(IntEnum):
-    """What KRL reports (``$FRI_TO_INT[16]``)."""
-
-    NONE = 0
-    MONITOR = 10
-    COMMAND = 20
-    CLOSING = 30
-
-
-class KrcFault(IntEnum):
-    """Why the KRC last left command mode or refused it (``$FRI_TO_INT[15]``)."""
-
-    NONE = 0
-    INTERPOLATION = 1
-    LIMIT = 2
-    QUALITY = 3
-    START_REFUSED = 4
+from ballbal.robot.krl_handshake import KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KrlRequest
 
 
 @dataclass(frozen=True)

@@ -56,9 +56,9 @@ from ballbal.model.robot import gains, inner_loop_matrices
 from ballbal.model.state import ACCEL, N_AXES, N_ROBOT, POSE, RATE
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
-                                      KrcFault, KrlRequest, KrlStatus)
 from ballbal.robot.krc_runner import run_krc
+from ballbal.robot.krl_handshake import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
+                                         KrcFault, KrlRequest, KrlStatus)
 
 __all__ = ["KrcConfig", "KrcSimulator", "PlateState", "run_krc"]
 

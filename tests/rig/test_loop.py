@@ -18,7 +18,8 @@ from ballbal.rig.loop import PoseHistory, RigLoop, journal_columns
 from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, KrcFault
+from ballbal.robot.fri_client import ClientConfig
+from ballbal.robot.krl_handshake import KrcFault
 from ballbal.robot.transport import memory_pair
 
 from sync_rig import CYCLE, HOME, FakeVision, RigReader, SyncRig, start_commanding

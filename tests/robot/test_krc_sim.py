@@ -10,8 +10,9 @@ import pytest
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, FriSession, KrcFault, KrlStatus
+from ballbal.robot.fri_client import ClientConfig, FriSession
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+from ballbal.robot.krl_handshake import KrcFault, KrlStatus
 
 HOME = (0.5, 0.0, 0.4, 0.0, 0.0)
 T = 0.002

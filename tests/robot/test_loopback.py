@@ -27,7 +27,7 @@ import pytest
 from fri_helpers import measurement
 
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.fri_client import KrcFault
+from ballbal.robot.krl_handshake import KrcFault
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.realtime import (CONTROLLER_PRIORITY, drop_realtime, pin_to_cpus,
                                     request_realtime)
