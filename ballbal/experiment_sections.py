@@ -60,8 +60,8 @@ class ControllerSettings:
     ``kind``: ``lqr`` (default), or ``mpc``: the constrained model predictive controller of
     ``control.mpc`` with the same weights and rate, the LQR's Riccati solution as terminal cost
     and the bounds of ``mpc`` (horizon in steps, |tilt| <= max_tilt rad, |plate acceleration|
-    <= max_acceleration m/s^2) -- the thesis' future work (3.3); simulated (``simulate``,
-    ``batch``), not yet run on the rig.
+    <= max_acceleration m/s^2) -- the thesis' future work (3.3); in ``simulate``, ``batch``
+    and ``run``.
     """
 
     rate_hz: float = 50.0

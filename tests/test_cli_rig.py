@@ -107,10 +107,3 @@ def test_analyze_prints_the_delay(app, monkeypatch, tmp_path):
     result = runner.invoke(app, ["analyze", str(tmp_path), "--no-figures"])
     assert result.exit_code == 0, result.output
     assert "vision_delay_s: 0.0612" in result.output and "configured_delay_s: None" in result.output
-
-
-def test_run_refuses_a_controller_it_does_not_drive(app, no_sockets, tmp_path):
-    experiment = tmp_path / "mpc.yaml"
-    experiment.write_text("name: mpc\ncontroller: {kind: mpc}\n")
-    one_line_error(runner.invoke(app, ["run", str(experiment)]),
-                   "controller.kind: 'mpc' is simulated only")

@@ -119,6 +119,15 @@ class ModelPredictiveController:
         return np.asarray(result.x[self._n_x: self._n_x + self.m])
 
 
+def mpc_command(mpc: ModelPredictiveController, x: np.ndarray, x_ref: np.ndarray,
+                r: np.ndarray) -> np.ndarray:
+    """Plate pose command u (5,) = r + the MPC's move, for the estimate ``x`` and reference
+    state ``x_ref`` (each (n,) in ``model/state.py`` order; the design's states first) and the
+    reference command ``r`` (5,); the reference tilt is the reference state's."""
+    n = mpc.n
+    return r + mpc.move(x[:n] - x_ref[:n], r, x_ref[_TILT_STATES])
+
+
 def mpc_for_design(params, design, settings: MpcSettings) -> ModelPredictiveController:
     """The MPC with the stage weights, rate and terminal cost of an LQR ``design``.
 

@@ -23,8 +23,9 @@ One step, for a frame captured at ``t_c`` that arrives at ``t``:
    replay): the ball measurement counts as ``delay.ball_frames`` old, the robot pose is taken
    from ``delay.robot_frames`` frames before ``t``; over frames that never reached the loop
    (a gap in the cameras' frame index) it predicts, so that its clock stays the cameras';
-4. the LQR of the design file plus the experiment's trajectory, whose time starts when the
-   supervisor enters BALANCE;
+4. the LQR of the design file (or, with ``controller.kind: mpc``, the constrained MPC with
+   its weights and the experiment's bounds, :mod:`ballbal.control.mpc`) plus the
+   experiment's trajectory, whose time starts when the supervisor enters BALANCE;
 5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command (it hears of
    an FRI quality below OK once it has lasted ``rig.fri_quality_persistence``); the step is
    checked against the Cartesian limits at the frame rate (violations go to the supervisor);
@@ -45,6 +46,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from ballbal.control.design import Design, command
+from ballbal.control.mpc import mpc_command, mpc_for_design
 from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
 from ballbal.rig.settings import RigSettings
@@ -189,6 +191,9 @@ class RigLoop:
         self._lost = 0
         self._restart_estimator(start - home, np.zeros(2))
         warm_up(experiment, self.period)
+        self._mpc = None  # the constrained controller, when the experiment asks for it
+        if experiment.controller.kind == "mpc":
+            self._mpc = mpc_for_design(experiment.model_params, design, experiment.controller.mpc)
         if events is not None:
             events.note(clock(), "loop start", home=home, start_pose=start,
                         period=self.period)
@@ -196,6 +201,8 @@ class RigLoop:
         self.counts = {"frames": 0, "missing_frames": 0, "late_frames": 0, "skipped_frames": 0,
                        "seen": 0,
                        "rejected": 0, "limit_violations": 0, "estimator_restarts": 0}
+        if self._mpc is not None:
+            self.counts["mpc_fallbacks"] = 0  # instants the QP failed: the bounded LQR move
         self._late = (experiment.delay.ball_frames + 1.0) * self.period
         self._frame_index: int | None = None  # camera index of the last frame processed
         self._quality_ok_at = -math.inf  # when the FRI quality was last OK or better
@@ -315,7 +322,11 @@ class RigLoop:
         t_ref = 0.0 if self._balance_since is None else t - self._balance_since
         x_ref = self._reference.states(np.array([t_ref]), self.spin)[0]
         r = x_ref[POSE].copy()  # = reference.command(t): the plate pose reference
-        u_ctrl = command(self.design, estimate.x, x_ref, r, self._integral) + self.home
+        if self._mpc is None:
+            u_ctrl = command(self.design, estimate.x, x_ref, r, self._integral) + self.home
+        else:
+            u_ctrl = mpc_command(self._mpc, estimate.x, x_ref, r) + self.home
+            self.counts["mpc_fallbacks"] = self._mpc.failures
         violations = self._limit_violations(u_ctrl) if state is State.BALANCE else 0
         self.counts["limit_violations"] += violations
         finite = bool(np.isfinite(estimate.x).all())

@@ -130,9 +130,6 @@ def load_inputs(experiment_path: Path | None, design_path: Path | None,
     if rig not in RIGS:
         raise UserError(f"--rig: {rig!r}; allowed: {', '.join(RIGS)}")
     experiment = load_experiment(experiment_path) if experiment_path else default_experiment()
-    if experiment.controller.kind != "lqr":
-        raise UserError(f"{experiment.source}: controller.kind: {experiment.controller.kind!r} "
-                        "is simulated only (simulate, batch); run drives the LQR")
     if design_path is not None:
         design = load_design(design_path)
         check_design_matches(design, experiment.design_hash, design_path)

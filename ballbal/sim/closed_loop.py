@@ -268,14 +268,14 @@ def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopSta
                     chunk: int) -> tuple[int, int]:
     """The loop frame by frame with the model predictive controller between the compiled
     estimate and the plant: (the ``run_loop`` stop code, the controller's fallbacks to the LQR)."""
+    from ballbal.control.mpc import mpc_command
+
     mpc, a = setup.mpc(), setup.arrays
-    n_design = mpc.n
     total = setup.n_frames + 1
     stopped = -1
     for k in range(total):
         _call_loop(setup, errors, state, out, k, k + 1, estimate_only=True)
-        x_dev = out["xhat"][k, :n_design] - a["x_ref"][k, :n_design]
-        out["us"][k] = a["r_ref"][k] + mpc.move(x_dev, a["r_ref"][k], a["x_ref"][k, 3:5])
+        out["us"][k] = mpc_command(mpc, out["xhat"][k], a["x_ref"][k], a["r_ref"][k])
         stopped = _call_loop(setup, errors, state, out, k, k + 1, command_given=True)
         if progress is not None and ((k + 1) % chunk == 0 or k + 1 == total):
             progress((k + 1) / total)

@@ -332,3 +332,25 @@ def test_a_short_fri_quality_dip_is_not_a_fault_a_lasting_one_is(experiment, des
     assert [s for t, s in states if 1.5 < t < 3.0] == ["BALANCE"] * len(
         [1 for t, _ in states if 1.5 < t < 3.0])
     assert "FAULT" in [s for t, s in states if 3.0 < t < 3.3]
+
+
+def test_the_mpc_drives_the_rig_within_its_tilt_bound(tmp_path):
+    """``controller.kind: mpc`` on the rig: a 0.15 m step of the ball's set-point asks the LQR
+    of the same weights for 0.084 rad of tilt; the MPC commands at most its 0.03 rad bound,
+    reaches it (so the bound is active), and brings the ball to the set-point all the same."""
+    from ballbal.config import experiment_from_mapping
+
+    experiment = experiment_from_mapping({
+        "name": "mpc-on-the-rig", "ball": "basketball",
+        "controller": {"kind": "mpc", "mpc": {"max_tilt": 0.03}},
+        "trajectory": {"ball": [{"kind": "step", "coordinate": "x_B", "steps": [[1.0, 0.15]]}]}})
+    rig, loop, result, rows, events = run(experiment, design_experiment(experiment), tmp_path,
+                                          7.0)
+    balancing = rows[rows["state"] == "BALANCE"]
+    tilt = np.abs(balancing[["ctrl_alpha_x", "ctrl_alpha_y", "cmd_alpha_x", "cmd_alpha_y"]])
+    assert 0.99 * 0.03 <= tilt.to_numpy().max() <= 0.03 + 1e-6
+    assert abs(balancing["true_x_B"].iloc[-1] - 0.15) < 0.005
+    assert abs(balancing["true_y_B"].iloc[-1]) < 0.003
+    assert loop.counts["mpc_fallbacks"] == 0 and rig.krc.faults == []
+    assert result.stopped_cleanly and rows["state"].iloc[-1] == "STOPPED"
+    assert_commands_within_limits(rig, RigSettings().limits)
