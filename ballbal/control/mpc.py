@@ -55,10 +55,13 @@ class ModelPredictiveController:
     q, r : (n, n), (m, m) stage weights; s : (n, n) terminal weight (the DARE solution).
     gain : (m, n) the LQR gain, for the fallback.
     settings : horizon and bounds.
+    time_limit : s a solve may take at most (None: no limit); a solve cut short counts as a
+        failure and gives the fallback move (a real-time loop's deadline).
     """
 
     def __init__(self, a_d: np.ndarray, b_d: np.ndarray, q: np.ndarray, r: np.ndarray,
-                 s: np.ndarray, gain: np.ndarray, settings: MpcSettings) -> None:
+                 s: np.ndarray, gain: np.ndarray, settings: MpcSettings,
+                 time_limit: float | None = None) -> None:
         import osqp  # imported here: configs name MpcSettings without needing the solver
 
         n, m = b_d.shape
@@ -89,7 +92,8 @@ class ModelPredictiveController:
         lower, upper = self._bounds(np.zeros(n), np.zeros(m), np.zeros(2))
         self._solver = osqp.OSQP()
         self._solver.setup(cost, np.zeros(n_x + n_u), constraints, lower, upper, warm_starting=True,
-                           verbose=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, polishing=False)
+                           verbose=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, polishing=False,
+                           **({} if time_limit is None else {"time_limit": time_limit}))
         self._n_x = n_x
 
     def _bounds(self, x0: np.ndarray, r: np.ndarray, tilt_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,13 +132,15 @@ def mpc_command(mpc: ModelPredictiveController, x: np.ndarray, x_ref: np.ndarray
     return r + mpc.move(x[:n] - x_ref[:n], r, x_ref[_TILT_STATES])
 
 
-def mpc_for_design(params, design, settings: MpcSettings) -> ModelPredictiveController:
+def mpc_for_design(params, design, settings: MpcSettings,
+                   time_limit: float | None = None) -> ModelPredictiveController:
     """The MPC with the stage weights, rate and terminal cost of an LQR ``design``.
 
     Parameters
     ----------
     params : ModelParams of the plant the design was made for.
     design : a discrete or continuous ``Design`` (its Q, R and sample time are used).
+    time_limit : s per solve at most (see :class:`ModelPredictiveController`).
     """
     from ballbal.control import lqr
     from ballbal.control.design import weight_matrices
@@ -145,4 +151,4 @@ def mpc_for_design(params, design, settings: MpcSettings) -> ModelPredictiveCont
     a_d, b_d = plant.discretize(a[:n, :n], b[:n], design.sample_time)
     q, r = weight_matrices(design.state_weights, design.input_weights)
     gain, s, _ = lqr.dlqr(a_d, b_d, q, r)
-    return ModelPredictiveController(a_d, b_d, q, r, s, gain, settings)
+    return ModelPredictiveController(a_d, b_d, q, r, s, gain, settings, time_limit)

@@ -60,6 +60,9 @@ if TYPE_CHECKING:
 
 _HISTORY = 256  # FRI feedback samples kept (one per step): 5 s at 50 Hz
 _MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
+#: Share of the frame period an MPC solve may take (5 ms at 50 Hz); a solve cut short gives
+#: the LQR move clipped to the tilt bound, counted in ``mpc_fallbacks``.
+MPC_DEADLINE = 0.25
 
 
 class StereoFrameLike(Protocol):
@@ -192,8 +195,9 @@ class RigLoop:
         self._restart_estimator(start - home, np.zeros(2))
         warm_up(experiment, self.period)
         self._mpc = None  # the constrained controller, when the experiment asks for it
-        if experiment.controller.kind == "mpc":
-            self._mpc = mpc_for_design(experiment.model_params, design, experiment.controller.mpc)
+        if experiment.controller.kind == "mpc":  # a solve past the deadline: the bounded LQR
+            self._mpc = mpc_for_design(experiment.model_params, design, experiment.controller.mpc,
+                                       time_limit=MPC_DEADLINE * self.period)
         if events is not None:
             events.note(clock(), "loop start", home=home, start_pose=start,
                         period=self.period)

@@ -74,3 +74,23 @@ def test_settings_are_validated():
         MpcSettings(horizon=0)
     with pytest.raises(ValueError, match="max_tilt"):
         MpcSettings(max_tilt=-1)
+
+
+def test_a_solve_past_its_time_limit_is_a_failure_and_gives_the_bounded_lqr_move(model):
+    """With a deadline no solve can meet, every move is the LQR's, clipped to the tilt bound,
+    and counted; without one, the same state is solved (and differs from the clipped LQR)."""
+    ad, bd, q, r, s, k = model
+    settings = MpcSettings(horizon=25, max_tilt=0.02)
+    x = np.zeros(19)
+    x[15:17] = 0.2                           # far off: the LQR asks for more than 0.02 rad
+    lqr_move = -k @ x
+    clipped = lqr_move.copy()
+    clipped[3:5] = np.clip(clipped[3:5], -0.02, 0.02)
+    assert np.abs(lqr_move[3:5]).max() > 0.02
+    late = ModelPredictiveController(ad, bd, q, r, s, k, settings, time_limit=1e-7)
+    np.testing.assert_allclose(late.move(x, np.zeros(5)), clipped)
+    assert late.failures == 1
+    timely = ModelPredictiveController(ad, bd, q, r, s, k, settings)
+    solved = timely.move(x, np.zeros(5))
+    assert timely.failures == 0 and np.abs(solved[3:5]).max() <= 0.02 + 1e-6
+    assert not np.allclose(solved, clipped, atol=1e-4)
