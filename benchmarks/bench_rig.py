@@ -15,7 +15,10 @@ the virtual rig -- simulated KRC, ball, two rendered Bayer cameras -- in a third
   next FRI answer), frames processed vs published, the threads' priorities, and the machine's
   load average, which decides much of the rest on a shared 2-core host.
 
-    python benchmarks/bench_rig.py [--seconds 20]
+    python benchmarks/bench_rig.py [--seconds 20] [--experiment experiments/mpc-tilt-bound.yaml]
+
+``--experiment`` runs another experiment than the basketball at the centre (e.g. the MPC's, to
+see what its solves add to the latency).
 """
 
 from __future__ import annotations
@@ -44,11 +47,15 @@ def _stats(values: np.ndarray) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--experiment", type=Path, default=None,
+                        help="experiment YAML (default: the basketball at the centre)")
     args = parser.parse_args()
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        experiment = Path(tmp) / "bench-rig.yaml"
-        experiment.write_text("name: bench-rig\nball: basketball\n")
+        experiment = args.experiment
+        if experiment is None:
+            experiment = Path(tmp) / "bench-rig.yaml"
+            experiment.write_text("name: bench-rig\nball: basketball\n")
         outcome = execute_run(experiment, duration=args.seconds, out=Path(tmp) / "runs",
                               status=False, figures=False)
         run = load_run(outcome.directory)
@@ -58,7 +65,8 @@ def main() -> None:
     rig = end.get("rig") or {}
     krc = rig.get("krc_counts", {})
     camera = rig.get("camera_counts", {})
-    print(f"ballbal run on the virtual rig, {args.seconds:g} s "
+    what = args.experiment.name if args.experiment else "the basketball at the centre"
+    print(f"ballbal run on the virtual rig, {what}, {args.seconds:g} s "
           f"(load average before {load_before[0]:.2f}, after {os.getloadavg()[0]:.2f}, "
           f"{os.cpu_count()} cores)")
     for key, label in (("frame_to_fri", "frame arrival -> FRI command"),

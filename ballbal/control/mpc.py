@@ -57,11 +57,12 @@ class ModelPredictiveController:
     settings : horizon and bounds.
     time_limit : s a solve may take at most (None: no limit); a solve cut short counts as a
         failure and gives the fallback move (a real-time loop's deadline).
+    tolerance : OSQP's absolute and relative tolerance.
     """
 
     def __init__(self, a_d: np.ndarray, b_d: np.ndarray, q: np.ndarray, r: np.ndarray,
                  s: np.ndarray, gain: np.ndarray, settings: MpcSettings,
-                 time_limit: float | None = None) -> None:
+                 time_limit: float | None = None, tolerance: float = 1e-6) -> None:
         import osqp  # imported here: configs name MpcSettings without needing the solver
 
         n, m = b_d.shape
@@ -92,8 +93,9 @@ class ModelPredictiveController:
         lower, upper = self._bounds(np.zeros(n), np.zeros(m), np.zeros(2))
         self._solver = osqp.OSQP()
         self._solver.setup(cost, np.zeros(n_x + n_u), constraints, lower, upper, warm_starting=True,
-                           verbose=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, polishing=False,
-                           **({} if time_limit is None else {"time_limit": time_limit}))
+                           verbose=False, eps_abs=tolerance, eps_rel=tolerance, max_iter=4000,
+                           polishing=False, **({} if time_limit is None
+                                               else {"time_limit": time_limit}))
         self._n_x = n_x
 
     def _bounds(self, x0: np.ndarray, r: np.ndarray, tilt_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,17 +112,21 @@ class ModelPredictiveController:
         """Input deviation u_0 (m,) for the state deviation x_dev (n,) and reference command r (5,).
 
         ``tilt_ref`` (2,) is the reference plate tilt (default: the commanded tilt in ``r``).
+        The commanded tilt r + u_0 is clipped to the bound (the solver meets it only to its
+        tolerance); a failed solve gives the LQR move, clipped the same way.
         """
         tilt_ref = r[_TILT] if tilt_ref is None else tilt_ref
         lower, upper = self._bounds(x_dev, r, tilt_ref)
         self._solver.update(l=lower, u=upper)
         result = self._solver.solve(raise_error=False)
-        if result.info.status_val not in (1, 2):  # solved, solved inaccurate
+        if result.info.status_val in (1, 2):  # solved, solved inaccurate
+            move = np.array(result.x[self._n_x: self._n_x + self.m])
+        else:
             self.failures += 1
             move = -self.gain @ x_dev
-            move[_TILT] = np.clip(move[_TILT] + r[_TILT], -self.settings.max_tilt, self.settings.max_tilt) - r[_TILT]
-            return move
-        return np.asarray(result.x[self._n_x: self._n_x + self.m])
+        bound = self.settings.max_tilt
+        move[_TILT] = np.clip(move[_TILT] + r[_TILT], -bound, bound) - r[_TILT]
+        return move
 
 
 def mpc_command(mpc: ModelPredictiveController, x: np.ndarray, x_ref: np.ndarray,
@@ -132,15 +138,15 @@ def mpc_command(mpc: ModelPredictiveController, x: np.ndarray, x_ref: np.ndarray
     return r + mpc.move(x[:n] - x_ref[:n], r, x_ref[_TILT_STATES])
 
 
-def mpc_for_design(params, design, settings: MpcSettings,
-                   time_limit: float | None = None) -> ModelPredictiveController:
+def mpc_for_design(params, design, settings: MpcSettings, time_limit: float | None = None,
+                   tolerance: float = 1e-6) -> ModelPredictiveController:
     """The MPC with the stage weights, rate and terminal cost of an LQR ``design``.
 
     Parameters
     ----------
     params : ModelParams of the plant the design was made for.
     design : a discrete or continuous ``Design`` (its Q, R and sample time are used).
-    time_limit : s per solve at most (see :class:`ModelPredictiveController`).
+    time_limit, tolerance : see :class:`ModelPredictiveController`.
     """
     from ballbal.control import lqr
     from ballbal.control.design import weight_matrices
@@ -151,4 +157,4 @@ def mpc_for_design(params, design, settings: MpcSettings,
     a_d, b_d = plant.discretize(a[:n, :n], b[:n], design.sample_time)
     q, r = weight_matrices(design.state_weights, design.input_weights)
     gain, s, _ = lqr.dlqr(a_d, b_d, q, r)
-    return ModelPredictiveController(a_d, b_d, q, r, s, gain, settings, time_limit)
+    return ModelPredictiveController(a_d, b_d, q, r, s, gain, settings, time_limit, tolerance)

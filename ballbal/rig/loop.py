@@ -63,6 +63,9 @@ _MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
 #: Share of the frame period an MPC solve may take (5 ms at 50 Hz); a solve cut short gives
 #: the LQR move clipped to the tilt bound, counted in ``mpc_fallbacks``.
 MPC_DEADLINE = 0.25
+#: OSQP's tolerance on the rig: commands within ~1e-4 (rad, m) of the exact optimum, far below
+#: the camera's noise, in half the time of ``simulate``'s 1e-6.
+MPC_TOLERANCE = 1e-4
 
 
 class StereoFrameLike(Protocol):
@@ -197,7 +200,7 @@ class RigLoop:
         self._mpc = None  # the constrained controller, when the experiment asks for it
         if experiment.controller.kind == "mpc":  # a solve past the deadline: the bounded LQR
             self._mpc = mpc_for_design(experiment.model_params, design, experiment.controller.mpc,
-                                       time_limit=MPC_DEADLINE * self.period)
+                                       MPC_DEADLINE * self.period, MPC_TOLERANCE)
         if events is not None:
             events.note(clock(), "loop start", home=home, start_pose=start,
                         period=self.period)
