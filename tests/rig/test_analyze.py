@@ -145,7 +145,7 @@ def test_vision_delay_of_a_ball_rolling_on_a_moving_plate():
     plate moves and tilts; the camera sees it 60 ms late. The rolling model finds the delay."""
     from ballbal.config import default_experiment
     from ballbal.rig.delay import estimate_delay
-    from ballbal.rig.virtual import VirtualBall
+    from ballbal.rig.virtual_ball import VirtualBall
 
     params = default_experiment().model_params
     dt, delay = 0.002, 0.06

@@ -19,7 +19,8 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.errors import ConfigError
 from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
-from ballbal.rig.virtual import VirtualBall, VirtualRig, VirtualRigSettings, settings_from_mapping
+from ballbal.rig.virtual import VirtualRig, VirtualRigSettings, settings_from_mapping
+from ballbal.rig.virtual_ball import VirtualBall
 from ballbal.rig.virtual_cameras import CameraRig, CameraSnapshot
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
