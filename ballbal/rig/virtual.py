@@ -169,7 +169,8 @@ class _LossyTransport:
 
 
 class VirtualRig:
-    """The KRC, the ball and the control of the rig; the cameras run in :class:`CameraProcess`.
+    """The KRC, the ball and the control of the rig; the cameras run in
+    :class:`~ballbal.rig.camera_process.CameraProcess`.
 
     ``run()`` blocks until stopped.
 
@@ -179,7 +180,8 @@ class VirtualRig:
     settings : rates, latency, faults.
     transport : the KRC's UDP transport (bound; peer = the FRI client's address).
     cameras : factory ``cameras(snapshot_block_name)`` of the camera side (a
-        :class:`CameraProcess`, or anything with ``command(dict) -> dict`` and ``stop()``).
+        :class:`~ballbal.rig.camera_process.CameraProcess`, or anything with
+        ``command(dict) -> dict`` and ``stop()``).
     clock : monotonic clock, s.
     """
 

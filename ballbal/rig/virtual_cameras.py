@@ -3,7 +3,7 @@
 Rendering two frames every 20 ms is Python and compiled code; in the KRC's process it would
 share the interpreter lock with the FRI cycle, and a rendering thread preempted while holding
 the lock delays the KRC by milliseconds. So the rig's process starts this one
-(:class:`CameraProcess`) and the two meet in a small shared-memory block
+(:class:`~ballbal.rig.camera_process.CameraProcess`) and the two meet in a small shared-memory block
 (:class:`SnapshotBlock`): the KRC thread writes the plate pose and the ball's position on the
 plate after every tick (seqlock, as the camera link), the camera process reads the newest at
 each capture and works out the ball's centre in W from them (the model's geometry, at 50 Hz
@@ -23,11 +23,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import socket
 import struct
-import subprocess
-import sys
 import threading
 import time
 from collections import deque
@@ -37,7 +33,6 @@ from typing import Any
 
 import numpy as np
 
-from ballbal.errors import UserError
 from ballbal.robot.limits import frame_from_pose
 from ballbal.rig import priority
 from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
@@ -335,117 +330,3 @@ class CameraRig:
         for thread in threads:
             thread.start()
         return threads
-
-
-def camera_process_main() -> None:
-    """Entry of the camera process: ``python -c ... '<JSON config>'`` (see CameraProcess)."""
-    from ballbal.model.ball import ball_world_position
-    from ballbal.model.params import BallParams, ModelParams, PlateParams
-    from ballbal.vision.calib_file import load_stereo_rig
-
-    config = json.loads(sys.argv[1])
-    settings = CameraSettings.from_mapping(config["settings"])
-    sys.setswitchinterval(1e-3)
-    params = ModelParams(ball=BallParams(**config["ball"]), plate=PlateParams(**config["plate"]))
-    snapshots = SnapshotBlock(config["snapshot"],
-                              lambda xy, pose: ball_world_position(xy, pose, params))
-    control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    control.bind((LOOPBACK, 0))
-    try:
-        link = CameraLinkWriter(config["link"])
-    except FileExistsError:
-        print(f"error: camera link {config['link']!r} exists already (another rig runs, or a "
-              f"killed one left /dev/shm/{config['link']}: remove it)", flush=True)
-        sys.exit(1)
-    try:
-        rig = CameraRig(settings, load_stereo_rig(config["calibration"]), config["radius"],
-                        config["pivot_depth"], link, snapshots.read)
-        print(f"cameras ready control_port={control.getsockname()[1]}", flush=True)
-        # this (control) thread shares the lock with the publisher and the renderer
-        request_priority(None, realtime=priority.CAMERA_SERVICE)
-        _serve(rig, control, int(config["parent_pid"]))
-    finally:
-        link.close()
-        snapshots.close()
-        control.close()
-
-
-def _serve(rig: CameraRig, control: socket.socket, parent_pid: int) -> None:
-    """Answer commands until ``stop`` or the parent's death."""
-    control.settimeout(0.1)
-    threads: list[threading.Thread] = []
-    while not rig.stop_event.is_set():
-        if os.getppid() != parent_pid:
-            break
-        try:
-            data, address = control.recvfrom(65536)
-        except (TimeoutError, socket.timeout):
-            continue
-        message = json.loads(data)
-        if "start" in message:
-            threads = rig.start(float(message["start"]))
-            answer = {"ok": True}
-        elif message.get("stop"):
-            rig.stop_event.set()
-            answer = {"ok": True}
-        else:
-            answer = rig.command(message)
-        control.sendto(json.dumps(answer).encode(), address)
-    rig.stop_event.set()
-    for thread in threads:
-        thread.join(timeout=2.0)
-
-
-class CameraProcess:
-    """The camera process, seen from the rig's process: start, command, stop.
-
-    Parameters
-    ----------
-    config : what :func:`camera_process_main` needs: ``settings`` (mapping), ``snapshot``
-        (block name), ``link`` (camera link name), ``calibration`` (path), ``radius``,
-        ``pivot_depth``, and the ball's and the plate's parameters ``ball``, ``plate``
-        (mappings of :class:`~ballbal.model.params.BallParams` and ``PlateParams``).
-    timeout : s to wait for the process to be ready.
-    """
-
-    def __init__(self, config: dict[str, Any], timeout: float = 60.0) -> None:
-        config = {**config, "parent_pid": os.getpid()}
-        self.process = subprocess.Popen(
-            [sys.executable, "-c", "from ballbal.rig.virtual_cameras import camera_process_main;"
-                                   " camera_process_main()", json.dumps(config)],
-            stdout=subprocess.PIPE, text=True)
-        self._lock = threading.Lock()
-        line: list[str] = []
-        reader = threading.Thread(target=lambda: line.append(self.process.stdout.readline()),
-                                  daemon=True)
-        reader.start()
-        reader.join(timeout)
-        text = line[0].strip() if line else ""
-        if not text.startswith("cameras ready"):
-            self.process.kill()
-            self.process.wait()
-            raise UserError(text.removeprefix("error: ") or "the camera process did not start")
-        self.port = int(text.split("control_port=")[1])
-        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._socket.bind((LOOPBACK, 0))
-
-    def command(self, message: dict[str, Any], timeout: float = 1.0) -> dict[str, Any]:
-        """Send one command and return the answer."""
-        with self._lock:
-            self._socket.settimeout(timeout)
-            self._socket.sendto(json.dumps(message).encode(), (LOOPBACK, self.port))
-            try:
-                return json.loads(self._socket.recv(65536))
-            except (TimeoutError, socket.timeout):
-                return {"ok": False, "error": "the camera process did not answer"}
-
-    def stop(self, timeout: float = 3.0) -> None:
-        """Stop the process (command, then kill)."""
-        if self.process.poll() is None:
-            self.command({"stop": True})
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        self._socket.close()

@@ -47,7 +47,7 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
     Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.
     """
-    from ballbal.rig.virtual_cameras import CameraProcess
+    from ballbal.rig.camera_process import CameraProcess
     from ballbal.robot.transport import UdpTransport
 
     if not duration > 0:
