@@ -201,6 +201,7 @@ class RigLoop:
         if experiment.controller.kind == "mpc":  # a solve past the deadline: the bounded LQR
             self._mpc = mpc_for_design(experiment.model_params, design, experiment.controller.mpc,
                                        MPC_DEADLINE * self.period, MPC_TOLERANCE)
+            self._mpc.move(np.zeros(self._mpc.n), np.zeros(5))  # the first solve, off the clock
         if events is not None:
             events.note(clock(), "loop start", home=home, start_pose=start,
                         period=self.period)

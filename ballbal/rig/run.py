@@ -63,7 +63,9 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
     run ends at once with that reason: the robot holds its pose, nothing can level the plate.
 
     Each iteration takes the newest frame (older unread ones are skipped: they would only add
-    latency), or steps without one when none came within ``settings.frame_timeout``; then
+    latency), or steps without one when none came within ``settings.frame_timeout``; a frame
+    already waiting at the start is dropped (it came while the loop was being set up, and its
+    latency would be the set-up's), so the first step takes the next one; then
     appends the FRI answers of the tap (``rows(start) -> (end, rows)``, see
     ``rig/fri_tap``) to ``fri_journal`` and refreshes ``status``.
     """
@@ -72,6 +74,7 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
     tap_index = tap.written if tap is not None else 0
     stopping_since: float | None = None
     reason = "duration reached"
+    reader.latest()
     while True:
         frame = reader.read(timeout)
         if frame is not None:
