@@ -16,3 +16,7 @@ delay: {ball_frames: 3, robot_frames: 1}
 simulation: {duration: 15}
 initial: {dx_B: 0.1, dy_B: 0.1, x_P: 0.05, y_P: 0.05}
 metrics: {band_m: 0.002}
+# On the convex plate the ball is unstable by itself: from 1 cm off the top it rolls 3 cm away
+# within 0.35 s. The rig's supervisor therefore hands over to the controller after 0.1 s of the
+# ball seen near the centre, not after the flat plate's 0.5 s (thesis 5.1).
+rig: {supervisor: {catch_time: 0.1}}

@@ -76,7 +76,9 @@ class SupervisorSettings:
     Parameters
     ----------
     catch_radius : distance of the ball from the plate centre, m, within which it counts as caught.
-    catch_time : how long the ball must stay caught before BALANCE, s (thesis 5.1: 0.5 s).
+    catch_time : how long the ball must stay caught before BALANCE, s (thesis 5.1: 0.5 s; on
+        a rounded plate, where the ball rolls off by itself, much less: the shipped
+        ``rounded-plate`` experiment sets 0.1 s).
     max_lost_frames : consecutive frames without the ball that are tolerated; one more is a fault.
     plate_half_size : half the edge of the square plate, m; a ball beyond it is off the plate.
     hold_time : how long FAULT holds the last command before levelling, s.

@@ -16,6 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from ballbal.model import ball as ball_model
 from ballbal.model import plant
 from ballbal.model.state import BALL_POS, POSE, RATE, ACCEL, state_names
 from ballbal.robot import limits as lim
@@ -70,7 +71,7 @@ class SyncRig:
     def __init__(self, experiment, limits, ball=(0.0, 0.0), delay: float = 0.06,
                  seed: int = 0) -> None:
         self.t = 0.0
-        self.radius = experiment.ball.radius
+        self.model_params = experiment.model_params
         self.params = plant.compiled(experiment.model_params)
         poles = experiment.robot.table[0]
         self.krc = KrcSimulator(KrcConfig(home_pose=tuple(HOME), poles=poles),
@@ -94,9 +95,8 @@ class SyncRig:
     def ball_world(self) -> np.ndarray | None:
         if not self.on_plate:
             return None
-        frame = lim.frame_from_pose(self.krc.plate.pose)
-        p = np.array([*self.x[BALL_POS], self.radius])
-        return frame[:, :3] @ p + frame[:, 3]
+        return ball_model.ball_world_position(self.x[BALL_POS], self.krc.plate.pose,
+                                              self.model_params)  # flat or rounded plate
 
     def cycle(self) -> None:
         """One FRI cycle of 2 ms."""

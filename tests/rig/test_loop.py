@@ -12,6 +12,7 @@ import pytest
 
 from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
+from ballbal.model.state import BALL_POS
 from ballbal.rig.log import Journal, read_events, read_journal, EventLog
 from ballbal.rig.fri_tap import ARRIVAL, CART, FRI_COLUMNS, RECV, SEND, FriTap
 from ballbal.rig.loop import PoseHistory, RigLoop, journal_columns
@@ -354,3 +355,29 @@ def test_the_mpc_drives_the_rig_within_its_tilt_bound(tmp_path):
     assert loop.counts["mpc_fallbacks"] == 0 and rig.krc.faults == []
     assert result.stopped_cleanly and rows["state"].iloc[-1] == "STOPPED"
     assert_commands_within_limits(rig, RigSettings().limits)
+
+
+def test_the_ball_on_a_rounded_plate_is_held_on_the_rig(tmp_path):
+    """The thesis' next step (its outlook): the ball-on-rounded-plate controller on the robot.
+    On the convex plate (r_P 0.4 m) the ball is unstable by itself (it rolls off from 1 cm
+    within a few seconds on a level plate); the loop, seeing it where the model's geometry
+    puts it, catches it after the experiment's short catch time and holds it near the centre."""
+    from ballbal.config import EXPERIMENTS_DIR, load_experiment
+
+    experiment = load_experiment(EXPERIMENTS_DIR / "rounded-plate.yaml")
+    assert experiment.rig.supervisor.catch_time == 0.1   # the file's: 0.5 s would lose the ball
+    rig, loop, result, rows, events = run(experiment, design_experiment(experiment), tmp_path,
+                                          6.0, settings=experiment.rig)
+    caught = [e for e in events if e["kind"] == "transition"][0]["t"]
+    balancing = rows[(rows["state"] == "BALANCE") & (rows["t"] > caught + 2.0)]
+    error = np.hypot(balancing["true_x_B"], balancing["true_y_B"])
+    # (measured: 3.8 mm RMS, 6.7 mm at most, with the fake vision's 2 mm noise; 0.9 mm on the
+    # virtual rig's cameras; the flat plate's is below 3 mm here)
+    assert len(balancing) > 100 and np.sqrt(np.mean(error**2)) < 0.006 and error.max() < 0.01
+    assert rig.krc.faults == [] and result.stopped_cleanly
+    assert_commands_within_limits(rig, RigSettings().limits)
+
+    still = SyncRig(experiment, RigSettings().limits, ball=(0.01, 0.0))
+    for _ in range(1500):                    # 3 s, the plate level and still at home
+        still.cycle()
+    assert not still.on_plate or abs(still.x[BALL_POS][0]) > 0.1
