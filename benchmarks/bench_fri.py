@@ -106,6 +106,18 @@ def host_load() -> str:
         return f"load average {os.getloadavg()[0]:.1f}"
 
 
+def steal_by_cpu() -> dict[str, float]:
+    """Per CPU, the time the hypervisor has taken from this VM so far, s (``/proc/stat``'s
+    steal column, in USER_HZ ticks of 10 ms); empty where not readable."""
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    try:
+        with open("/proc/stat") as stat:
+            rows = [line.split() for line in stat if re.match(r"cpu\d", line)]
+    except OSError:
+        return {}
+    return {row[0]: int(row[8]) / hz for row in rows if len(row) > 8}
+
+
 def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
     fri_cpus, load_cpus = split_cpus(pin)
     if fri_cpus:
@@ -131,12 +143,14 @@ def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
     if not client.wait_for(lambda f: f.state == fp.FriState.CMD, 3.0):
         sys.exit("no command mode")
     centre = session.feedback().msr_pose
+    steal_before = steal_by_cpu()
     start = time.monotonic()
     while (t := time.monotonic() - start) < seconds:   # the 50 Hz controller: a 3 cm circle
         session.set_target_pose(centre + [0.03 * math.sin(t), 0.03 * (1 - math.cos(t)), 0,
                                           0.03 * math.sin(2 * t), 0])
         time.sleep(0.02)
     final = session.feedback()
+    steal = {cpu: t - steal_before.get(cpu, 0.0) for cpu, t in steal_by_cpu().items()}
     out = krc.communicate(timeout=30)[0]
     stats = client.statistics()
     client.stop()
@@ -168,6 +182,10 @@ def turnaround(seconds: float, load: str, realtime: bool, pin: bool) -> None:
           f"answer): {stats.held_up} times; the {stats.held_up_stale} packets that queued up "
           f"meanwhile were skipped for the newest (answers missed while the thread was not "
           f"running)")
+    print("  hypervisor steal during the run (the VM's CPUs descheduled by its host; a thread "
+          "then seems to run while it does not, so its hold-ups hide from the checks above): "
+          + (", ".join(f"{cpu} {1e3 * t:.0f} ms" for cpu, t in sorted(steal.items()))
+             or "not readable"))
     print(f"  client: rejected={stats.rejected} foreign={stats.dropped_foreign} "
           f"stale={stats.stale} "
           f"missed_sequence={stats.missed_sequence} quality_seen={stats.quality_seen}")
