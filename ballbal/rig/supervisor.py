@@ -46,14 +46,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ballbal.model.state import N_AXES
+from ballbal.rig.quintic import quintic, quintic_duration
 
 #: FRI quality from which commanding is allowed (0 UNACCEPTABLE, 1 BAD, 2 OK, 3 PERFECT).
 FRI_QUALITY_OK = 2
 
-# Quintic s(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1]: peak ds/du = 15/8 at u = 1/2, peak |d2s/du2|
-# = 10/sqrt(3) at u = 1/2 -+ sqrt(3)/6.
-_QUINTIC_PEAK_RATE = 15.0 / 8.0
-_QUINTIC_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
 _IS_TRANSLATION = np.array([True, True, True, False, False])  # x_P, y_P, z_P (m) vs tilts (rad)
 # Timers compare with this slack, s, so that e.g. 25 frames of 0.02 s count as 0.5 s.
 _TIME_EPS = 1e-9
@@ -210,22 +207,6 @@ def _pose(value: np.ndarray, name: str) -> np.ndarray:
     if pose.shape != (N_AXES,) or not np.isfinite(pose).all():
         raise ValueError(f"{name} must be 5 finite values, got {value!r}")
     return pose
-
-
-def quintic_duration(start: np.ndarray, end: np.ndarray, speed: np.ndarray,
-                     accel: np.ndarray) -> float:
-    """Shortest duration, s, of a quintic rest-to-rest path from ``start`` to ``end`` (both (5,))
-    that keeps every axis within its peak ``speed`` and ``accel`` (both (5,))."""
-    distance = np.abs(np.asarray(end, dtype=float) - np.asarray(start, dtype=float))
-    by_speed = _QUINTIC_PEAK_RATE * distance / speed
-    by_accel = np.sqrt(_QUINTIC_PEAK_ACCEL * distance / accel)
-    return float(max(by_speed.max(), by_accel.max()))
-
-
-def quintic(u: float) -> float:
-    """Rest-to-rest quintic blend ``10u^3 - 15u^4 + 6u^5``, clipped to [0, 1] outside it."""
-    u = min(max(u, 0.0), 1.0)
-    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
 
 
 class Supervisor:
