@@ -35,8 +35,8 @@ from ballbal.vision.render import (  # noqa: E402
     SceneLook,
     clutter_texture,
     default_virtual_stereo_rig,
-    random_placement,
 )
+from ballbal.vision.scene_samples import random_placement  # noqa: E402
 from ballbal.vision.triangulate import Quality, StereoBallFinder  # noqa: E402
 
 RADIUS = 0.122

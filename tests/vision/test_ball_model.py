@@ -25,8 +25,8 @@ from ballbal.vision.render import (
     SceneLook,
     clutter_texture,
     default_virtual_stereo_rig,
-    marked_views,
 )
+from ballbal.vision.scene_samples import marked_views
 
 RADIUS = 0.122
 

@@ -17,9 +17,9 @@ from ballbal.vision.render import (
     SceneLook,
     clutter_texture,
     default_virtual_stereo_rig,
-    random_placement,
     world_from_plate_home,
 )
+from ballbal.vision.scene_samples import random_placement
 
 RADIUS = 0.122
 MODEL = load_colour_model(Path(__file__).parents[2] / "balls" / "basketball.colour.yaml")

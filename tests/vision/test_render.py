@@ -90,9 +90,9 @@ from ballbal.vision.render import (  # noqa: E402
     BallScene,
     SceneLook,
     clutter_texture,
-    random_placement,
     world_from_plate_home,
 )
+from ballbal.vision.scene_samples import random_placement  # noqa: E402
 
 RADIUS = 0.122
 

@@ -16,8 +16,8 @@ from ballbal.vision.render import (
     SceneLook,
     clutter_texture,
     default_virtual_stereo_rig,
-    random_placement,
 )
+from ballbal.vision.scene_samples import random_placement
 from ballbal.vision.triangulate import Quality, StereoBallFinder, fuse, to_plate, triangulate
 
 RADIUS = 0.122
