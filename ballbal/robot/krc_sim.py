@@ -50,8 +50,8 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
+from ballbal.model.plant import discretize
 from ballbal.model.robot import gains, inner_loop_matrices
 from ballbal.model.state import ACCEL, N_AXES, N_ROBOT, POSE, RATE
 from ballbal.robot import fri_protocol as fp
@@ -138,12 +138,8 @@ class KrcSimulator:
                  rng: np.random.Generator | None = None) -> None:
         self.config = config
         self._rng = rng if rng is not None else np.random.default_rng(0)
-        t = config.cycle_time
         a, b = inner_loop_matrices(gains(np.array(config.poles)))
-        block = np.zeros((N_ROBOT + N_AXES, N_ROBOT + N_AXES))
-        block[:N_ROBOT, :N_ROBOT], block[:N_ROBOT, N_ROBOT:] = a, b
-        zoh = expm(block * t)
-        self._ad, self._bd = zoh[:N_ROBOT, :N_ROBOT], zoh[:N_ROBOT, N_ROBOT:]
+        self._ad, self._bd = discretize(a, b, config.cycle_time)
         self._x = np.zeros(N_ROBOT)
         self._x[POSE] = config.home_pose
         self.krl_pose = np.array(config.home_pose, dtype=float)
