@@ -178,6 +178,10 @@ def main() -> None:
     e_peer = experiment(args.peer_seconds)
     scale = 20.0 / args.peer_seconds
     with closed_loop.single_threaded_blas():  # as ballbal's loop: idle BLAS threads would spin
+        # a short run first: every specialisation of the compiled kernels the peer calls (the
+        # strided states python-control hands back, the steps without a measurement) is
+        # compiled or loaded there, not in the timed run
+        python_control_loop(experiment(0.2), design)
         peer, peer_cpu = (v * scale for v in python_control_loop(e_peer, design))
     print(f"machine load average (1 min): {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print("20 s nonlinear closed loop, EKF (replay) + delay, noise, LQR at 50 Hz (wall | CPU):")
