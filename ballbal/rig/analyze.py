@@ -243,6 +243,10 @@ def latency_text(doc: dict[str, Any]) -> str:
                          f"max {v['max_ms']:.2f} ms ({v['n']} samples)")
         else:
             lines.append(f"{label}: no samples")
+    counts = ((run.get("end") or {}).get("counts") or {})
+    if "mpc_fallbacks" in counts:
+        lines.append(f"MPC: {counts['mpc_fallbacks']} of {run['steps']} steps fell back to the "
+                     "LQR clipped to the tilt bound (a solve failed or passed its deadline)")
     return "\n".join(lines)
 
 

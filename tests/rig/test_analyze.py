@@ -175,3 +175,16 @@ def test_vision_delay_of_a_ball_rolling_on_a_moving_plate():
                            params.ball, params.plate.pivot_depth)
     assert found["model"] == "rolling" and found["undetermined"] is None
     assert abs(found["delay_s"] - delay) < 0.005
+
+
+def test_the_run_summary_names_the_mpcs_fallbacks_when_it_drove():
+    from ballbal.rig.analyze import latency_text
+
+    doc = {"rms_error_m": 0.001, "ball_on_plate": True,
+           "run": {"ball_source": "truth", "balanced_s": 9.5, "steps": 500,
+                   "latency": {}, "end": {"counts": {"frames": 500, "mpc_fallbacks": 3}}}}
+    assert "MPC: 3 of 500 steps fell back" in latency_text(doc)
+    doc["run"]["end"]["counts"].pop("mpc_fallbacks")      # the LQR drove: no MPC line
+    assert "MPC" not in latency_text(doc)
+    doc["run"]["end"] = None                              # a run that never ended cleanly
+    assert "MPC" not in latency_text(doc)
