@@ -49,6 +49,7 @@ from ballbal.control.design import Design, command
 from ballbal.control.mpc import mpc_command, mpc_for_design
 from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
+from ballbal.rig.pose_history import PoseHistory
 from ballbal.rig.settings import RigSettings
 from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
@@ -58,7 +59,6 @@ from ballbal.vision.triangulate import Quality, to_plate
 if TYPE_CHECKING:
     from ballbal.rig.vision_stage import Vision
 
-_HISTORY = 256  # FRI feedback samples kept (one per step): 5 s at 50 Hz
 _MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
 #: Share of the frame period an MPC solve may take (5 ms at 50 Hz); a solve cut short gives
 #: the LQR move clipped to the tilt bound, counted in ``mpc_fallbacks``.
@@ -84,42 +84,6 @@ class FrameReader(Protocol):
     def read(self, timeout: float | None) -> StereoFrameLike | None: ...
 
     def latest(self) -> StereoFrameLike | None: ...
-
-
-class PoseHistory:
-    """The last :data:`_HISTORY` measured plate poses with their times, for interpolation.
-
-    Samples sit in time order in one buffer of twice that length (slid back when full), so
-    :meth:`at` is one binary search and one blend, not a reordering per call."""
-
-    def __init__(self) -> None:
-        self._t = np.empty(2 * _HISTORY)
-        self._pose = np.empty((2 * _HISTORY, 5))
-        self._start = self._end = 0
-
-    def add(self, t: float, pose: np.ndarray) -> None:
-        if self._end and t <= self._t[self._end - 1]:
-            return
-        if self._end == len(self._t):  # slide the newest _HISTORY - 1 to the front
-            keep = slice(self._end - _HISTORY + 1, self._end)
-            self._t[:_HISTORY - 1], self._pose[:_HISTORY - 1] = self._t[keep], self._pose[keep]
-            self._start, self._end = 0, _HISTORY - 1
-        self._t[self._end], self._pose[self._end] = t, pose
-        self._end += 1
-        self._start = max(self._start, self._end - _HISTORY)
-
-    def at(self, t: float) -> np.ndarray | None:
-        """(5,) pose at ``t`` (linear interpolation; the nearest end outside), None if empty."""
-        start, end = self._start, self._end
-        if end == start:
-            return None
-        k = start + int(np.searchsorted(self._t[start:end], t))
-        if k == start:
-            return self._pose[start].copy()
-        if k == end:
-            return self._pose[end - 1].copy()
-        t0, t1 = self._t[k - 1], self._t[k]
-        return self._pose[k - 1] + ((t - t0) / (t1 - t0)) * (self._pose[k] - self._pose[k - 1])
 
 
 def warm_up(experiment: Any, period: float) -> None:

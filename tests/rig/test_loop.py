@@ -15,7 +15,8 @@ from ballbal.control.design import design_experiment
 from ballbal.model.state import BALL_POS
 from ballbal.rig.log import Journal, read_events, read_journal, EventLog
 from ballbal.rig.fri_tap import ARRIVAL, CART, FRI_COLUMNS, RECV, SEND, FriTap
-from ballbal.rig.loop import PoseHistory, RigLoop, journal_columns
+from ballbal.rig.loop import RigLoop, journal_columns
+from ballbal.rig.pose_history import PoseHistory
 from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
