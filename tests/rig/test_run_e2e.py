@@ -133,8 +133,9 @@ def _host_trouble(outcome, steps, events, caught):
     captured nothing (a gap in the frames' capture times). Any other fault is the loop's.
     """
     rig = [e for e in events if e["kind"] == "end"][0]["rig"]
-    seconds = steps["t"].iloc[-1] - steps["t"].iloc[0]
-    published = rig["camera_counts"]["published"] / (50.0 * seconds)
+    # over the rig's own life (``t``: s since its cameras started, before the loop's set-up),
+    # not the loop's steps: on a fresh compiled-code cache the set-up alone takes a while
+    published = rig["camera_counts"]["published"] / (50.0 * rig["t"])
     jitter = rig["cycle_jitter"]["p99"]
     if published < 0.9 or jitter > 1e-3:
         return (f"the virtual rig published {published:.0%} of its frames, KRC cycle jitter "
