@@ -34,7 +34,12 @@ def register(app: typer.Typer) -> None:
             help="Left camera: OpenCV index/URL or an image folder (real rig).")] = None,
         camera_right: Annotated[Optional[str], typer.Option(help="Right camera (real rig).")] = None,
         i_understand_the_robot_moves: Annotated[bool, typer.Option(
-            "--i-understand-the-robot-moves", help="Required for --rig real.")] = False,
+            "--i-understand-the-robot-moves",
+            help="Required for --rig real (unless --shadow).")] = False,
+        shadow: Annotated[bool, typer.Option(
+            "--shadow", help="Never command: the KRC stays in monitor mode and the plate where "
+                             "it is; the commands the controller would send are journaled.",
+        )] = False,
         status: Annotated[bool, typer.Option(help="Live status line on stderr.")] = True,
         figures: Annotated[bool, typer.Option(help="Write the figures at the end.")] = True,
     ) -> None:
@@ -47,8 +52,8 @@ def register(app: typer.Typer) -> None:
                                   design_path=design, calibration_path=calibration,
                                   krc_address=krc_address, camera_left=camera_left,
                                   camera_right=camera_right,
-                                  confirm=i_understand_the_robot_moves, status=status,
-                                  figures=figures)
+                                  confirm=i_understand_the_robot_moves, shadow=shadow,
+                                  status=status, figures=figures)
         except KeyboardInterrupt:  # before the loop ran: nothing was commanded yet
             print("error: interrupted while starting the run", file=sys.stderr)
             raise typer.Exit(code=130) from None

@@ -54,13 +54,19 @@ def test_run_passes_its_options_on(app, monkeypatch, tmp_path):
                                  "--no-status", "--no-figures"])
     assert result.exit_code == 0, result.output
     assert seen["rig"] == "virtual" and seen["duration"] == 3.0 and seen["out"] == tmp_path
-    assert seen["experiment"] is None and not seen["confirm"] and seen["status"] is False
+    assert seen["experiment"] is None and not seen["confirm"] and not seen["shadow"]
+    assert seen["status"] is False
     assert "plate levelled" in result.output
 
 
 def test_real_rig_needs_the_confirmation(app, no_sockets):
     one_line_error(runner.invoke(app, ["run", "--rig", "real", "--krc-address", "10.0.0.2"]),
                    "--i-understand-the-robot-moves")
+
+
+def test_a_shadow_run_on_the_real_rig_needs_no_confirmation(app, no_sockets):
+    """--shadow never commands, so the confirmation is not asked for; the KRC's address is."""
+    one_line_error(runner.invoke(app, ["run", "--rig", "real", "--shadow"]), "--krc-address")
 
 
 def test_real_rig_needs_the_krc_address(app, no_sockets):

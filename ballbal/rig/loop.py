@@ -128,12 +128,17 @@ class RigLoop:
     journal : where each step's row goes (columns :func:`journal_columns`), or None.
     events : the event log (transitions, notes), or None.
     clock : the monotonic clock, s.
+    shadow : never command: the KRC stays in monitor mode and the session is never handed a
+        target; everything else runs and is journaled, the commands it would have sent
+        included. The FRI quality is judged as the KRC reports it, and the estimator's input
+        is the pose the KRC itself commands (the session mirrors it), not the loop's.
     """
 
     def __init__(self, experiment: Any, design: Design, vision: Vision, fri: Any,
                  settings: RigSettings, journal: Any = None, events: Any = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, shadow: bool = False) -> None:
         self.experiment, self.design, self.vision, self.fri = experiment, design, vision, fri
+        self.shadow = shadow
         self.settings, self.journal, self.events, self._clock = settings, journal, events, clock
         self.period = design.sample_time
         self.spin = experiment.model_params.has_spin
@@ -253,16 +258,19 @@ class RigLoop:
         cpu = time.thread_time()
         feedback = self.fri.feedback()
         commanding = bool(feedback is not None and feedback.commanding)
-        quality = int(feedback.quality) if commanding else 0
+        judged = commanding or (self.shadow and feedback is not None)  # its quality counts
+        quality = int(feedback.quality) if judged else 0
         if self._was_commanding and not commanding and self.command_lost is None:
             self._lose_command_mode(t, feedback)
         self._was_commanding = commanding
         if quality >= FRI_QUALITY_OK:
             self._quality_ok_at = t
-        dip = commanding and t - self._quality_ok_at < self.settings.fri_quality_persistence
+        dip = judged and t - self._quality_ok_at < self.settings.fri_quality_persistence
         supervised_quality = FRI_QUALITY_OK if quality < FRI_QUALITY_OK and dip else quality
         if feedback is not None:
             self.history.add(feedback.time, np.asarray(feedback.msr_pose, dtype=float))
+            if self.shadow:  # the plate does what the KRC commands, not what this loop would
+                self._u_model = lim.pose_from_frame(feedback.sent_frame) - self.home
         self.counts["frames" if frame is not None else "missing_frames"] += 1
         left = right = measurement = p_plate = None
         z_ball = None
@@ -305,7 +313,8 @@ class RigLoop:
         decision = self.supervisor.step(t, Observation(
             seen, estimate.x[BALL_POS], supervised_quality, finite,
             u_ctrl if np.isfinite(u_ctrl).all() else np.full(5, np.nan), violations))
-        self.fri.set_target_pose(decision.command)
+        if not self.shadow:
+            self.fri.set_target_pose(decision.command)
         t_command = self._clock()
         for transition in decision.transitions:
             if self.events is not None:
@@ -319,7 +328,8 @@ class RigLoop:
         sent_c = self._coordinates(decision.command)
         self._sent_step, self._sent_c = sent_c - self._sent_c, sent_c
         self._sent = decision.command
-        self._u_model = decision.command - self.home
+        if not self.shadow:
+            self._u_model = decision.command - self.home
         self.steps += 1
         self.last = dict(t=t, state=decision.state, ball=estimate.x[BALL_POS].copy(),
                          seen=seen, quality=quality, latency=t_command - t,

@@ -17,6 +17,8 @@
 
 The real rig needs ``confirm=True`` (``--i-understand-the-robot-moves``) and refuses the virtual
 rig's calibration: a real KRC is never commanded from a calibration of cameras that do not exist.
+A ``shadow`` run commands nothing (the KRC stays in monitor mode) and needs no confirmation: it
+shows what a controller would do, on the real cameras and the real robot's poses.
 """
 
 from __future__ import annotations
@@ -228,13 +230,16 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                 design_path: Path | None = None, calibration_path: Path | None = None,
                 krc_address: str | None = None, camera_left: str | None = None,
                 camera_right: str | None = None, confirm: bool = False,
-                status: bool = True, figures: bool = True,
+                shadow: bool = False, status: bool = True, figures: bool = True,
                 on_step: Callable[[Any], None] | None = None,
                 on_rig_ready: Callable[[Any], None] | None = None) -> RunOutcome:
     """Run the loop on a rig and write the run directory; see the module docstring.
 
     ``on_rig_ready(handle)`` is called with the virtual rig's handle once it runs, and
-    ``on_step(loop)`` after every step (tests inject faults with them).
+    ``on_step(loop)`` after every step (tests inject faults with them). ``shadow``: never ask
+    for command mode and never hand the FRI session a target (see
+    :class:`~ballbal.rig.loop.RigLoop`): the robot holds still, so the real rig needs no
+    ``confirm`` then.
     """
     from ballbal.rig import analyze
     from ballbal.rig.log import Journal, RunDirectory
@@ -245,8 +250,9 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     from ballbal.rig.status import StatusLine
 
     if rig == "real":
-        if not confirm:
-            raise UserError("--rig real moves the robot: add --i-understand-the-robot-moves")
+        if not (confirm or shadow):
+            raise UserError("--rig real moves the robot: add --i-understand-the-robot-moves "
+                            "(or run --shadow: the robot stays in monitor mode)")
         if not krc_address:
             raise UserError("--rig real needs --krc-address (the KRC's IP address)")
     inputs = load_inputs(experiment_path, design_path, calibration_path, rig)
@@ -318,14 +324,18 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             seen = vision.see(first, None)[2].p_world  # the whole image, then its region of
             vision.see(first, seen)                     # interest (None: the whole again)
         loop = RigLoop(experiment, inputs.design, vision, client, settings, journal,
-                       events, clock=time.monotonic)
-        client.request_command_mode()
-        stack.callback(_leave_command_mode, client)
-        if not client.wait_for(lambda f: f.commanding and client.start_frame is not None,
-                               fri.command_timeout):
-            raise UserError(f"the KRC did not enter command mode within "
-                            f"{fri.command_timeout:g} s (FRI quality must be PERFECT)")
-        events.note(time.monotonic(), "command mode", start_frame=client.start_frame)
+                       events, clock=time.monotonic, shadow=shadow)
+        if shadow:
+            events.note(time.monotonic(), "shadow: the KRC stays in monitor mode, nothing is "
+                        "commanded")
+        else:
+            client.request_command_mode()
+            stack.callback(_leave_command_mode, client)
+            if not client.wait_for(lambda f: f.commanding and client.start_frame is not None,
+                                   fri.command_timeout):
+                raise UserError(f"the KRC did not enter command mode within "
+                                f"{fri.command_timeout:g} s (FRI quality must be PERFECT)")
+            events.note(time.monotonic(), "command mode", start_frame=client.start_frame)
         line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -382,3 +382,34 @@ def test_the_ball_on_a_rounded_plate_is_held_on_the_rig(tmp_path):
     for _ in range(1500):                    # 3 s, the plate level and still at home
         still.cycle()
     assert not still.on_plate or abs(still.x[BALL_POS][0]) > 0.1
+
+
+def test_a_shadow_run_never_moves_the_plate_and_journals_what_it_would_command(
+        experiment, design, tmp_path):
+    """``shadow``: the KRC stays in monitor mode, the session is never handed a target; the
+    ball lies 1 cm off the centre of the still plate, so the loop catches it and asks for a
+    tilt, which is journaled and never sent. The estimator follows the still plate (its input
+    is the KRC's own commanded pose): with the loop's commands as its input it would see the
+    plate tilting."""
+    settings = RigSettings()
+    rig = SyncRig(experiment, settings.limits, ball=(0.01, -0.005))
+    for _ in range(300):                      # MON and PERFECT, no command mode asked for
+        rig.cycle()
+    journal = Journal(tmp_path / "journal.csv", journal_columns(True), fsync_interval=None)
+    events = EventLog(tmp_path / "events.jsonl", fsync_interval=None)
+    loop = RigLoop(experiment, design, FakeVision(np.random.default_rng(3)), rig.session,
+                   settings, journal, events, clock=lambda: rig.t, shadow=True)
+    result = drive(loop, RigReader(rig), 4.0, clock=lambda: rig.t)
+    journal.close()
+    events.close()
+    rows = read_journal(tmp_path / "journal.csv")
+    balancing = rows[rows["state"] == "BALANCE"]
+    assert len(balancing) > 100 and result.stopped_cleanly
+    assert (rows["commanding"] == 0).all() and (rows["fri_quality"] == 3).all()
+    tilt = balancing[["ctrl_alpha_x", "ctrl_alpha_y"]].abs().to_numpy().max()
+    assert tilt > 0.005                        # it would have tilted the plate
+    sent = np.array([lim.pose_from_frame(frame) for _, frame in rig.sent])
+    assert np.abs(sent - HOME).max() < 1e-6    # and the KRC was asked for nothing
+    assert np.abs(rig.krc.plate.pose - HOME).max() < 1e-3 and rig.krc.faults == []
+    hat = balancing[["hat_alpha_x", "hat_alpha_y"]].abs().to_numpy().max()
+    assert hat < 0.2 * tilt, (hat, tilt)       # the estimate saw the plate still
