@@ -40,7 +40,8 @@ import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, FriSession
+from ballbal.robot.fri_client import FriSession
+from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.krl_handshake import KrcFault
 from ballbal.robot.realtime import (CONTROLLER_PRIORITY, FRI_PRIORITY, drop_realtime,

@@ -48,7 +48,7 @@ import numpy as np
 from ballbal.rig.fri_tap import ROW_WIDTH, FriTap
 from ballbal.rig.priority import RELAY
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.fri_client import Feedback, Statistics
+from ballbal.robot.fri_records import Feedback, Statistics
 
 RING = 8192
 # word offsets in the control block
@@ -109,7 +109,7 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
            ramp_time: float, relay_period: float, parent: int, conn) -> None:
     """The child: the FRI client on a UDP transport (taking targets at each packet), and the
     relay of requests and feedback to the shared block."""
-    from ballbal.robot.fri_client import ClientConfig
+    from ballbal.robot.fri_records import ClientConfig
     from ballbal.robot.fri_thread import FriClient, raise_to_realtime
     from ballbal.robot.limits import CartesianLimits
     from ballbal.robot.transport import UdpTransport

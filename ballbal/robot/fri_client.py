@@ -22,7 +22,8 @@ Per measurement packet the session
   arrives), and drops a twist older than ``controller_timeout`` (the pose is held).
 
 KRL handshake: :mod:`ballbal.robot.krl_handshake` (requests START/STOP through the ``krl``
-int slots; KRL's status and last fault come back the same way).
+int slots; KRL's status and last fault come back the same way). The session's settings and
+read-outs (``ClientConfig``, ``Feedback``, ``Statistics``) are :mod:`ballbal.robot.fri_records`.
 
 Threads: a controller (e.g. 50 Hz) calls ``set_target_pose``/``set_target_frame``/``set_twist``
 and ``feedback``/``statistics`` from its own thread; they take one lock, as does the FRI thread
@@ -36,121 +37,13 @@ import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
+from ballbal.robot.fri_records import ClientConfig, Feedback, Statistics, p50_p99_max
 from ballbal.robot.krl_handshake import KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KrlRequest
-
-
-@dataclass(frozen=True)
-class ClientConfig:
-    """Session parameters (SI).
-
-    Attributes
-    ----------
-    limits : bounds every command passes.
-    ramp_time : s over which the velocity bound ramps up after entering command mode.
-    controller_timeout : s after which a twist counts as stale (held) and a pose target as late.
-    cart_stiffness : (6,) N/m, Nm/rad, order X Y Z, Rz Ry Rx.
-    cart_damping : (6,) normalised damping.
-    max_sample_time : s, the largest ``desiredCmdSampleTime`` accepted.
-    turnaround_window : number of turnaround (and wake-up) samples kept for the percentiles.
-    held_up_after : s from a packet's arrival at the socket to the FRI thread receiving it
-        beyond which the host held the waiting thread up (counted, see ``Statistics``).
-    """
-
-    limits: lim.CartesianLimits = lim.CartesianLimits()
-    ramp_time: float = 0.5
-    controller_timeout: float = 0.1
-    cart_stiffness: tuple[float, ...] = (1000.0, 1000.0, 1000.0, 100.0, 100.0, 100.0)
-    cart_damping: tuple[float, ...] = (0.7,) * 6
-    max_sample_time: float = 0.1
-    turnaround_window: int = 1 << 16
-    held_up_after: float = 1e-3
-
-    def __post_init__(self) -> None:
-        for name in ("ramp_time", "controller_timeout", "max_sample_time", "held_up_after"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
-        for name in ("cart_stiffness", "cart_damping"):
-            values = tuple(float(v) for v in getattr(self, name))
-            if len(values) != 6 or not all(math.isfinite(v) and v >= 0 for v in values):
-                raise ValueError(f"{name} must be 6 finite values >= 0, got {values!r}")
-            object.__setattr__(self, name, values)
-        if self.turnaround_window < 100:
-            raise ValueError("turnaround_window must be at least 100 samples")
-
-
-@dataclass(frozen=True)
-class Feedback:
-    """The latest valid measurement, for the controller.
-
-    Attributes
-    ----------
-    time : host clock at receipt, s. state, quality, power : as on the wire.
-    msr_frame : (3, 4) measured TCP frame, m. msr_pose : (5,) its plate pose.
-    sent_frame : (3, 4) the ``cartPos`` last sent. commanding : the last answer commanded.
-    krl_status, fault : the KRL handshake slots.
-    """
-
-    time: float
-    state: fp.FriState
-    quality: fp.FriQuality
-    power: int
-    msr_frame: np.ndarray
-    msr_pose: np.ndarray
-    sent_frame: np.ndarray
-    commanding: bool
-    krl_status: int
-    fault: int
-
-
-@dataclass(frozen=True)
-class Statistics:
-    """Counters since the session began; turnaround percentiles over the last window (s).
-
-    ``wakeup_*``: from a packet's arrival at the socket (the kernel's receive stamp) to the FRI
-    thread receiving it, over the same window (NaN where the transport has no stamp). The
-    thread was waiting for the packet, so this is the host's scheduling delay. ``held_up``
-    counts the times the thread was held up for longer than ``ClientConfig.held_up_after``:
-    woken that late, or off the CPU that long in the middle of an answer (its wall time less
-    its CPU time: preempted by the host, or waiting for the interpreter lock);
-    ``held_up_stale`` the packets that queued up meanwhile and were skipped for the newest
-    (each one an answer the KRC misses because the thread was not running, not because an
-    answer took long to compute). ``realtime``: the FRI thread runs at the SCHED_FIFO
-    priority it asked for (set by :class:`~ballbal.robot.fri_thread.FriClient`; False for a
-    bare session)."""
-
-    received: int
-    answered: int
-    rejected: int
-    rejected_by_field: dict[str, int]
-    missed_sequence: int
-    stale: int
-    late_controller_cycles: int
-    rejected_targets: int
-    shaped: dict[str, int]
-    command_entries: int
-    entries_refused: int
-    command_mode_lost: int
-    quality_seen: dict[str, int]
-    turnaround_p50: float
-    turnaround_p99: float
-    turnaround_max: float
-    krc_answer_rate: float
-    krc_miss_counter: int
-    wakeup_p50: float = math.nan
-    wakeup_p99: float = math.nan
-    wakeup_max: float = math.nan
-    held_up: int = 0
-    held_up_stale: int = 0
-    dropped_foreign: int = 0
-    send_errors: int = 0
-    realtime: bool = False
 
 
 _U16 = struct.Struct("<H")
@@ -437,8 +330,8 @@ class FriSession:
         if data is not None:
             rate = _F32.unpack_from(data, _O["intf.answer_rate"])[0]
             misses = struct.unpack_from("<I", data, _O["intf.miss_counter"])[0]
-        p50, p99, worst = _percentiles(turn)
-        wake50, wake99, wake_max = _percentiles(woken)
+        p50, p99, worst = p50_p99_max(turn)
+        wake50, wake99, wake_max = p50_p99_max(woken)
         return Statistics(
             received=c["received"], answered=c["answered"], rejected=c["rejected"],
             rejected_by_field=dict(self._rejected_by_field),
@@ -450,14 +343,6 @@ class FriSession:
             turnaround_max=worst, krc_answer_rate=rate, krc_miss_counter=misses,
             wakeup_p50=wake50, wakeup_p99=wake99, wakeup_max=wake_max, held_up=c["held_up"],
             held_up_stale=c["held_up_stale"])
-
-
-def _percentiles(values: np.ndarray) -> tuple[float, float, float]:
-    """p50, p99 and max of ``values`` (NaN for none)."""
-    if not values.size:
-        return math.nan, math.nan, math.nan
-    p50, p99 = np.percentile(values, [50, 99])
-    return float(p50), float(p99), float(values.max())
 
 
 def _rotvec(w: np.ndarray) -> np.ndarray:

@@ -14,7 +14,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from ballbal.robot.fri_client import ClientConfig, Feedback, FriSession, Statistics
+from ballbal.robot.fri_client import FriSession
+from ballbal.robot.fri_records import ClientConfig, Feedback, Statistics
 from ballbal.robot.realtime import FRI_PRIORITY, freeze_gc, request_realtime
 
 

@@ -20,7 +20,8 @@ from ballbal.model import ball as ball_model
 from ballbal.model import plant
 from ballbal.model.state import BALL_POS, POSE, RATE, ACCEL, state_names
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, FriSession
+from ballbal.robot.fri_client import FriSession
+from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 from ballbal.vision.triangulate import BallMeasurement, Quality
 

@@ -20,7 +20,7 @@ from ballbal.rig.pose_history import PoseHistory
 from ballbal.rig.run import drive
 from ballbal.rig.settings import RigSettings
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig
+from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.krl_handshake import KrcFault
 from ballbal.robot.transport import memory_pair
 

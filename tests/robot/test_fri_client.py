@@ -11,7 +11,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, FriSession
+from ballbal.robot.fri_client import FriSession
+from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.krl_handshake import KrlRequest
 
 from fri_helpers import HOME, is_valid_measurement, measurement, sent_frame

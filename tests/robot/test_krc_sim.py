@@ -10,7 +10,8 @@ import pytest
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_client import ClientConfig, FriSession
+from ballbal.robot.fri_client import FriSession
+from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 from ballbal.robot.krl_handshake import KrcFault, KrlStatus
 
