@@ -5,7 +5,19 @@ The equations are derived once in ``derive.py``; this module dispatches to the g
 where the ball is in W, how fast it spins, its energy.
 
 Ball state ``b`` (5,): [x_B, y_B, dx_B, dy_B, sigma] (sigma ignored by the ``thesis`` model);
-plate state ``pl`` (15,): [q, dq, ddq] as in ``state.py``.
+plate state ``pl`` (15,): [q, dq, ddq] as in ``state.py``; parameters ``prm`` (10,):
+``ModelParams.vector``.
+
+Plant-only disturbance terms (``PlantDisturbance``, prm[6:10]) are forces F on the ball's centre,
+parallel to the plate, in P: a constant force, viscous damping -c v and a rolling resistance
+-c_rr m_B g v / sqrt(|v|^2 + v_s^2) (v = [dx_B, dy_B], v_s = ``ROLLING_SPEED_SCALE``). A ball
+rolling without slip answers such a force with the extra acceleration F / (m_B + I_B / r_B^2)
+(= zeta F / m_B) and an unchanged spin about the normal: exact on the flat plate for both
+models (Newton-Euler: the contact torque r_B n x F; Lagrange: the generalised force F), the
+small-angle approximation (n ~ e_z) on the rounded plate. The rolling resistance's normal force
+is taken as m_B g (level, unaccelerated plate). The terms are added to the rigid-body solution,
+and skipped when all four parameters are zero, so an undisturbed model is bit for bit the
+generated one.
 """
 
 from __future__ import annotations
@@ -31,6 +43,11 @@ _jac0, _jac1, _jac2, _jac3 = _JACOBIANS
 #: Arguments of the generated Jacobians, as indices into the combined state (spin: 19).
 JACOBIAN_STATE_INDEX = np.array([15, 16, 17, 18, 19, 3, 4, 8, 9, 13, 14, 5, 6, 7, 10, 11, 12])
 N_JACOBIAN_COLUMNS = len(JACOBIAN_STATE_INDEX)
+
+#: Speed v_s (m/s) that smooths the rolling resistance at rest: its force is
+#: -c_rr m_B g v / sqrt(|v|^2 + v_s^2), the full c_rr m_B g for |v| >> v_s, a linear damping
+#: c_rr m_B g / v_s near rest, so an integrator sees a smooth right-hand side.
+ROLLING_SPEED_SCALE = 1e-3
 
 
 @_jit
@@ -72,11 +89,55 @@ def _solve3(m, r0, r1, r2):
 
 
 @_jit
-def _accelerations(code, b, pl, prm, system):
-    """[ddx_B, ddy_B, dsigma] as a tuple, with M and c of the residual left in system (12,)."""
+def _rigid_accelerations(code, b, pl, prm, system):
+    """[ddx_B, ddy_B, dsigma] of the generated model alone (no disturbance) as a tuple, with M
+    and c of the residual left in system (12,)."""
     # the residual's M and c do not depend on the accelerations: any (3,) array stands for them
     _system(code, b, pl, prm, system, system)
     return _solve3(system, -system[9], -system[10], -system[11])
+
+
+@_jit
+def _disturbed(prm):
+    """True when any plant-only term (prm[6:10]) acts."""
+    return prm[6] != 0.0 or prm[7] != 0.0 or prm[8] != 0.0 or prm[9] != 0.0
+
+
+@_jit
+def _disturbance(b, prm):
+    """Extra accelerations of the plant-only forces and their derivatives w.r.t. the velocity.
+
+    Returns
+    -------
+    (a_x, a_y, da_x/dv_x, da_x/dv_y, da_y/dv_x, da_y/dv_y) in m/s^2 and 1/s: F / (m + I / r^2)
+    for F = [F_x, F_y] - c v - c_rr m g v / s, s = sqrt(|v|^2 + v_s^2), v = b[2:4].
+    """
+    r, m, inertia, g = prm[0], prm[1], prm[2], prm[3]
+    fx, fy, damping, resistance = prm[6], prm[7], prm[8], prm[9]
+    vx, vy = b[2], b[3]
+    inv_mass = 1.0 / (m + inertia / (r * r))
+    # rolling resistance k v / s with k = c_rr m g: d(k v_i / s)/dv_j = k (delta_ij s^2 - v_i v_j) / s^3
+    k = resistance * m * g
+    s2 = vx * vx + vy * vy + ROLLING_SPEED_SCALE * ROLLING_SPEED_SCALE
+    k_s = k / np.sqrt(s2)
+    k_s3 = k_s / s2
+    drag = damping + k_s
+    return ((fx - drag * vx) * inv_mass, (fy - drag * vy) * inv_mass,
+            -(drag - k_s3 * vx * vx) * inv_mass, k_s3 * vx * vy * inv_mass,
+            k_s3 * vx * vy * inv_mass, -(drag - k_s3 * vy * vy) * inv_mass)
+
+
+@_jit
+def _accelerations(code, b, pl, prm, system):
+    """[ddx_B, ddy_B, dsigma] as a tuple, with M and c of the residual left in system (12,).
+
+    The generated model's accelerations plus the plant-only terms (module docstring)."""
+    a0, a1, a2 = _rigid_accelerations(code, b, pl, prm, system)
+    if _disturbed(prm):
+        d0, d1, _, _, _, _ = _disturbance(b, prm)
+        a0 += d0
+        a1 += d1
+    return a0, a1, a2
 
 
 @_jit
@@ -91,15 +152,25 @@ def accelerations(code, b, pl, prm, out):
 def acceleration_jacobian(code, b, pl, prm, out):
     """Accelerations (returned, (3,) tuple) and their Jacobian written into ``out`` (3, 17).
 
-    Columns follow ``JACOBIAN_STATE_INDEX``; by implicit differentiation da/dz = -M^-1 de/dz.
+    Columns follow ``JACOBIAN_STATE_INDEX``; by implicit differentiation da/dz = -M^-1 de/dz
+    for the generated model (at its own accelerations), plus the plant-only terms' derivatives
+    w.r.t. dx_B, dy_B (columns 2, 3).
     """
     system = stack_buffer(12)
     acc = stack_buffer(3)
-    acc[0], acc[1], acc[2] = _accelerations(code, b, pl, prm, system)
+    acc[0], acc[1], acc[2] = _rigid_accelerations(code, b, pl, prm, system)
     de = stack_buffer(3 * 17)
     _residual_jacobian(code, b, pl, prm, acc, de)
     for j in range(17):
         out[0, j], out[1, j], out[2, j] = _solve3(system, -de[j], -de[17 + j], -de[34 + j])
+    if _disturbed(prm):
+        d0, d1, dxx, dxy, dyx, dyy = _disturbance(b, prm)
+        acc[0] += d0
+        acc[1] += d1
+        out[0, 2] += dxx
+        out[0, 3] += dxy
+        out[1, 2] += dyx
+        out[1, 3] += dyy
     return acc[0], acc[1], acc[2]
 
 

@@ -84,6 +84,47 @@ class PlateParams:
         _finite_positive("half_size", self.half_size)
 
 
+@dataclass(frozen=True)
+class PlantDisturbance:
+    """Forces on the ball that a simulated or virtual-rig plant may carry and the controller's
+    (design, estimator) model normally does not. All act on the ball's centre, parallel to the
+    plate; v = [dx_B, dy_B] is the ball's velocity relative to the plate, in P.
+
+    Attributes
+    ----------
+    force : (2,) constant force [F_x, F_y] in N, in the plate frame P (a draught; a plate mounted
+        with a tilt delta is the force m_B g sin(delta) down the slope).
+    viscous_damping : c in N s/m, the force -c v.
+    rolling_resistance : c_rr (dimensionless, in [0, 1]): a force of magnitude c_rr m_B g opposing
+        v, smoothed near rest (see ``ball.ROLLING_SPEED_SCALE``).
+    """
+
+    force: tuple[float, float] = (0.0, 0.0)
+    viscous_damping: float = 0.0
+    rolling_resistance: float = 0.0
+
+    def __post_init__(self) -> None:
+        try:
+            force = tuple(float(f) for f in self.force)
+        except (TypeError, ValueError):
+            force = ()
+        if len(force) != 2 or not all(math.isfinite(f) for f in force):
+            raise ValueError(f"force: must be two finite numbers [F_x, F_y] in N, got {self.force!r}")
+        object.__setattr__(self, "force", force)
+        if not (math.isfinite(self.viscous_damping) and self.viscous_damping >= 0):
+            raise ValueError(
+                f"viscous_damping: must be finite and >= 0 N s/m, got {self.viscous_damping!r}")
+        if not (math.isfinite(self.rolling_resistance) and 0 <= self.rolling_resistance <= 1):
+            raise ValueError(
+                f"rolling_resistance: must lie in [0, 1], got {self.rolling_resistance!r}")
+
+    @property
+    def is_zero(self) -> bool:
+        """True when none of the terms acts (the plant is the undisturbed model)."""
+        return (self.force == (0.0, 0.0) and self.viscous_damping == 0
+                and self.rolling_resistance == 0)
+
+
 def _default_poles() -> tuple[tuple[float, ...], ...]:
     return tuple((-20.0, -20.0, -20.0) for _ in range(5))
 
@@ -99,6 +140,8 @@ class ModelParams:
     robot_poles : (5, 3) closed-loop poles (rad/s) of the robot inner loop per axis
         x_P, y_P, z_P, alpha_x, alpha_y.
     gravity : g in m/s^2.
+    disturbance : forces only the plant feels (see ``PlantDisturbance``); none by default, and
+        normally none in the model the controller and the estimator are designed with.
     """
 
     ball: BallParams
@@ -106,6 +149,7 @@ class ModelParams:
     variant: str = "physical"
     robot_poles: tuple[tuple[float, ...], ...] = field(default_factory=_default_poles)
     gravity: float = GRAVITY
+    disturbance: PlantDisturbance = field(default_factory=PlantDisturbance)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -120,6 +164,8 @@ class ModelParams:
             raise ValueError("robot_poles: must be finite and < 0 (stable, real) rad/s")
         if not (math.isfinite(self.gravity) and self.gravity >= 0):
             raise ValueError(f"gravity: must be finite and >= 0, got {self.gravity!r}")
+        if not isinstance(self.disturbance, PlantDisturbance):
+            raise ValueError(f"disturbance: must be a PlantDisturbance, got {self.disturbance!r}")
 
     @property
     def has_spin(self) -> bool:
@@ -143,7 +189,13 @@ class ModelParams:
 
     @property
     def vector(self) -> np.ndarray:
-        """(6,) [r_B, m_B, I_B, g, pivot depth, r_P] for compiled code (r_P = inf when flat)."""
+        """(10,) [r_B, m_B, I_B, g, pivot depth, r_P, F_x, F_y, c, c_rr] for compiled code.
+
+        Units m, kg, kg m^2, m/s^2, m, m, N, N, N s/m, 1; r_P = inf when flat. The generated
+        model reads entries 0-5; ``ball`` adds the plant-only terms 6-9 (``disturbance``).
+        """
         r_p = self.plate.radius if self.plate.radius is not None else math.inf
+        d = self.disturbance
         return np.array([self.ball.radius, self.ball.mass, self.ball.inertia, self.gravity,
-                         self.plate.pivot_depth, r_p])
+                         self.plate.pivot_depth, r_p, d.force[0], d.force[1], d.viscous_damping,
+                         d.rolling_resistance])

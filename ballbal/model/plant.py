@@ -153,7 +153,7 @@ class CompiledModel:
 
     @cached_property
     def vector(self) -> np.ndarray:
-        """(6,) packed physical parameters."""
+        """(10,) packed physical parameters and plant-only terms (``ModelParams.vector``)."""
         return self.params.vector
 
     @property

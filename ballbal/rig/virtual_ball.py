@@ -44,13 +44,15 @@ class VirtualBall:
 
     Parameters
     ----------
-    params : model parameters (the variant is forced to ``physical``).
+    params : model parameters (the variant is forced to ``physical``; the plant-only
+        ``disturbance`` terms are kept, so the ball feels them).
     substeps : integration steps per KRC tick.
     """
 
     def __init__(self, params: ModelParams, substeps: int) -> None:
         self.params = ModelParams(ball=params.ball, plate=params.plate, variant="physical",
-                                  robot_poles=params.robot_poles, gravity=params.gravity)
+                                  robot_poles=params.robot_poles, gravity=params.gravity,
+                                  disturbance=params.disturbance)
         self._code, self._prm = self.params.model_code, self.params.vector
         self.substeps = substeps
         self.state: np.ndarray | None = None  # (5,) [x_B, y_B, dx_B, dy_B, sigma]
@@ -58,10 +60,12 @@ class VirtualBall:
         still = np.zeros(15)  # load the compiled integrator now, not in the first KRC cycle
         _roll(self._code, np.zeros(5), still, still, self._prm, 1, 1e-3)
 
-    def place(self, x: float, y: float, plate: np.ndarray) -> None:
-        """Put the ball at (x, y) in P, at rest relative to the plate (plate (15,))."""
+    def place(self, x: float, y: float, plate: np.ndarray,
+              velocity: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Put the ball at (x, y) in P rolling at ``velocity`` (m/s) relative to the plate
+        (plate (15,)), without spin relative to it about the normal."""
         w = ball_model.plate_angular_velocity(plate[3], plate[4], plate[8], plate[9])
-        self.state = np.array([x, y, 0.0, 0.0, w[2]])
+        self.state = np.array([x, y, velocity[0], velocity[1], w[2]])
 
     def remove(self, reason: str) -> None:
         """The ball is gone (taken off, fell off)."""
