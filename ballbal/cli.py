@@ -34,6 +34,7 @@ _COMMAND_MODULES = [
     "ballbal.cli_vision_ball",
     "ballbal.cli_virtual_rig",
     "ballbal.cli_rig",
+    "ballbal.cli_identify",
 ]
 
 for _name in _COMMAND_MODULES:
