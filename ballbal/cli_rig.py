@@ -74,7 +74,11 @@ def register(app: typer.Typer) -> None:
 
         doc = analyze_run(run_dir, figures=figures)
         reason = doc.pop("vision_delay_undetermined", None)
+        comparison = doc.pop("disturbance_comparison_text", None)
+        doc.pop("disturbance_events", None)
         for key, value in doc.items():
             if key == "vision_delay_s" and reason:
                 value = f"undetermined ({reason})"
             print(f"{key}: {value if value is None or isinstance(value, str) else f'{value:.4g}'}")
+        if comparison is not None:
+            print(comparison)

@@ -41,7 +41,7 @@ def _progress_bar(label: str):
 def summary(result: Any, directory: Path) -> str:
     """The one-screen summary of a run."""
     from ballbal.sim.contact import FRICTION_COEFFICIENT
-    from ballbal.sim.output import ball_estimation_rms
+    from ballbal.sim.output import ball_estimation_rms, event_responses_of
 
     m = result.metrics.to_dict()
     e = result.experiment
@@ -82,6 +82,14 @@ def summary(result: Any, directory: Path) -> str:
         f"{result.contact.max_friction_ratio:.2f}, assumed {FRICTION_COEFFICIENT})",
         "  ball measurements      " + ", ".join(f"{k} {v}" for k, v in result.counters.items()),
     ]
+    responses = event_responses_of(result)
+    if responses:
+        band = mm(e.metrics.event_band_m)
+        lines.append(f"  disturbance events     {len(responses)} (peak excursion, back within "
+                     f"{band}):")
+        lines += [f"    {r.time:6.2f} s {r.kind:<9} " + ("BALL LOST" if r.lost else
+                  f"peak {mm(r.peak_excursion)}, back in {s(r.recovery_time if r.recovered else None)}")
+                  for r in responses]
     if result.linear_metrics is not None:
         lin = result.linear_metrics.to_dict()
         lines.append(f"  linearised twin        settling {s(lin['settling_time_s'])}, RMS "

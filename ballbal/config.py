@@ -16,6 +16,7 @@ Example::
     controller: {rate_hz: 50, design: discrete, q: {x_B: 20}, r: 0.3}
     estimator: {kind: ekf, delay_compensation: replay}   # kind: steady_state (constant gains)
     #   d_max: 0.04, jump_reference: measurement (the thesis) | prediction, mahalanobis_gate: 0.999
+    #   preset: thesis (the thesis' noise numbers; estimation/presets.py), maneuver_window: ...
     noise: {ball_std: 0.015, outlier_rate: 0.0, dropout_rate: 0.0}
     delay: {ball_frames: 3, robot_frames: 1}
     simulation: {duration: 20, seed: 0, integrator: dopri5, tolerance: 1.0e-6}  # rk4: dt: 0.001
@@ -24,6 +25,11 @@ Example::
     trajectory:
       ball: [{kind: circle, radius: 0.1, period: 10}]
       plate: [{kind: step, coordinate: y_P, steps: [[2.0, 0.2]]}]
+    disturbances:                       # what the model does not know (ballbal/disturbances.py)
+      pushes: [{time: 3.0, dv: [0.2, 0.0]}]
+      placements: [{time: 0.0, position: [0.1, 0.0], velocity: [-0.2, 0.0]}]
+      force: [0.0, 0.0]                 # N; viscous_damping N s/m; rolling_resistance
+      mismatch: {mass_factor: 1.3, ball_delay_frames: 1}
 """
 
 from __future__ import annotations
@@ -40,8 +46,10 @@ import yaml
 
 from ballbal.config_schema import build, construct, describe, join
 from ballbal.control import trajectory as traj
+from ballbal.disturbances import Disturbances, plant_params
 from ballbal.errors import ConfigError
 from ballbal.estimation.filter import EstimatorSettings
+from ballbal.estimation.presets import ESTIMATOR_PRESETS, EXPERIMENT_DEFAULTS
 from ballbal.model.params import BallParams, ModelParams, PlateParams
 from ballbal.experiment_sections import (ControllerSettings, DelaySettings,  # noqa: F401
                                          ModelSection, NoiseSettings, RobotSection,
@@ -82,6 +90,7 @@ class Experiment:
     trajectory: TrajectorySection = field(default_factory=TrajectorySection)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
     rig: RigSettings = field(default_factory=RigSettings)
+    disturbances: Disturbances = field(default_factory=Disturbances)
     source: str = "<defaults>"
 
     @property
@@ -89,6 +98,13 @@ class Experiment:
         """The plant's parameters."""
         return ModelParams(ball=self.ball, plate=self.plate, variant=self.model.variant,
                            robot_poles=self.robot.table)
+
+    @property
+    def plant_params(self) -> ModelParams:
+        """The true plant's parameters: ``model_params`` with the disturbances' mismatch and
+        added terms (force, damping, rolling resistance). The design and the estimator use
+        ``model_params``; the simulated plant and the virtual rig use these."""
+        return plant_params(self.model_params, self.disturbances)
 
     @property
     def reference(self) -> traj.Reference:
@@ -101,7 +117,11 @@ class Experiment:
     @property
     def design_hash(self) -> str:
         """SHA-256 (16 hex digits) of everything a controller design depends on."""
-        return digest({key: self.to_dict()[key] for key in ("ball", "plate", "model", "robot", "controller")})
+        parts = {key: self.to_dict()[key] for key in ("ball", "plate", "model", "robot",
+                                                       "controller")}
+        for key in ("disturbance_observer", "process_noise_disturbance"):  # not in the gains
+            parts["controller"].pop(key, None)
+        return digest(parts)
 
     def to_dict(self) -> dict[str, Any]:
         """The fully resolved experiment (every default filled in), YAML/JSON-ready."""
@@ -221,6 +241,7 @@ _SECTIONS = {
     "plate": PlateParams, "model": ModelSection, "robot": RobotSection,
     "controller": ControllerSettings, "noise": NoiseSettings, "delay": DelaySettings,
     "simulation": SimulationSettings, "metrics": MetricsSpec, "rig": RigSettings,
+    "disturbances": Disturbances,
 }
 _TOP_KEYS = ("name", "description", "ball", *_SECTIONS, "estimator", "initial", "trajectory")
 
@@ -245,7 +266,8 @@ def experiment_from_mapping(data: Any, file: str = "<defaults>") -> Experiment:
                                 exclude=("plate_half_size",),
                                 extra={"plate_half_size": sections["plate"].half_size})
     delay = sections["delay"]
-    estimator = build(EstimatorSettings, data.get("estimator"), file, "estimator",
+    estimator = build(EstimatorSettings, _estimator_mapping(data.get("estimator"), file), file,
+                      "estimator",
                       exclude=("ball_delay_frames", "robot_delay_frames"),
                       extra={"ball_delay_frames": delay.ball_frames,
                              "robot_delay_frames": delay.robot_frames})
@@ -263,7 +285,55 @@ def experiment_from_mapping(data: Any, file: str = "<defaults>") -> Experiment:
         path = {"plate": "plate.radius", "variant": "model.variant",
                 "robot_poles": "robot.poles"}.get(key, key)
         raise ConfigError(file, path, text or message) from None
+    _check_disturbances(experiment, file)
     return experiment
+
+
+def _estimator_mapping(data: Any, file: str) -> Any:
+    """The ``estimator`` mapping over an experiment's defaults (``presets.EXPERIMENT_DEFAULTS``)
+    and its ``preset`` (``presets.ESTIMATOR_PRESETS``), the keys the file gives last."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        return data  # (build names the mistake)
+    base = dict(EXPERIMENT_DEFAULTS)
+    if "preset" in data:
+        name = data["preset"]
+        if not isinstance(name, str) or name not in ESTIMATOR_PRESETS:
+            raise ConfigError(file, "estimator.preset", f"{describe(name)} is not one of "
+                              f"{', '.join(ESTIMATOR_PRESETS)}")
+        base |= ESTIMATOR_PRESETS[name]
+    if data.get("maneuver_window") == 0:  # off: its companions are off too
+        base |= {"maneuver_refusion_frames": 0, "maneuver_onset_frames": None}
+    return base | {k: v for k, v in data.items() if k != "preset"}
+
+
+def _check_disturbances(experiment: Experiment, file: str) -> None:
+    """What the ``disturbances`` section cannot know alone: the plate and the delays."""
+    disturbances, half = experiment.disturbances, experiment.plate.half_size
+    for i, placement in enumerate(disturbances.placements):
+        if max(map(abs, placement.position)) >= half:
+            raise ConfigError(file, f"disturbances.placements[{i}].position",
+                              f"must lie on the plate, |x_B|, |y_B| < plate.half_size = {half:g} m,"
+                              f" got {list(placement.position)!r}")
+    terms = disturbances.plant_terms
+    if experiment.simulation.plant == "linear" and not terms.is_zero:
+        raise ConfigError(file, "disturbances", "the force, the viscous damping and the rolling "
+                          "resistance act on the nonlinear plant; simulation.plant is linear")
+    mismatch = disturbances.mismatch
+    for name, frames in (("ball", experiment.delay.ball_frames),
+                         ("robot", experiment.delay.robot_frames)):
+        true = frames + getattr(mismatch, f"{name}_delay_frames")
+        if not 0 <= true <= 50:
+            raise ConfigError(file, f"disturbances.mismatch.{name}_delay_frames",
+                              f"the true delay delay.{name}_frames + this = {true} frames must "
+                              f"lie in [0, 50]")
+    try:
+        experiment.plant_params
+    except ValueError as error:
+        key, _, text = str(error).partition(": ")
+        raise ConfigError(file, "disturbances.mismatch",
+                          f"the true ball is not physical ({key}: {text})") from None
 
 
 def load_experiment(path: str | Path) -> Experiment:

@@ -4,6 +4,7 @@ whose dataclasses live with the code that uses them): frozen, validated on const
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,6 +63,14 @@ class ControllerSettings:
     and the bounds of ``mpc`` (horizon in steps, |tilt| <= max_tilt rad, |plate acceleration|
     <= max_acceleration m/s^2) -- the thesis' future work (3.3); in ``simulate``, ``batch``
     and ``run``.
+
+    ``disturbance_observer``: estimate the ball's acceleration that the model does not know
+    (a constant force on the ball, e.g. a plate mounted off level) and give it to the
+    estimator's model and compensate it by the tilt that holds the ball still against it
+    (``control.disturbance_observer``; in ``simulate``, ``batch`` and ``run``; needs
+    ``estimator.kind: ekf``). ``process_noise_disturbance`` (m/s^2 per sqrt(s), > 0): the std of
+    that acceleration's random walk, which sets the observer's gain (larger learns faster and
+    follows the camera noise more).
     """
 
     rate_hz: float = 50.0
@@ -72,6 +81,8 @@ class ControllerSettings:
     integral_weight: float = 10.0
     kind: str = "lqr"
     mpc: MpcSettings = field(default_factory=MpcSettings)
+    disturbance_observer: bool = False
+    process_noise_disturbance: float = 0.01
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0:
@@ -97,6 +108,14 @@ class ControllerSettings:
             raise ValueError(f"kind: must be {' or '.join(CONTROLLER_KINDS)}, got {self.kind!r}")
         if self.kind == "mpc" and self.integral:
             raise ValueError("integral: integral action is the LQR's; the MPC has none")
+        if not isinstance(self.disturbance_observer, bool):
+            raise ValueError(f"disturbance_observer: must be true or false, got "
+                             f"{self.disturbance_observer!r}")
+        noise = self.process_noise_disturbance
+        if not (isinstance(noise, (int, float)) and not isinstance(noise, bool)
+                and math.isfinite(noise) and noise > 0):
+            raise ValueError(f"process_noise_disturbance: must be a finite std > 0 (m/s^2 per "
+                             f"sqrt(s)), got {noise!r}")
 
     @property
     def sample_time(self) -> float:
@@ -152,6 +171,8 @@ class DelaySettings:
 INTEGRATORS = ("dopri5", "rk4")
 #: ``simulation.plant`` choices (see ``SimulationSettings``).
 PLANTS = ("nonlinear", "linear")
+#: ``simulation.estimator_start`` choices (see ``SimulationSettings``, ``sim.scenario``).
+ESTIMATOR_STARTS = ("measurement", "truth")
 
 
 @dataclass(frozen=True)
@@ -174,6 +195,7 @@ class SimulationSettings:
     seed: int = 0
     sample_rate_hz: float = 100.0
     linear: bool = True
+    estimator_start: str = "measurement"
 
     def __post_init__(self) -> None:
         if not 0 < self.duration <= 3600:
@@ -189,6 +211,9 @@ class SimulationSettings:
             raise ValueError(f"dt: must lie in (0, 0.005] s (>= 200 Hz), got {self.dt!r}")
         if not self.sample_rate_hz > 0:
             raise ValueError(f"sample_rate_hz: must be > 0, got {self.sample_rate_hz!r}")
+        if self.estimator_start not in ESTIMATOR_STARTS:
+            raise ValueError(f"estimator_start: must be {' or '.join(ESTIMATOR_STARTS)}, got "
+                             f"{self.estimator_start!r}")
 
 
 @dataclass(frozen=True)

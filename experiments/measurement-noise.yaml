@@ -5,8 +5,8 @@ description: |
   compensated by replay. The thesis reports a ball deviation below 1 mm.
   Estimator settings for a simulation without model error: the ball's random acceleration is
   set to 1e-4 m/s^2 (the default 0.02 stands for the real balls' imperfections, which this
-  simulation does not have) and the filter starts near the truth (the rig starts balancing
-  once the ball has been seen at the centre for 0.5 s). The thesis' d_max jump test (4 cm)
+  simulation does not have); the filter starts as on the rig, from the first camera
+  measurement (1.5 cm off) with the default initial uncertainty. The thesis' d_max jump test (4 cm)
   is off: against the last accepted measurement it rejects 1 good frame in 10 at this noise
   and correlates the accepted noise; the innovation gate stays on. With 1.5 cm noise at
   50 Hz the estimate needs ~20 s of data to get below 1 mm, hence the long run and the RMS
@@ -21,7 +21,5 @@ noise: {ball_std: 0.015, robot_std: 0.0001}
 estimator:
   process_noise_ball: 0.0001
   d_max: null
-  initial_std_ball_position: 0.002
-  initial_std_ball_velocity: 0.005
 simulation: {duration: 60}
 metrics: {band_m: 0.005, rms_from: 30.0}

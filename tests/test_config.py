@@ -138,3 +138,15 @@ def test_presets_and_inline_ball():
     assert {"basketball", "gymnastic"} <= set(ball_presets())
     inline = experiment_from_mapping({"name": "x", "ball": {"radius": 0.1, "mass": 0.5, "inertia": 0.002}})
     assert inline.ball.name == "custom"
+
+
+def test_the_thesis_estimator_preset_and_keys_beside_it():
+    from ballbal.config import default_experiment, experiment_from_mapping
+
+    e = default_experiment(estimator={"preset": "thesis", "d_max": 0.05})
+    assert (e.estimator.process_noise_ball, e.estimator.measurement_noise_ball) == (0.02, 0.05)
+    assert e.estimator.maneuver_window == 0 and e.estimator.d_max == 0.05
+    again = experiment_from_mapping(e.to_dict(), "resolved.yaml")  # resolved: no preset left
+    assert again.estimator == e.estimator
+    with pytest.raises(ConfigError, match=r"^f\.yaml: estimator\.preset: 'nope' is not one of "):
+        experiment_from_mapping({"name": "x", "estimator": {"preset": "nope"}}, "f.yaml")

@@ -27,8 +27,16 @@ Three strategies, one interface (``step(u, arrivals, advance) -> (x, P)`` at the
 ``advance(model, x, P, frame) -> (x, P)`` is supplied by the caller: predict with ``frame.u``
 through ``model`` and fuse ``frame.z`` (NaN rows absent). Channels flagged in ``frame.unjudged``
 have just arrived: the caller gates them once and writes NaN over rejected ones, so a replayed
-frame never meets the gate twice. Measurements of frames before the start (frame <= 0) are
+frame never meets the gate twice. A caller that changes the prediction of a frame when it gates
+it (the maneuver detection's covariance inflation) sets ``frame.maneuver`` and repeats the change
+whenever the frame is replayed. Measurements of frames before the start (frame <= 0) are
 discarded.
+
+``FifoReplay(..., history=h)`` also keeps the last h frames folded into the anchor, with their
+inputs, their measurements as they arrived and their posteriors; from inside ``advance`` the
+caller may then :meth:`FifoReplay.rewind` to one of them: the step discards the frame being
+advanced and replays every frame after the chosen one again, its measurements as they arrived
+and unjudged again (the maneuver detection's re-fusion of its window).
 """
 
 from __future__ import annotations
@@ -118,15 +126,25 @@ class Frame:
     u : (n_u,) input held from ``time - 1`` to ``time``.
     z : (m,) measurements of this frame; NaN where absent or not yet arrived.
     unjudged : per channel, whether its rows arrived in the current step and still need the gate.
+    maneuver : None, or what a maneuver adds to this frame's predicted covariance at every
+        replay (set and used by the caller's ``advance``).
+    arrived : per channel the values (k,) as they arrived, or None (kept with ``history``).
+    posterior : ``(x, P)`` after the frame, once folded into the anchor (with ``history``).
+    judgement : what the caller's gate recorded when it last judged the frame (set and used by
+        the caller, to judge it again after a rewind).
     """
 
-    __slots__ = ("time", "u", "z", "unjudged")
+    __slots__ = ("time", "u", "z", "unjudged", "maneuver", "arrived", "posterior", "judgement")
 
     def __init__(self, time: int, u: np.ndarray, m: int, n_channels: int) -> None:
         self.time = time
         self.u = u
         self.z = np.full(m, np.nan)
         self.unjudged = [False] * n_channels
+        self.maneuver = None
+        self.arrived: list[np.ndarray | None] = [None] * n_channels
+        self.posterior: tuple[np.ndarray, np.ndarray] | None = None
+        self.judgement = None
 
 
 Advance = Callable[[FilterModel, np.ndarray, np.ndarray, Frame], tuple[np.ndarray, np.ndarray]]
@@ -140,18 +158,31 @@ class FifoReplay:
     model : the filter model.
     x0 : (n,) initial estimate at frame 0. P0 : (n, n) its covariance.
     channels : the measurement channels and their delays (all 0 for ``'none'``).
+    history : frames folded into the anchor kept for :meth:`rewind` (0: none, the default).
     """
 
     def __init__(self, model: FilterModel, x0: np.ndarray, P0: np.ndarray,
-                 channels: Sequence[Channel]) -> None:
+                 channels: Sequence[Channel], history: int = 0) -> None:
         self.model = model
         self.channels = tuple(channels)
         self._max_delay = max(c.delay for c in self.channels)
         self.anchor_x = self.x = np.asarray(x0, dtype=float)
         self.anchor_P = self.P = np.asarray(P0, dtype=float)
+        #: the frame of the anchor estimate
+        self.anchor_time = 0
         self.now = 0
         self.frames: deque[Frame] = deque()
         self.too_old = 0
+        if not (isinstance(history, int) and history >= 0):
+            raise ValueError(f"history is a whole number of frames >= 0, got {history!r}")
+        self.history = history
+        # the folded frames kept, oldest first, after frame 0's stand-in (the initial estimate)
+        self._kept: deque[Frame] = deque(maxlen=history + 1)
+        if history:
+            start = Frame(0, np.zeros(0), model.n_outputs, len(self.channels))
+            start.posterior = (self.anchor_x, self.anchor_P)
+            self._kept.append(start)
+        self._rewind_to: int | None = None
 
     def step(self, u: np.ndarray, arrivals: Sequence[np.ndarray | None],
              advance: Advance) -> tuple[np.ndarray, np.ndarray]:
@@ -172,16 +203,66 @@ class FifoReplay:
             frame = self.frames[index]
             frame.z[channel.rows] = values
             frame.unjudged[c] = True
+            if self.history:
+                frame.arrived[c] = np.array(values, dtype=float)
         complete = self.now - self._max_delay
         x, P = self.anchor_x, self.anchor_P
         frames = self.frames
-        for frame in list(frames):
+        i = 0
+        while i < len(frames):
+            frame = frames[i]
             x, P = advance(self.model, x, P, frame)
-            if frame.time <= complete:
+            if self._rewind_to is not None:
+                x, P = self._go_back()
+                i = 0
+            elif frame.time <= complete:  # complete frames are the first ones
                 self.anchor_x, self.anchor_P = x, P
+                self.anchor_time = frame.time
                 frames.popleft()
+                if self.history:
+                    frame.posterior = (x, P)
+                    self._kept.append(frame)
+            else:
+                i += 1
         self.x, self.P = x, P
         return x, P
+
+    def rewind(self, time: int) -> None:
+        """From inside ``advance``: once it returns, discard its result and go back to the
+        posterior of frame ``time`` (the anchor's if ``time`` is later; it must be a kept frame
+        otherwise), then replay every frame after it with its measurements as they arrived,
+        each arrived channel unjudged again."""
+        if not self.history:
+            raise ValueError("rewind needs FifoReplay(history > 0)")
+        if time < self.anchor_time and not (self._kept and self._kept[0].time <= time):
+            raise ValueError(f"frame {time} is no longer kept (anchor {self.anchor_time}, "
+                             f"history {self.history})")
+        self._rewind_to = time
+
+    def frame(self, time: int) -> Frame:
+        """The buffered or kept frame ``time`` (KeyError if there is none)."""
+        for frame in (*self._kept, *self.frames):
+            if frame.time == time:
+                return frame
+        raise KeyError(f"frame {time} is neither buffered nor kept")
+
+    def _go_back(self) -> tuple[np.ndarray, np.ndarray]:
+        """Carry out the requested rewind: the frames after it back in the buffer, their
+        measurements as they arrived; returns the estimate to replay from."""
+        time, self._rewind_to = self._rewind_to, None
+        kept = self._kept
+        while kept and kept[-1].time > time:
+            self.frames.appendleft(kept.pop())
+        if time < self.anchor_time:
+            frame = kept[-1]
+            self.anchor_x, self.anchor_P = frame.posterior
+            self.anchor_time = frame.time
+        for frame in self.frames:
+            for c, (channel, values) in enumerate(zip(self.channels, frame.arrived)):
+                if values is not None:
+                    frame.z[channel.rows] = values
+                    frame.unjudged[c] = True
+        return self.anchor_x, self.anchor_P
 
     def present_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The latest present estimate ``(x (n,), P (n, n))``."""

@@ -6,11 +6,16 @@ Each call of :meth:`BallPlateEstimator.step` is one camera frame: the input held
 that just ended, the robot pose and ball position that arrived (either may be None), and it
 returns the estimate at the present frame.
 
-Noise numbers (thesis sect. 2.6: process noise ball 0.02 / robot 0.001, measurement noise ball
-0.05 / robot 0.001) are read as **standard deviations** in SI units:
+Noise numbers are read as **standard deviations** in SI units. The defaults are chosen by
+measurement (``experiments/push.yaml``, ``measurement-noise.yaml``, ``rolling-in.yaml``): the
+camera noise the thesis saw (1.5 cm; the virtual rig's triangulation is far better, ~0.5 mm),
+a ball process noise small enough for a standstill near 1 mm, and maneuver detection with
+re-fusion for what the model does not know. The thesis' own numbers (sect. 2.6: process noise
+ball 0.02 / robot 0.001, measurement noise ball 0.05 / robot 0.001) are the ``thesis`` preset
+(``estimator: {preset: thesis}``, :mod:`ballbal.estimation.presets`).
 
-- ``measurement_noise_ball`` (m): std of each camera coordinate x_B, y_B. The thesis' cameras show
-  1-2 cm, so 5 cm is a cautious setting that trusts the model more than the images.
+- ``measurement_noise_ball`` (m): std of each camera coordinate x_B, y_B (the thesis' cameras
+  show 1-2 cm).
 - ``measurement_noise_robot`` (m, rad): std of each measured plate pose coordinate.
 - ``process_noise_ball`` (m/s^2): std of a random acceleration of the ball in P, held over one
   frame (the discrete white-noise acceleration model: per axis ``Q = s^2 g g^T``,
@@ -22,25 +27,47 @@ Noise numbers (thesis sect. 2.6: process noise ball 0.02 / robot 0.001, measurem
   (``physical`` model only).
 
 Read as variances instead, 0.05 would be a 22 cm camera noise; every number is overridable.
+
+A constant process noise cannot serve both a still ball and a pushed one: small enough for a
+standstill within 1 mm at the thesis' camera noise, it leaves the estimate lagging by cm for
+seconds after a push (a velocity step the model does not know), and the innovation gate then
+rejects the true measurements. ``maneuver_window`` > 0 adds maneuver detection with covariance
+inflation (Bar-Shalom's adjustable process noise, for an impulsive disturbance): when the NIS
+of the last ``maneuver_window`` ball measurements sum beyond their chi-square quantile, the
+covariance at the measurement's frame gets that of a velocity step of std
+``maneuver_velocity_std`` taken ``maneuver_window`` frames earlier, and the measurement is gated
+again with it, without the jump test against the prediction
+(:mod:`ballbal.estimation.replay_kernel`; ``Counters.maneuvers`` counts them). That estimate
+starts over from one noisy measurement. ``maneuver_refusion_frames`` > 0 re-fuses the window
+instead: the estimator goes back ``maneuver_refusion_frames`` frames, spreads the velocity
+step's variance over the frames it may have happened in (all of them, or
+``maneuver_onset_frames`` around the onset the innovations suggest) and replays every frame
+since with its measurements judged again, so that the whole window's information is used.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ballbal.estimation import ekf
 from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel, Frame
-from ballbal.estimation.gating import JUMP_REFERENCES, BallGate, Reason, chi2_threshold
-from ballbal.estimation.replay_kernel import CompiledReplay
+from ballbal.estimation.gating import (JUMP_REFERENCES, BallGate, Reason, chi2_threshold,
+                                      maneuver_onset)
+from ballbal.estimation.replay_kernel import NO_MANEUVER, CompiledReplay
 from ballbal.estimation.transition import PlantTransition
 from ballbal.model import plant, state
 from ballbal.model.params import ModelParams
 
 DELAY_MODES = ("replay", "augmented", "none")
 KINDS = ("ekf", "steady_state")
+#: The longest maneuver window (frames) the settings accept.
+MAX_MANEUVER_WINDOW = 50
+#: The longest re-fusion (frames back) the settings accept.
+MAX_REFUSION_FRAMES = 100
 
 logger = logging.getLogger(__name__)
 
@@ -73,18 +100,48 @@ class EstimatorSettings:
     initial_std_ball_position : initial std of x_B, y_B (m).
     initial_std_ball_velocity : initial std of dx_B, dy_B (m/s).
     initial_std_spin : initial std of the spin (rad/s).
+    maneuver_window : maneuver detection with covariance inflation (see the module docstring):
+        the number of recent ball NIS values (squared Mahalanobis distances of the ball
+        measurements that reached the gate, accepted or rejected; absent frames do not enter)
+        whose sum is tested; 0 (the default here; an experiment's estimator has it on,
+        ``presets.EXPERIMENT_DEFAULTS``) turns it off, else 2..50 frames. Runs with
+        ``kind: ekf`` and delay compensation ``'replay'`` or ``'none'``; with the steady-state
+        filter (its covariance is constant: nothing to inflate) or ``'augmented'`` the
+        detection is off (its three settings read 0, 0 and None).
+    maneuver_probability : a maneuver is declared when the window's sum exceeds the chi-square
+        quantile of this probability with 2 x ``maneuver_window`` degrees of freedom, in (0, 1);
+        the window is tested at every ball measurement once full, so a consistent filter raises
+        about ``1 - maneuver_probability`` false alarms per ball measurement.
+    maneuver_velocity_std : std (m/s) of the unknown velocity step per axis assumed when a
+        maneuver is declared: the covariance of the measurement's frame gets, on each axis'
+        (position, velocity) of the ball, ``std^2 [[(N T)^2, N T], [N T, 1]]``, a step taken
+        N = ``maneuver_window`` frames (T s each) earlier. With ``maneuver_refusion_frames``
+        it is the variance of the step spread over the frames it may have happened in.
+    maneuver_refusion_frames : 0 (default): the inflation above, at the detecting
+        measurement's frame. L in ``maneuver_window`` .. 100: re-fusion of the window (see
+        the module docstring and :mod:`ballbal.estimation.replay_kernel`): on a detection at
+        the ball measurement of frame d the velocity step is taken to have happened in one of
+        the frames d - L + 1 .. d, each of whose predicted velocity variance gets its share of
+        ``maneuver_velocity_std^2``; the estimator goes back to its estimate before the first
+        of them and replays every frame since, the ball measurements judged again by the gate
+        (a detection costs a replay of up to L + the delay frames; the ring buffer holds L more
+        frames). Needs ``maneuver_window`` > 0.
+    maneuver_onset_frames : with the re-fusion, None (default) spreads the step over all L
+        frames (its onset anywhere among them); k in 0 .. 100 over the 2 k + 1 frames (within
+        the L) around the onset that fits the L frames' innovations best (an offset plus a
+        ramp from the onset, least squares: ``gating.maneuver_onset``).
     """
 
     kind: str = "ekf"
-    process_noise_ball: float = 0.02
+    process_noise_ball: float = 0.0001
     process_noise_robot: float = 0.001
     process_noise_spin: float = 0.1
-    measurement_noise_ball: float = 0.05
+    measurement_noise_ball: float = 0.015
     measurement_noise_robot: float = 0.001
     delay_compensation: str = "replay"
     ball_delay_frames: int = 3
     robot_delay_frames: int = 1
-    d_max: float | None = 0.04
+    d_max: float | None = 0.1
     jump_reference: str = "measurement"
     mahalanobis_gate: float | None = 0.999
     max_consecutive_rejections: int = 25
@@ -92,12 +149,17 @@ class EstimatorSettings:
     initial_std_ball_position: float = 0.05
     initial_std_ball_velocity: float = 0.1
     initial_std_spin: float = 1.0
+    maneuver_window: int = 0
+    maneuver_probability: float = 0.99999
+    maneuver_velocity_std: float = 0.3
+    maneuver_refusion_frames: int = 0
+    maneuver_onset_frames: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("process_noise_ball", "process_noise_robot", "process_noise_spin",
                      "measurement_noise_ball", "measurement_noise_robot", "initial_std_robot",
                      "initial_std_ball_position", "initial_std_ball_velocity",
-                     "initial_std_spin"):
+                     "initial_std_spin", "maneuver_velocity_std"):
             value = getattr(self, name)
             if not (_is_number(value) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -127,6 +189,36 @@ class EstimatorSettings:
                 and self.max_consecutive_rejections >= 1):
             raise ValueError("max_consecutive_rejections must be >= 1, got "
                              f"{self.max_consecutive_rejections!r}")
+        window = self.maneuver_window
+        if not (isinstance(window, int) and not isinstance(window, bool)
+                and (window == 0 or 2 <= window <= MAX_MANEUVER_WINDOW)):
+            raise ValueError(f"maneuver_window must be 0 (off) or a whole number of frames in "
+                             f"2..{MAX_MANEUVER_WINDOW}, got {window!r}")
+        if not (_is_number(self.maneuver_probability) and 0.0 < self.maneuver_probability < 1.0):
+            raise ValueError(f"maneuver_probability must be a probability in (0, 1), got "
+                             f"{self.maneuver_probability!r}")
+        if window > 0 and (self.kind == "steady_state"
+                           or self.delay_compensation == "augmented"):
+            # the steady-state filter keeps its covariance constant (nothing to inflate) and
+            # the augmented state has no replay: maneuver detection is off for them
+            for name, off in (("maneuver_window", 0), ("maneuver_refusion_frames", 0),
+                              ("maneuver_onset_frames", None)):
+                object.__setattr__(self, name, off)
+            window = 0
+        refusion = self.maneuver_refusion_frames
+        if not (isinstance(refusion, int) and not isinstance(refusion, bool)
+                and (refusion == 0 or (window > 0 and window <= refusion
+                                       <= MAX_REFUSION_FRAMES))):
+            raise ValueError(f"maneuver_refusion_frames must be 0 (off) or, with "
+                             f"maneuver_window > 0, a whole number of frames in "
+                             f"maneuver_window ({window})..{MAX_REFUSION_FRAMES}, got "
+                             f"{refusion!r}")
+        onset = self.maneuver_onset_frames
+        if onset is not None and not (isinstance(onset, int) and not isinstance(onset, bool)
+                                      and 0 <= onset <= MAX_REFUSION_FRAMES and refusion > 0):
+            raise ValueError(f"maneuver_onset_frames must be None or, with "
+                             f"maneuver_refusion_frames > 0, a whole number of frames in "
+                             f"0..{MAX_REFUSION_FRAMES}, got {onset!r}")
 
 
 def _compilable(model: FilterModel, settings: EstimatorSettings, robot_rows: slice,
@@ -159,6 +251,23 @@ def process_noise(settings: EstimatorSettings, dt: float, spin: bool) -> np.ndar
     if spin:
         Q[state.SPIN, state.SPIN] = (settings.process_noise_spin * dt) ** 2
     return Q
+
+
+def maneuver_parameters(settings: EstimatorSettings, period: float) -> tuple:
+    """``replay_kernel.new_estimator``'s ``maneuver`` argument for the settings and the frame
+    period (s): ``(window, threshold, velocity variance (m^2/s^2), period, refusion frames,
+    onset frames (-1: None))``, the threshold the chi-square quantile of
+    ``maneuver_probability`` with 2 x window degrees of freedom; ``replay_kernel.NO_MANEUVER``
+    (off) for ``maneuver_window`` 0."""
+    window = settings.maneuver_window
+    if window == 0:
+        return NO_MANEUVER
+    if not (math.isfinite(period) and period > 0):
+        raise ValueError(f"the frame period must be a positive time in s, got {period!r}")
+    onset = settings.maneuver_onset_frames
+    return (window, chi2_threshold(settings.maneuver_probability, 2 * window),
+            float(settings.maneuver_velocity_std) ** 2, float(period),
+            settings.maneuver_refusion_frames, -1 if onset is None else onset)
 
 
 def measurement_noise(settings: EstimatorSettings) -> np.ndarray:
@@ -227,6 +336,8 @@ class Counters:
     ball_absent: int = 0
     too_old: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: {r.value: 0 for r in Reason})
+    #: maneuvers declared (``EstimatorSettings.maneuver_window``)
+    maneuvers: int = 0
 
     def count(self, status: str) -> None:
         """Count one frame whose ball measurement ended as ``status`` (see ``Estimate.ball``)."""
@@ -260,11 +371,17 @@ class BallPlateEstimator:
         (:mod:`ballbal.estimation.replay_kernel`, the same equations without Python per frame)
         when the model is the plant's (``plant_model``); None (default) does so where it can,
         False always runs the generic steps of :mod:`ballbal.estimation.ekf`.
+    ball_states : the state rows of the ball's position and velocity (slices of 2), which the
+        maneuver detection's inflation acts on (default: the plant's).
+    frame_period : the frame period (s) for the maneuver detection; None takes the model's
+        (``model.transition.dt``, which the plant's filter model has).
     """
 
     def __init__(self, model: FilterModel, settings: EstimatorSettings, x0: np.ndarray,
                  P0: np.ndarray, robot_rows: slice = state.OUT_POSE,
-                 ball_rows: slice = state.OUT_BALL, compiled: bool | None = None) -> None:
+                 ball_rows: slice = state.OUT_BALL, compiled: bool | None = None,
+                 ball_states: tuple[slice, slice] = (state.BALL_POS, state.BALL_VEL),
+                 frame_period: float | None = None) -> None:
         self.settings = settings
         compensate = settings.delay_compensation != "none"
         self.compiled = compiled is not False and _compilable(model, settings, robot_rows,
@@ -278,17 +395,43 @@ class BallPlateEstimator:
         self._channels = (
             Channel(robot_rows, settings.robot_delay_frames if compensate else 0),
             Channel(ball_rows, settings.ball_delay_frames if compensate else 0))
-        strategy = Augmented if settings.delay_compensation == "augmented" else FifoReplay
-        self._strategy = strategy(model, np.asarray(x0, dtype=float),
-                                  np.asarray(P0, dtype=float), self._channels)
+        x0, P0 = np.asarray(x0, dtype=float), np.asarray(P0, dtype=float)
+        #: the re-fusion's frames back (0: off); the replay then keeps as many folded frames
+        self._refusion = settings.maneuver_refusion_frames
+        if settings.delay_compensation == "augmented":
+            self._strategy: FifoReplay | Augmented = Augmented(model, x0, P0, self._channels)
+        else:
+            self._strategy = FifoReplay(model, x0, P0, self._channels,
+                                        history=self._refusion + 1 if self._refusion else 0)
         # the generic path's gate; the compiled kernel keeps its own (``counters`` counts both)
         self._gate = BallGate(settings.d_max, settings.mahalanobis_gate,
-                              settings.max_consecutive_rejections, settings.jump_reference)
+                              settings.max_consecutive_rejections, settings.jump_reference,
+                              settings.maneuver_window, settings.maneuver_probability)
+        maneuver = NO_MANEUVER
+        if settings.maneuver_window > 0:
+            period = (getattr(model.transition, "dt", None) if frame_period is None
+                      else frame_period)
+            if period is None:
+                raise ValueError("maneuver detection needs the frame period: this model has no "
+                                 "transition.dt, pass frame_period")
+            maneuver = maneuver_parameters(settings, period)
+            window, _, var, period = maneuver[:4]
+            self._velocity_var = var
+            self._onset = settings.maneuver_onset_frames
+            # the inflation at the detecting frame, as ``replay_kernel.maneuver_entries``
+            self._inflation = _step_entries(var, window * period)
+            self._inflated_rows = tuple(zip(range(ball_states[0].start, ball_states[0].stop),
+                                            range(ball_states[1].start, ball_states[1].stop)))
+            if len(self._inflated_rows) != 2:
+                raise ValueError("ball_states must be two slices of 2 state rows (position, "
+                                 f"velocity), got {ball_states!r}")
         self.counters = Counters()
         self._ball = ball_rows
         self._R_ball = np.ascontiguousarray(model.R[ball_rows, ball_rows])
         self._no_measurement = np.full(model.n_outputs, np.nan)
         self._report: tuple[str, np.ndarray, float] = ("absent", _NO_INNOVATION, np.nan)
+        self._arrival = 0  # the frame of the ball measurement arriving in this step
+        self._rejudge_until = -1  # during a re-fusion: ball measurements judged again
         self.x, self.P = self._strategy.present_state()
         self._kernel = None
         if self.compiled:
@@ -300,7 +443,8 @@ class BallPlateEstimator:
                 nis_max, settings.max_consecutive_rejections,
                 linear_frame_model(model.transition.params, model.transition.dt)
                 if settings.kind == "steady_state" else None,
-                jump_from_prediction=settings.jump_reference == "prediction")
+                jump_from_prediction=settings.jump_reference == "prediction",
+                maneuver=maneuver)
 
     def step(self, u: np.ndarray, z_robot: np.ndarray | None,
              z_ball: np.ndarray | None) -> Estimate:
@@ -320,9 +464,12 @@ class BallPlateEstimator:
         if self._kernel is not None:
             self.x, self.P, status, innovation, nis = self._kernel.step(u, z_robot, z_ball)
             self.counters.count(status)
+            self.counters.maneuvers = self._kernel.maneuvers
             return Estimate(self.x, self.P, status, innovation, nis)
         self._report = ("absent", _NO_INNOVATION, np.nan)
         frame = self.counters.frames + 1
+        self._arrival = frame - self._channels[_BALL].delay
+        self._rejudge_until = -1
         if z_ball is not None:
             z_ball = np.ascontiguousarray(z_ball, dtype=float)
             if frame - self._channels[_BALL].delay <= 0:
@@ -336,6 +483,7 @@ class BallPlateEstimator:
                             self._advance)
         self.x, self.P = self._strategy.present_state()
         self.counters.count(self._report[0])
+        self.counters.maneuvers = self._gate.maneuvers
         return Estimate(self.x, self.P, *self._report)
 
     def _advance(self, model: FilterModel, x: np.ndarray, P: np.ndarray,
@@ -343,28 +491,100 @@ class BallPlateEstimator:
         """Predict over the frame, gate a newly arrived ball measurement, fuse what is left."""
         frame.unjudged[_ROBOT] = False
         fused = model.predict_update
-        if not frame.unjudged[_BALL] and fused is not None:
+        if not frame.unjudged[_BALL] and frame.maneuver is None and fused is not None:
             return fused(x, P, frame.u, frame.z)
         if fused is not None:
             x, P = fused(x, P, frame.u, self._no_measurement)
         else:
             x, P = ekf.predict(x, P, frame.u, model.transition, model.Q)
+        if frame.maneuver is not None:  # a maneuver's inflation, at every replay
+            P = self._inflate(P, frame.maneuver)
         if frame.unjudged[_BALL]:
-            self._judge_ball(model, x, P, frame)
+            P = self._judge_ball(model, x, P, frame)
             frame.unjudged[_BALL] = False
         result = ekf.update(x, P, frame.z, model.h, model.H, model.R)
         return result.x, result.P
 
+    def _inflate(self, P: np.ndarray, entries: np.ndarray) -> np.ndarray:
+        """P (n, n) plus ``entries`` [pp, pv, vv] on each axis' ball (position, velocity) block
+        (a new array), as ``replay_kernel.inflate_with``."""
+        P = np.array(P, dtype=float)
+        pp, pv, vv = entries
+        for p, v in self._inflated_rows:
+            P[p, p] += pp
+            P[p, v] += pv
+            P[v, p] += pv
+            P[v, v] += vv
+        return P
+
     def _judge_ball(self, model: FilterModel, x: np.ndarray, P: np.ndarray,
-                    frame: Frame) -> None:
+                    frame: Frame) -> np.ndarray:
+        """Gate the ball measurement of ``frame`` (NaN over it if rejected); returns the prior
+        covariance to fuse with: P, inflated if the maneuver detection fired."""
         ball = self._ball
-        z_ball = frame.z[ball]
+        z_ball = frame.z[ball].copy()
         H = model.jacobian(x)[ball]
         predicted = model.output(x)[ball]
         innovation, _, nis = ekf.innovation(P, z_ball, predicted, H, self._R_ball)
-        reason = self._gate.check(z_ball, frame.time, nis, predicted)
+        reference = predicted
+        first = frame.time > self._rejudge_until
+        if self._refusion:  # kept for a re-fusion: the gate before it, its first innovation
+            frame.judgement = (self._gate.state(), innovation if first else
+                               frame.judgement[1])
+        if first and self._gate.maneuver(nis, z_ball.shape[0]):
+            if self._refusion:
+                self._declare_refusion(frame.time)
+                return P  # discarded: the replay starts over
+            # Inflate, then gate on the inflated covariance (NIS evaluated again): the old one
+            # would reject the very measurements that revealed the maneuver. The window took
+            # the NIS under the model. The jump test against the prediction is skipped for this
+            # measurement (it ignores P); against the last accepted measurement it stays. As
+            # ``replay_kernel.estimator_step``.
+            frame.maneuver = np.array(self._inflation)
+            P = self._inflate(P, frame.maneuver)
+            _, _, nis = ekf.innovation(P, z_ball, predicted, H, self._R_ball)
+            reference = None
+        reason = self._gate.check(z_ball, frame.time, nis, reference)
         if reason is not None:
             frame.z[ball] = np.nan
             logger.debug("ball measurement of frame %d rejected (%s): z=%s, nis=%.3g",
                          frame.time, reason.value, z_ball, nis)
-        self._report = ("fused" if reason is None else reason.value, innovation, nis)
+        if first or frame.time == self._arrival:  # of the measurement that arrived
+            self._report = ("fused" if reason is None else reason.value, innovation, nis)
+        return P
+
+    def _declare_refusion(self, time: int) -> None:
+        """A maneuver declared at the ball measurement of frame ``time``, with re-fusion: the
+        inflation of the frames the step is spread over, the gate as before the first ball
+        measurement since the frame to replay from, and the rewind (as
+        ``replay_kernel._declare_refusion``)."""
+        strategy = self._strategy
+        first = max(time - self._refusion, 0) + 1
+        lo, hi = first, time
+        if self._onset is not None:
+            innovations = {}
+            for t in range(first, time + 1):
+                judgement = strategy.frame(t).judgement
+                if judgement is not None:
+                    innovations[t] = judgement[1]
+            centre = maneuver_onset(innovations, first, time) + 1
+            lo, hi = max(centre - self._onset, first), min(centre + self._onset, time)
+        entries = _step_entries(self._velocity_var / (hi - lo + 1), 0.0)
+        for t in range(lo, hi + 1):
+            frame = strategy.frame(t)
+            frame.maneuver = entries.copy() if frame.maneuver is None else (frame.maneuver
+                                                                            + entries)
+        start = min(lo - 1, strategy.anchor_time)
+        for t in range(start + 1, time + 1):
+            frame = strategy.frame(t)
+            if frame.arrived[_BALL] is not None:
+                self._gate.restore(frame.judgement[0])
+                break
+        self._rejudge_until = time
+        strategy.rewind(start)
+
+
+def _step_entries(var: float, lag_time: float) -> np.ndarray:
+    """[pp, pv, vv] of a velocity step of variance ``var`` taken ``lag_time`` s before, as
+    ``replay_kernel.maneuver_entries`` adds them to zero."""
+    return np.array([0.0 + var * lag_time * lag_time, 0.0 + var * lag_time, 0.0 + var])

@@ -14,12 +14,24 @@ Two tests, applied in this order to each ball measurement when it is about to be
    filter that has drifted away re-acquires the ball instead of rejecting it for ever.
 
 Rejections are counted by reason (:class:`Reason`).
+
+**Maneuver detection** (optional, ``maneuver_window`` > 0): the gate also keeps the NIS of the
+last ``maneuver_window`` measurements that reached it (accepted or rejected). A consistent filter
+makes their sum chi-square with ``k * window`` degrees of freedom; when the window is full and
+the sum exceeds that quantile of ``maneuver_probability``, :meth:`BallGate.maneuver` declares a
+maneuver (the model has missed a disturbance, e.g. a push of the ball), clears the window and
+counts it. The caller inflates the covariance and evaluates the NIS again before :meth:`check`,
+or re-fuses the window: it puts the gate back as it was (:meth:`BallGate.state`,
+:meth:`BallGate.restore`) and judges the window's measurements again; :func:`maneuver_onset`
+estimates where in the window the velocity step happened (``filter.BallPlateEstimator``; the
+compiled twins are ``replay_kernel.maneuver_detected`` and ``replay_kernel.maneuver_onset``).
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -89,16 +101,26 @@ class BallGate:
     max_consecutive : rejections in a row after which the next measurement is accepted.
     jump_reference : ``'measurement'`` (the thesis: against the last accepted measurement,
         ``d_max`` per elapsed frame) or ``'prediction'`` (against the predicted position).
+    maneuver_window : NIS values in the maneuver detector's window; 0 (default) turns it off.
+    maneuver_probability : probability of the chi-square quantile the window's sum is tested
+        against, in (0, 1).
     """
 
     d_max: float | None = 0.04
     probability: float | None = 0.999
     max_consecutive: int = 25
     jump_reference: str = "measurement"
+    maneuver_window: int = 0
+    maneuver_probability: float = 0.999
     counts: dict[Reason, int] = field(default_factory=lambda: {r: 0 for r in Reason})
     last_accepted: np.ndarray | None = None
     last_frame: int = 0
     consecutive: int = 0
+    #: maneuvers declared so far
+    maneuvers: int = 0
+    _nis_window: list[float] = field(default_factory=list, repr=False)
+    _nis_filled: int = field(default=0, repr=False)
+    _nis_next: int = field(default=0, repr=False)
 
     def __post_init__(self) -> None:
         if self.d_max is not None and not self.d_max > 0:
@@ -110,6 +132,34 @@ class BallGate:
         if self.jump_reference not in JUMP_REFERENCES:
             raise ValueError(f"jump_reference must be one of {', '.join(JUMP_REFERENCES)}, got "
                              f"{self.jump_reference!r}")
+        if not (isinstance(self.maneuver_window, int) and self.maneuver_window >= 0):
+            raise ValueError(f"maneuver_window must be >= 0, got {self.maneuver_window!r}")
+        if self.maneuver_window > 0:
+            chi2_threshold(self.maneuver_probability, self.maneuver_window)
+        self._nis_window = [0.0] * max(self.maneuver_window, 1)
+
+    def maneuver(self, nis: float, dof: int = 2) -> bool:
+        """Enter the NIS of a measurement (``dof`` values) that reached the gate into the
+        maneuver window; True (window cleared, counted) when the window is full and its sum
+        exceeds the chi-square quantile of ``dof * maneuver_window`` degrees of freedom.
+        Always False with the detection off."""
+        size = self.maneuver_window
+        if size == 0:
+            return False
+        window = self._nis_window
+        window[self._nis_next] = float(nis)
+        self._nis_next = (self._nis_next + 1) % size
+        self._nis_filled = min(self._nis_filled + 1, size)
+        if self._nis_filled < size:
+            return False
+        total = 0.0
+        for value in window:  # in slot order, as ``replay_kernel.maneuver_detected``
+            total += value
+        if not total > chi2_threshold(self.maneuver_probability, dof * size):
+            return False
+        self._nis_filled = self._nis_next = 0
+        self.maneuvers += 1
+        return True
 
     def check(self, z: np.ndarray, frame: int, nis: float | None = None,
               predicted: np.ndarray | None = None) -> Reason | None:
@@ -148,7 +198,52 @@ class BallGate:
             return Reason.INNOVATION
         return None
 
+    def state(self) -> tuple[np.ndarray | None, int, int]:
+        """What :meth:`check` decides from: (last accepted measurement or None, its frame,
+        rejections in a row); :meth:`restore` puts it back. Counts and the maneuver window are
+        not part of it."""
+        last = None if self.last_accepted is None else self.last_accepted.copy()
+        return last, self.last_frame, self.consecutive
+
+    def restore(self, state: tuple[np.ndarray | None, int, int]) -> None:
+        """Put back a :meth:`state`, to judge measurements again as from then."""
+        last, self.last_frame, self.consecutive = state
+        self.last_accepted = None if last is None else last.copy()
+
     @property
     def rejected(self) -> int:
         """Total number of rejected measurements."""
         return sum(self.counts.values())
+
+
+def maneuver_onset(innovations: Mapping[int, np.ndarray], first: int, last: int) -> int:
+    """The frame after which a velocity step most likely happened, from the ball innovations
+    (frame -> (2,), the frames that have one) of frames ``first`` .. ``last``: for each
+    candidate j in ``first - 1`` .. ``last - 1``, per axis the least-squares fit of an offset plus
+    a ramp ``max(f - j - 1, 0)`` over the frames f (a velocity step added to the prediction of
+    frame j + 1 moves the position from frame j + 2 on); the j whose fits explain most (the
+    first of equals; ``first - 1`` when no fit is determined). A shared offset stands for the
+    estimate's error before the step. Sums in frame order, as ``replay_kernel.maneuver_onset``.
+    """
+    best, best_j = -1.0, first - 1
+    for j in range(first - 1, last):
+        sa = sg = sgg = ex = ey = gx = gy = 0.0
+        for f in range(first, last + 1):
+            e = innovations.get(f)
+            if e is None:
+                continue
+            g = float(max(f - j - 1, 0))
+            sa += 1.0
+            sg += g
+            sgg += g * g
+            ex += float(e[0])
+            ey += float(e[1])
+            gx += g * float(e[0])
+            gy += g * float(e[1])
+        det = sa * sgg - sg * sg
+        if det > 0.0:
+            explained = ((sgg * ex * ex - 2.0 * sg * ex * gx + sa * gx * gx)
+                         + (sgg * ey * ey - 2.0 * sg * ey * gy + sa * gy * gy)) / det
+            if explained > best:
+                best, best_j = explained, j
+    return best_j

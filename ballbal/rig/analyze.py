@@ -38,6 +38,9 @@ from ballbal.rig.latency import STALL_REACH, latencies, percentiles
 from ballbal.estimation.replay_kernel import STATUS_NAMES
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, RATE, ACCEL, state_names
 from ballbal.rig.log import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
+from ballbal.rig.disturbance_report import (compare_with_simulation, comparison_text,
+                                            rig_event_responses)
+from ballbal.sim.event_metrics import summarise
 from ballbal.sim.metrics import compute_metrics
 
 
@@ -176,6 +179,10 @@ def run_metrics(run: RunData, series: RunSeries | None) -> dict[str, Any]:
         error = series.estimates[:, BALL_POS] - at_arrival
         doc["ball_estimation_rms_m"] = (float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
                                         if series.ball_source == "truth" else None)
+    responses, source = rig_event_responses(run)
+    if responses:
+        doc["disturbance_events"] = [r.to_dict() for r in responses]
+        doc["disturbance_summary"] = {**summarise(responses), "ball_source": source}
     end = [e for e in run.events if e.get("kind") == "end"]
     transitions = [e for e in run.events if e.get("kind") == "transition"]
     priorities = [e for e in run.events if e.get("message") == "priorities"]
@@ -277,10 +284,17 @@ def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) ->
             "plate_speed_rms_m_s": float(np.sqrt(np.mean(speed**2)))}
 
 
+def _run_design(run: RunData) -> Any:
+    """The design the run used (its ``design.json``), or None: designed anew."""
+    from ballbal.designs import load_design
+
+    design_file = run.directory / "design.json"
+    return load_design(design_file) if design_file.is_file() else None
+
+
 def simulation_overlay(run: RunData) -> dict[str, Any] | None:
     """The run's experiment simulated from the ball's state at the catch, over the BALANCE
     stretch (no camera noise beyond the experiment's); None if the run never balanced."""
-    from ballbal.designs import load_design
     from ballbal.sim.closed_loop import simulate
 
     series = run_series(run)
@@ -294,9 +308,7 @@ def simulation_overlay(run: RunData) -> dict[str, Any] | None:
         experiment, initial=initial,
         simulation=dataclasses.replace(experiment.simulation, duration=max(span, 0.1),
                                        linear=False))
-    design_file = run.directory / "design.json"
-    design = load_design(design_file) if design_file.is_file() else None
-    result = simulate(sim_experiment, design)
+    result = simulate(sim_experiment, _run_design(run))
     sim_ball = np.column_stack([np.interp(series.t, result.t, result.states[:, k])
                                 for k in (BALL_POS.start, BALL_POS.start + 1)])
     difference = sim_ball - series.states[:, BALL_POS]
@@ -311,6 +323,7 @@ def analyze_run(directory: Path, figures: bool = True) -> dict[str, Any]:
     configured = [e.get("settings", {}).get("latency") for e in run.events
                   if e.get("message") == "virtual rig started"]
     overlay = simulation_overlay(run)
+    comparison = compare_with_simulation(run, _run_design(run))
     doc = {"vision_delay_s": delay["delay_s"],
            "vision_delay_undetermined": delay["undetermined"],
            "delay_model": delay["model"], "delay_contrast": delay["contrast"],
@@ -319,6 +332,10 @@ def analyze_run(directory: Path, figures: bool = True) -> dict[str, Any]:
            "plate_speed_rms_m_s": delay["plate_speed_rms_m_s"],
            "simulation_ball_rms_difference_m": (overlay["ball_rms_difference_m"]
                                                 if overlay else None)}
+    if comparison is not None:
+        doc["disturbance_events"] = [{k: v for k, v in row.items()}
+                                     for row in comparison["events"]]
+        doc["disturbance_comparison_text"] = comparison_text(comparison)
     (run.directory / "analysis.json").write_text(json.dumps(doc, indent=2) + "\n")
     if figures:
         from ballbal.report.rig_plots import plot_delay, plot_overlay

@@ -25,7 +25,13 @@ One step, for a frame captured at ``t_c`` that arrives at ``t``:
    (a gap in the cameras' frame index) it predicts, so that its clock stays the cameras';
 4. the LQR of the design file (or, with ``controller.kind: mpc``, the constrained MPC with
    its weights and the experiment's bounds, :mod:`ballbal.control.mpc`) plus the
-   experiment's trajectory, whose time starts when the supervisor enters BALANCE;
+   experiment's trajectory, whose time starts when the supervisor enters BALANCE; with
+   ``controller.disturbance_observer`` the observer of :mod:`ballbal.control.disturbance_observer`
+   (the simulation's, the same compiled helpers) learns the ball's unmodelled acceleration from
+   the fused ball measurements' innovations while the supervisor balances, writes it as a force
+   into the estimator model's parameters (the filter model is built once: an estimator restart
+   keeps it, and the observer's a_hat, a property of the plate, stays), corrects the estimate's
+   ball (its second stage) and adds its compensation tilt to the reference;
 5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command (it hears of
    an FRI quality below OK once it has lasted ``rig.fri_quality_persistence``); the step is
    checked against the Cartesian limits at the frame rate (violations go to the supervisor);
@@ -38,6 +44,7 @@ the home pose (translation only; the home is level), so ``u_model = u_robot - ho
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -45,6 +52,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from ballbal.control import disturbance_observer as dob
 from ballbal.control.design import Design, command
 from ballbal.control.mpc import mpc_command, mpc_for_design
 from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
@@ -89,7 +97,11 @@ class FrameReader(Protocol):
 def warm_up(experiment: Any, period: float) -> None:
     """A few steps of a throwaway estimator, so that loading (or compiling) the estimator's
     kernels happens now and not in the first step of the real-time loop (a compile holds the
-    interpreter lock for seconds, which would starve the FRI thread)."""
+    interpreter lock for seconds, which would starve the FRI thread); the disturbance
+    observer's helpers too. Raises ``ConfigError`` for an observer the estimator cannot feed."""
+    dob.require_supported(experiment)
+    if experiment.controller.disturbance_observer:
+        dob.warm_up()
     settings = experiment.estimator
     spin = experiment.model_params.has_spin
     x0 = np.zeros(len(state_names(spin)))
@@ -112,7 +124,8 @@ def journal_columns(spin: bool) -> tuple[str, ...]:
             + tuple("ref_" + n for n in POSE_NAMES) + tuple("ctrl_" + n for n in POSE_NAMES)
             + tuple("cmd_" + n for n in POSE_NAMES) + tuple("msr_" + n for n in POSE_NAMES)
             + ("state", "fri_quality", "commanding", "limit_violations", "t_ref",
-               "true_x_B", "true_y_B", "t_vision", "t_command", "cpu_step"))
+               "true_x_B", "true_y_B", "t_vision", "t_command", "cpu_step",
+               "dob_a_x", "dob_a_y"))
 
 
 class RigLoop:
@@ -142,7 +155,12 @@ class RigLoop:
         self.settings, self.journal, self.events, self._clock = settings, journal, events, clock
         self.period = design.sample_time
         self.spin = experiment.model_params.has_spin
+        dob.require_supported(experiment)
         self._model = plant_model(experiment.model_params, experiment.estimator, self.period)
+        #: the disturbance observer (off unless ``controller.disturbance_observer``); it writes
+        #: the estimated force into the filter model's parameters (the EKF transition's own)
+        self.observer = dob.DisturbanceObserver(experiment, self.period)
+        self._model_prm = self._model.transition.kernel_args[4]
         self._reference = experiment.reference
         self.history = PoseHistory()
         feedback = fri.feedback()
@@ -290,6 +308,7 @@ class RigLoop:
         state = self.supervisor.state
         if seen and state is State.WAIT and self._lost > self.settings.supervisor.max_lost_frames:
             self._restart_estimator(self.estimator.x[POSE], z_ball)  # a ball put (back) on
+            self.observer.estimator_restarted()
             self.counts["estimator_restarts"] += 1
         self._lost = 0 if seen else self._lost + 1
         self._catch_up(frame)
@@ -299,9 +318,20 @@ class RigLoop:
                                        else z_robot - self.home, z_ball)
         if estimate.ball not in ("fused", "absent", "too_old"):
             self.counts["rejected"] += 1
+        if self.observer.on:  # learns while balancing; counts maneuvers, writes the force always
+            self.observer.step(estimate.ball == "fused" and state is State.BALANCE,
+                               estimate.ball_innovation, self.estimator.counters.maneuvers,
+                               self._model_prm)
+            if state is not State.BALANCE:
+                self.observer.forget_correction()
+            # the ball of the observer's 3-state filter: what the controller, the supervisor
+            # and the journal's hat_* columns see
+            estimate = dataclasses.replace(estimate, x=self.observer.corrected(estimate.x))
         t_ref = 0.0 if self._balance_since is None else t - self._balance_since
         x_ref = self._reference.states(np.array([t_ref]), self.spin)[0]
         r = x_ref[POSE].copy()  # = reference.command(t): the plate pose reference
+        if self.observer.on:  # the tilt that holds the ball against a_hat
+            x_ref, r = self.observer.compensated(x_ref, r)
         if self._mpc is None:
             u_ctrl = command(self.design, estimate.x, x_ref, r, self._integral) + self.home
         else:
@@ -360,7 +390,8 @@ class RigLoop:
                estimate.ball, *estimate.x.tolist(), *x_ref[BALL_POS].tolist(),
                *r.tolist(), *u_ctrl.tolist(), *decision.command.tolist(), *msr,
                decision.state.value, int(quality), int(commanding), int(violations),
-               float(t_ref), *true_ball, t_vision, t_command, cpu]
+               float(t_ref), *true_ball, t_vision, t_command, cpu,
+               *self.observer.state[dob.S_A:dob.S_A + 2].tolist()]
         self.journal.append(row)
 
 

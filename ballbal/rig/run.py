@@ -33,6 +33,8 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ballbal.errors import UserError
 from ballbal.rig import priority
 from ballbal.robot.realtime import is_realtime, raised_priority, request_priority
@@ -320,8 +322,13 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             raise UserError(f"no FRI packet from the KRC within {fri.command_timeout:g} s")
         vision = Vision(*inputs.cameras, inputs.colour_model, experiment.ball.radius)
         first = reader.read(2.0)
+        seen = None
         if first is not None:  # the first calls of the vision stage are slow: not in the loop
             seen = vision.see(first, None)[2].p_world  # the whole image, then its region of
+            if seen is None:  # no ball yet (the virtual rig puts it down at the scenario's
+                feedback = client.feedback()  # start): a region around the plate's centre
+                seen = (np.asarray(feedback.msr_pose[:3], dtype=float)
+                        + [0.0, 0.0, experiment.ball.radius] if feedback is not None else None)
             vision.see(first, seen)                     # interest (None: the whole again)
         loop = RigLoop(experiment, inputs.design, vision, client, settings, journal,
                        events, clock=time.monotonic, shadow=shadow)
@@ -336,6 +343,13 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                 raise UserError(f"the KRC did not enter command mode within "
                                 f"{fri.command_timeout:g} s (FRI quality must be PERFECT)")
             events.note(time.monotonic(), "command mode", start_frame=client.start_frame)
+        if rig == "virtual":  # the ball's pushes and placements count from now
+            try:
+                answer = handle.control({"scenario": "start"})
+            except (OSError, TimeoutError) as error:
+                raise UserError(f"the virtual rig did not start its scenario: {error}") from None
+            events.note(time.monotonic(), "scenario start", rig_time=answer.get("t"))
+            _warm_vision_on_the_ball(vision, reader)
         line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -363,6 +377,21 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     return RunOutcome(run_dir.path, result.reason, result.stopped_cleanly, report)
 
 
+def _warm_vision_on_the_ball(vision: Any, reader: Any, wait: float = 0.5) -> None:
+    """Run the vision stage on the first frame that shows the ball (the virtual rig puts it
+    down at the scenario's start, after the first warm-up saw an empty plate), so that the
+    kernels of a found ball (its outline) load now and not in the real-time loop; gives up
+    after ``wait`` s."""
+    end = time.monotonic() + wait
+    while time.monotonic() < end:
+        frame = reader.read(0.1)
+        if frame is not None:
+            found = vision.see(frame, None)[2].p_world  # the whole image, then its region
+            if found is not None:
+                vision.see(frame, found)
+                return
+
+
 def _leave_command_mode(client: Any) -> None:
     """Ask the KRC for monitor mode and give it half a second to get there."""
     client.request_monitor_mode()
@@ -388,5 +417,6 @@ def _virtual_settings(experiment: Any) -> Any:
     """The experiment's ``rig.virtual`` section as the virtual rig's settings (ConfigError)."""
     from ballbal.rig.virtual import settings_from_mapping
 
-    return settings_from_mapping(experiment.rig.virtual or None, experiment.source,
-                                 "rig.virtual")
+    settings = settings_from_mapping(experiment.rig.virtual or None, experiment.source,
+                                     "rig.virtual")
+    return dataclasses.replace(settings, hold_scenario=True)  # started by the loop

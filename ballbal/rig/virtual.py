@@ -26,10 +26,23 @@ What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_
       {"push": [vx, vy]}      the ball's velocity in P changes by (vx, vy) m/s
       {"remove_ball": true}   the ball is taken off the plate
       {"place_ball": [x, y]}  a ball is put on the plate at (x, y) in P, at rest on it
+                              ([x, y, vx, vy]: rolling at (vx, vy) m/s relative to it)
+      {"scenario": "start"}   the ball's events count from now (``hold_scenario``)
       {"status": true}        time, ball, KRC state, counters, KRC cycle jitter and lateness
       {"stop": true}          end the run
 
-Times in the schedule are seconds from the rig's start (``t0`` of the ready line).
+Times in the schedule are seconds from the rig's start (``t0`` of the ready line); the ball's
+events (the disturbances, ``remove_ball_at``) count from the scenario's start, which is the
+rig's start too unless ``hold_scenario`` holds them until a ``{"scenario": "start"}`` message
+(``ballbal run`` sends it when its loop is ready, so that a loop that took seconds to load its
+compiled code still meets the first push at its time). A ball command sent before then acts
+at the start.
+
+The ball and what happens to it come from the experiment, as in ``simulate``: the true plant
+(``Experiment.plant_params``: the ball of ``disturbances.mismatch``, its added force, damping
+and rolling resistance; the KRC's inner loop has the true robot poles) and the events of
+``disturbances`` (pushes; placements -- without one, the ball is put at rest at the centre at
+the start); the vision delay's mismatch lengthens the camera latency (``virtual_process``).
 """
 
 from __future__ import annotations
@@ -49,6 +62,7 @@ import numpy as np
 
 from ballbal.config import Experiment
 from ballbal.config_schema import build
+from ballbal.disturbances import Disturbances, Push
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
 from ballbal.rig import priority
@@ -75,11 +89,12 @@ class VirtualRigSettings:
     outlier_rate : probability that a frame shows the ball 5-15 cm from where it is.
     fri_loss_rate : probability that a measurement packet is lost on the way to the client.
     blackouts : (start, duration) s intervals without any frame.
-    pushes : (time, dvx, dvy): at ``time`` the ball's velocity in P changes by (dvx, dvy) m/s.
     remove_ball_at : time the ball is taken off the plate, or None.
-    place_ball_at : time the ball is put on the plate, or None: it lies there from the start.
-    ball_start : (x_B, y_B) m in P where the ball is put (at rest on the plate).
     seed : seed of every random draw (noise, faults, scene clutter).
+    hold_scenario : the ball's events wait for a ``{"scenario": "start"}`` message (the
+        module docstring).
+
+    The ball's pushes and placements are the experiment's ``disturbances``.
     """
 
     cycle_time: float = 0.002
@@ -91,11 +106,9 @@ class VirtualRigSettings:
     outlier_rate: float = 0.0
     fri_loss_rate: float = 0.0
     blackouts: tuple[tuple[float, float], ...] = ()
-    pushes: tuple[tuple[float, float, float], ...] = ()
     remove_ball_at: float | None = None
-    place_ball_at: float | None = None
-    ball_start: tuple[float, float] = (0.0, 0.0)
     seed: int = 0
+    hold_scenario: bool = False
 
     def __post_init__(self) -> None:
         if not 0.001 <= self.cycle_time <= 0.1:
@@ -114,12 +127,9 @@ class VirtualRigSettings:
         for start, duration in self.blackouts:
             if not (start >= 0 and duration > 0):
                 raise ValueError(f"blackouts: (start >= 0, duration > 0) s, got {(start, duration)}")
-        if any(push[0] < 0 for push in self.pushes):
-            raise ValueError("pushes: times must be >= 0 s")
-        for name in ("remove_ball_at", "place_ball_at"):
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: a time >= 0 s or null, got {value!r}")
+        value = self.remove_ball_at
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"remove_ball_at: a time >= 0 s or null, got {value!r}")
 
 
 def settings_from_mapping(data: Any, file: str = "<defaults>",
@@ -127,6 +137,24 @@ def settings_from_mapping(data: Any, file: str = "<defaults>",
     """Validated settings from a parsed mapping (an experiment's ``rig.virtual:`` section);
     a mistake is a ``ConfigError`` naming ``file`` and the key path."""
     return build(VirtualRigSettings, data, file, path)
+
+
+def ball_events(disturbances: Disturbances, remove_at: float | None
+                ) -> list[tuple[float, str, Any]]:
+    """The rig's ball events in time order: (time s, ``push`` | ``place`` | ``remove``, value),
+    a push's value (dvx, dvy), a placement's (x, y, vx, vy); without a placement in the
+    disturbances, the ball is put at rest at the centre at 0 s."""
+    events: list[tuple[float, str, Any]] = []
+    for event in disturbances.events:
+        if isinstance(event, Push):
+            events.append((event.time, "push", tuple(event.dv)))
+        else:
+            events.append((event.time, "place", (*event.position, *event.velocity)))
+    if not disturbances.placements:
+        events.insert(0, (0.0, "place", (0.0, 0.0, 0.0, 0.0)))
+    if remove_at is not None:
+        events.append((remove_at, "remove", None))
+    return sorted(events, key=lambda event: event[0])
 
 
 def home_pose(params: ModelParams) -> tuple[float, ...]:
@@ -189,23 +217,21 @@ class VirtualRig:
                  cameras, clock=time.monotonic) -> None:
         self.settings, self._clock = settings, clock
         seeds = np.random.SeedSequence(settings.seed).spawn(6)
-        params = experiment.model_params
+        params = experiment.plant_params  # the true ball and robot
         self.krc = KrcSimulator(KrcConfig(cycle_time=settings.cycle_time,
                                           home_pose=home_pose(params),
-                                          poles=tuple(experiment.robot.poles)),
+                                          poles=params.robot_poles),
                                 np.random.default_rng(seeds[0]))
         substeps = max(1, math.ceil(settings.cycle_time * settings.physics_rate_hz - 1e-9))
         self.ball = VirtualBall(params, substeps)
         self.transport = _LossyTransport(transport, np.random.default_rng(seeds[5]),
                                          settings.fri_loss_rate)
         self._lock = threading.Lock()
-        self.events = sorted(
-            [(t, "push", (dvx, dvy)) for t, dvx, dvy in settings.pushes]
-            + ([(settings.remove_ball_at, "remove", None)] if settings.remove_ball_at is not None
-               else []))
+        self.events = ball_events(experiment.disturbances, settings.remove_ball_at)
+        #: rig time (s) at which the scenario's (the ball events') time is 0; None: held
+        self.scenario_start: float | None = None if settings.hold_scenario else 0.0
         self.stop_event = threading.Event()
         self.t0 = clock()  # reset when run() starts
-        self._place_at = settings.place_ball_at if settings.place_ball_at is not None else 0.0
         self._plate_before = self._plate_vector()
         self.snapshot = Snapshot(self.t0, self._plate_before[:5].copy(),
                                  self._plate_before[5:10].copy(), None)
@@ -238,10 +264,8 @@ class VirtualRig:
         plate = self._plate_vector()
         self.ball.step(self._plate_before, plate, self.settings.cycle_time)
         self._plate_before = plate
-        if self._place_at is not None and t >= self._place_at:
-            self._place_at = None
-            self.ball.place(*self.settings.ball_start, plate)
-        while self.events and self.events[0][0] <= t:
+        started = self.scenario_start
+        while started is not None and self.events and self.events[0][0] <= t - started:
             with self._lock:
                 _, kind, value = self.events.pop(0)
             if kind == "push":
@@ -249,7 +273,7 @@ class VirtualRig:
             elif kind == "remove":
                 self.ball.remove("taken off")
             elif kind == "place":
-                self.ball.place(value[0], value[1], plate)
+                self.ball.place(value[0], value[1], plate, value[2:4])
         ball = None if self.ball.state is None else self.ball.state.copy()
         self.snapshot = Snapshot(now, plate[:5], plate[5:10], ball)
         self.block.write(now, plate[:5], None if ball is None else ball[:2])
@@ -275,14 +299,26 @@ class VirtualRig:
             return {"ok": True}
         if message.get("status"):
             return {"ok": True, **self.status()}
+        if message.get("scenario") is not None:
+            if message["scenario"] != "start":
+                return {"ok": False, "error": f"scenario: only 'start', got "
+                                              f"{message['scenario']!r}"}
+            if self.scenario_start is None:
+                self.scenario_start = t
+            return {"ok": True, "t": t, "scenario_start": self.scenario_start}
         ball_events = {"push": "push", "remove_ball": "remove", "place_ball": "place"}
         for key, kind in ball_events.items():
             if message.get(key) is not None and message.get(key) is not False:
                 value = None if kind == "remove" else tuple(float(v) for v in message[key])
-                if value is not None and len(value) != 2:
-                    return {"ok": False, "error": f"{key}: two numbers, got {message[key]!r}"}
+                sizes = (4, 2) if kind == "place" else (2,)
+                if value is not None and len(value) not in sizes:
+                    return {"ok": False, "error": f"{key}: {' or '.join(map(str, sizes))} "
+                                                  f"numbers, got {message[key]!r}"}
+                if kind == "place" and len(value) == 2:
+                    value = (*value, 0.0, 0.0)
+                at = 0.0 if self.scenario_start is None else t - self.scenario_start
                 with self._lock:  # after every event due by now: commands act in order
-                    bisect.insort(self.events, (t, kind, value), key=lambda event: event[0])
+                    bisect.insort(self.events, (at, kind, value), key=lambda event: event[0])
                 return {"ok": True, "t": t}
         if message.get("fault") == "fri_loss":
             rate = float(message.get("rate", 0.0))

@@ -38,6 +38,16 @@ READY = "virtual rig ready"
 LOOPBACK = "127.0.0.1"
 
 
+def true_latency(settings: VirtualRigSettings, frames: int) -> VirtualRigSettings:
+    """The rig's settings with the camera latency ``frames`` camera periods longer (shorter
+    when negative, never below 0): the vision delay of ``disturbances.mismatch``."""
+    if frames == 0:
+        return settings
+    latency = max(0.0, settings.latency + frames / settings.frame_rate_hz)
+    return dataclasses.replace(settings, latency=latency,
+                               latency_jitter=min(settings.latency_jitter, latency))
+
+
 def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, fri_port: int = 49939,
                       client_port: int = 49938, camera_link: str | None = None,
                       control_port: int = 0, duration: float = 3600.0,
@@ -66,7 +76,8 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
         control.close()
         raise UserError(f"--control-port: {error}") from None
     parent = os.getppid() if parent_pid is None else parent_pid
-    params = experiment.model_params
+    params = experiment.plant_params  # the true ball (disturbances.mismatch)
+    settings = true_latency(settings, experiment.disturbances.mismatch.ball_delay_frames)
     cameras = {"settings": dataclasses.asdict(settings), "link": name,
                "calibration": str(calibration), "radius": params.ball.radius,
                "pivot_depth": params.plate.pivot_depth, "ball": dataclasses.asdict(params.ball),
@@ -97,7 +108,8 @@ def _experiment_file(experiment: str | Path | Experiment | None, folder: Path) -
            "ball": {k: getattr(experiment.ball, k) for k in ("radius", "mass", "inertia")},
            "plate": dataclasses.asdict(experiment.plate),
            "robot": {"poles": list(experiment.robot.poles),
-                     "axis_poles": {k: list(v) for k, v in experiment.robot.axis_poles.items()}}}
+                     "axis_poles": {k: list(v) for k, v in experiment.robot.axis_poles.items()}},
+           **{key: experiment.to_dict()[key] for key in ("delay", "disturbances")}}
     path = folder / "experiment.yaml"
     path.write_text(json.dumps(doc))  # JSON is YAML
     return path

@@ -41,12 +41,13 @@ from ballbal.sim.closed_loop import (LoopSetup, assemble, initial_state, loop_se
 from ballbal.sim.lockstep import run_lockstep
 from ballbal.sim.measurements import draw_errors
 from ballbal.sim.metrics import batch_metrics, compute_metrics
-from ballbal.sim.output import ball_estimation_rms
+from ballbal.sim.event_metrics import summarise
+from ballbal.sim.output import ball_estimation_rms, event_responses_of
 
 #: Per-run quantities kept (metrics.json keys, plus the estimator's ball error).
 KEYS = ("settling_time_s", "overshoot_percent", "steady_state_error_m", "rms_error_m",
         "max_tilt_rad", "max_plate_acceleration_m_s2", "rejected_total_count",
-        "ball_estimation_rms_m")
+        "ball_estimation_rms_m", "max_peak_excursion_m", "max_recovery_time_s")
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,8 @@ def lockstep_applies(experiment: Any) -> bool:
     """Whether the vectorised engine simulates this experiment (see the module docstring)."""
     return (experiment.simulation.plant == "linear" and experiment.estimator.kind == "steady_state"
             and experiment.estimator.delay_compensation == "replay"
-            and experiment.controller.kind == "lqr")
+            and experiment.controller.kind == "lqr" and experiment.disturbances.is_zero
+            and not experiment.controller.disturbance_observer)
 
 
 def _batch_experiment(experiment: Any) -> Any:
@@ -107,7 +109,8 @@ def _run_block(experiment: Any, design: Design, setup: LoopSetup, seeds: np.ndar
         errors = draw_errors(experiment.noise, setup.n_frames + 1, np.random.default_rng(seed))
         raw = run_frames(setup, errors, x0=x0)
         result = assemble(experiment, design, setup, errors, raw, 0.0)
-        rows.append(_row(result.metrics.to_dict(), ball_estimation_rms(result),
+        events = summarise(event_responses_of(result))  # the worst disturbance event's
+        rows.append(_row(result.metrics.to_dict() | events, ball_estimation_rms(result),
                          result.completed, float(result.t[-1])))
     return rows
 
@@ -131,7 +134,9 @@ def _run_lockstep_block(experiment: Any, setup: LoopSetup, fixed: dict[str, Any]
     xs, xhat, us = np.empty((f, n, runs)), np.empty((f, 2, runs)), np.empty((f, 5, runs))
     status = np.zeros((f, runs), dtype=np.int64)
     counts, done = np.zeros((len(STATUS_NAMES), runs), dtype=np.int64), np.zeros(runs, np.int64)
-    run_lockstep(np.ascontiguousarray(initial.T), np.stack([e.ball for e in errors]),
+    start = np.stack([setup.estimator_start(x0, e) for x0, e in zip(initial, errors)])
+    run_lockstep(np.ascontiguousarray(initial.T), np.ascontiguousarray(start.T),
+                 np.stack([e.ball for e in errors]),
                  ~np.stack([e.dropout for e in errors]), np.stack([e.robot for e in errors]),
                  fixed["plant_rows"],
                  fixed["frame_rows"], fixed["gains"], fixed["state_row"], fixed["s_ball"],

@@ -14,10 +14,21 @@ LQR acts on (``control.design``). Optionally the linearised plant runs beside it
 controller, the same measurement errors and the same (linear) estimator: thesis ch. 4 compares
 both.
 
+What the model does not know (``disturbances``, ``sim.scenario``): the plant is
+``experiment.plant_params`` -- the true ball and robot poles of ``disturbances.mismatch`` and
+the added force, damping and rolling resistance -- while the design and the estimator use
+``experiment.model_params``; the ball and robot measurements arrive after the true delays
+(``delay`` + the mismatch's frames) while the estimator compensates the model's (``delay``);
+pushes and placements change the plant's ball state at their control instants. With
+``controller.disturbance_observer`` the loop learns the ball's unmodelled acceleration, gives
+it to the EKF's model and compensates it by tilt (``control.disturbance_observer``; each run
+gets its own copy of the EKF transition's parameters, which the observer writes); the
+linearised twin runs without it (its plant carries no force).
+
 Randomness: every measurement error is drawn up front from ``numpy.random.default_rng(seed)``
-in a fixed order, so a seed gives the same run bit for bit. The initial estimate is the true
-initial state: the rig starts balancing only after the ball has been seen near the centre for
-0.5 s (thesis 5.1), by when the filter has converged.
+in a fixed order, so a seed gives the same run bit for bit. The estimator starts as on the rig,
+from the first measurements that reach it (``simulation.estimator_start: measurement``, see
+``sim.scenario``), or at the true initial state (``truth``).
 
 The loop itself is compiled (``sim.loop_kernel``). Output samples are taken at an integer
 multiple of the control rate, at least ``simulation.sample_rate_hz``. A run stops early when the
@@ -36,17 +47,20 @@ from typing import Any
 
 import numpy as np
 
+from ballbal.control import disturbance_observer as dob
 from ballbal.control.design import Design, design_experiment
 from ballbal.estimation import filter as est_filter
 from ballbal.estimation import replay_kernel
 from ballbal.estimation.gating import chi2_threshold
 from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.model import plant
+from ballbal.model.params import PlantDisturbance
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
 from ballbal.sim import loop_kernel
 from ballbal.sim.contact import ContactCheck, contact_check
 from ballbal.sim.measurements import MeasurementErrors, draw_errors
 from ballbal.sim.metrics import Metrics, compute_metrics
+from ballbal.sim.scenario import ScheduledEvent, apply_event, estimator_start, schedule
 
 SUPPORTED_DELAY_MODES = ("replay", "none")
 #: RK4 steps per frame of the EKF's prediction (as ``estimation.filter.plant_model``'s default).
@@ -75,6 +89,9 @@ class SimulationResult:
     integrator_steps : (accepted, rejected) steps of ``dopri5`` ((0, 0) for ``rk4``).
     mpc_fallbacks : instants the model predictive controller's QP failed and the bounded LQR
         move was used (None without ``controller.kind: mpc``).
+    events : the disturbance events applied, at their control instants (``sim.scenario``).
+    disturbance_estimates : (F, 2) the disturbance observer's a_hat (m/s^2, in P) after each
+        frame's estimate, or None without ``controller.disturbance_observer``.
     """
 
     experiment: Any
@@ -100,6 +117,8 @@ class SimulationResult:
     wall_time: float
     integrator_steps: tuple[int, int] = (0, 0)
     mpc_fallbacks: int | None = None
+    events: tuple[ScheduledEvent, ...] = ()
+    disturbance_estimates: np.ndarray | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -127,6 +146,15 @@ class LoopSetup:
     x0: np.ndarray
     P0: np.ndarray
     mpc: Callable[[], Any] | None = None  # makes the model predictive controller of a run
+    events: tuple[ScheduledEvent, ...] = ()  # disturbance events at their frames
+    truth_start: bool = False  # the estimator starts at the true state (else as on the rig)
+
+    def estimator_start(self, x0: np.ndarray, errors: MeasurementErrors) -> np.ndarray:
+        """(n,) the estimator's initial estimate for a run from the true state x0 (n,)."""
+        if self.truth_start:
+            return x0
+        return estimator_start(x0, errors.robot[0], errors.start_ball,
+                               self.arrays["ball_delay"], self.period)
 
 
 def initial_state(experiment: Any) -> np.ndarray:
@@ -145,8 +173,9 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         raise ConfigError(experiment.source, "estimator.delay_compensation",
                           f"simulate supports {', '.join(SUPPORTED_DELAY_MODES)}, got "
                           f"{experiment.estimator.delay_compensation!r}")
+    dob.require_supported(experiment)
     params = experiment.model_params
-    model = plant.compiled(params)
+    model = plant.compiled(experiment.plant_params)  # the true plant; params: the model's
     settings, sim = experiment.estimator, experiment.simulation
     period = design.sample_time
     n_frames = int(round(sim.duration / period))
@@ -157,17 +186,22 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
     frame_t = np.arange(n_frames + 1) * period
     reference = experiment.reference
     a, b, _, _ = plant.linearize(params)
+    ad_f, bd_f = plant.discretize(a, b, period)  # the twin's filter: the model's
+    # the linear plant (and the twin's): the true plant linearised (its added terms are
+    # nonlinear or affine: ``simulation.plant: linear`` refuses them)
+    a, b, _, _ = plant.linearize(replace(experiment.plant_params, disturbance=PlantDisturbance()))
     ad_s, bd_s = plant.discretize(a, b, period / spf)
-    ad_f, bd_f = plant.discretize(a, b, period)
     R = est_filter.measurement_noise(settings)
     compensate = settings.delay_compensation != "none"
+    mismatch = experiment.disturbances.mismatch
     ki = design.integral_gain if design.integral_gain is not None else np.zeros((5, 2))
     arrays = dict(
         gains=model.gains, code=model.code, prm=model.vector, K=np.ascontiguousarray(design.gain),
         Ki=np.ascontiguousarray(ki),
         x_ref=np.ascontiguousarray(reference.states(frame_t, spin)),
         r_ref=np.ascontiguousarray(reference.command(frame_t)),
-        robot_delay=experiment.delay.robot_frames, ball_delay=experiment.delay.ball_frames,
+        robot_delay=experiment.delay.robot_frames + mismatch.robot_delay_frames,
+        ball_delay=experiment.delay.ball_frames + mismatch.ball_delay_frames,
         comp_robot=experiment.delay.robot_frames if compensate else 0,
         comp_ball=experiment.delay.ball_frames if compensate else 0,
         targs=transition.kernel_args,
@@ -181,7 +215,9 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         linear_twin=sim.linear and sim.plant == "nonlinear" and experiment.controller.kind == "lqr",
         ad_sample=ad_s, bd_sample=bd_s,
         ad_frame=ad_f, bd_frame=bd_f,
-        stop_bound=experiment.plate.half_size)
+        stop_bound=experiment.plate.half_size,
+        maneuver=est_filter.maneuver_parameters(settings, period),
+        observer=dob.observer_parameters(experiment, period))
     if settings.kind == "steady_state":
         arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
                                                                    arrays["H"], R)
@@ -193,7 +229,9 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         new_mpc = functools.partial(mpc_for_design, params, design, experiment.controller.mpc)
     return LoopSetup(arrays, n_frames, spf, sub, loop_kernel.INTEGRATORS[integrator],
                      sim.tolerance, period, initial_state(experiment),
-                     est_filter.initial_covariance(settings, spin), new_mpc)
+                     est_filter.initial_covariance(settings, spin), new_mpc,
+                     schedule(experiment.disturbances, period, n_frames),
+                     sim.estimator_start == "truth")
 
 
 _THREADPOOLS: list[Any] = []
@@ -224,32 +262,66 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     delay = max(setup.arrays["comp_robot"], setup.arrays["comp_ball"])
     out = _outputs(s, f, n, setup.arrays["linear_twin"])
     out["xs"][0] = out["xls"][0] = x0
+    _apply_events(setup, out, 0)  # a ball put down at 0 s is where the cameras first see it
+    xhat0 = setup.estimator_start(out["xs"][0], errors)
     # the loop feeds back x only: the present frame's covariance is not needed
     jump = setup.arrays["jump_from_prediction"]
-    state = _LoopState(replay_kernel.new_estimator(x0, setup.P0, delay, present_covariance=False,
+    maneuver = setup.arrays["maneuver"]
+    state = _LoopState(replay_kernel.new_estimator(xhat0, setup.P0, delay,
+                                                   present_covariance=False,
                                                    steady_state=setup.arrays.get("steady_state"),
-                                                   jump_from_prediction=jump),
-                       replay_kernel.new_estimator(x0, setup.P0, delay, jump_from_prediction=jump),
+                                                   jump_from_prediction=jump, maneuver=maneuver),
+                       replay_kernel.new_estimator(xhat0, setup.P0, delay,
+                                                   jump_from_prediction=jump, maneuver=maneuver),
                        np.zeros(4),
                        np.array([setup.period / setup.samples_per_frame]),
-                       np.zeros(2, dtype=np.int64))
+                       np.zeros(2, dtype=np.int64), *_run_own(setup))
     total = setup.n_frames + 1
     if setup.mpc is not None:
         stopped, out["mpc_fallbacks"] = _run_mpc_frames(setup, errors, state, out, progress,
                                                         chunk)
     else:
         step = total if progress is None else chunk
-        stopped = -1
-        for k in range(0, total, step):
-            stopped = _call_loop(setup, errors, state, out, k, min(k + step, total))
-            if progress is not None:
-                progress(min(k + step, total) / total)
+        stops = sorted({*range(step, total, step), *(e.frame for e in setup.events), total})
+        stopped, k, reported = -1, 0, 0
+        for stop in stops:
+            if stop <= k:
+                continue
+            if k > 0:
+                _apply_events(setup, out, k)
+            stopped = _call_loop(setup, errors, state, out, k, stop)
+            k = stop
+            if progress is not None and (k - reported >= step or k == total):
+                reported = k
+                progress(k / total)
             if stopped >= 0:
                 break
     out["frames_done"] = setup.n_frames if stopped < 0 else int(stopped)
     out["counters"] = dict(zip(replay_kernel.STATUS_NAMES, (int(c) for c in state.est[7])))
+    out["counters"]["maneuvers"] = replay_kernel.maneuvers(state.est)
+    out["events"] = tuple(e for e in setup.events if e.frame <= out["frames_done"])
     out["steps"] = (int(state.steps[0]), int(state.steps[1]))
+    if not setup.arrays["observer"][dob.P_ON]:
+        out.pop("ahat")
     return out
+
+
+def _run_own(setup: LoopSetup) -> tuple[tuple, np.ndarray]:
+    """A run's own mutable arrays: the EKF transition's arguments with a copy of its parameter
+    vector (the disturbance observer writes the estimated force into it; the threads of a batch
+    share ``setup``), and a fresh observer state."""
+    targs = setup.arrays["targs"]
+    return (*targs[:4], targs[4].copy(), *targs[5:]), dob.new_state(setup.arrays["observer"])
+
+
+def _apply_events(setup: LoopSetup, out: dict[str, Any], k: int) -> None:
+    """The events of frame k on the plant (and the linear twin) before the frame starts."""
+    i = k * setup.samples_per_frame
+    for scheduled in setup.events:
+        if scheduled.frame == k:
+            apply_event(out["xs"][i], scheduled.event)
+            if setup.arrays["linear_twin"]:
+                apply_event(out["xls"][i], scheduled.event)
 
 
 @dataclass(frozen=True)
@@ -261,6 +333,8 @@ class _LoopState:
     integ: np.ndarray
     step_size: np.ndarray
     steps: np.ndarray
+    targs: tuple  # the EKF transition's arguments, this run's (``_run_own``)
+    observer: np.ndarray  # the disturbance observer's state
 
 
 def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
@@ -274,8 +348,15 @@ def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopSta
     total = setup.n_frames + 1
     stopped = -1
     for k in range(total):
+        if k > 0:  # (frame 0's: before the estimator's start, in run_frames)
+            _apply_events(setup, out, k)
         _call_loop(setup, errors, state, out, k, k + 1, estimate_only=True)
-        out["us"][k] = mpc_command(mpc, out["xhat"][k], a["x_ref"][k], a["r_ref"][k])
+        x_ref, r_ref = a["x_ref"][k], a["r_ref"][k]
+        if a["observer"][dob.P_ON]:  # the compensation tilt, as the compiled loop's
+            x_ref, r_ref = np.empty_like(x_ref), np.empty_like(r_ref)
+            dob.compensate_into(state.observer, a["observer"], a["x_ref"][k], a["r_ref"][k],
+                                x_ref, r_ref)
+        out["us"][k] = mpc_command(mpc, out["xhat"][k], x_ref, r_ref)
         stopped = _call_loop(setup, errors, state, out, k, k + 1, command_given=True)
         if progress is not None and ((k + 1) % chunk == 0 or k + 1 == total):
             progress((k + 1) / total)
@@ -291,7 +372,7 @@ def _outputs(s: int, f: int, n: int, linear: bool) -> dict[str, np.ndarray]:
                 meas=np.full((f, 7), np.nan), xhat=np.full((f, n), np.nan),
                 xhat_lin=np.full((f if linear else 1, n), np.nan), us=np.full((f, 5), np.nan),
                 us_lin=np.full((f if linear else 1, 5), np.nan),
-                status=np.zeros(f, dtype=np.int64))
+                status=np.zeros(f, dtype=np.int64), ahat=np.full((f, 2), np.nan))
 
 
 def warm_up(setup: LoopSetup) -> None:
@@ -300,7 +381,8 @@ def warm_up(setup: LoopSetup) -> None:
     errors = MeasurementErrors(np.zeros((1, 2)), np.zeros(1, dtype=bool), np.zeros(1, dtype=bool),
                                np.zeros((1, 5)))
     est = replay_kernel.new_estimator(setup.x0, setup.P0, 0)
-    state = _LoopState(est, est, np.zeros(4), np.zeros(1), np.zeros(2, dtype=np.int64))
+    state = _LoopState(est, est, np.zeros(4), np.zeros(1), np.zeros(2, dtype=np.int64),
+                       *_run_own(setup))
     _call_loop(setup, errors, state, _outputs(1, 1, n, True), 0, 0)
 
 
@@ -313,12 +395,13 @@ def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
         setup.substeps_per_sample, setup.integrator, setup.tolerance, state.step_size,
         state.steps, a["gains"], a["code"], a["prm"], a["K"], a["Ki"], a["x_ref"], a["r_ref"],
         errors.ball, ~errors.dropout, errors.robot,
-        a["robot_delay"], a["ball_delay"], state.est, a["comp_robot"], a["comp_ball"], a["targs"],
+        a["robot_delay"], a["ball_delay"], state.est, a["comp_robot"], a["comp_ball"], state.targs,
         a["Q"], a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
         a["max_consecutive"], a["linear_twin"], a["ad_sample"], a["bd_sample"], a["ad_frame"],
         a["bd_frame"], state.est_lin, a["stop_bound"], state.integ, estimate_only,
-        command_given, out["xs"], out["xls"],
-        out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"])
+        command_given, a["observer"], state.observer, out["xs"], out["xls"],
+        out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"],
+        out["ahat"])
 
 
 def simulate(experiment: Any, design: Design | None = None, seed: int | None = None,
@@ -385,5 +468,8 @@ def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: Measurem
                        dropout=errors.dropout[:frames], robot=errors.robot[:frames]),
         status=raw["status"][:frames], counters=raw["counters"], completed=completed,
         metrics=metrics(xs), linear_metrics=metrics(xls) if linear else None,
-        contact=contact_check(t, xs, experiment.model_params), wall_time=wall,
-        integrator_steps=raw["steps"], mpc_fallbacks=raw.get("mpc_fallbacks"))
+        contact=contact_check(t, xs, experiment.plant_params, impulses=[
+            e.frame * setup.samples_per_frame for e in raw.get("events", ())]), wall_time=wall,
+        integrator_steps=raw["steps"], mpc_fallbacks=raw.get("mpc_fallbacks"),
+        events=raw.get("events", ()),
+        disturbance_estimates=raw["ahat"][:frames] if "ahat" in raw else None)

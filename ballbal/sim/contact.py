@@ -42,8 +42,12 @@ class ContactCheck:
     first_violation: float | None
 
 
-def contact_check(t: np.ndarray, states: np.ndarray, params: Any) -> ContactCheck:
-    """Rolling-contact check for sampled states (S, n) at times t (S,) (see ``ContactCheck``)."""
+def contact_check(t: np.ndarray, states: np.ndarray, params: Any,
+                  impulses: Any = ()) -> ContactCheck:
+    """Rolling-contact check for sampled states (S, n) at times t (S,) (see ``ContactCheck``).
+
+    ``impulses``: sample indices at which the state jumps (a push, a ball put down: the
+    finger's force, not the plate's); the accelerations across them are not judged."""
     if len(t) < 3:
         return ContactCheck(float(params.gravity), 0.0, True, None)
     centre, n_plate = centre_and_normal(states[:, 15], states[:, 16], params)
@@ -57,6 +61,11 @@ def contact_check(t: np.ndarray, states: np.ndarray, params: Any) -> ContactChec
     n = np.sum(force * normal[1:-1], axis=1)
     tangential = np.linalg.norm(force - n[:, None] * normal[1:-1], axis=1)
     ratio = tangential / np.maximum(n, 1e-12)
+    judged = np.ones(len(n), dtype=bool)
+    for i in impulses:  # acc[j] spans samples j .. j + 2
+        judged[max(0, i - 2):max(0, i)] = False
+    n = np.where(judged, n, np.inf)
+    ratio = np.where(judged, ratio, 0.0)
     bad = (n <= 0) | (ratio > FRICTION_COEFFICIENT)
     first = float(t[1:-1][bad][0]) if bad.any() else None
     return ContactCheck(float(n.min()), float(ratio.max()), not bad.any(), first)

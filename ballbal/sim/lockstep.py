@@ -59,7 +59,7 @@ def _sparse_rows(row_start, column, value, x, u, out, n):
 
 
 @numba.njit(cache=True, nogil=True)
-def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_rows, gains,
+def run_lockstep(x0, xhat0, ball_noise, ball_present, robot_noise, plant_rows, frame_rows, gains,
                  state_row, s_ball, K, Ki, x_ref, r_ref, period, robot_delay, ball_delay,
                  d_max, jump_from_prediction, nis_max, max_consecutive, stop_bound,
                  xs, xhat, us, status, counts, done):
@@ -67,7 +67,7 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
 
     Parameters (F frames, n states, R runs)
     ----------
-    x0 : (n, R) initial states (also the initial estimates).
+    x0 : (n, R) initial states. xhat0 : (n, R) initial estimates.
     ball_noise : (R, F, 2) camera errors. ball_present : (R, F) False for a dropped frame.
     robot_noise : (R, F, 5) robot pose errors (the measurement errors are per run, as drawn).
     plant_rows, frame_rows : ``sparse_affine`` packings (row_start, column, value) of the
@@ -102,7 +102,7 @@ def run_lockstep(x0, ball_noise, ball_present, robot_noise, plant_rows, frame_ro
     l10 = 0.5 * (s_ball[1, 0] + s_ball[0, 1]) / l00
     chol = (l00, l10, math.sqrt(s_ball[1, 1] - l10 * l10))
     rb0, rb1 = state_row[5], state_row[6]
-    anchor[:, :] = x0
+    anchor[:, :] = xhat0
     xs[0] = x0
     for r in range(runs):
         done[r] = frames - 1

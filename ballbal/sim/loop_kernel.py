@@ -10,6 +10,15 @@ Timing (frame k at t_k = k T): the camera image and the robot pose are taken at 
 reach the estimator at frames k + ball_delay and k + robot_delay; the estimator's step k uses
 the command held over (t_{k-1}, t_k) and what arrived, and returns the estimate at t_k; the
 controller then computes u_k = r_k - K (x_hat_k - x_ref,k) - K_i z_k, held until t_{k+1}.
+
+With the disturbance observer (``controller.disturbance_observer``,
+``control.disturbance_observer``) the estimator's step k is followed by the observer's: a fused
+ball measurement's innovation updates a_hat, which becomes the force in the estimator
+transition's parameters (``targs[4][6:8]``, used from step k + 1 on), and the observer's
+correction of the ball (its second stage); x_hat_k is the corrected estimate, and r_k, x_ref,k
+get the compensation tilt of a_hat before the command. The linearised twin has neither: its plant
+carries no force (the disturbances are the nonlinear plant's) and its filter predicts with its
+fixed linear model.
 """
 
 from __future__ import annotations
@@ -19,7 +28,8 @@ import math
 import numba
 import numpy as np
 
-from ballbal.estimation.replay_kernel import estimator_step
+from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
+from ballbal.estimation.replay_kernel import FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step
 from ballbal.model.plant import affine_into, rhs, rk4_inplace
 from ballbal.sim.integrator import dopri5_hold
 
@@ -57,11 +67,12 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
                           Q, H, R, R_ball, d_max, nis_max, max_consecutive, linear_twin,
                           ad_frame, bd_frame, est_lin, integ, estimate_only, xls, meas, xhat,
                           xhat_lin, us, us_lin, status, samples_per_frame, zr, zb, empty,
-                          empty_b):
+                          empty_b, obs_prm, obs, x_ref_c, r_c, x_c, ahat):
     """Frame k of ``run_loop`` up to the command: the measurements taken at the plant state x
-    (n,), those arriving, the estimates, and (unless ``estimate_only``, then True is returned)
-    the commands u_k of the loop and the twin. zr (5,), zb (2,), empty (n, n), empty_b (n, 5)
-    are scratch."""
+    (n,), those arriving, the estimates, the disturbance observer's step, and (unless
+    ``estimate_only``, then True is returned) the commands u_k of the loop and the twin. zr
+    (5,), zb (2,), empty (n, n), empty_b (n, 5), x_ref_c (n,), r_c (5,), x_c (n,) are
+    scratch."""
     # measurements taken now, and those that arrive now
     for i in range(5):
         meas[k, i] = x[i] + robot_noise[k, i]
@@ -82,6 +93,11 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
                                    comp_ball, False, empty, empty_b, targs, Q, H, R,
                                    R_ball, d_max, nis_max, max_consecutive)
         status[k] = st
+        report = est[8]  # the arrived ball measurement's innovation (NaN unless gated)
+        observer_step(obs, obs_prm, st == FUSED, report[0], report[1],
+                      est[MANEUVER_INTS][MANEUVER_COUNT], targs[4])
+        corrected_into(obs, obs_prm, xh, x_c)
+        xh = x_c
         if linear_twin:
             if has_r:
                 for i in range(5):
@@ -94,11 +110,14 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
                                         targs, Q, H, R, R_ball, d_max, nis_max,
                                         max_consecutive)
     xhat[k] = xh
+    if obs_prm[0] != 0.0:
+        ahat[k, 0], ahat[k, 1] = obs[0], obs[1]
     if linear_twin:
         xhat_lin[k] = xh_l
     if estimate_only:
         return True
-    _command(r_ref[k], K, xh, x_ref[k], Ki, integ[:2], us[k])
+    compensate_into(obs, obs_prm, x_ref[k], r_ref[k], x_ref_c, r_c)
+    _command(r_c, K, xh, x_ref_c, Ki, integ[:2], us[k])
     for i in range(2):
         integ[i] += period * (xh[15 + i] - x_ref[k, 15 + i])
     if linear_twin:
@@ -115,8 +134,8 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
              robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
              d_max, nis_max, max_consecutive,
              linear_twin, ad_sample, bd_sample, ad_frame, bd_frame, est_lin,
-             stop_bound, integ, estimate_only, command_given,
-             xs, xls, meas, xhat, xhat_lin, us, us_lin, status):
+             stop_bound, integ, estimate_only, command_given, obs_prm, obs,
+             xs, xls, meas, xhat, xhat_lin, us, us_lin, status, ahat):
     """Simulate frames ``k_start <= k < k_stop`` of ``n_frames`` periods, writing in place.
 
     Resumable: the plant state at frame k is ``xs[k * samples_per_frame]`` (set ``xs[0]`` and
@@ -148,10 +167,15 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     command (a model predictive controller) into ``us[k_start]`` and resumes with
     ``command_given``, which skips the measurements, the estimate and the command of frame
     ``k_start`` and holds ``us[k_start]`` over its period.
+    obs_prm, obs : the disturbance observer's parameters and state
+    (``control.disturbance_observer.observer_parameters``, ``new_state``; all-zero parameters:
+    off). With it on, the observer writes the estimated force into ``targs[4]`` (the EKF
+    transition's parameters): give each run its own copy.
 
     Outputs: xs, xls (S, n) true states of the nonlinear plant and the twin; meas (N + 1, 7)
     measurements taken at each frame (NaN when dropped); xhat, xhat_lin (N + 1, n) estimates;
-    us, us_lin (N + 1, 5) commands; status (N + 1,) ball measurement status.
+    us, us_lin (N + 1, 5) commands; status (N + 1,) ball measurement status; ahat (N + 1, 2)
+    the observer's a_hat (m/s^2) after each frame's estimate (written only when it is on).
 
     Returns -1, or the number of periods completed when the run stopped (ball off the plate).
     Releases the GIL: runs in Python threads (a batch) run in parallel.
@@ -162,6 +186,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     zb = np.zeros(2)
     empty = np.zeros((n, n))
     empty_b = np.zeros((n, 5))
+    x_ref_c, r_c, x_c = np.empty(n), np.empty(5), np.empty(n)
     x, k1 = np.empty(n), np.empty(n)
     for k in range(k_start, min(k_stop, n_frames + 1)):
         x[:] = xs[k * samples_per_frame]
@@ -171,7 +196,8 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
                 robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
                 d_max, nis_max, max_consecutive, linear_twin, ad_frame, bd_frame, est_lin,
                 integ, estimate_only, xls, meas, xhat, xhat_lin, us, us_lin, status,
-                samples_per_frame, zr, zb, empty, empty_b)
+                samples_per_frame, zr, zb, empty, empty_b, obs_prm, obs, x_ref_c, r_c, x_c,
+                ahat)
             if stopped:
                 return -2
         if k == n_frames:

@@ -6,7 +6,7 @@ order, so a seed gives the same run bit for bit (``simulate`` and every engine o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -22,12 +22,16 @@ class MeasurementErrors:
     outlier : (F,) bool frames with an outlier.
     dropout : (F,) bool frames without a ball measurement.
     robot : (F, 5) error of the measured plate pose, m and rad.
+    start_ball : (2,) camera error of the measurement the estimator starts from
+        (``simulation.estimator_start: measurement``), m; drawn after the others, so that the
+        per-frame errors of a seed do not depend on it.
     """
 
     ball: np.ndarray
     outlier: np.ndarray
     dropout: np.ndarray
     robot: np.ndarray
+    start_ball: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 def draw_errors(noise: Any, n_frames: int, rng: np.random.Generator) -> MeasurementErrors:
@@ -40,4 +44,5 @@ def draw_errors(noise: Any, n_frames: int, rng: np.random.Generator) -> Measurem
     ball[hit, 1] += noise.outlier_magnitude * np.sin(angle[hit])
     dropout = rng.random(n_frames) < noise.dropout_rate
     robot = rng.normal(0.0, noise.robot_std, (n_frames, 5))
-    return MeasurementErrors(ball, outlier, dropout, robot)
+    start_ball = rng.normal(0.0, noise.ball_std, 2)
+    return MeasurementErrors(ball, outlier, dropout, robot, start_ball)

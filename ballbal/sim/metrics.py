@@ -45,6 +45,7 @@ class MetricsSpec:
     window: float = 2.0
     rms_from: float | None = None
     plate_half_size: float = 0.25
+    event_band_m: float = 0.005
 
     def __post_init__(self) -> None:
         _require(np.isfinite(self.band_fraction) and 0 <= self.band_fraction < 1, "band_fraction",
@@ -58,6 +59,8 @@ class MetricsSpec:
             _require(value is None or np.isfinite(value), name, f"must be finite, got {value!r}")
         _require(np.isfinite(self.window) and self.window > 0, "window",
                  f"must be a finite number > 0, got {self.window!r}")
+        _require(np.isfinite(self.event_band_m) and self.event_band_m > 0, "event_band_m",
+                 f"must be a finite number > 0, got {self.event_band_m!r}")
         _require(np.isfinite(self.plate_half_size) and self.plate_half_size > 0, "plate_half_size",
                  f"must be a finite number > 0, got {self.plate_half_size!r}")
 

@@ -18,7 +18,10 @@ Files:
   ``rolling_contact_holds`` (``contact.ContactCheck``) and ``stable`` (the run completed,
   the ball stayed on the plate and its rolling contact could hold); the twin's metrics under
   ``linear``; under ``run``: completed, end time, estimator counts, the RMS ball estimation
-  error, the contact check's numbers, the wall time and the real-time factor.
+  error, the contact check's numbers, the wall time and the real-time factor; under
+  ``disturbance_events`` each push or placement's response (``sim.event_metrics``: peak
+  excursion, recovery into ``metrics.event_band_m``, ball lost) and under
+  ``disturbance_summary`` the worst of them.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from ballbal.designs import save_design
 from ballbal.model.state import BALL_POS, INPUT_NAMES, OUTPUT_NAMES, POSE_NAMES
 from ballbal.sim.closed_loop import SimulationResult
 from ballbal.sim.contact import FRICTION_COEFFICIENT
+from ballbal.sim.event_metrics import EventResponse, event_responses, summarise
 from ballbal.estimation.replay_kernel import STATUS_NAMES
 
 CSV_FLOAT_FORMAT = "%.9g"
@@ -100,7 +104,18 @@ def metrics_document(result: SimulationResult) -> dict[str, Any]:
         doc["run"]["mpc_fallbacks"] = result.mpc_fallbacks
     if result.linear_metrics is not None:
         doc["linear"] = result.linear_metrics.to_dict()
+    responses = event_responses_of(result)
+    doc["disturbance_events"] = [r.to_dict() for r in responses]
+    doc["disturbance_summary"] = summarise(responses)
     return doc
+
+
+def event_responses_of(result: SimulationResult) -> tuple[EventResponse, ...]:
+    """The loop's answer to each disturbance event of a simulated run (``sim.event_metrics``)."""
+    spec = result.experiment.metrics
+    events = [(e.frame * result.design.sample_time, e.kind) for e in result.events]
+    return event_responses(result.t, result.states[:, BALL_POS], result.reference[:, BALL_POS],
+                           events, spec.event_band_m, spec.plate_half_size)
 
 
 def write_run(result: SimulationResult, out: Path, figures: bool = True) -> Path:

@@ -163,3 +163,70 @@ def test_augmented_state_with_a_nonlinear_output_tracks_like_the_replay():
     for mode, x in estimates.items():
         assert np.sqrt(np.mean((x[50:, 0] - truth[50:, 0]) ** 2)) < 0.02, mode
     assert np.abs(estimates["augmented"][50:] - estimates["replay"][50:]).max() < 0.02
+
+
+# Rewind (the maneuver detection's re-fusion) ------------------------------------------------
+
+def _plain_advance(model, x, P, frame):
+    """Predict and fuse whatever the frame holds (no gate)."""
+    frame.unjudged = [False] * len(frame.unjudged)
+    x, P = ekf.predict(x, P, frame.u, model.transition, model.Q)
+    result = ekf.update(x, P, frame.z, model.h, model.H, model.R)
+    return result.x, result.P
+
+
+def test_a_rewind_that_changes_nothing_replays_the_same_estimates():
+    """FifoReplay with history: rewinding from inside ``advance`` to a kept frame (or past the
+    anchor) and replaying with the measurements as they arrived gives the estimates of a replay
+    that never rewound, bit for bit; the frames after it are unjudged again."""
+    model = constant_velocity()
+    channels = (Channel(ROBOT, 1), Channel(BALL, 3))
+    inputs, robot, ball = _streams(40, seed=9)
+    plain = FifoReplay(model, np.zeros(4), np.eye(4), channels)
+    kept = FifoReplay(model, np.zeros(4), np.eye(4), channels, history=6)
+    rewinds = {12: 5, 20: 19, 30: 30, 35: 29}  # step -> frame to go back to
+    for k in range(1, 41):
+        arrivals = (robot[k - 1], ball[k - 1])
+        x_ref, P_ref = plain.step(inputs[k - 1], arrivals, _plain_advance)
+        state = {"armed": k in rewinds, "rejudged": []}
+
+        def advance(model, x, P, frame, state=state, k=k):
+            if any(frame.unjudged) and not state["armed"]:
+                state["rejudged"].append(frame.time)
+            if state["armed"] and frame.time == k:  # the newest frame: go back from it
+                state["armed"] = False
+                kept.rewind(rewinds[k])
+            return _plain_advance(model, x, P, frame)
+
+        x, P = kept.step(inputs[k - 1], arrivals, advance)
+        np.testing.assert_array_equal(x, x_ref)
+        np.testing.assert_array_equal(P, P_ref)
+        assert kept.anchor_time == max(k - 3, 0)
+        if k in rewinds:  # every frame after the rewound one with an arrival is judged again
+            start = min(rewinds[k], k - 3)  # the anchor had moved to k - 3 by then
+            expected = [t for t in range(start + 1, k + 1)
+                        if any(v is not None for v in kept.frame(t).arrived)]
+            assert expected
+            assert state["rejudged"][-len(expected):] == expected
+
+
+def test_a_rewind_needs_the_history():
+    model = constant_velocity()
+    channels = (Channel(ROBOT, 1), Channel(BALL, 3))
+    with pytest.raises(ValueError, match="history"):
+        FifoReplay(model, np.zeros(4), np.eye(4), channels).rewind(0)
+    with pytest.raises(ValueError, match="history"):
+        FifoReplay(model, np.zeros(4), np.eye(4), channels, history=-1)
+    replay = FifoReplay(model, np.zeros(4), np.eye(4), channels, history=2)
+    for k in range(1, 12):
+        replay.step(np.zeros(2), (np.zeros(2), np.zeros(2)), _plain_advance)
+    assert replay.anchor_time == 8
+    assert replay.frame(6).posterior is not None and replay.frame(11).posterior is None
+    with pytest.raises(ValueError, match="no longer kept"):
+        replay.rewind(5)
+    with pytest.raises(KeyError):
+        replay.frame(5)
+    # the measurements as they arrived: robot 1 frame late, ball 3 (frame 8's came at 11)
+    np.testing.assert_array_equal(replay.frame(10).arrived[0], np.zeros(2))
+    np.testing.assert_array_equal(replay.frame(8).arrived[1], np.zeros(2))
+    assert replay.frame(11).arrived[0] is None and replay.frame(9).arrived[1] is None

@@ -23,14 +23,20 @@ def params(request) -> ModelParams:
     return ModelParams(BASKETBALL, variant=request.param)
 
 
-def test_defaults_are_the_thesis_values_as_standard_deviations():
+def test_defaults_are_standard_deviations_and_the_thesis_values_a_preset():
+    from ballbal.config import default_experiment
+
     s = EstimatorSettings()
-    assert (s.process_noise_ball, s.process_noise_robot) == (0.02, 0.001)
-    assert (s.measurement_noise_ball, s.measurement_noise_robot) == (0.05, 0.001)
-    assert (s.ball_delay_frames, s.robot_delay_frames, s.d_max) == (3, 1, 0.04)
+    assert (s.process_noise_ball, s.process_noise_robot) == (1e-4, 0.001)
+    assert (s.measurement_noise_ball, s.measurement_noise_robot) == (0.015, 0.001)
+    assert (s.ball_delay_frames, s.robot_delay_frames, s.d_max) == (3, 1, 0.1)
     assert s.delay_compensation == "replay"
     R = measurement_noise(s)
-    np.testing.assert_allclose(np.diag(R), [0.001**2] * 5 + [0.05**2] * 2)
+    np.testing.assert_allclose(np.diag(R), [0.001**2] * 5 + [0.015**2] * 2)
+    thesis = default_experiment(estimator={"preset": "thesis"}).estimator
+    assert (thesis.process_noise_ball, thesis.measurement_noise_ball, thesis.d_max) == (
+        0.02, 0.05, 0.04)
+    assert thesis.maneuver_window == 0
 
 
 @pytest.mark.parametrize("field, value, match", [
@@ -200,16 +206,20 @@ def test_covariance_stays_symmetric_positive_definite_on_the_plant(params):
             assert np.linalg.eigvalsh(P).min() > 0, (mode, k)
 
 
+@pytest.mark.parametrize("maneuver_window", [0, 5])
 @pytest.mark.parametrize("mode, jump_reference", [("replay", "measurement"),
                                                    ("none", "measurement"),
                                                    ("replay", "prediction")])
-def test_compiled_estimator_equals_the_generic_steps(params, mode, jump_reference):
+def test_compiled_estimator_equals_the_generic_steps(params, mode, jump_reference,
+                                                     maneuver_window):
     """The compiled replay against FifoReplay + BallGate + ekf.predict/update in Python, on a
     rolling ball with outliers, a non-finite frame, dropouts and measurements from before the
-    start: estimates, covariances, statuses, innovations and counts."""
+    start: estimates, covariances, statuses, innovations and counts; without and with the
+    maneuver detection (the outliers set it off)."""
     inputs, truth, taken = _rolling_ball_run(params, seed=4, frames=120)
     rng = np.random.default_rng(4)
-    settings = EstimatorSettings(delay_compensation=mode, jump_reference=jump_reference)
+    settings = EstimatorSettings(delay_compensation=mode, jump_reference=jump_reference,
+                                 maneuver_window=maneuver_window)
     model = plant_model(params, settings, DT)
     x0, P0 = np.zeros(params.n_states), initial_covariance(settings, params.has_spin)
     compiled = BallPlateEstimator(model, settings, x0, P0)
@@ -236,6 +246,7 @@ def test_compiled_estimator_equals_the_generic_steps(params, mode, jump_referenc
     assert {"fused", "absent", "non_finite"} | ({"too_old"} if mode == "replay" else set()) <= statuses
     assert statuses & {"jump", "innovation"}
     assert compiled.counters == generic.counters
+    assert (compiled.counters.maneuvers > 0) == (maneuver_window > 0)
 
 
 def test_compiled_estimator_is_refused_for_a_model_it_cannot_run(params):

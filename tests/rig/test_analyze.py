@@ -188,3 +188,40 @@ def test_the_run_summary_names_the_mpcs_fallbacks_when_it_drove():
     assert "MPC" not in latency_text(doc)
     doc["run"]["end"] = None                              # a run that never ended cleanly
     assert "MPC" not in latency_text(doc)
+
+
+def test_a_rig_runs_disturbance_events_are_measured_and_set_beside_the_simulation(tmp_path):
+    """A run of an experiment with two pushes, its true ball displaced after each one and
+    decaying back (e(t) = 0.04 exp(-(t - t_push) / 0.3) m): each event's peak and time back
+    within 5 mm come out of the journal at the scenario's clock, and ``analyze`` sets them
+    beside the same experiment simulated."""
+    import math
+
+    from ballbal.rig.disturbance_report import compare_with_simulation, rig_event_responses
+
+    directory = write_run(tmp_path, n=400, motion=0.0)
+    (directory / "experiment.yaml").write_text(
+        "name: pushed\nball: basketball\nsimulation: {duration: 8}\n"
+        "disturbances:\n  pushes: [{time: 1.0, dv: [0.1, 0.0]}, {time: 4.0, dv: [0.0, 0.1]}]\n")
+    journal = pd.read_csv(directory / "journal.csv")
+    start = float(journal["t"].iloc[0]) + 0.5  # the scenario starts when the loop is ready
+    s = journal["t_capture"].to_numpy() - start
+    for push, column in ((1.0, "true_x_B"), (4.0, "true_y_B")):
+        after = (s >= push) & (s < push + 3.0)
+        journal.loc[after, column] = 0.04 * np.exp(-(s[after] - push) / 0.3)
+    journal.to_csv(directory / "journal.csv", index=False)
+    with open(directory / "events.jsonl", "a") as events:
+        events.write(json.dumps({"t": start, "kind": "note", "message": "scenario start"}) + "\n")
+    run = load_run(directory)
+    responses, source = rig_event_responses(run)
+    assert source == "truth" and [r.kind for r in responses] == ["push", "push"]
+    for response in responses:
+        assert response.peak_excursion == pytest.approx(0.04, rel=0.05)
+        assert response.recovery_time == pytest.approx(0.3 * math.log(8), abs=0.03)
+    doc = report_run(directory, figures=False, echo=False)
+    assert doc["disturbance_summary"]["events"] == 2
+    comparison = compare_with_simulation(run)
+    assert [row["kind"] for row in comparison["events"]] == ["push", "push"]
+    assert comparison["events"][0]["simulation"]["peak_excursion_m"] > 0.005
+    result = analyze_run(directory, figures=False)
+    assert "rig (truth) vs simulation" in result["disturbance_comparison_text"]

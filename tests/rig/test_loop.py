@@ -413,3 +413,44 @@ def test_a_shadow_run_never_moves_the_plate_and_journals_what_it_would_command(
     assert np.abs(rig.krc.plate.pose - HOME).max() < 1e-3 and rig.krc.faults == []
     hat = balancing[["hat_alpha_x", "hat_alpha_y"]].abs().to_numpy().max()
     assert hat < 0.2 * tilt, (hat, tilt)       # the estimate saw the plate still
+
+
+def test_the_disturbance_observer_compensates_a_constant_force_on_the_rig(tmp_path):
+    """``controller.disturbance_observer`` on the rig: a constant 0.05 N on the synchronous
+    rig's basketball (a plate 0.3 deg off level; the rig's plant carries it, the loop's model
+    does not). Without the observer the loop holds the ball off centre, its estimate biased;
+    with it the loop learns a_hat = F / (m + I / r^2) from the fused measurements' innovations
+    while balancing, predicts with it, corrects its ball estimate and tilts the plate against
+    it: the ball back at the centre, the estimate unbiased (measured, mean of the last 5 s of
+    40: without 3.5 cm off, the estimate 1.6 cm from the truth -- 12.2 and 8.3 cm with the
+    thesis' estimator; with 0.6 mm and 0.1 mm, a_hat within 1 %, the ball never more than
+    2 cm off while it learns)."""
+    from ballbal.config import default_experiment
+    from ballbal.control.disturbance_observer import effective_mass
+    from ballbal.model import plant
+
+    force = 0.05
+    results = {}
+    for on in (False, True):
+        experiment = default_experiment(controller={"disturbance_observer": on},
+                                        disturbances={"force": [force, 0.0]})
+
+        def pushed(rig, experiment=experiment):
+            rig.params = plant.compiled(experiment.plant_params)  # the true ball feels F
+
+        out = tmp_path / str(on)
+        out.mkdir()
+        rig, loop, result, rows, events = run(experiment, design_experiment(experiment), out,
+                                              40.0, ball=(0.0, 0.0), setup=pushed)
+        assert rig.on_plate and rig.krc.faults == [] and result.stopped_cleanly
+        last = rows[(rows["state"] == "BALANCE") & (rows["t"] > rows["t"].iloc[-1] - 5.0)]
+        results[on] = (last["true_x_B"].mean(), (last["hat_x_B"] - last["true_x_B"]).mean(),
+                       loop.observer.acceleration, rows)
+    (plain, plain_bias, _, _), (held, bias, a_hat, rows) = results[False], results[True]
+    assert plain > 0.02 and plain_bias < -0.01  # the old offset and the estimate's bias
+    assert abs(held) < 0.003 and abs(bias) < 0.003
+    a = force / effective_mass(default_experiment().ball)
+    assert a_hat[0] == pytest.approx(a, rel=0.1) and abs(a_hat[1]) < 0.1 * a
+    assert rows["dob_a_x"].iloc[-1] == pytest.approx(a_hat[0])
+    balancing = rows[rows["state"] == "BALANCE"]
+    assert np.hypot(balancing["true_x_B"], balancing["true_y_B"]).max() < 0.05

@@ -87,9 +87,10 @@ def test_ball_on_a_tilted_plate_rolls_with_zeta_g_sin_alpha():
 
 
 def test_settings_from_mapping_validates_and_names_the_key():
-    settings = settings_from_mapping({"latency": 0.05, "blackouts": [[1.0, 0.3]],
-                                      "pushes": [[2.0, 0.1, 0.0]]})
-    assert settings.blackouts == ((1.0, 0.3),) and settings.pushes == ((2.0, 0.1, 0.0),)
+    settings = settings_from_mapping({"latency": 0.05, "blackouts": [[1.0, 0.3]]})
+    assert settings.blackouts == ((1.0, 0.3),)
+    with pytest.raises(ConfigError, match=r"rig\.virtual\.pushes: unknown key"):
+        settings_from_mapping({"pushes": [[2.0, 0.1, 0.0]]}, "exp.yaml")  # disturbances'
     with pytest.raises(ConfigError, match=r"rig\.virtual\.dropout_rate: .*\[0, 1\]"):
         settings_from_mapping({"dropout_rate": 1.5}, "exp.yaml")
     with pytest.raises(ConfigError, match=r"rig\.virtual\.latncy: unknown key"):
@@ -171,8 +172,9 @@ class _NoCameras:
 
 def test_fri_loss_push_place_and_remove():
     transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", 9), reply_to_sender=False)
-    rig = VirtualRig(EXPERIMENT, VirtualRigSettings(ball_start=(0.1, 0.05)), transport,
-                     lambda block: _NoCameras())
+    placed = default_experiment(disturbances={"placements": [
+        {"time": 0.0, "position": [0.1, 0.05]}]})
+    rig = VirtualRig(placed, VirtualRigSettings(), transport, lambda block: _NoCameras())
     try:
         rig._on_tick(rig.krc)  # places the ball
         assert rig.command({"fault": "fri_loss", "rate": 0.2})["ok"]
@@ -192,6 +194,40 @@ def test_fri_loss_push_place_and_remove():
         np.testing.assert_allclose(rig.ball.state[:2], [0.0, 0.1], atol=1e-6)
         np.testing.assert_allclose(rig.block.read().ball_world, [0.6, 0.1, 0.5 + RADIUS],
                                    atol=1e-4)
+        assert rig.command({"place_ball": [0.0, 0.1, 0.2, -0.1]})["ok"]  # rolling in
+        rig._on_tick(rig.krc)
+        np.testing.assert_allclose(rig.ball.state[2:4], [0.2, -0.1], atol=2e-3)
+        assert not rig.command({"place_ball": [0.0, 0.1, 0.2]})["ok"]
+    finally:
+        rig.close()
+        transport.close()
+
+
+def test_held_scenario_starts_the_balls_events_on_request():
+    """``hold_scenario``: no ball and no push until ``{"scenario": "start"}``; then the
+    experiment's events at their times from that moment (a rolling placement, a push)."""
+    clock = [100.0]
+    scenario = default_experiment(disturbances={
+        "placements": [{"time": 0.0, "position": [0.05, 0.0], "velocity": [0.1, 0.0]}],
+        "pushes": [{"time": 0.5, "dv": [0.0, 0.2]}]})
+    transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", 9), reply_to_sender=False)
+    rig = VirtualRig(scenario, VirtualRigSettings(hold_scenario=True), transport,
+                     lambda block: _NoCameras(), clock=lambda: clock[0])
+    try:
+        rig.t0 = 100.0
+        clock[0] = 103.0  # 3 s of waiting for the loop: nothing happens to the ball
+        rig._on_tick(rig.krc)
+        assert rig.ball.state is None
+        assert not rig.command({"scenario": "later"})["ok"]
+        assert rig.command({"scenario": "start"})["scenario_start"] == pytest.approx(3.0)
+        rig._on_tick(rig.krc)
+        np.testing.assert_allclose(rig.ball.state[:4], [0.05, 0.0, 0.1, 0.0], atol=1e-3)
+        clock[0] = 103.4
+        rig._on_tick(rig.krc)
+        assert abs(rig.ball.state[3]) < 1e-3  # the push is 0.5 s after the start
+        clock[0] = 103.5
+        rig._on_tick(rig.krc)
+        assert rig.ball.state[3] == pytest.approx(0.2, abs=1e-3)
     finally:
         rig.close()
         transport.close()
@@ -235,8 +271,10 @@ def test_rig_stops_when_its_parent_dies():
 @pytest.fixture(scope="module")
 def rig():
     transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", None))
-    settings = VirtualRigSettings(ball_start=(0.05, -0.03), seed=4)
-    handle = start_virtual_rig(EXPERIMENT, settings,
+    settings = VirtualRigSettings(seed=4)
+    placed = default_experiment(disturbances={"placements": [
+        {"time": 0.0, "position": [0.05, -0.03]}]})
+    handle = start_virtual_rig(placed, settings,
                                client_port=transport.local_address[1], duration=120.0)
     reader = CameraLinkReader(handle.camera_link_name)
     client = FriClient(transport).start()

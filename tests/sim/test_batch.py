@@ -49,7 +49,10 @@ def test_lockstep_engine_gives_the_runs_of_the_per_run_engine(jump_reference):
 
 
 def test_lockstep_engine_stops_a_run_whose_ball_leaves_the_plate_like_the_per_run_engine():
-    e = _linear_experiment(initial={"x_B": 0.2, "dx_B": 1.5})
+    # started at the truth: from the cameras' first sight (at rest) every run loses this ball
+    e = _linear_experiment(initial={"x_B": 0.2, "dx_B": 1.5},
+                           simulation={"duration": 3.0, "plant": "linear",
+                                       "estimator_start": "truth"})
     design = design_experiment(e)
     spread = {"dx_B": 0.6}
     fast = simulate_batch(e, design, runs=6, initial_spread=spread)

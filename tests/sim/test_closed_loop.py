@@ -21,7 +21,7 @@ def _reference_estimates(result):
     e = result.experiment
     params = e.model_params
     model = est_filter.plant_model(params, e.estimator, result.design.sample_time)
-    est = est_filter.BallPlateEstimator(model, e.estimator, result.states[0],
+    est = est_filter.BallPlateEstimator(model, e.estimator, result.estimates[0],
                                         est_filter.initial_covariance(e.estimator, params.has_spin),
                                         compiled=False)
     out = [est.x.copy()]

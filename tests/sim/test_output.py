@@ -35,7 +35,7 @@ def test_run_directory_holds_every_file(run_dir):
         assert (directory / name).stat().st_size > 0, name
     resolved = yaml.safe_load((directory / "experiment.yaml").read_text())
     assert resolved["ball"]["radius"] == 0.122 and resolved["ball"]["inertia"] == 0.0093
-    assert resolved["estimator"]["measurement_noise_ball"] == 0.05
+    assert resolved["estimator"]["measurement_noise_ball"] == 0.015
     assert json.loads((directory / "design.json").read_text())["experiment_hash"] == \
         result.experiment.design_hash
     metrics = json.loads((directory / "metrics.json").read_text())
