@@ -38,6 +38,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import gammaincinv
 
+from ballbal.estimation.replay_kernel import maneuver_onset as onset_in_ring
+
 
 class Reason(str, enum.Enum):
     """Why a measurement was not fused."""
@@ -218,32 +220,13 @@ class BallGate:
 
 def maneuver_onset(innovations: Mapping[int, np.ndarray], first: int, last: int) -> int:
     """The frame after which a velocity step most likely happened, from the ball innovations
-    (frame -> (2,), the frames that have one) of frames ``first`` .. ``last``: for each
-    candidate j in ``first - 1`` .. ``last - 1``, per axis the least-squares fit of an offset plus
-    a ramp ``max(f - j - 1, 0)`` over the frames f (a velocity step added to the prediction of
-    frame j + 1 moves the position from frame j + 2 on); the j whose fits explain most (the
-    first of equals; ``first - 1`` when no fit is determined). A shared offset stands for the
-    estimate's error before the step. Sums in frame order, as ``replay_kernel.maneuver_onset``.
-    """
-    best, best_j = -1.0, first - 1
-    for j in range(first - 1, last):
-        sa = sg = sgg = ex = ey = gx = gy = 0.0
-        for f in range(first, last + 1):
-            e = innovations.get(f)
-            if e is None:
-                continue
-            g = float(max(f - j - 1, 0))
-            sa += 1.0
-            sg += g
-            sgg += g * g
-            ex += float(e[0])
-            ey += float(e[1])
-            gx += g * float(e[0])
-            gy += g * float(e[1])
-        det = sa * sgg - sg * sg
-        if det > 0.0:
-            explained = ((sgg * ex * ex - 2.0 * sg * ex * gx + sa * gx * gx)
-                         + (sgg * ey * ey - 2.0 * sg * ey * gy + sa * gy * gy)) / det
-            if explained > best:
-                best, best_j = explained, j
-    return best_j
+    (frame -> (2,), the frames that have one) of frames ``first`` .. ``last``: the fit of
+    ``replay_kernel.maneuver_onset`` (an offset plus a ramp per candidate frame, least squares;
+    one implementation), over a mapping instead of the kernel's ring."""
+    size = last - first + 1
+    ring = np.full((max(size, 1), 2), np.nan)
+    for frame in range(first, last + 1):
+        e = innovations.get(frame)
+        if e is not None:
+            ring[frame % size] = e
+    return int(onset_in_ring(ring, first, last, max(size, 1)))
