@@ -87,6 +87,10 @@ class VirtualRigSettings:
     latency_jitter : half-width of a uniform jitter added to the latency, s.
     dropout_rate : probability that one camera's image of a frame is lost.
     outlier_rate : probability that a frame shows the ball 5-15 cm from where it is.
+    ball_noise_std : std (m) of a displacement, per plate axis and frame, of the ball the
+        cameras are shown (the rig's truth stays the true ball): the measurement noise of
+        ``simulate`` (``noise.ball_std``) on the virtual rig, whose rendered cameras alone see
+        the ball to a fraction of a millimetre. 0 (default): the cameras' own noise only.
     fri_loss_rate : probability that a measurement packet is lost on the way to the client.
     blackouts : (start, duration) s intervals without any frame.
     remove_ball_at : time the ball is taken off the plate, or None.
@@ -104,6 +108,7 @@ class VirtualRigSettings:
     latency_jitter: float = 0.0
     dropout_rate: float = 0.0
     outlier_rate: float = 0.0
+    ball_noise_std: float = 0.0
     fri_loss_rate: float = 0.0
     blackouts: tuple[tuple[float, float], ...] = ()
     remove_ball_at: float | None = None
@@ -121,6 +126,8 @@ class VirtualRigSettings:
             raise ValueError(f"latency: must be 0..1 s, got {self.latency!r}")
         if not 0 <= self.latency_jitter <= self.latency:
             raise ValueError(f"latency_jitter: must be 0..latency, got {self.latency_jitter!r}")
+        if not 0 <= self.ball_noise_std <= 0.1:
+            raise ValueError(f"ball_noise_std: must be 0..0.1 m, got {self.ball_noise_std!r}")
         for name in ("dropout_rate", "outlier_rate", "fri_loss_rate"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name}: a probability in [0, 1], got {getattr(self, name)!r}")

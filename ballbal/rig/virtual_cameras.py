@@ -65,6 +65,7 @@ class CameraSettings:
     latency_jitter: float = 0.0
     dropout_rate: float = 0.0
     outlier_rate: float = 0.0
+    ball_noise_std: float = 0.0
     blackouts: tuple[tuple[float, float], ...] = ()
     seed: int = 0
 
@@ -197,13 +198,14 @@ class CameraRig:
                  link: CameraLinkWriter, snapshots, clock=time.monotonic) -> None:
         self.settings, self.link, self._snapshots, self._clock = settings, link, snapshots, clock
         self.radius, self.pivot_depth = radius_m, pivot_depth
-        rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(6)[1:]]
+        rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(7)[1:]]
         look = SceneLook()
         floor = clutter_texture(look, rngs[0])
         self.cameras = tuple(VirtualCamera(cam, look, floor, rng)
                              for cam, rng in zip(cameras, rngs[1:3]))
         self.faults = CameraFaults(rngs[3], settings.dropout_rate, settings.outlier_rate,
                                    settings.latency_jitter, list(settings.blackouts))
+        self._noise_rng, self.ball_noise_std = rngs[5], float(settings.ball_noise_std)
         self.t0 = clock()
         self.render_delay = render_delay(settings.latency, 1.0 / settings.frame_rate_hz)
         self.stop_event = threading.Event()
@@ -241,6 +243,8 @@ class CameraRig:
             shown = truth + surface[:3, :2] @ (distance * np.array([np.cos(angle), np.sin(angle)]))
             flags |= FrameFlag.OUTLIER
             self.counts["outliers"] += 1
+        elif self.ball_noise_std > 0:
+            shown = truth + surface[:3, :2] @ self._noise_rng.normal(0.0, self.ball_noise_std, 2)
         images = [None if miss else camera.render(shown, surface, self.radius)
                   for camera, miss in zip(self.cameras, lost)]
         due = snap.time + self.settings.latency + faults.uniform(-1, 1) * faults.latency_jitter

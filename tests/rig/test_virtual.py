@@ -147,6 +147,27 @@ def test_outliers_show_the_ball_5_to_15_cm_away(camera_rig):
     assert 0.045 < np.linalg.norm(measured.p_world - truth) < 0.155
 
 
+def test_ball_noise_displaces_the_shown_ball_in_the_plate_by_its_std(camera_rig):
+    rig, snap = camera_rig
+    left, right = rig.cameras[0].camera, rig.cameras[1].camera
+    model = load_colour_model(COLOUR_MODEL)
+    rig.ball_noise_std = 0.015
+    try:
+        frames = [rig.render_frame(k, _at(snap, 0.01 * k)) for k in range(80)]  # before the blackout
+    finally:
+        rig.ball_noise_std = 0.0
+    offsets = []
+    for _, (_, _, image_l, image_r, flags, truth, _) in frames:
+        assert not flags & FrameFlag.OUTLIER
+        measured = triangulate(find_ball(image_l, left, model, RADIUS),
+                               find_ball(image_r, right, model, RADIUS), left, right)
+        offsets.append(measured.p_world - truth)
+    offsets = np.array(offsets)  # the plate is level: its axes are the world's
+    assert np.all(np.abs(offsets[:, 2]) < 0.002)  # in the plate, not off it
+    assert np.all(np.abs(offsets[:, :2].mean(axis=0)) < 0.006)
+    assert np.all((0.011 < offsets[:, :2].std(axis=0)) & (offsets[:, :2].std(axis=0) < 0.019))
+
+
 def test_latency_jitter_and_scheduled_blackout(camera_rig):
     rig, snap = camera_rig
     assert rig.command({"fault": "jitter", "latency_jitter": 0.01})["ok"]
