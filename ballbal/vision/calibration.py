@@ -11,7 +11,13 @@ The recipe is OpenCV's (``findChessboardCorners`` -> ``cornerSubPix`` -> ``calib
   the lowest reprojection error on OpenCV's 9 x 6 sample pairs (0.15: 0.195 px, 0.2: 0.185 px,
   0.25: 0.188 px, fixed 11: 0.41 px, left camera);
 - views whose RMS exceeds ``outlier_factor`` times the median are flagged and the fit is repeated
-  without them (their errors under the final model are still reported).
+  without them (their errors under the final model are still reported);
+- a fit the views do not determine (K's formal error, a distortion no lens has, the RMS) is
+  refused, a weak one (few views, little of the image covered) warned about
+  (``calibration_checks``);
+- a board whose corner grid maps onto itself when turned (always by 180 deg, by 90 deg if square)
+  may be listed from opposite ends by the two cameras: each pair's right corners are put in the
+  order whose stereo geometry agrees with the other pairs' (``align_corner_orders``).
 
 System calibration: a marker on the plate, moved to known robot poses, is seen by both cameras;
 the rig's pose (and, if asked, the marker's place on the plate) is the least-squares fit of the
@@ -23,7 +29,11 @@ frame; transforms ``(4, 4)``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+import sys
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +41,8 @@ import cv2
 import numpy as np
 
 from ballbal.errors import UserError
-from ballbal.vision.geometry import PinholeCamera, rigid_transform
+from ballbal.vision import calibration_checks as checks
+from ballbal.vision.geometry import PinholeCamera, invert_rigid, rigid_transform
 
 SUBPIX_WINDOW_FRACTION = 0.2
 _SUBPIX_HALF_WINDOW_RANGE_PX = (2, 11)
@@ -40,6 +51,12 @@ _FIND_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 MIN_VIEWS = 3
 #: Raw sensor layouts, named in GenICam order (``RGGB``: R at row 0, column 0).
 BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
+#: Leading bytes of the image formats named in an unreadable file's message.
+_FORMAT_SIGNATURES = ((b"\x89PNG", "PNG"), (b"\xff\xd8", "JPEG"), (b"BM", "BMP"),
+                      (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"))
+#: Two pairs agree on the stereo geometry when their right_from_left differ by less than this:
+#: rotation angle (rad) plus translation difference over the baseline.
+ORDER_AGREEMENT = 0.1
 
 
 @dataclass(frozen=True)
@@ -88,19 +105,62 @@ class BoardView:
     window_px: int
 
 
+def silence_opencv_logging() -> None:
+    """Keep OpenCV's own log lines (``[ WARN:0@...] ...``) off the terminal: ballbal reports."""
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+
+@contextmanager
+def _c_stderr_collected() -> Iterator[list[str]]:
+    """Collect what C libraries (libpng, libtiff, OpenCV) write to file descriptor 2 meanwhile,
+    instead of letting it reach the terminal; the lines are in the list once the block ends."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(sink.read().decode("utf-8", "replace").splitlines())
+
+
+def _unreadable_reason(data: np.ndarray, messages: list[str]) -> str:
+    """Why ``data`` (the file's bytes) did not decode, for the user: format and the decoder's
+    own complaint (libpng's, say), if any."""
+    if not data.size:
+        return "empty file"
+    head = data[:4].tobytes()
+    kind = next((name for magic, name in _FORMAT_SIGNATURES if head.startswith(magic)), None)
+    if kind is None:
+        return "no known image format: expected PNG, JPEG, BMP, TIFF, ..."
+    detail = next((m.split("error:", 1)[-1].strip() for m in messages if m and not m.startswith("[")), "")
+    return f"{kind} data broken or cut short after {data.size} bytes" + (f": {detail}" if detail else "")
+
+
 def read_gray(path: Path, bayer: str | None = None) -> np.ndarray:
     """(height, width) uint8 grey image of ``path``, demosaiced first if it is a raw ``bayer``
-    mosaic (one of ``BAYER_PATTERNS``, GenICam order); ``UserError`` if it is not a readable image."""
+    mosaic (one of ``BAYER_PATTERNS``, GenICam order); ``UserError`` if it is not a readable image.
+    The decoders' messages never reach the terminal: the error says what they found."""
     path = Path(path)
     if bayer is not None and bayer not in BAYER_PATTERNS:
         raise UserError(f"Bayer pattern {bayer!r}: must be one of {', '.join(BAYER_PATTERNS)}")
     if not path.is_file():
         raise UserError(f"{path}: no such image file")
-    data = np.fromfile(path, dtype=np.uint8)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as error:
+        raise UserError(f"{path}: not a readable image ({error.strerror or error.__class__.__name__})") from None
     flag = cv2.IMREAD_GRAYSCALE if bayer is None else cv2.IMREAD_UNCHANGED
-    image = cv2.imdecode(data, flag) if data.size else None
+    image = None
+    with _c_stderr_collected() as messages:
+        if data.size:
+            image = cv2.imdecode(data, flag)
     if image is None:
-        raise UserError(f"{path}: not a readable image (expected PNG, JPEG, BMP, TIFF, ...)")
+        raise UserError(f"{path}: not a readable image ({_unreadable_reason(data, messages)})")
     if bayer is not None:
         if image.ndim != 2 or image.dtype != np.uint8:
             raise UserError(f"{path}: a raw {bayer} mosaic must be one 8-bit channel, got "
@@ -169,6 +229,8 @@ class IntrinsicsResult:
     per_view_rms_px : (n_views,) RMS of each view under the final model (flagged ones included).
     flagged : names of the views left out of the final fit.
     in_fit : (n_views,) False for the flagged views.
+    std_px : (4,) formal standard deviations of fx, fy, cx, cy, pixels.
+    warnings : what makes this calibration weaker than it should be (``calibration_checks``).
     """
 
     camera_matrix: np.ndarray
@@ -179,6 +241,8 @@ class IntrinsicsResult:
     per_view_rms_px: np.ndarray
     flagged: tuple[str, ...] = field(default=())
     in_fit: tuple[bool, ...] = field(default=())
+    std_px: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    warnings: tuple[str, ...] = field(default=())
 
     def camera(self, cam_from_world: np.ndarray | None = None) -> PinholeCamera:
         """This camera as a ``PinholeCamera`` (the camera frame is W unless a pose is given)."""
@@ -200,30 +264,43 @@ def calibrate_intrinsics(views: Sequence[BoardView], board: Chessboard, image_si
     """K and distortion of one camera from its board views (``cv2.calibrateCamera``).
 
     Views with per-view RMS > ``outlier_factor`` x median are flagged and the fit is repeated
-    without them, provided at least ``MIN_VIEWS`` remain.
+    without them, provided at least ``MIN_VIEWS`` remain. ``UserError`` if the fit fails a check
+    that refuses (``calibration_checks``); the checks that warn are in ``warnings``.
     """
     views = list(views)
     if len(views) < MIN_VIEWS:
         raise UserError(f"{what}: {len(views)} usable chessboard view(s); need at least {MIN_VIEWS} "
                         "at different tilts and distances")
 
-    def fit(subset: list[BoardView]) -> tuple[float, np.ndarray, np.ndarray]:
-        rms, k, dist, _, _ = cv2.calibrateCamera(
+    def fit(subset: list[BoardView]) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        rms, k, dist, _, _, std, *_ = cv2.calibrateCameraExtended(
             [board.points] * len(subset), [v.corners_px.astype(np.float32) for v in subset],
             image_size, None, None)
-        return float(rms), k, dist.reshape(-1)[:5]
+        return float(rms), k, dist.reshape(-1)[:5], std.reshape(-1)[:4]
 
-    rms, k, dist = fit(views)
+    rms, k, dist, std = fit(views)
     per_view = np.array([_view_rms_px(board, v, k, dist) for v in views])
     spoiling = per_view > outlier_factor * float(np.median(per_view))
     if spoiling.any() and (~spoiling).sum() >= MIN_VIEWS:
-        rms, k, dist = fit([v for v, bad in zip(views, spoiling) if not bad])
+        rms, k, dist, std = fit([v for v, bad in zip(views, spoiling) if not bad])
         per_view = np.array([_view_rms_px(board, v, k, dist) for v in views])
     else:
         spoiling[:] = False
+    corners = np.concatenate([v.corners_px for v, bad in zip(views, spoiling) if not bad])
+    findings = (checks.rms_findings(rms, what) + checks.determination_findings(k, std, what)
+                + checks.distortion_findings(k, dist, image_size, corners, what)
+                + checks.view_findings(int((~spoiling).sum()), corners, image_size, what))
+    _refuse_if_any(findings)
     flagged = tuple(v.name for v, bad in zip(views, spoiling) if bad)
     return IntrinsicsResult(k, dist, tuple(image_size), rms, tuple(v.name for v in views), per_view,
-                            flagged, tuple(not b for b in spoiling))
+                            flagged, tuple(not b for b in spoiling), std, checks.warnings_of(findings))
+
+
+def _refuse_if_any(findings: Sequence[checks.Finding]) -> None:
+    """``UserError`` naming every refusing finding, if there is one."""
+    reason = checks.refusal(findings)
+    if reason is not None:
+        raise UserError(f"calibration refused: {reason}")
 
 
 @dataclass(frozen=True)
@@ -242,6 +319,10 @@ class StereoResult:
     mean_vertical_disparity_px : mean |v_left - v_right| of all corners after rectification.
     spacing_error : (n_edges,) triangulated length of every board edge between neighbouring
         corners divided by the square size, minus 1.
+    reordered : pairs whose right corners were listed from the board's other end (or side) and
+        were put in the left view's order.
+    pair_baselines : (n_pairs,) each pair's own baseline (from each camera's board pose), metres.
+    warnings : the stereo fit's weaknesses (each camera's are in ``left`` and ``right``).
     """
 
     left: IntrinsicsResult
@@ -257,6 +338,9 @@ class StereoResult:
     proj_right: np.ndarray
     mean_vertical_disparity_px: float
     spacing_error: np.ndarray
+    reordered: tuple[str, ...] = field(default=())
+    pair_baselines: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    warnings: tuple[str, ...] = field(default=())
 
     @property
     def baseline(self) -> float:
@@ -273,13 +357,15 @@ def calibrate_stereo(left_views: Sequence[BoardView], right_views: Sequence[Boar
                      outlier_factor: float = 3.0) -> StereoResult:
     """Intrinsics of each camera, then R, T between them (intrinsics fixed), then rectification.
 
-    ``left_views[i]`` and ``right_views[i]`` are the same instant.
+    ``left_views[i]`` and ``right_views[i]`` are the same instant; the right corners are put in
+    the left's order first (``align_corner_orders``). ``UserError`` if a check refuses.
     """
     if len(left_views) != len(right_views):
         raise UserError(f"stereo: {len(left_views)} left views but {len(right_views)} right views")
     left = calibrate_intrinsics(left_views, board, image_size, outlier_factor, "left camera")
     right = calibrate_intrinsics(right_views, board, image_size, outlier_factor, "right camera")
     names = [f"{a.name}|{b.name}" for a, b in zip(left_views, right_views)]
+    right_views, reordered = align_corner_orders(left_views, right_views, board, left, right)
     pairs = list(zip(left_views, right_views))
 
     def fit(subset: list[tuple[BoardView, BoardView]]):
@@ -309,8 +395,78 @@ def calibrate_stereo(left_views: Sequence[BoardView], right_views: Sequence[Boar
         left.camera_matrix, left.dist_coeffs, right.camera_matrix, right.dist_coeffs, image_size,
         right_from_left[:3, :3], right_from_left[:3, 3:], alpha=0)
     vdisp, spacing = _rectified_checks(kept, board, left, right, (r1, r2, p1, p2))
+    pair_baselines = np.array([np.linalg.norm(_right_from_left_of(board, a, b, left, right)[:3, 3])
+                               for a, b in pairs])
+    in_fit = [i for i, n in enumerate(names) if n not in flagged]
+    findings = (checks.rms_findings(rms, "stereo") + checks.baseline_findings(
+        pair_baselines[in_fit], [names[i] for i in in_fit], float(np.linalg.norm(right_from_left[:3, 3]))))
+    _refuse_if_any(findings)
     return StereoResult(left, right, right_from_left, rms, tuple(names), per_pair, tuple(flagged),
-                        r1, r2, p1, p2, vdisp, spacing)
+                        r1, r2, p1, p2, vdisp, spacing, tuple(names[i] for i in reordered),
+                        pair_baselines, checks.warnings_of(findings))
+
+
+def _cam_from_board(board: Chessboard, corners_px: np.ndarray, camera: IntrinsicsResult) -> np.ndarray:
+    """(4, 4) board pose in a camera from its corners (n_corners, 2), by ``solvePnP``."""
+    _, rvec, tvec = cv2.solvePnP(board.points, corners_px, camera.camera_matrix, camera.dist_coeffs)
+    return rigid_transform(cv2.Rodrigues(rvec)[0], tvec)
+
+
+def _right_from_left_of(board: Chessboard, left_view: BoardView, right_view: BoardView,
+                        left: IntrinsicsResult, right: IntrinsicsResult) -> np.ndarray:
+    """(4, 4) the stereo geometry one pair implies on its own: each camera's board pose."""
+    return (_cam_from_board(board, right_view.corners_px, right)
+            @ invert_rigid(_cam_from_board(board, left_view.corners_px, left)))
+
+
+def corner_orders(board: Chessboard) -> list[np.ndarray]:
+    """Index arrays (n_corners,) that relist the corners as if the board were turned onto itself:
+    as found, turned 180 deg, and for a square grid turned by 90 and 270 deg. ``corners[order]``
+    is again a valid list for ``board.points``."""
+    cols, rows = board.inner_corners
+    index = np.arange(rows * cols).reshape(rows, cols)
+    turned = [index, index[::-1, ::-1]] + ([np.rot90(index), np.rot90(index, 3)] if cols == rows else [])
+    return [t.ravel() for t in turned]
+
+
+def _geometry_distance(a_from_b: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) + translation difference / baseline between a (4, 4) stereo geometry
+    and each of ``candidates`` (..., 4, 4)."""
+    rot = np.einsum("...ij,kj->...ik", candidates[..., :3, :3], a_from_b[:3, :3])
+    angle = np.arccos(np.clip((np.trace(rot, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0))
+    scale = max(float(np.linalg.norm(a_from_b[:3, 3])), 1e-12)
+    return angle + np.linalg.norm(candidates[..., :3, 3] - a_from_b[:3, 3], axis=-1) / scale
+
+
+def align_corner_orders(left_views: Sequence[BoardView], right_views: Sequence[BoardView],
+                        board: Chessboard, left: IntrinsicsResult,
+                        right: IntrinsicsResult) -> tuple[list[BoardView], list[int]]:
+    """The right views with their corners in the order consistent with the left views, and the
+    indices of the pairs that were relisted.
+
+    A board turned onto itself (``corner_orders``) fits each camera equally well, but only the
+    order both cameras share gives the rig's one stereo geometry. For every pair and every order
+    of its right corners the geometry the pair implies (``right_from_board @ board_from_left``) is
+    a candidate; the candidate that the most pairs agree with (within ``ORDER_AGREEMENT``,
+    the pairs as found winning ties) is the rig's, and each pair takes its order nearest to it.
+    A pair none of whose orders agrees (not one instant, say) keeps its order; the stereo fit
+    flags it.
+    """
+    orders = corner_orders(board)
+    left_from_board = [_cam_from_board(board, a.corners_px, left) for a in left_views]
+    candidates = np.array([[_cam_from_board(board, b.corners_px[order], right) @ invert_rigid(lb)
+                            for order in orders] for b, lb in zip(right_views, left_from_board)])
+    best, best_support = None, (-1, 0.0)
+    for candidate in candidates.transpose(1, 0, 2, 3).reshape(-1, 4, 4):  # orders as found first
+        nearest = _geometry_distance(candidate, candidates).min(axis=1)
+        support = (int(np.sum(nearest < ORDER_AGREEMENT)), -float(np.sum(np.minimum(nearest, 1.0))))
+        if support > best_support:
+            best, best_support = candidate, support
+    distance = _geometry_distance(best, candidates)
+    choice = np.where(distance.min(axis=1) < ORDER_AGREEMENT, distance.argmin(axis=1), 0)
+    aligned = [view if o == 0 else BoardView(view.name, view.corners_px[orders[o]], view.window_px)
+               for view, o in zip(right_views, choice)]
+    return aligned, [i for i, o in enumerate(choice) if o != 0]
 
 
 def _pair_errors(pairs, board: Chessboard, left: IntrinsicsResult, right: IntrinsicsResult,
@@ -318,10 +474,10 @@ def _pair_errors(pairs, board: Chessboard, left: IntrinsicsResult, right: Intrin
     """(n_pairs, 2) RMS per pair with the board pose solved in the left camera."""
     out = np.empty((len(pairs), 2))
     for i, (a, b) in enumerate(pairs):
-        _, rvec, tvec = cv2.solvePnP(board.points, a.corners_px, left.camera_matrix, left.dist_coeffs)
-        left_from_board = rigid_transform(cv2.Rodrigues(rvec)[0], tvec)
+        left_from_board = _cam_from_board(board, a.corners_px, left)
         right_from_board = right_from_left @ left_from_board
-        out[i, 0] = _view_rms_px(board, a, left.camera_matrix, left.dist_coeffs, rvec, tvec)
+        out[i, 0] = _view_rms_px(board, a, left.camera_matrix, left.dist_coeffs,
+                                 cv2.Rodrigues(left_from_board[:3, :3])[0], left_from_board[:3, 3])
         out[i, 1] = _view_rms_px(board, b, right.camera_matrix, right.dist_coeffs,
                                  cv2.Rodrigues(right_from_board[:3, :3])[0], right_from_board[:3, 3])
     return out
