@@ -10,8 +10,9 @@ from scipy.spatial.transform import Rotation
 from ballbal.errors import UserError
 from ballbal.vision import calibration as cal
 from ballbal.vision import system_calibration as syscal
-from ballbal.vision.geometry import PinholeCamera, invert_rigid, project
+from ballbal.vision.geometry import PinholeCamera, project
 from chessboard_data import image_paths
+from rig_scenes import rig_over_plate
 
 BOARD = cal.Chessboard((9, 6), 1.0)  # the square size of these images is unknown: 1 unit
 
@@ -148,25 +149,11 @@ def test_board_needs_a_real_square_size():
 
 # --- system calibration on synthetic data --------------------------------------------------------
 
-def _camera_at(eye, target, k) -> PinholeCamera:
-    """A camera at ``eye`` (3,) in W looking at ``target`` (3,), image up ~ +z of W."""
-    forward = np.subtract(target, eye) / np.linalg.norm(np.subtract(target, eye))
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    world_from_cam = np.eye(4)
-    world_from_cam[:3, :3] = np.column_stack([right, np.cross(forward, right), forward])
-    world_from_cam[:3, 3] = eye
-    return PinholeCamera(k, np.array([-0.1, 0.08, 3e-4, -2e-4, 0.0]), (659, 493),
-                         invert_rigid(world_from_cam))
-
-
 @pytest.fixture(scope="module")
 def marker_scene():
     """A rig 1.5 m from the plate and a marker on the plate at 40 random robot poses."""
-    k = np.array([[850.0, 0.0, 330.0], [0.0, 850.0, 245.0], [0.0, 0.0, 1.0]])
     plate = np.array([0.6, 0.0, 0.5])
-    left = _camera_at([1.6, -0.225, 1.6], plate, k)
-    right = _camera_at([1.6, 0.225, 1.6], plate, k)
+    left, right = rig_over_plate(plate)
     rng = np.random.default_rng(7)
     poses = np.column_stack([
         plate + rng.uniform([-0.15, -0.15, -0.1], [0.15, 0.15, 0.1], (40, 3)),
@@ -234,9 +221,13 @@ def test_system_calibration_fits_the_marker_on_the_plate(marker_scene):
                                   marker_in_plate=(0.0, 0.0, 0.0), fit_marker=True)
     assert np.linalg.norm(result.marker_in_plate - marker) < 1e-6
     assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 1e-6
-    # Without fitting, the wrong marker guess shows up in the residuals (cm on the plate, px here).
-    wrong = syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
+    # Without fitting, the wrong marker guess shows up in the residuals (cm on the plate, px here):
+    # most observations are gross errors at 0.5 px of noise, and the fit is refused.
+    with pytest.raises(UserError, match=r"of 60 image observations are more than 4.3 sigma off"):
+        syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
+    wrong = syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses, robust=False)
     assert wrong.rms_px > 1.0 and wrong.point_error.max() > 0.01
+    assert "residuals larger than noise of 0.5 px" in wrong.chi2_verdict
     # Level poses cannot tell the marker's offset from the rig's position.
     level = poses.copy()
     level[:, 3:] = 0.0

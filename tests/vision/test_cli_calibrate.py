@@ -194,7 +194,7 @@ def test_bad_observations_file(stereo_file, tmp_path):
     _assert_one_line_error(result, "missing column(s) u_right_px, v_right_px")
     csv.write_text("x_W,y_W,z_W,u_left_px,v_left_px,u_right_px,v_right_px\n1,2,3,4,5,six,7\n")
     result = _run("system", stereo_file[0], csv, "--out", tmp_path / "x.yaml")
-    _assert_one_line_error(result, "row 2: u_right_px = 'six': not a number")
+    _assert_one_line_error(result, "line 2: u_right_px = 'six': not a number")
     result = _run("system", stereo_file[0], csv, "--marker-in-plate", "1,2", "--out", tmp_path / "x.yaml")
     _assert_one_line_error(result, "--marker-in-plate '1,2': expected three numbers")
     csv.write_text("x_W,y_W,z_W,u_left_px,v_left_px,u_right_px,v_right_px\n1,2,3,4,5,6,7\n")
