@@ -122,6 +122,19 @@ def _camera_errors(name: str, result) -> dict:
     return {f"{name}_rms_px": result.rms_px, f"{name}_per_view_rms_px": result.per_view_rms_px}
 
 
+def _listed(head: str, items: list[str], width: int = 98) -> list[str]:
+    """``head: item, item, ...`` as indented report lines of at most ``width`` characters, never
+    breaking an item."""
+    lines = ["  " + head + (":" if items else "")]
+    for item in items:
+        if len(lines[-1]) + len(item) + 2 > width:
+            lines[-1] += ","
+            lines.append("    " + item)
+        else:
+            lines[-1] += (" " if lines[-1].endswith(":") else ", ") + item
+    return lines
+
+
 def _warning_lines(warnings) -> list[str]:
     """One report line per warning of the checks (``calibration_checks``)."""
     return [f"warning: {w}" for w in warnings]
@@ -259,12 +272,9 @@ def system_command(calibration_path: Path, observations: Path, marker_in_plate: 
     marker_line = ("  marker in P (fitted): " if fit_marker else "  marker in P: ") + " ".join(
         f"{v:+.4f}" for v in result.marker_in_plate) + " m"
     gate = f"> {OUTLIER_SIGMAS:.1f} sigma = {OUTLIER_SIGMAS * pixel_noise_px:.2g} px"
-    rejected_lines = textwrap.wrap(
-        f"rejected {len(rejected)} of {result.rejected.size} image observations ({gate}): " + ", ".join(
-            f"{name} {lengths[i, ('left', 'right').index(camera)]:.1f} px"
-            for name, (i, camera) in zip(rejected, result.rejected_observations)) if rejected else
-        f"rejected 0 of {result.rejected.size} image observations ({gate})",
-        width=98, initial_indent="  ", subsequent_indent="    ")
+    rejected_lines = _listed(f"rejected {len(rejected)} of {result.rejected.size} image observations "
+                             f"({gate})", [f"{name} {length:.1f} px" for name, length in
+                                           zip(rejected, lengths[result.rejected])])
     _print([f"system calibration from {n_points} marker positions", marker_line,
             f"  reprojection RMS {result.rms_px:.3f} px (kept), max {result.max_px:.3f} px "
             f"(line {read.lines[worst]})", *rejected_lines,

@@ -202,3 +202,66 @@ def test_bad_observations_file(stereo_file, tmp_path):
     _assert_one_line_error(result, "--fit-marker needs plate poses")
     result = _run("system", stereo_file[0], csv, "--out", tmp_path / "x.yaml")
     _assert_one_line_error(result, "1 marker observation(s); need at least 4")
+
+
+def test_observation_rows_of_the_wrong_length_are_refused(stereo_file, tmp_path):
+    """A stray cell would shift a row's values into the wrong columns: refused, naming the line."""
+    header = "x_W,y_W,z_W,u_left_px,v_left_px,u_right_px,v_right_px\n"
+    csv = tmp_path / "marker.csv"
+    csv.write_text(header + "1,2,3,4,5,6,7\n\n1,2,3,3,4,5,6,7\n")
+    result = _run("system", stereo_file[0], csv, "--out", tmp_path / "x.yaml")
+    _assert_one_line_error(result, f"{csv}: line 4: 8 cells, expected 7 ({header.strip()})")
+    csv.write_text(header + "1,2,3,4,5,6\n")
+    result = _run("system", stereo_file[0], csv, "--out", tmp_path / "x.yaml")
+    _assert_one_line_error(result, "line 2: 6 cells, expected 7")
+    result = _run("system", stereo_file[0], csv, "--pixel-noise", "0", "--out", tmp_path / "x.yaml")
+    _assert_one_line_error(result, "--pixel-noise 0: must be a positive number of pixels")
+
+
+def test_system_command_names_the_rejected_observations(tmp_path):
+    from ballbal.vision.render import PLATE_HOME_WORLD, default_virtual_stereo_rig
+
+    left, right = default_virtual_stereo_rig()
+    rig_file = save_calibration(tmp_path / "rig.yaml", Calibration(
+        {"left": left, "right": right}, "robot", right.cam_from_world @ left.world_from_cam))
+    rng = np.random.default_rng(8)
+    p_world = np.add(PLATE_HOME_WORLD, rng.uniform(-0.15, 0.15, (20, 3)))
+    uv_left = project(left, p_world) + rng.normal(0.0, 0.5, (20, 2))
+    uv_right = project(right, p_world) + rng.normal(0.0, 0.5, (20, 2))
+    uv_left[4, 1] += 20.0
+    uv_right[12, 0] -= 20.0
+    csv = tmp_path / "marker.csv"
+    np.savetxt(csv, np.column_stack([p_world, uv_left, uv_right]), delimiter=",", comments="",
+               header="x_W,y_W,z_W,u_left_px,v_left_px,u_right_px,v_right_px")
+    out = tmp_path / "located.yaml"
+    result = _run("system", rig_file, csv, "--out", out)
+    assert result.exit_code == 0, result.output
+    # Observation 4 is on file line 6 (the header is line 1).
+    assert "rejected 2 of 40 image observations (> 4.3 sigma = 2.1 px): line 6 left 2" in result.stdout
+    assert "line 14 right 19.9 px" in result.stdout
+    assert "dof" in result.stdout and "consistent with noise of 0.5 px" in result.stdout
+    located = load_calibration(out)
+    assert located.provenance["system_rejected"] == ["line 6 left", "line 14 right"]
+    assert located.errors["system_rejected"] == 2 and located.errors["system_dof"] == 70
+    got_left, _ = located.stereo_pair()
+    assert np.linalg.norm(got_left.centre_world - left.centre_world) < 2e-3
+
+
+def test_a_truncated_image_is_one_line_of_ours(tmp_path, capfd):
+    good = cv2.imread(str(image_paths("left")[0]), cv2.IMREAD_GRAYSCALE)
+    data = cv2.imencode(".png", good)[1].tobytes()
+    cut = tmp_path / "cut.png"
+    cut.write_bytes(data[: len(data) // 2])
+    result = _run("intrinsics", *image_paths("left")[:3], cut, "--square-size", "0.025",
+                  "--out", tmp_path / "x.yaml")
+    _assert_one_line_error(result, f"{cut}: not a readable image (PNG data broken or cut short after")
+    # Nothing from libpng or OpenCV reached the process's own stderr.
+    assert capfd.readouterr().err == ""
+
+
+def test_weak_calibrations_are_reported(tmp_path):
+    out = tmp_path / "left.yaml"
+    result = _run("intrinsics", *image_paths("left")[:4], "--square-size", "0.025", "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "warning: left camera: 4 views in the fit; 10 or more" in result.stdout
+    assert any("4 views in the fit" in w for w in load_calibration(out).provenance["warnings"])
