@@ -9,8 +9,8 @@ Thresholds (warn / refuse):
 - RMS reprojection error: warn above ``RMS_WARN_PX``, refuse above ``RMS_REFUSE_PX``;
 - formal std of fx, fy, cx, cy: warn above ``DETERMINED_WARN`` x f, refuse above
   ``DETERMINED_REFUSE`` x f (the views do not determine K: boards all at one tilt);
-- radial distortion: refuse if its scale leaves ``RADIAL_SCALE_RANGE`` in the image or the image
-  folds where corners were seen; warn if it folds only beyond them;
+- radial distortion: refuse if its scale leaves ``RADIAL_SCALE_RANGE`` or the image folds
+  where corners were seen; warn if that happens only beyond them, in the image;
 - tangential distortion: refuse if abs(p1) or abs(p2) > ``MAX_TANGENTIAL``;
 - each stereo pair's own baseline: warn if off the fitted one by more than ``BASELINE_TOLERANCE``.
 
@@ -78,7 +78,7 @@ def _normalised_radius(points_px: np.ndarray, camera_matrix: np.ndarray) -> np.n
 
 def distortion_findings(camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
                         image_size: tuple[int, int], corners_px: np.ndarray, what: str) -> list[Finding]:
-    """Radial and tangential distortion against the physical bounds of the table above;
+    """Radial and tangential distortion against the physical bounds (module docstring);
     ``corners_px`` (n, 2) are all corners the fit saw."""
     k1, k2, p1, p2, k3 = np.asarray(dist_coeffs, dtype=float).reshape(-1)[:5]
     w, h = image_size
@@ -87,21 +87,17 @@ def distortion_findings(camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
     r = np.linspace(0.0, r_image, 400)
     scale = 1 + k1 * r ** 2 + k2 * r ** 4 + k3 * r ** 6
     slope = 1 + 3 * k1 * r ** 2 + 5 * k2 * r ** 4 + 7 * k3 * r ** 6  # d(r scale)/dr
-    coeffs = f"k1 {k1:+.3g} k2 {k2:+.3g} k3 {k3:+.3g}"
     lo, hi = RADIAL_SCALE_RANGE
+    wrong = (scale < lo) | (scale > hi) | (slope <= 0)
     out = []
-    if scale.min() < lo or scale.max() > hi:
-        out.append(Finding(True, f"{what}: radial distortion ({coeffs}) scales the radius by "
-                                 f"{scale.min():.3g}..{scale.max():.3g} within the image, outside the "
-                                 f"physical {lo:g}..{hi:g}; the views do not constrain the lens"))
-    folds = r[slope <= 0]
-    if folds.size and folds[0] <= r_seen:
-        out.append(Finding(True, f"{what}: radial distortion ({coeffs}) folds the image at radius "
-                                 f"{folds[0]:.2f} where corners were seen (up to {r_seen:.2f})"))
-    elif folds.size:
-        out.append(Finding(False, f"{what}: radial distortion ({coeffs}) folds the image at radius "
-                                  f"{folds[0]:.2f}, beyond the corners seen (up to {r_seen:.2f} of "
-                                  f"{r_image:.2f}); add views near the image corners"))
+    if wrong.any():
+        at = r[np.argmax(wrong)]
+        where = (f"from radius {at:.2f}, where corners were seen (up to {r_seen:.2f})" if at <= r_seen
+                 else f"from radius {at:.2f}, beyond the corners seen (up to {r_seen:.2f} of the "
+                      f"image's {r_image:.2f}); add views near the image corners")
+        out.append(Finding(bool(at <= r_seen), f"{what}: radial distortion (k1 {k1:+.3g} k2 {k2:+.3g} "
+                           f"k3 {k3:+.3g}) scales the radius by {scale.min():.3g}..{scale.max():.3g} "
+                           f"in the image, outside the physical {lo:g}..{hi:g} or folding, {where}"))
     if max(abs(p1), abs(p2)) > MAX_TANGENTIAL:
         out.append(Finding(True, f"{what}: tangential distortion p1 {p1:+.3g} p2 {p2:+.3g} exceeds "
                                  f"{MAX_TANGENTIAL:g}; no real lens is decentred so far"))

@@ -333,3 +333,76 @@ def test_a_view_flagged_by_its_camera_stays_out_of_the_stereo_fit(views):
     assert result.left.flagged == ("bad.jpg",)
     assert result.flagged == ("bad.jpg|right03.jpg",)
     assert result.rms_px <= 0.3
+
+
+# --- boards listed from opposite ends by the two cameras -----------------------------------------
+
+def _relisted(view: cal.BoardView) -> cal.BoardView:
+    """The view with its corners listed from the board's other end (the board turned 180 deg)."""
+    return cal.BoardView(view.name, view.corners_px[::-1].copy(), view.window_px)
+
+
+def test_a_pair_seen_turned_in_one_camera_is_kept(views, stereo):
+    """right07's corners listed from the other end: the pair's RMS was 184 px and it was dropped;
+    its corners are relisted and it fits like the others."""
+    left, right, size = views
+    turned = right[:6] + [_relisted(right[6])] + right[7:]
+    result = cal.calibrate_stereo(left, turned, BOARD, size)
+    assert result.reordered == ("left07.jpg|right07.jpg",)
+    assert not result.flagged
+    assert result.per_pair_rms_px[6].max() < 0.5
+    assert result.rms_px == pytest.approx(stereo.rms_px, rel=1e-6)
+    assert np.allclose(result.right_from_left, stereo.right_from_left, atol=1e-6)
+    # Every right view turned: the other order is the consistent one, for all pairs alike.
+    everything = cal.calibrate_stereo(left, [_relisted(v) for v in right], BOARD, size)
+    assert len(everything.reordered) == 14 and not everything.flagged
+    assert np.allclose(everything.right_from_left, stereo.right_from_left, atol=1e-6)
+
+
+def test_corner_orders_are_the_grid_symmetries():
+    points = cal.Chessboard((4, 3), 1.0).points
+    centre = points.mean(axis=0)
+    orders = cal.corner_orders(cal.Chessboard((4, 3), 1.0))
+    assert len(orders) == 2 and np.array_equal(orders[0], np.arange(12))
+    # Relisting by 180 deg is the grid turned about its centre.
+    assert np.allclose(points[orders[1]] - centre, -(points - centre))
+    square = cal.Chessboard((3, 3), 1.0)
+    assert len(cal.corner_orders(square)) == 4
+    for order in cal.corner_orders(square):
+        turned = square.points[order] - square.points.mean(axis=0)
+        assert np.allclose(np.linalg.norm(turned, axis=1),
+                           np.linalg.norm(square.points - square.points.mean(axis=0), axis=1))
+
+
+def test_rendered_symmetric_board_with_an_upside_down_camera():
+    """A 9x7 board looks the same turned by 180 deg, so OpenCV lists its corners by how the board
+    lies in the image: with the right camera mounted upside down most pairs' lists run opposite
+    ways (which ones, the rendering's truth tells); each such pair is relisted, none dropped."""
+    from ballbal.vision.render import default_virtual_stereo_rig, render_chessboard
+
+    left, right = default_virtual_stereo_rig()
+    upside_down = PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size,
+                                np.diag([-1.0, -1.0, 1.0, 1.0]) @ right.cam_from_world)
+    board = cal.Chessboard((9, 7), 0.04)
+    rng = np.random.default_rng(5)
+    pairs, opposite = [], []
+    for i, pose in enumerate(_boards_facing_the_rig(left, upside_down, board, 6, rng)):
+        shots = [render_chessboard(camera, pose, board.inner_corners, board.square_size,
+                                   supersample=2, noise_std_dn=2.0, rng=rng) for camera in (left, upside_down)]
+        found = [cal.find_board(shot.image, board, f"{side}{i:02d}") for shot, side in zip(shots, "lr")]
+        if None in found:
+            continue
+        forwards = [np.abs(v.corners_px - shot.corners_px).max() < 1.0 for v, shot in zip(found, shots)]
+        backwards = [np.abs(v.corners_px[::-1] - shot.corners_px).max() < 1.0
+                     for v, shot in zip(found, shots)]
+        assert backwards == [not f for f in forwards]  # each list runs one way or the other
+        pairs.append(found)
+        if forwards[0] != forwards[1]:
+            opposite.append(f"l{i:02d}|r{i:02d}")
+    assert len(pairs) >= 5 and 0 < len(opposite) < len(pairs)
+    result = cal.calibrate_stereo([a for a, _ in pairs], [b for _, b in pairs], board, left.image_size)
+    assert result.reordered == tuple(opposite) and not result.flagged
+    truth = upside_down.cam_from_world @ left.world_from_cam
+    assert np.linalg.norm(result.right_from_left[:3, 3] - truth[:3, 3]) < 5e-3
+    assert _rotation_error_deg(result.right_from_left, truth) < 0.3
+    assert result.rms_px < 0.3
