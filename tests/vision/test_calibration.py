@@ -102,6 +102,10 @@ def test_bad_images(tmp_path):
         cal.read_gray(text)
     with pytest.raises(UserError, match="no such image file"):
         cal.read_gray(tmp_path / "missing.png")
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    with pytest.raises(UserError, match=r"empty.png: not a readable image \(empty file\)"):
+        cal.read_gray(empty)
     blank = tmp_path / "blank.png"
     cv2.imwrite(str(blank), np.full((480, 640), 128, np.uint8))
     with pytest.raises(UserError, match="blank.png: no 9x6 chessboard found"):
@@ -112,6 +116,19 @@ def test_bad_images(tmp_path):
     cv2.imwrite(str(small), np.full((240, 320), 128, np.uint8))
     with pytest.raises(UserError, match="image size 320x240 differs from 640x480"):
         cal.detect_boards([blank, small], BOARD, skip_missing=True)
+
+
+@pytest.mark.parametrize("extension", [".png", ".tiff", ".bmp"])
+def test_cut_short_images_say_so_and_nothing_else(tmp_path, capfd, extension):
+    """libpng and libtiff write to the process's stderr; that never reaches the terminal."""
+    data = cv2.imencode(extension, np.full((48, 64), 90, np.uint8))[1].tobytes()
+    cut = tmp_path / f"cut{extension}"
+    cut.write_bytes(data[: len(data) // 2])
+    kind = {".png": "PNG", ".tiff": "TIFF", ".bmp": "BMP"}[extension]
+    with pytest.raises(UserError, match=rf"cut{extension}: not a readable image \({kind} data broken "
+                                        rf"or cut short after {len(data) // 2} bytes"):
+        cal.read_gray(cut)
+    assert capfd.readouterr().err == ""
 
 
 def test_raw_bayer_images(tmp_path):
