@@ -137,7 +137,8 @@ def _listed(head: str, items: list[str], width: int = 98) -> list[str]:
 
 def _warning_lines(warnings) -> list[str]:
     """One report line per warning of the checks (``calibration_checks``)."""
-    return [f"warning: {w}" for w in warnings]
+    return [line for w in warnings
+            for line in textwrap.wrap(f"warning: {w}", width=98, subsequent_indent="  ")]
 
 
 def _print(lines: list[str]) -> None:
