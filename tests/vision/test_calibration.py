@@ -10,8 +10,9 @@ from scipy.spatial.transform import Rotation
 from ballbal.errors import UserError
 from ballbal.vision import calibration as cal
 from ballbal.vision import system_calibration as syscal
-from ballbal.vision.geometry import PinholeCamera, invert_rigid, project
+from ballbal.vision.geometry import PinholeCamera, project
 from chessboard_data import image_paths
+from rig_scenes import rig_over_plate
 
 BOARD = cal.Chessboard((9, 6), 1.0)  # the square size of these images is unknown: 1 unit
 
@@ -101,6 +102,10 @@ def test_bad_images(tmp_path):
         cal.read_gray(text)
     with pytest.raises(UserError, match="no such image file"):
         cal.read_gray(tmp_path / "missing.png")
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    with pytest.raises(UserError, match=r"empty.png: not a readable image \(empty file\)"):
+        cal.read_gray(empty)
     blank = tmp_path / "blank.png"
     cv2.imwrite(str(blank), np.full((480, 640), 128, np.uint8))
     with pytest.raises(UserError, match="blank.png: no 9x6 chessboard found"):
@@ -111,6 +116,19 @@ def test_bad_images(tmp_path):
     cv2.imwrite(str(small), np.full((240, 320), 128, np.uint8))
     with pytest.raises(UserError, match="image size 320x240 differs from 640x480"):
         cal.detect_boards([blank, small], BOARD, skip_missing=True)
+
+
+@pytest.mark.parametrize("extension", [".png", ".tiff", ".bmp"])
+def test_cut_short_images_say_so_and_nothing_else(tmp_path, capfd, extension):
+    """libpng and libtiff write to the process's stderr; that never reaches the terminal."""
+    data = cv2.imencode(extension, np.full((48, 64), 90, np.uint8))[1].tobytes()
+    cut = tmp_path / f"cut{extension}"
+    cut.write_bytes(data[: len(data) // 2])
+    kind = {".png": "PNG", ".tiff": "TIFF", ".bmp": "BMP"}[extension]
+    with pytest.raises(UserError, match=rf"cut{extension}: not a readable image \({kind} data broken "
+                                        rf"or cut short after {len(data) // 2} bytes"):
+        cal.read_gray(cut)
+    assert capfd.readouterr().err == ""
 
 
 def test_raw_bayer_images(tmp_path):
@@ -148,25 +166,11 @@ def test_board_needs_a_real_square_size():
 
 # --- system calibration on synthetic data --------------------------------------------------------
 
-def _camera_at(eye, target, k) -> PinholeCamera:
-    """A camera at ``eye`` (3,) in W looking at ``target`` (3,), image up ~ +z of W."""
-    forward = np.subtract(target, eye) / np.linalg.norm(np.subtract(target, eye))
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    world_from_cam = np.eye(4)
-    world_from_cam[:3, :3] = np.column_stack([right, np.cross(forward, right), forward])
-    world_from_cam[:3, 3] = eye
-    return PinholeCamera(k, np.array([-0.1, 0.08, 3e-4, -2e-4, 0.0]), (659, 493),
-                         invert_rigid(world_from_cam))
-
-
 @pytest.fixture(scope="module")
 def marker_scene():
     """A rig 1.5 m from the plate and a marker on the plate at 40 random robot poses."""
-    k = np.array([[850.0, 0.0, 330.0], [0.0, 850.0, 245.0], [0.0, 0.0, 1.0]])
     plate = np.array([0.6, 0.0, 0.5])
-    left = _camera_at([1.6, -0.225, 1.6], plate, k)
-    right = _camera_at([1.6, 0.225, 1.6], plate, k)
+    left, right = rig_over_plate(plate)
     rng = np.random.default_rng(7)
     poses = np.column_stack([
         plate + rng.uniform([-0.15, -0.15, -0.1], [0.15, 0.15, 0.1], (40, 3)),
@@ -234,9 +238,13 @@ def test_system_calibration_fits_the_marker_on_the_plate(marker_scene):
                                   marker_in_plate=(0.0, 0.0, 0.0), fit_marker=True)
     assert np.linalg.norm(result.marker_in_plate - marker) < 1e-6
     assert np.linalg.norm(result.cam_left_from_world[:3, 3] - left.cam_from_world[:3, 3]) < 1e-6
-    # Without fitting, the wrong marker guess shows up in the residuals (cm on the plate, px here).
-    wrong = syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
+    # Without fitting, the wrong marker guess shows up in the residuals (cm on the plate, px here):
+    # most observations are gross errors at 0.5 px of noise, and the fit is refused.
+    with pytest.raises(UserError, match=r"of 60 image observations are more than 4.3 sigma off"):
+        syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses)
+    wrong = syscal.calibrate_system(left, right, uv_l, uv_r, plate_poses=poses, robust=False)
     assert wrong.rms_px > 1.0 and wrong.point_error.max() > 0.01
+    assert "residuals larger than noise of 0.5 px" in wrong.chi2_verdict
     # Level poses cannot tell the marker's offset from the rig's position.
     level = poses.copy()
     level[:, 3:] = 0.0
@@ -342,3 +350,76 @@ def test_a_view_flagged_by_its_camera_stays_out_of_the_stereo_fit(views):
     assert result.left.flagged == ("bad.jpg",)
     assert result.flagged == ("bad.jpg|right03.jpg",)
     assert result.rms_px <= 0.3
+
+
+# --- boards listed from opposite ends by the two cameras -----------------------------------------
+
+def _relisted(view: cal.BoardView) -> cal.BoardView:
+    """The view with its corners listed from the board's other end (the board turned 180 deg)."""
+    return cal.BoardView(view.name, view.corners_px[::-1].copy(), view.window_px)
+
+
+def test_a_pair_seen_turned_in_one_camera_is_kept(views, stereo):
+    """right07's corners listed from the other end: the pair's RMS was 184 px and it was dropped;
+    its corners are relisted and it fits like the others."""
+    left, right, size = views
+    turned = right[:6] + [_relisted(right[6])] + right[7:]
+    result = cal.calibrate_stereo(left, turned, BOARD, size)
+    assert result.reordered == ("left07.jpg|right07.jpg",)
+    assert not result.flagged
+    assert result.per_pair_rms_px[6].max() < 0.5
+    assert result.rms_px == pytest.approx(stereo.rms_px, rel=1e-6)
+    assert np.allclose(result.right_from_left, stereo.right_from_left, atol=1e-6)
+    # Every right view turned: the other order is the consistent one, for all pairs alike.
+    everything = cal.calibrate_stereo(left, [_relisted(v) for v in right], BOARD, size)
+    assert len(everything.reordered) == 14 and not everything.flagged
+    assert np.allclose(everything.right_from_left, stereo.right_from_left, atol=1e-6)
+
+
+def test_corner_orders_are_the_grid_symmetries():
+    points = cal.Chessboard((4, 3), 1.0).points
+    centre = points.mean(axis=0)
+    orders = cal.corner_orders(cal.Chessboard((4, 3), 1.0))
+    assert len(orders) == 2 and np.array_equal(orders[0], np.arange(12))
+    # Relisting by 180 deg is the grid turned about its centre.
+    assert np.allclose(points[orders[1]] - centre, -(points - centre))
+    square = cal.Chessboard((3, 3), 1.0)
+    assert len(cal.corner_orders(square)) == 4
+    for order in cal.corner_orders(square):
+        turned = square.points[order] - square.points.mean(axis=0)
+        assert np.allclose(np.linalg.norm(turned, axis=1),
+                           np.linalg.norm(square.points - square.points.mean(axis=0), axis=1))
+
+
+def test_rendered_symmetric_board_with_an_upside_down_camera():
+    """A 9x7 board looks the same turned by 180 deg, so OpenCV lists its corners by how the board
+    lies in the image: with the right camera mounted upside down most pairs' lists run opposite
+    ways (which ones, the rendering's truth tells); each such pair is relisted, none dropped."""
+    from ballbal.vision.render import default_virtual_stereo_rig, render_chessboard
+
+    left, right = default_virtual_stereo_rig()
+    upside_down = PinholeCamera(right.camera_matrix, right.dist_coeffs, right.image_size,
+                                np.diag([-1.0, -1.0, 1.0, 1.0]) @ right.cam_from_world)
+    board = cal.Chessboard((9, 7), 0.04)
+    rng = np.random.default_rng(5)
+    pairs, opposite = [], []
+    for i, pose in enumerate(_boards_facing_the_rig(left, upside_down, board, 6, rng)):
+        shots = [render_chessboard(camera, pose, board.inner_corners, board.square_size,
+                                   supersample=2, noise_std_dn=2.0, rng=rng) for camera in (left, upside_down)]
+        found = [cal.find_board(shot.image, board, f"{side}{i:02d}") for shot, side in zip(shots, "lr")]
+        if None in found:
+            continue
+        forwards = [np.abs(v.corners_px - shot.corners_px).max() < 1.0 for v, shot in zip(found, shots)]
+        backwards = [np.abs(v.corners_px[::-1] - shot.corners_px).max() < 1.0
+                     for v, shot in zip(found, shots)]
+        assert backwards == [not f for f in forwards]  # each list runs one way or the other
+        pairs.append(found)
+        if forwards[0] != forwards[1]:
+            opposite.append(f"l{i:02d}|r{i:02d}")
+    assert len(pairs) >= 5 and 0 < len(opposite) < len(pairs)
+    result = cal.calibrate_stereo([a for a, _ in pairs], [b for _, b in pairs], board, left.image_size)
+    assert result.reordered == tuple(opposite) and not result.flagged
+    truth = upside_down.cam_from_world @ left.world_from_cam
+    assert np.linalg.norm(result.right_from_left[:3, 3] - truth[:3, 3]) < 5e-3
+    assert _rotation_error_deg(result.right_from_left, truth) < 0.3
+    assert result.rms_px < 0.3
