@@ -10,14 +10,16 @@ import importlib
 
 import typer
 
+from ballbal.cli_common import OneLineErrorsGroup
+
 app = typer.Typer(
+    cls=OneLineErrorsGroup,
     name="ballbal",
     help="Balance a ball on a plate: design, simulate, calibrate cameras, run the rig.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-
 
 
 @app.callback()

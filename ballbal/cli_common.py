@@ -1,14 +1,19 @@
-"""What every command shares: user errors become one line on stderr and exit code 1."""
+"""What every command shares: user errors become one line on stderr and exit code 1, usage
+errors (a bad option, a missing file) one line and exit code 2; ``--out`` checked up front."""
 
 from __future__ import annotations
 
 import functools
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Annotated, Optional, ParamSpec, TypeVar
+from typing import Annotated, Any, Optional, ParamSpec, TypeVar
 
 import typer
+from typer._click.exceptions import MissingParameter, NoArgsIsHelpError
+from typer.core import TyperArgument, TyperGroup
+from typer.exceptions import TyperException
 
 from ballbal.errors import UserError
 
@@ -36,3 +41,73 @@ ExperimentArgument = Annotated[Optional[Path], typer.Argument(
 
 #: The ball preset of the embedded default experiment.
 BallOption = Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")]
+
+
+class OneLineErrorsGroup(TyperGroup):
+    """The ``ballbal`` command group: a usage error (an unknown option, a value out of range, a
+    missing file) prints ``error: --option: what is wrong`` as one line on stderr, exit code 2,
+    instead of a usage box; ``ballbal`` alone prints the help."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except NoArgsIsHelpError as error:
+            error.show()
+            sys.exit(error.exit_code)
+        except TyperException as error:
+            print(f"error: {usage_message(error)}", file=sys.stderr)
+            sys.exit(error.exit_code)
+        except typer.Abort:
+            print("error: aborted", file=sys.stderr)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+def usage_message(error: TyperException) -> str:
+    """``--runs: must be >= 1``-style text of a usage error: the parameter, then the problem."""
+    param = getattr(error, "param", None)
+    if param is None:
+        return _sentence(error.format_message()).replace("'", "")
+    name = (param.name or "").upper() if isinstance(param, TyperArgument) else max(param.opts, key=len)
+    if isinstance(error, MissingParameter):
+        return f"{name}: missing (required)"
+    return f"{name}: {_sentence(error.message)}"
+
+
+def _sentence(text: str) -> str:
+    """One line, no final full stop, lower case first."""
+    text = " ".join(text.split()).rstrip(".")
+    return text[:1].lower() + text[1:]
+
+
+def check_out_directory(out: Path | None, option: str = "--out") -> None:
+    """Refuse, before any work, an output directory that is a file or cannot be created
+    (a file on its path, no permission to write where it would go)."""
+    if out is None:
+        return
+    if out.exists():
+        if not out.is_dir():
+            raise UserError(f"{option}: {out} is a file, expected a directory (it may not "
+                            "exist yet)")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise UserError(f"{option}: {out}: no permission to write into it")
+        return
+    parent = out.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UserError(f"{option}: {out} cannot be created: {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"{option}: {out} cannot be created: no permission to write into "
+                        f"{parent}")
+
+
+def check_out_file(out: Path, option: str = "--out") -> None:
+    """Refuse, before any work, an output file that is a directory or whose directory cannot
+    be created."""
+    if out.is_dir():
+        raise UserError(f"{option}: {out} is a directory, expected a file name")
+    check_out_directory(out.parent, option)

@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from ballbal.cli_common import BallOption, ExperimentArgument, report_user_errors
+from ballbal.cli_common import (BallOption, ExperimentArgument, check_out_directory,
+                                report_user_errors)
 from ballbal.errors import UserError
 
 
@@ -29,7 +30,9 @@ def run_design(experiment_path: Path | None, ball: str | None, out: Path) -> Pat
     from ballbal.designs import design_report, save_design
     from ballbal.report.plots import plot_poles
 
+    check_out_directory(out)
     experiment = load_experiment_or_default(experiment_path, ball)
+    check_out_directory(out / experiment.name)
     try:
         design = design_experiment(experiment)
     except DesignError as error:

@@ -8,7 +8,8 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from ballbal.cli_common import BallOption, ExperimentArgument, report_user_errors
+from ballbal.cli_common import (BallOption, ExperimentArgument, check_out_directory,
+                                report_user_errors)
 from ballbal.cli_core import load_experiment_or_default
 
 
@@ -105,7 +106,9 @@ def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
     from ballbal.sim.closed_loop import simulate
     from ballbal.sim.output import write_run
 
+    check_out_directory(out)
     experiment = load_experiment_or_default(experiment_path, ball, demo=True)
+    check_out_directory(out / experiment.name)
     design = _design(experiment, design_path)
     if progress:
         bar, callback = _progress_bar(f"simulating {experiment.name}")
@@ -174,7 +177,10 @@ def run_batch(experiment_path: Path, runs: int, out: Path | None, workers: int,
     from ballbal.config import load_experiment
     from ballbal.sim.batch import batch_summary, simulate_batch
 
+    check_out_directory(out)
     experiment = _with_models(load_experiment(experiment_path), plant, estimator)
+    if out is not None:
+        check_out_directory(out / f"{experiment.name}-batch")
     initial_spread = parse_spread(spread, experiment.model_params.has_spin)
     design = _design(experiment, None)
     if progress:

@@ -7,6 +7,7 @@ neither, and a display, each image opens in a window where the user clicks the b
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -23,6 +24,8 @@ def parse_mark(text: str, where: str) -> tuple[float, float, float]:
         x, y, r = (float(p) for p in parts)
     except ValueError:
         raise UserError(f"{where}: mark {text!r} must be 'x,y,r' in pixels") from None
+    if not all(map(math.isfinite, (x, y, r))):
+        raise UserError(f"{where}: mark {text!r} must be three finite numbers 'x,y,r' in pixels")
     if r <= 0:
         raise UserError(f"{where}: mark {text!r}: the radius must be > 0")
     return x, y, r
@@ -30,15 +33,16 @@ def parse_mark(text: str, where: str) -> tuple[float, float, float]:
 
 def read_marks_file(path: Path) -> list[tuple[float, float, float]]:
     """One ``x,y,r`` per line, in the order of the images; ``#`` starts a comment."""
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as error:
-        raise UserError(f"{path}: cannot read: {error.strerror}") from None
+    from ballbal.yaml_files import read_text
+
+    lines = read_text(path).splitlines()
     marks = []
     for number, line in enumerate(lines, start=1):
         text = line.split("#", 1)[0].strip()
         if text:
-            marks.append(parse_mark(text, f"{path}:{number}"))
+            marks.append(parse_mark(text, f"{path}: line {number}"))
+    if not marks:
+        raise UserError(f"{path}: no marks in the file; one 'x,y,r' per line, in image order")
     return marks
 
 

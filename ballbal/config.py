@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from ballbal.config_schema import build, construct, describe, join
@@ -212,12 +213,64 @@ def _trajectory(data: Any, file: str, path: str) -> TrajectorySection:
             fields = {k: v for k, v in item.items() if k != "kind"}
             if part == "plate" and kind != "step" and "coordinates" not in fields:
                 fields["coordinates"] = ["x_P", "y_P"]
-            built.append(build(_TRAJECTORY_KINDS[kind], fields, file, item_path))
+            spec = build(_TRAJECTORY_KINDS[kind], fields, file, item_path)
+            _check_coordinates(spec, part, file, join(item_path, "coordinate" if kind == "step"
+                                                      else "coordinates"))
+            built.append(spec)
         specs[part] = tuple(built)
     feedforward = data.get("feedforward", False)
     if not isinstance(feedforward, bool):
         raise ConfigError(file, join(path, "feedforward"), f"expected true or false, got {describe(feedforward)}")
     return TrajectorySection(ball=specs["ball"], plate=specs["plate"], feedforward=feedforward)
+
+
+def _check_coordinates(spec: Any, part: str, file: str, path: str) -> None:
+    """A ball trajectory drives ball coordinates (in P), a plate trajectory plate ones (in W)."""
+    allowed = traj.BALL_COORDINATES if part == "ball" else traj.PLATE_COORDINATES
+    wrong = [c for c in spec.coordinates if c not in allowed]
+    if wrong:
+        raise ConfigError(file, path, f"{', '.join(wrong)} is not a {part} coordinate; a {part} "
+                                      f"trajectory drives {', '.join(allowed)}")
+
+
+#: The ball reference is checked at this spacing (s) over the simulation, at most this often.
+_CHECK_STEP_S, _CHECK_SAMPLES = 0.01, 200_000
+
+
+def _check_ball_reference(experiment: Experiment, file: str) -> None:
+    """The whole ball stays on the plate along its reference: |x_B|, |y_B| + r_B <= half_size
+    for every set-point, every shape and their sum over the simulation."""
+    reach = experiment.plate.half_size - experiment.ball.radius
+    rule = (f"with the ball's radius {experiment.ball.radius:g} m on the plate of half size "
+            f"{experiment.plate.half_size:g} m, |x_B|, |y_B| <= {reach:.4g} m are allowed")
+    if reach <= 0:
+        raise ConfigError(file, "plate.half_size", f"{experiment.plate.half_size:g} m is smaller "
+                          f"than the ball's radius {experiment.ball.radius:g} m")
+    n = int(min(experiment.simulation.duration / _CHECK_STEP_S, _CHECK_SAMPLES)) + 1
+    t = np.linspace(0.0, experiment.simulation.duration, n)
+    for i, spec in enumerate(experiment.trajectory.ball):
+        path = f"trajectory.ball[{i}]"
+        if isinstance(spec, traj.StepSpec):
+            points = [("initial", spec.initial)] + [(f"steps[{j}]", value)
+                                                    for j, (_, value) in enumerate(spec.steps)]
+            for key, value in points:
+                if abs(value) > reach:
+                    raise ConfigError(file, f"{path}.{key}", f"the set-point {spec.coordinate} = "
+                                      f"{value:g} m is off the plate; {rule}")
+        farthest = float(np.abs(spec.evaluate(t).position).max())
+        if farthest > reach:
+            raise ConfigError(file, path, f"reaches {farthest:.4g} m from the plate's centre; "
+                                          f"{rule}")
+    if len(experiment.trajectory.ball) > 1:
+        farthest = float(np.abs(experiment.reference.ball_samples(t).position).max())
+        if farthest > reach:
+            raise ConfigError(file, "trajectory.ball", f"the sum of the references reaches "
+                                                       f"{farthest:.4g} m; {rule}")
+    for name in ("x_B", "y_B"):
+        value = experiment.initial.get(name, 0.0)
+        if abs(value) >= experiment.plate.half_size:
+            raise ConfigError(file, f"initial.{name}", f"{value:g} m is off the plate; "
+                              f"|{name}| < plate.half_size = {experiment.plate.half_size:g} m")
 
 
 def _initial(data: Any, file: str, spin: bool) -> dict[str, float]:
@@ -285,6 +338,7 @@ def experiment_from_mapping(data: Any, file: str = "<defaults>") -> Experiment:
         path = {"plate": "plate.radius", "variant": "model.variant",
                 "robot_poles": "robot.poles"}.get(key, key)
         raise ConfigError(file, path, text or message) from None
+    _check_ball_reference(experiment, file)
     _check_disturbances(experiment, file)
     return experiment
 

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from ballbal.control.design import Design
 from ballbal.errors import ConfigError
+from ballbal.yaml_files import read_text
 from ballbal.model.state import INPUT_NAMES, state_names
+
+#: ``kind`` of a design: discrete (dlqr on the ZOH model) or continuous (lqr).
+DESIGN_KINDS = ("discrete", "continuous")
 
 
 def save_design(design: Design, path: Path) -> Path:
@@ -21,21 +26,43 @@ def save_design(design: Design, path: Path) -> Path:
 
 def load_design(path: Path) -> Design:
     """Read a design file; a missing, unreadable or malformed file is a one-line ConfigError."""
+    text = read_text(path)
     try:
-        data = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "", "no such design file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        data = json.loads(text)
+    except json.JSONDecodeError as error:
         raise ConfigError(path, "", f"not a design file: {error}") from None
+    except RecursionError:
+        raise ConfigError(path, "", "not a design file: nested too deeply") from None
     if not isinstance(data, dict):
         raise ConfigError(path, "", "not a design file (expected a JSON object)")
     try:
-        return Design.from_dict(data)
+        design = Design.from_dict(data)
     except KeyError as error:
         raise ConfigError(path, str(error.args[0]), "missing") from None
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, AttributeError) as error:
         key, _, message = str(error).partition(": ")
         raise ConfigError(path, key if message else "", message or key) from None
+    _check_design(design, path)
+    return design
+
+
+def _check_design(design: Design, path: Path) -> None:
+    """What ``Design.from_dict`` takes on trust: the rate, the kind, finite numbers, the ball."""
+    if not (math.isfinite(design.sample_time) and design.sample_time > 0):
+        raise ConfigError(path, "sample_time_s", f"must be a finite period > 0 s, got "
+                                                 f"{design.sample_time!r}")
+    if design.kind not in DESIGN_KINDS:
+        raise ConfigError(path, "kind", f"{design.kind!r} is not one of {', '.join(DESIGN_KINDS)}")
+    if design.integral_gain is not None and not np.all(np.isfinite(design.integral_gain)):
+        raise ConfigError(path, "integral_gain", "must hold finite numbers only")
+    if not np.all(np.isfinite(design.poles)):
+        raise ConfigError(path, "poles", "must hold finite numbers only")
+    for key in ("radius", "mass", "inertia"):
+        value = design.ball.get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ConfigError(path, f"ball.{key}", f"must be a number > 0, got {value!r}")
+    if not isinstance(design.ball.get("name"), str):
+        raise ConfigError(path, "ball.name", "must be a string")
 
 
 def check_design_matches(design: Design, experiment_hash: str, path: Path) -> None:

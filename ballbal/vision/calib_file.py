@@ -47,6 +47,8 @@ _TOP_KEYS = {"version", "world_frame", "image_size", "cameras", "stereo", "prove
 _REQUIRED_TOP = ("version", "world_frame", "image_size", "cameras")
 _CAMERA_KEYS = ("camera_matrix", "dist_coeffs", "cam_from_world")
 _STEREO_KEYS = ("right_from_left_rotation", "right_from_left_translation")
+#: The largest image side a calibration may name (pixels).
+MAX_IMAGE_SIDE = 100_000
 _RIGID_TOL = 1e-6
 _CONSISTENCY_TOL = 1e-6
 
@@ -174,6 +176,8 @@ class _Reader:
         return value
 
     def array(self, value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
+        if _holds_text_or_bool(value):
+            raise self.fail(key, f"must be numbers of shape {shape}, not text or true/false")
         try:
             out = np.array(value, dtype=float)
         except (TypeError, ValueError):
@@ -212,19 +216,25 @@ class _Reader:
         return dict(items)
 
 
+def _holds_text_or_bool(value: Any) -> bool:
+    if isinstance(value, (list, tuple)):
+        return any(map(_holds_text_or_bool, value))
+    return isinstance(value, (str, bool))
+
+
 def calibration_from_dict(doc: Any, file: str | Path = "<calibration>") -> Calibration:
     """Validate a parsed YAML document and build the ``Calibration``."""
     read = _Reader(file)
     doc = read.mapping(doc, "", _TOP_KEYS, _REQUIRED_TOP)
-    if doc["version"] != FORMAT_VERSION:
+    if isinstance(doc["version"], bool) or doc["version"] != FORMAT_VERSION:
         raise read.fail("version", f"{doc['version']!r} is not supported; this ballbal reads "
                                    f"version {FORMAT_VERSION}")
     if doc["world_frame"] not in WORLD_FRAMES:
         raise read.fail("world_frame", f"{doc['world_frame']!r}: must be one of {', '.join(WORLD_FRAMES)}")
     size = read.array(doc["image_size"], "image_size", (2,))
-    if np.any(size < 1) or np.any(size != np.round(size)):
-        raise read.fail("image_size", f"{size.tolist()}: must be two positive whole numbers "
-                                      "[width, height]")
+    if np.any(size < 1) or np.any(size > MAX_IMAGE_SIDE) or np.any(size != np.round(size)):
+        raise read.fail("image_size", f"{size.tolist()}: must be two whole numbers [width, "
+                                      f"height] in [1, {MAX_IMAGE_SIDE}] pixels")
     image_size = (int(size[0]), int(size[1]))
     cams_doc = read.mapping(doc["cameras"], "cameras")
     if not cams_doc:
@@ -237,6 +247,10 @@ def calibration_from_dict(doc: Any, file: str | Path = "<calibration>") -> Calib
         if k[0, 0] <= 0 or k[1, 1] <= 0 or np.abs(k[1, 0]) + np.abs(k[2, :2]).sum() > 0 or k[2, 2] != 1:
             raise read.fail(f"{key}.camera_matrix", "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
                                                     "with fx, fy > 0")
+        if not (0 <= k[0, 2] <= image_size[0] and 0 <= k[1, 2] <= image_size[1]):
+            raise read.fail(f"{key}.camera_matrix", f"the principal point ({k[0, 2]:g}, "
+                            f"{k[1, 2]:g}) px lies outside the {image_size[0]}x{image_size[1]} "
+                            "image")
         dist = read.array(cam_doc["dist_coeffs"], f"{key}.dist_coeffs", (5,))
         pose = read.rigid(cam_doc["cam_from_world"], f"{key}.cam_from_world")
         cameras[str(name)] = PinholeCamera(k, dist, image_size, pose)
