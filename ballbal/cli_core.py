@@ -15,24 +15,29 @@ from ballbal.errors import UserError
 def load_experiment_or_default(experiment: Path | None, ball: str | None, demo: bool = False):
     """The experiment file if given, else the embedded default for ``ball`` (basketball):
     the plain defaults, or with ``demo`` the displaced rolling ball of ``simulate``."""
-    from ballbal.config import default_experiment, demo_experiment, load_experiment
-
     if experiment is not None:
         if ball is not None:
             raise UserError("give an experiment file or --ball, not both")
-        return load_experiment(experiment)
+        from ballbal.yaml_files import read_yaml
+
+        data = read_yaml(experiment)  # a hostile file is refused before the model is imported
+        from ballbal.config import experiment_from_mapping
+
+        return experiment_from_mapping(data, str(experiment))
+    from ballbal.config import default_experiment, demo_experiment
+
     return (demo_experiment if demo else default_experiment)(ball or "basketball")
 
 
 def run_design(experiment_path: Path | None, ball: str | None, out: Path) -> Path:
     """Design the LQR of an experiment; write design.json, design.txt and poles.png."""
+    check_out_directory(out)
+    experiment = load_experiment_or_default(experiment_path, ball)  # checked before the imports
+    check_out_directory(out / experiment.name)
     from ballbal.control.design import DesignError, design_experiment
     from ballbal.designs import design_report, save_design
     from ballbal.report.plots import plot_poles
 
-    check_out_directory(out)
-    experiment = load_experiment_or_default(experiment_path, ball)
-    check_out_directory(out / experiment.name)
     try:
         design = design_experiment(experiment)
     except DesignError as error:

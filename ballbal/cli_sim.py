@@ -103,13 +103,13 @@ def summary(result: Any, directory: Path) -> str:
 def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
                  design_path: Path | None, progress: bool = True) -> Path:
     """Simulate an experiment, write its run directory and print the summary."""
-    from ballbal.sim.closed_loop import simulate
-    from ballbal.sim.output import write_run
-
     check_out_directory(out)
     experiment = load_experiment_or_default(experiment_path, ball, demo=True)
     check_out_directory(out / experiment.name)
     design = _design(experiment, design_path)
+    from ballbal.sim.closed_loop import simulate
+    from ballbal.sim.output import write_run
+
     if progress:
         bar, callback = _progress_bar(f"simulating {experiment.name}")
         with bar:

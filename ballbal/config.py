@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ballbal.config_schema import build, construct, describe, join
+from ballbal.config_schema import build, construct, describe, finite, join
 from ballbal.control import trajectory as traj
 from ballbal.disturbances import Disturbances, plant_params
 from ballbal.errors import ConfigError
@@ -284,7 +284,7 @@ def _initial(data: Any, file: str, spin: bool) -> dict[str, float]:
         key = join("initial", str(name))
         if name not in allowed:
             raise ConfigError(file, key, f"unknown state; allowed: {', '.join(allowed)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not finite(value):
             raise ConfigError(file, key, f"expected a finite number, got {describe(value)}")
         out[name] = float(value)
     return out

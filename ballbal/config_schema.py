@@ -33,6 +33,14 @@ def describe(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def finite(value: int | float) -> bool:
+    """Whether a number is finite as a float (an integer beyond 1.8e308 is not)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def convert(hint: Any, value: Any, file: str, path: str) -> Any:
     """Check ``value`` against the type ``hint`` and convert it (lists -> tuples, int -> float)."""
     origin = get_origin(hint)
@@ -67,7 +75,7 @@ def convert(hint: Any, value: Any, file: str, path: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(file, path, f"expected a number, got {describe(value)}")
-        if not math.isfinite(value):
+        if not finite(value):
             raise ConfigError(file, path, f"expected a finite number, got {describe(value)}")
         return float(value)
     if hint is str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +36,7 @@ def load_design(path: Path) -> Design:
         raise ConfigError(path, "", "not a design file: nested too deeply") from None
     if not isinstance(data, dict):
         raise ConfigError(path, "", "not a design file (expected a JSON object)")
+    _check_poles(data.get("poles", []), path)
     try:
         design = Design.from_dict(data)
     except KeyError as error:
@@ -44,6 +46,16 @@ def load_design(path: Path) -> Design:
         raise ConfigError(path, key if message else "", message or key) from None
     _check_design(design, path)
     return design
+
+
+def _check_poles(poles: Any, path: Path) -> None:
+    """``poles`` is a list of [real, imaginary] pairs of numbers."""
+    def pair(item: Any) -> bool:
+        return (isinstance(item, list) and len(item) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in item))
+
+    if not isinstance(poles, list) or not all(map(pair, poles)):
+        raise ConfigError(path, "poles", "must be a list of [real, imaginary] pairs of numbers")
 
 
 def _check_design(design: Design, path: Path) -> None:

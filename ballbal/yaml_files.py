@@ -62,15 +62,17 @@ def read_yaml(path: str | Path) -> Any:
     """Parse a YAML file with the limits above; every problem, and an empty file, is a
     one-line ConfigError naming the file (and the key path or line where known)."""
     text = read_text(path)
-    loader = _LimitedLoader(text, str(path))
+    loader = None
     try:
+        loader = _LimitedLoader(text, str(path))  # (checks the characters)
         data = loader.get_single_data()
     except yaml.YAMLError as error:
         raise ConfigError(path, "", f"YAML syntax error {_syntax_message(error)}") from None
     except (ValueError, OverflowError) as error:  # e.g. a date 2020-02-30, a huge integer
         raise ConfigError(path, "", f"a value cannot be read: {str(error).splitlines()[0]}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     if data is None:
         raise ConfigError(path, "", "the file is empty")
     return data

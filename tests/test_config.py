@@ -150,3 +150,29 @@ def test_the_thesis_estimator_preset_and_keys_beside_it():
     assert again.estimator == e.estimator
     with pytest.raises(ConfigError, match=r"^f\.yaml: estimator\.preset: 'nope' is not one of "):
         experiment_from_mapping({"name": "x", "estimator": {"preset": "nope"}}, "f.yaml")
+
+
+def test_anchors_aliases_and_merge_keys_within_the_limits_load(tmp_path):
+    path = tmp_path / "aliases.yaml"
+    path.write_text(textwrap.dedent("""\
+        name: aliases
+        noise: &quiet {ball_std: 0.002, robot_std: 0.0}
+        controller: {q: &weights {x_B: 20, y_B: 20}}
+        estimator: {d_max: 0.05}
+        metrics: {band_m: 0.01}
+        trajectory:
+          ball: [&circle {kind: circle, radius: 0.05, period: 8}, {<<: *circle, period: 16}]
+        """))
+    experiment = load_experiment(path)
+    assert experiment.noise.ball_std == 0.002
+    assert [spec.period for spec in experiment.trajectory.ball] == [8, 16]
+
+
+def test_a_reference_that_keeps_the_whole_ball_on_the_plate_loads():
+    reach = 0.3 - 0.122  # plate half size - basketball radius, m
+    for radius in (0.9 * reach, 0.999 * reach):
+        default_experiment(trajectory={"ball": [{"kind": "circle", "radius": radius,
+                                                 "period": 8}]})
+    with pytest.raises(ConfigError, match=r"trajectory\.ball\[0\]: reaches"):
+        default_experiment(trajectory={"ball": [{"kind": "circle", "radius": 1.01 * reach,
+                                                 "period": 8}]})
