@@ -366,3 +366,15 @@ def test_a_hostile_file_ends_quickly_in_one_line(tmp_path, name):
     # within 2 s, or (on a loaded machine) within twice the start-up or hardly more CPU than it
     assert (measured["elapsed_s"] < max(2.0, 2.0 * yardstick["elapsed_s"])
             or measured["cpu_s"] < yardstick["cpu_s"] + 1.0), (measured, yardstick)
+
+
+def test_an_output_file_that_is_a_directory_or_under_a_file_is_refused(tmp_path):
+    from ballbal.cli_common import check_out_file
+    from ballbal.errors import UserError
+
+    (tmp_path / "taken").write_text("x")
+    check_out_file(tmp_path / "new" / "calibration.yaml")  # may be created
+    with pytest.raises(UserError, match=r"^--out: .* is a directory, expected a file name$"):
+        check_out_file(tmp_path)
+    with pytest.raises(UserError, match=r"cannot be created: .*taken is a file$"):
+        check_out_file(tmp_path / "taken" / "calibration.yaml")
