@@ -376,5 +376,5 @@ def test_an_output_file_that_is_a_directory_or_under_a_file_is_refused(tmp_path)
     check_out_file(tmp_path / "new" / "calibration.yaml")  # may be created
     with pytest.raises(UserError, match=r"^--out: .* is a directory, expected a file name$"):
         check_out_file(tmp_path)
-    with pytest.raises(UserError, match=r"cannot be created: .*taken is a file$"):
+    with pytest.raises(UserError, match=r"taken is a file, expected a directory"):
         check_out_file(tmp_path / "taken" / "calibration.yaml")
