@@ -95,9 +95,7 @@ def check_out_directory(out: Path | None, option: str = "--out") -> None:
         if not os.access(out, os.W_OK | os.X_OK):
             raise UserError(f"{option}: {out}: no permission to write into it")
         return
-    parent = out.absolute().parent
-    while not parent.exists():
-        parent = parent.parent
+    parent = _existing_ancestor(out)
     if not parent.is_dir():
         raise UserError(f"{option}: {out} cannot be created: {parent} is a file")
     if not os.access(parent, os.W_OK | os.X_OK):
@@ -110,4 +108,15 @@ def check_out_file(out: Path, option: str = "--out") -> None:
     be created."""
     if out.is_dir():
         raise UserError(f"{option}: {out} is a directory, expected a file name")
+    parent = _existing_ancestor(out)
+    if not parent.is_dir():
+        raise UserError(f"{option}: {out} cannot be created: {parent} is a file")
     check_out_directory(out.parent, option)
+
+
+def _existing_ancestor(path: Path) -> Path:
+    """The nearest folder (or file) above ``path`` that exists."""
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    return parent

@@ -14,7 +14,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from ballbal.cli_common import report_user_errors
+from ballbal.cli_common import check_out_file, report_user_errors
 from ballbal.errors import UserError
 
 BoardOption = Annotated[str, typer.Option("--board", help="Inner corners COLSxROWS, e.g. 9x6.")]
@@ -148,6 +148,7 @@ def _print(lines: list[str]) -> None:
 def intrinsics_command(images: list[Path], board_text: str, square_size: float, camera: str,
                        out: Path, outlier_factor: float, skip_missing: bool, bayer: str | None) -> None:
     """Calibrate one camera and write a single-camera calibration file."""
+    check_out_file(out)
     from ballbal.vision import calibration as cal
     from ballbal.vision.calib_file import Calibration, save_calibration
 
@@ -172,6 +173,7 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
                    square_size: float, out: Path, outlier_factor: float, skip_missing: bool,
                    bayer: str | None) -> None:
     """Calibrate both cameras and the pair from synchronised image pairs in one folder."""
+    check_out_file(out)
     from ballbal.vision import calibration as cal
     from ballbal.vision.calib_file import Calibration, save_calibration
 
@@ -226,6 +228,7 @@ def _reordered_line(names) -> list[str]:
 def system_command(calibration_path: Path, observations: Path, marker_in_plate: str, fit_marker: bool,
                    out: Path, pixel_noise_px: float | None = None) -> None:
     """Locate a calibrated stereo rig in the robot's world frame W from marker observations."""
+    check_out_file(out)
     from ballbal.vision.calib_file import Calibration, load_calibration, save_calibration
     from ballbal.vision.system_calibration import OUTLIER_SIGMAS, PIXEL_NOISE_PX, calibrate_system
     from ballbal.vision.geometry import PinholeCamera

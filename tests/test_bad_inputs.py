@@ -267,6 +267,13 @@ CASES = [
          "--out: {tmp}/good is a file", 1, {"e.yaml": GOOD, "good": "x"}),
     Case("batch-out-is-a-file", ("batch", "{tmp}/e.yaml", "--out", "{tmp}/taken"),
          "--out: {tmp}/taken is a file", 1, {"e.yaml": GOOD, "taken": "x"}),
+    Case("calibrate-out-is-a-directory",
+         ("calibrate", "intrinsics", "{tmp}/a.png", "--square-size", "0.025", "--out", "{tmp}"),
+         "--out: {tmp} is a directory, expected a file name", 1, {"a.png": b""}),
+    Case("calibrate-out-under-a-file",
+         ("calibrate", "system", "{tmp}/c.yaml", "{tmp}/o.csv", "--out", "{tmp}/taken/c.yaml"),
+         "--out: {tmp}/taken/c.yaml cannot be created: {tmp}/taken is a file", 1,
+         {"c.yaml": CALIBRATION, "o.csv": "u\n", "taken": "x"}),
     Case("file-and-ball", ("design", "{tmp}/e.yaml", "--ball", "gymnastic"), "not both", 1,
          {"e.yaml": GOOD}),
     Case("unknown-ball", ("design", "--ball", "football", "--out", "{tmp}"),
@@ -376,5 +383,5 @@ def test_an_output_file_that_is_a_directory_or_under_a_file_is_refused(tmp_path)
     check_out_file(tmp_path / "new" / "calibration.yaml")  # may be created
     with pytest.raises(UserError, match=r"^--out: .* is a directory, expected a file name$"):
         check_out_file(tmp_path)
-    with pytest.raises(UserError, match=r"taken is a file, expected a directory"):
+    with pytest.raises(UserError, match=r"calibration.yaml cannot be created: .*taken is a file$"):
         check_out_file(tmp_path / "taken" / "calibration.yaml")
