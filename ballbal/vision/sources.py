@@ -1,23 +1,31 @@
 """Camera sources and stereo pairing.
 
-A source hands out :class:`Frame` objects, each stamped by an injected monotonic clock (seconds;
-``time.monotonic`` by default) at the moment the frame was taken from the device, so tests can
-drive time and the loop can compare frame ages with its own clock:
+A source hands out :class:`Frame` objects, each stamped with its capture time on the monotonic
+clock (seconds; ``time.monotonic`` by default, injected so tests can drive time): the camera's
+own time stamp where the camera gives one, mapped onto the monotonic clock
+(:class:`DeviceClock`), and the time of the recording where a recording is replayed
+(:class:`Playback`), never the time the frame happened to be read:
 
 - :class:`VideoCaptureSource`: OpenCV ``VideoCapture`` (a device index, a video file, or a
-  GStreamer pipeline string);
-- :class:`ImageFolderSource`: the images of a folder in name order (replay of a recording);
+  GStreamer pipeline string); a video file plays at its own frame times;
+- :class:`ImageFolderSource`: the images of a folder in name order, a recording replayed at its
+  capture times (:func:`recorded_times`: ``timestamps.csv``, times in the file names, or a
+  fixed frame rate);
 - :class:`GenICamSource`: GenICam cameras (the rig's Prosilica GC655C) through ``harvesters``, an
   optional extra (``pip install 'ballbal[genicam]'``), imported only when used;
 - :class:`QueueSource`: fed by a producer through :meth:`QueueSource.push` (a callback), e.g. the
   virtual rig's cameras.
 
-:class:`StereoPairer` pairs two streams by timestamp within a tolerance and counts the frames left
-without a partner; :func:`stereo_pairs` runs it over two sources.
+:class:`StereoPairer` pairs two streams by capture time within a tolerance and counts the frames
+left without a partner (a frame one camera lost is a dropout of that pair, never a shift of the
+pairs after it); :func:`stereo_pairs` runs it over two sources; :func:`open_stereo_sources` opens
+the two sources of ``ballbal run --rig real`` (two folders must hold as many images each).
 """
 
 from __future__ import annotations
 
+import math
+import re
 import threading
 import time
 from collections import deque
@@ -31,6 +39,7 @@ import numpy as np
 from ballbal.errors import UserError
 
 Clock = Callable[[], float]
+Sleep = Callable[[float], None]
 IMAGE_SUFFIXES = (".png", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg", ".pgm", ".ppm")
 
 
@@ -74,12 +83,77 @@ class FrameSource:
         self.close()
 
 
+#: The cameras' frame rate, Hz (the rig's GC655C run at 50 Hz, one frame per controller step).
+FRAME_RATE_HZ = 50.0
+#: A recording's file of capture times, beside its images.
+TIMESTAMPS_FILE = "timestamps.csv"
+#: A capture time in an image's name: the stem ends in ``_t`` and seconds, e.g. ``left_0042_t0.840``.
+_TIME_IN_NAME = re.compile(r"_t(\d+(?:\.\d*)?)$")
+
+
+class Playback:
+    """A recording replayed in real time: recorded capture times (s, on the recording's own
+    clock) mapped onto the monotonic clock, and a wait until each is due.
+
+    The first capture time asked for anchors the recording's clock at the moment it is asked
+    (``origin``: (monotonic s, recorded s)); every later time keeps its distance from it, so
+    two cameras of one recording that share a playback stay in step whatever their reads cost.
+    ``clock`` and ``sleep`` are injected (tests drive time).
+    """
+
+    def __init__(self, clock: Clock = time.monotonic, sleep: Sleep = time.sleep) -> None:
+        self._clock, self._sleep = clock, sleep
+        self._lock = threading.Lock()
+        self.origin: tuple[float, float] | None = None
+
+    def capture_time(self, recorded: float) -> float:
+        """The monotonic time, s, of the recorded capture time ``recorded`` (s)."""
+        with self._lock:
+            if self.origin is None:
+                self.origin = (self._clock(), float(recorded))
+            start, zero = self.origin
+        return start + (float(recorded) - zero)
+
+    def wait(self, recorded: float) -> float:
+        """Wait until the frame captured at ``recorded`` is due (at once if it is already);
+        returns its capture time on the monotonic clock."""
+        due = self.capture_time(recorded)
+        delay = due - self._clock()
+        if delay > 0:
+            self._sleep(delay)
+        return due
+
+
+class DeviceClock:
+    """A camera's own time stamps (s, the camera's clock) onto the monotonic clock.
+
+    The offset between the two clocks is the smallest ``read time - camera time`` seen so far:
+    the quickest frame's transfer is taken as the camera's latency floor, and a frame read late
+    (the host busy, a slow read) keeps the time the camera gave it. (A drift between the clocks
+    is not followed; over a run of minutes it stays below a millisecond for a crystal clock.)
+    """
+
+    def __init__(self) -> None:
+        self._offset = math.inf
+
+    def capture_time(self, camera_s: float, read_at: float) -> float:
+        """The monotonic capture time, s, of a frame stamped ``camera_s`` read at ``read_at``."""
+        self._offset = min(self._offset, read_at - camera_s)
+        return camera_s + self._offset
+
+
 class VideoCaptureSource(FrameSource):
     """OpenCV ``VideoCapture``: ``spec`` is a device index (an int, or a string of digits), a video
-    file, or a pipeline string (``"... ! appsink"``, opened with GStreamer)."""
+    file, or a pipeline string (``"... ! appsink"``, opened with GStreamer).
+
+    A video file is a recording: it plays at its frames' times (``CAP_PROP_POS_MSEC``) on
+    ``playback`` (a new one when None). A device's frames carry the driver's time stamp where
+    the backend gives one (``CAP_PROP_POS_MSEC`` > 0, e.g. V4L2), else the time of the read.
+    """
 
     def __init__(self, spec: int | str, clock: Clock = time.monotonic,
-                 capture_factory: Callable[..., cv2.VideoCapture] = cv2.VideoCapture) -> None:
+                 capture_factory: Callable[..., cv2.VideoCapture] = cv2.VideoCapture,
+                 playback: Playback | None = None, sleep: Sleep = time.sleep) -> None:
         super().__init__(clock)
         self.spec = int(spec) if isinstance(spec, str) and spec.isdigit() else spec
         if isinstance(self.spec, str) and "!" in self.spec:
@@ -90,39 +164,126 @@ class VideoCaptureSource(FrameSource):
             kind = "camera" if isinstance(self.spec, int) else "video or pipeline"
             raise UserError(f"{kind} {self.spec!r}: cannot be opened (is it connected / does the "
                             "file exist / does this OpenCV build support it?)")
+        is_file = isinstance(self.spec, str) and Path(self.spec).is_file()
+        self._playback = (playback or Playback(clock, sleep)) if is_file else None
+        self._device_clock = DeviceClock()
 
     def read(self) -> Frame | None:
         ok, image = self._capture.read()
-        return self._frame(image) if ok else None
+        if not ok:
+            return None
+        read_at = self._clock()
+        stamp_s = self._capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+        if self._playback is not None:
+            return self._frame(image, self._playback.wait(stamp_s))
+        if stamp_s > 0:
+            return self._frame(image, self._device_clock.capture_time(stamp_s, read_at))
+        return self._frame(image, read_at)
 
     def close(self) -> None:
         self._capture.release()
 
 
-class ImageFolderSource(FrameSource):
-    """The images of ``folder`` matching ``pattern`` (default: every image), in name order,
-    read unchanged (raw Bayer stays raw)."""
+def recorded_times(paths: list[Path], rate_hz: float = FRAME_RATE_HZ) -> np.ndarray:
+    """(n,) capture times, s, of a recording's images ``paths`` (in name order), increasing.
 
-    def __init__(self, folder: str | Path, pattern: str = "*", clock: Clock = time.monotonic) -> None:
+    Accepted, first found wins:
+
+    1. a file ``timestamps.csv`` beside the images: one line per image, either ``TIME`` (in the
+       images' name order) or ``NAME,TIME`` (an image's file name and its time); an optional
+       first line whose last field is not a number (a header), blank lines and lines starting
+       with ``#`` are skipped;
+    2. times in the file names: every stem ends in ``_t<seconds>``, e.g. ``left_0042_t0.840.png``;
+    3. neither: frame k at k / ``rate_hz``.
+
+    Times are seconds on any clock shared by the cameras of one recording (only differences
+    count). A malformed file or a time that does not increase is a one-line :class:`UserError`.
+    """
+    if not paths:
+        return np.zeros(0)
+    table = paths[0].parent / TIMESTAMPS_FILE
+    if table.is_file():
+        times = _times_from_table(table, paths)
+    elif all(_TIME_IN_NAME.search(p.stem) for p in paths):
+        times = np.array([float(_TIME_IN_NAME.search(p.stem).group(1)) for p in paths])
+    else:
+        return np.arange(len(paths)) / float(rate_hz)
+    steps = np.diff(times)
+    if len(steps) and not steps.min() > 0:
+        k = int(np.argmin(steps)) + 1
+        where = table if table.is_file() else paths[k]
+        raise UserError(f"{where}: capture time of {paths[k].name} ({times[k]:g} s) does not "
+                        f"come after {paths[k - 1].name}'s ({times[k - 1]:g} s); times must "
+                        f"increase in the images' name order")
+    return times
+
+
+def _times_from_table(table: Path, paths: list[Path]) -> np.ndarray:
+    """The capture times of ``paths`` from a ``timestamps.csv`` (see :func:`recorded_times`)."""
+    rows: list[tuple[str | None, float]] = []
+    first = True
+    for number, line in enumerate(table.read_text().splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = [field.strip() for field in text.split(",")]
+        header, first = first, False
+        try:
+            if len(fields) > 2 or not math.isfinite(time_s := float(fields[-1])):
+                raise ValueError
+            rows.append((fields[0] if len(fields) == 2 else None, time_s))
+        except ValueError:
+            if header and len(fields) <= 2:
+                continue
+            raise UserError(f"{table}: line {number}: {text!r} is not TIME or NAME,TIME "
+                            f"(seconds)") from None
+    if len(rows) != len(paths):
+        raise UserError(f"{table}: {len(rows)} capture times for {len(paths)} images; one line "
+                        f"per image")
+    named = {name: t for name, t in rows if name is not None}
+    if not named:
+        return np.array([t for _, t in rows])
+    missing = [p.name for p in paths if p.name not in named]
+    if missing or len(named) != len(rows):
+        what = f"no time for {missing[0]}" if missing else "some lines name no image"
+        raise UserError(f"{table}: {what}; give NAME,TIME for every image or TIME lines only")
+    return np.array([named[p.name] for p in paths])
+
+
+class ImageFolderSource(FrameSource):
+    """The images of ``folder`` matching ``pattern`` (default: every image), in name order, read
+    unchanged (raw Bayer stays raw): a recording replayed at its capture times
+    (:func:`recorded_times`; ``rate_hz`` where the recording gives none) on ``playback`` (a new
+    one on ``clock`` and ``sleep`` when None; give the two cameras of a stereo recording one
+    playback). Each read waits until its frame is due, so a frame read late is late, never
+    re-timed; ``Frame.index`` is the image's place in the recording."""
+
+    def __init__(self, folder: str | Path, pattern: str = "*", clock: Clock = time.monotonic,
+                 rate_hz: float = FRAME_RATE_HZ, playback: Playback | None = None,
+                 sleep: Sleep = time.sleep) -> None:
         super().__init__(clock)
         folder = Path(folder)
         if not folder.is_dir():
             raise UserError(f"{folder}: not a folder of images")
+        self.folder = folder
         self.paths = sorted(p for p in folder.glob(pattern) if p.suffix.lower() in IMAGE_SUFFIXES)
         if not self.paths:
             raise UserError(f"{folder}: no images matching {pattern!r} "
                             f"(allowed: {', '.join(IMAGE_SUFFIXES)})")
+        self.times = recorded_times(self.paths, rate_hz)
+        self.playback = playback or Playback(clock, sleep)
         self._next = 0
 
     def read(self) -> Frame | None:
-        if self._next >= len(self.paths):
+        k = self._next
+        if k >= len(self.paths):
             return None
-        path = self.paths[self._next]
         self._next += 1
-        image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        capture = self.playback.wait(self.times[k])
+        image = cv2.imdecode(np.fromfile(self.paths[k], dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
-            raise UserError(f"{path}: not a readable image")
-        return self._frame(image)
+            raise UserError(f"{self.paths[k]}: not a readable image")
+        return Frame(image, capture, k)
 
 
 class GenICamSource(FrameSource):
@@ -154,11 +315,15 @@ class GenICamSource(FrameSource):
             self._harvester.reset()
             raise UserError(f"GenICam camera with serial number {serial!r} not found") from None
         self._acquirer.start()
+        self._device_clock = DeviceClock()
 
     def read(self) -> Frame | None:
         try:
             with self._acquirer.fetch(timeout=self.timeout_s) as buffer:
                 stamp = self._clock()
+                camera_s = _buffer_time(buffer)
+                if camera_s is not None:
+                    stamp = self._device_clock.capture_time(camera_s, stamp)
                 part = buffer.payload.components[0]
                 channels = max(1, int(part.num_components_per_pixel))
                 shape = (part.height, part.width) if channels == 1 else (part.height, part.width, channels)
@@ -173,6 +338,20 @@ class GenICamSource(FrameSource):
         self._acquirer.stop()
         self._acquirer.destroy()
         self._harvester.reset()
+
+
+def _buffer_time(buffer) -> float | None:
+    """The camera's own time stamp of a harvesters buffer, s, or None if it gives none
+    (``timestamp_ns``, or ``timestamp`` ticks at ``timestamp_frequency`` Hz)."""
+    try:  # a producer that keeps no time stamp raises GenTL's own exceptions here
+        nanoseconds = getattr(buffer, "timestamp_ns", None)
+        if nanoseconds:
+            return nanoseconds * 1e-9
+        ticks = getattr(buffer, "timestamp", None)
+        frequency = getattr(buffer, "timestamp_frequency", None)
+    except Exception:
+        return None
+    return ticks / frequency if ticks and frequency else None
 
 
 class QueueSource(FrameSource):
@@ -226,17 +405,21 @@ class StereoPair:
 
 
 class StereoPairer:
-    """Pair frames of two streams whose timestamps differ by at most ``tolerance_s``.
+    """Pair frames of two streams whose capture times differ by at most ``tolerance_s``.
 
     Each stream's timestamps must increase. A frame older than the other stream's oldest waiting
     frame by more than the tolerance can never be paired: it is dropped and counted in
-    ``unpaired_left`` / ``unpaired_right``. Keep the tolerance below half the frame period.
+    ``unpaired_left`` / ``unpaired_right`` (a frame the other camera lost: a dropout, and the
+    pairs after it keep their partners). When the other stream stays silent, at most
+    ``max_waiting`` frames of a stream wait; older ones are dropped the same way. Keep the
+    tolerance below half the frame period.
     """
 
-    def __init__(self, tolerance_s: float) -> None:
+    def __init__(self, tolerance_s: float, max_waiting: int = 50) -> None:
         if not (np.isfinite(tolerance_s) and tolerance_s > 0):
             raise UserError(f"stereo pairing tolerance {tolerance_s} s: must be positive")
         self.tolerance_s = float(tolerance_s)
+        self.max_waiting = int(max_waiting)
         self.left: deque[Frame] = deque()
         self.right: deque[Frame] = deque()
         self.paired = 0
@@ -246,11 +429,17 @@ class StereoPairer:
     def add_left(self, frame: Frame) -> list[StereoPair]:
         """Queue a left frame; return the pairs now complete."""
         self.left.append(frame)
+        if len(self.left) > self.max_waiting:
+            self.left.popleft()
+            self.unpaired_left += 1
         return self._match()
 
     def add_right(self, frame: Frame) -> list[StereoPair]:
         """Queue a right frame; return the pairs now complete."""
         self.right.append(frame)
+        if len(self.right) > self.max_waiting:
+            self.right.popleft()
+            self.unpaired_right += 1
         return self._match()
 
     def flush(self) -> None:
@@ -288,3 +477,33 @@ def stereo_pairs(left: FrameSource, right: FrameSource, pairer: StereoPairer) ->
             pairer.flush()
             return
         yield from add(frame)
+
+
+def open_source(spec: str, rate_hz: float = FRAME_RATE_HZ, playback: Playback | None = None,
+                clock: Clock = time.monotonic, sleep: Sleep = time.sleep) -> FrameSource:
+    """The source ``spec`` names: a folder of images (:class:`ImageFolderSource`), else an
+    OpenCV device index, video file or pipeline (:class:`VideoCaptureSource`). Recordings play
+    on ``playback`` (a new one when None)."""
+    playback = playback or Playback(clock, sleep)
+    if Path(spec).is_dir():
+        return ImageFolderSource(spec, rate_hz=rate_hz, playback=playback, clock=clock)
+    return VideoCaptureSource(spec, clock=clock, playback=playback)
+
+
+def open_stereo_sources(left: str, right: str, rate_hz: float = FRAME_RATE_HZ,
+                        clock: Clock = time.monotonic, sleep: Sleep = time.sleep
+                        ) -> tuple[FrameSource, FrameSource]:
+    """The left and the right source of a stereo rig (see :func:`open_source`), on one playback
+    (a recording's two cameras replay in step). Two folders must hold as many images each
+    (a one-line :class:`UserError` names both counts)."""
+    playback = Playback(clock, sleep)
+    sources = (open_source(left, rate_hz, playback, clock),
+               open_source(right, rate_hz, playback, clock))
+    counts = [len(s.paths) if isinstance(s, ImageFolderSource) else None for s in sources]
+    if None not in counts and counts[0] != counts[1]:
+        for source in sources:
+            source.close()
+        raise UserError(f"stereo recording: the left camera's {left} has {counts[0]} images, "
+                        f"the right camera's {right} has {counts[1]}; a recording holds one image "
+                        f"per camera and frame")
+    return sources

@@ -1,4 +1,5 @@
-"""Camera sources with an injected clock, and stereo pairing by timestamp."""
+"""Camera sources with an injected clock: capture times from the source (replayed recordings,
+cameras' own time stamps), never the time of the read; stereo pairing by capture time."""
 
 from __future__ import annotations
 
@@ -27,18 +28,115 @@ class FakeClock:
         return self.now
 
 
+class FakeTime:
+    """A clock that stands still until ``sleep`` (or ``advance``) moves it; reads cost nothing."""
+
+    def __init__(self, start: float = 100.0) -> None:
+        self.now = start
+        self.slept: list[float] = []
+
+    def clock(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.now += seconds
+
+
 def _frame(t: float, index: int = 0) -> src.Frame:
     return src.Frame(np.zeros((2, 2), np.uint8), t, index)
 
 
-def test_image_folder_replays_in_name_order_with_the_clock():
+def _folder(path, n: int, names: str = "img_{k:04d}.png", times_csv: str | None = None):
+    """A folder of ``n`` small PNG images (pixel value k) and optionally a timestamps.csv."""
+    path.mkdir(parents=True, exist_ok=True)
+    for k in range(n):
+        cv2.imwrite(str(path / names.format(k=k, t=0.02 * k)), np.full((4, 6), k, np.uint8))
+    if times_csv is not None:
+        (path / "timestamps.csv").write_text(times_csv)
+    return path
+
+
+def test_image_folder_replays_at_the_frame_rate_however_fast_it_is_read():
     folder = chessboard_dir()
-    with src.ImageFolderSource(folder, "left*.jpg", clock=FakeClock(step=0.02)) as source:
+    fake = FakeTime()
+    with src.ImageFolderSource(folder, "left*.jpg", clock=fake.clock, sleep=fake.sleep) as source:
         frames = list(source)
     assert [f.index for f in frames] == list(range(14))
-    assert np.allclose(np.diff([f.timestamp for f in frames]), 0.02)
+    assert np.allclose(np.diff([f.timestamp for f in frames]), 0.02)  # 50 Hz, not read speed
+    assert frames[0].timestamp == 100.0 and fake.now == pytest.approx(100.0 + 13 * 0.02)
+    assert sum(fake.slept) == pytest.approx(13 * 0.02)  # it waited for each frame
     assert frames[0].image.shape == (480, 640)
     assert [p.name for p in source.paths][:2] == ["left01.jpg", "left02.jpg"]
+
+
+def test_a_late_read_keeps_the_recorded_capture_time(tmp_path):
+    fake = FakeTime()
+    source = src.ImageFolderSource(_folder(tmp_path, 5), clock=fake.clock, sleep=fake.sleep,
+                                   rate_hz=25.0)
+    first = source.read()
+    fake.now += 0.130  # the reader was held up for three frames and a quarter
+    late = [source.read() for _ in range(4)]
+    assert first.timestamp == 100.0
+    assert [f.timestamp for f in late] == pytest.approx([100.04, 100.08, 100.12, 100.16])
+    assert [f.index for f in late] == [1, 2, 3, 4] and int(late[2].image[0, 0]) == 3
+    assert fake.slept == pytest.approx([0.03])  # only frame 4 was due after the hold-up
+    assert source.read() is None
+
+
+@pytest.mark.parametrize("table", [
+    "0.5\n0.52\n0.545\n",
+    "name,time_s\nimg_0002.png,0.545\nimg_0000.png,0.5\n# a comment\n\nimg_0001.png,0.52\n",
+])
+def test_capture_times_from_timestamps_csv(tmp_path, table):
+    fake = FakeTime()
+    source = src.ImageFolderSource(_folder(tmp_path, 3, times_csv=table), clock=fake.clock,
+                                   sleep=fake.sleep)
+    assert source.times == pytest.approx([0.5, 0.52, 0.545])
+    assert [f.timestamp for f in source] == pytest.approx([100.0, 100.02, 100.045])
+
+
+def test_capture_times_from_file_names(tmp_path):
+    folder = _folder(tmp_path, 3, names="left_{k:04d}_t{t:.3f}.png")
+    assert src.recorded_times(sorted(folder.glob("*.png"))) == pytest.approx([0, 0.02, 0.04])
+
+
+@pytest.mark.parametrize("table, message", [
+    ("0.0\n0.02\n", "2 capture times for 3 images"),
+    ("0.0\nsoon\n0.04\n", r"line 2: 'soon' is not TIME or NAME,TIME"),
+    ("0.0\n0.04\n0.02\n", r"img_0002.png \(0.02 s\) does not come after img_0001.png"),
+    ("img_0000.png,0\nimg_0001.png,0.02\nother.png,0.04\n", "no time for img_0002.png"),
+])
+def test_bad_capture_times_are_one_line(tmp_path, table, message):
+    with pytest.raises(UserError, match=message) as caught:
+        src.ImageFolderSource(_folder(tmp_path, 3, times_csv=table))
+    assert "\n" not in str(caught.value)
+
+
+def test_two_folders_of_different_lengths_are_refused(tmp_path):
+    left, right = _folder(tmp_path / "left", 4), _folder(tmp_path / "right", 3)
+    with pytest.raises(UserError, match=r"left.* has 4 images, .*right.* has 3") as caught:
+        src.open_stereo_sources(str(left), str(right))
+    assert "\n" not in str(caught.value)
+
+
+def test_a_stereo_recording_plays_on_one_time_line(tmp_path):
+    """However late the right camera is first read, its frame k is captured with the left's k."""
+    fake = FakeTime()
+    left, right = src.open_stereo_sources(str(_folder(tmp_path / "l", 3)),
+                                          str(_folder(tmp_path / "r", 3)),
+                                          clock=fake.clock, sleep=fake.sleep)
+    lefts = [left.read() for _ in range(3)]
+    fake.now += 0.5
+    rights = [right.read() for _ in range(3)]
+    assert [f.timestamp for f in rights] == [f.timestamp for f in lefts]
+
+
+def test_device_clock_keeps_the_cameras_time_of_a_late_frame():
+    clock = src.DeviceClock()
+    reads = [(5.000, 1.003), (5.020, 1.022), (5.040, 1.075), (5.060, 1.081)]  # third one late
+    stamps = [clock.capture_time(camera, read) for camera, read in reads]
+    assert stamps == pytest.approx([1.003, 1.022, 1.042, 1.062])
 
 
 def test_image_folder_errors(tmp_path):
@@ -57,11 +155,12 @@ def test_video_capture_reads_a_file_and_stamps_frames(tmp_path):
     for i in range(5):
         writer.write(np.full((48, 64, 3), 40 * i, np.uint8))
     writer.release()
-    with src.VideoCaptureSource(str(path), clock=FakeClock(step=0.5)) as source:
+    fake = FakeTime()
+    with src.VideoCaptureSource(str(path), clock=fake.clock, sleep=fake.sleep) as source:
         frames = list(source)
     assert len(frames) == 5
     assert frames[0].image.shape == (48, 64, 3)
-    assert [f.timestamp for f in frames] == pytest.approx([100.5, 101.0, 101.5, 102.0, 102.5])
+    assert [f.timestamp for f in frames] == pytest.approx([100.0, 100.02, 100.04, 100.06, 100.08])
     assert abs(float(frames[3].image.mean()) - 120.0) < 5.0
 
 
@@ -113,7 +212,8 @@ def test_genicam_reads_buffers_through_harvesters(monkeypatch, tmp_path):
                 raise type("TimeoutException", (Exception,), {})()
             part = types.SimpleNamespace(width=4, height=3, num_components_per_pixel=1,
                                          data=np.arange(12, dtype=np.uint8))
-            yield types.SimpleNamespace(payload=types.SimpleNamespace(components=[part]))
+            yield types.SimpleNamespace(payload=types.SimpleNamespace(components=[part]),
+                                        **stamps.pop(0))
 
         def stop(self):
             calls.append("stop")
@@ -143,11 +243,19 @@ def test_genicam_reads_buffers_through_harvesters(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "harvesters.core", module)
     cti = tmp_path / "producer.cti"
     cti.write_bytes(b"")
+    stamps = [{}]  # this producer gives no time stamp: the time of the read
     with src.GenICamSource(cti, serial="02-2131A", clock=FakeClock()) as camera:
         frame = camera.read()
         assert camera.read() is None  # a fetch timeout is "no frame now"
     assert frame.image.shape == (3, 4) and frame.image[2, 3] == 11
     assert frame.timestamp == pytest.approx(100.02)
+    Acquirer.fetched = -2
+    stamps[:] = [{"timestamp_ns": 7_000_000_000}, {"timestamp": 7_020_000, "timestamp_frequency": 1e6},
+                 {"timestamp_ns": 7_040_000_000}]
+    clock = FakeClock(step=0.05)  # each read later than the last by more than a frame
+    with src.GenICamSource(cti, clock=clock) as camera:
+        frames = [camera.read() for _ in range(3)]
+    assert [f.timestamp for f in frames] == pytest.approx([100.05, 100.07, 100.09])  # camera's
     assert ("create", {"serial_number": "02-2131A"}) in calls
     assert calls[-3:] == ["stop", "destroy", "reset"]
 
@@ -210,3 +318,35 @@ def test_stereo_pairs_over_two_sources_with_a_lost_frame():
 def test_pairing_tolerance_must_be_positive():
     with pytest.raises(UserError, match="must be positive"):
         src.StereoPairer(0.0)
+
+
+def test_pairing_by_capture_time_survives_late_reads_and_a_lost_frame():
+    """The left camera's frames arrive in bursts, up to 28 frames late, and its frame 7 is lost:
+    every pair is still (k, k), and frame 7 is one dropout, not a shift of the pairs after it."""
+    rng = np.random.default_rng(3)
+    period = 0.02
+    left = [_frame(100 + period * k + 0.0004, k) for k in range(60) if k != 7]
+    right = [_frame(100 + period * k, k) for k in range(60)]
+    arrivals = []  # (arrival time, side, frame); each camera delivers its frames in order
+    arrived = 0.0
+    for frame in left:
+        late = 0.56 if frame.index == 20 else rng.uniform(0.0, 0.03)
+        arrived = max(arrived, frame.timestamp + late)
+        arrivals.append((arrived, "left", frame))
+    arrivals += [(f.timestamp + 0.001, "right", f) for f in right]
+    arrivals.sort(key=lambda a: a[0])
+    assert max(t - f.timestamp for t, side, f in arrivals if side == "left") >= 0.56
+    pairer = src.StereoPairer(0.005)
+    pairs = []
+    for _, side, frame in arrivals:
+        pairs += (pairer.add_left if side == "left" else pairer.add_right)(frame)
+    pairer.flush()
+    assert [(p.left.index, p.right.index) for p in pairs] == [(k, k) for k in range(60) if k != 7]
+    assert (pairer.paired, pairer.unpaired_left, pairer.unpaired_right) == (59, 0, 1)
+
+
+def test_a_silent_camera_leaves_at_most_max_waiting_frames():
+    pairer = src.StereoPairer(0.005, max_waiting=4)
+    for k in range(10):
+        assert pairer.add_left(_frame(0.02 * k, k)) == []
+    assert len(pairer.left) == 4 and pairer.unpaired_left == 6
