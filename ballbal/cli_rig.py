@@ -31,8 +31,13 @@ def register(app: typer.Typer) -> None:
             help="Stereo calibration in the robot's frame (default: the virtual rig's).")] = None,
         krc_address: Annotated[Optional[str], typer.Option(help="The KRC's IP (real rig).")] = None,
         camera_left: Annotated[Optional[str], typer.Option(
-            help="Left camera: OpenCV index/URL or an image folder (real rig).")] = None,
+            help="Left camera: OpenCV index/URL, a video file or a folder of images (real rig); "
+                 "a recording replays at its capture times (timestamps.csv beside the images, "
+                 "names ending in _t<seconds>, or the controller's rate).")] = None,
         camera_right: Annotated[Optional[str], typer.Option(help="Right camera (real rig).")] = None,
+        colour_model: Annotated[Optional[Path], typer.Option(
+            dir_okay=False, help="The ball's colour model (default: the experiment's "
+                                 "vision.colour_model, else balls/<ball>.colour.yaml).")] = None,
         i_understand_the_robot_moves: Annotated[bool, typer.Option(
             "--i-understand-the-robot-moves",
             help="Required for --rig real (unless --shadow).")] = False,
@@ -51,7 +56,7 @@ def register(app: typer.Typer) -> None:
             outcome = execute_run(experiment, rig=rig, duration=duration, out=out,
                                   design_path=design, calibration_path=calibration,
                                   krc_address=krc_address, camera_left=camera_left,
-                                  camera_right=camera_right,
+                                  camera_right=camera_right, colour_model=colour_model,
                                   confirm=i_understand_the_robot_moves, shadow=shadow,
                                   status=status, figures=figures)
         except KeyboardInterrupt:  # before the loop ran: nothing was commanded yet

@@ -25,6 +25,7 @@ Example::
     trajectory:
       ball: [{kind: circle, radius: 0.1, period: 10}]
       plate: [{kind: step, coordinate: y_P, steps: [[2.0, 0.2]]}]
+    vision: {colour_model: ../balls/basketball.colour.yaml}  # relative to this file
     disturbances:                       # what the model does not know (ballbal/disturbances.py)
       pushes: [{time: 3.0, dv: [0.2, 0.0]}]
       placements: [{time: 0.0, position: [0.1, 0.0], velocity: [-0.2, 0.0]}]
@@ -53,7 +54,8 @@ from ballbal.estimation.presets import ESTIMATOR_PRESETS, EXPERIMENT_DEFAULTS
 from ballbal.model.params import BallParams, ModelParams, PlateParams
 from ballbal.experiment_sections import (ControllerSettings, DelaySettings,  # noqa: F401
                                          ModelSection, NoiseSettings, RobotSection,
-                                         SimulationSettings, TrajectorySection)
+                                         SimulationSettings, TrajectorySection,
+                                         VisionSection)
 from ballbal.model.state import state_names
 from ballbal.rig.settings import RigSettings
 from ballbal.sim.metrics import MetricsSpec
@@ -90,6 +92,7 @@ class Experiment:
     trajectory: TrajectorySection = field(default_factory=TrajectorySection)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
     rig: RigSettings = field(default_factory=RigSettings)
+    vision: VisionSection = field(default_factory=VisionSection)
     disturbances: Disturbances = field(default_factory=Disturbances)
     source: str = "<defaults>"
 
@@ -241,7 +244,7 @@ _SECTIONS = {
     "plate": PlateParams, "model": ModelSection, "robot": RobotSection,
     "controller": ControllerSettings, "noise": NoiseSettings, "delay": DelaySettings,
     "simulation": SimulationSettings, "metrics": MetricsSpec, "rig": RigSettings,
-    "disturbances": Disturbances,
+    "disturbances": Disturbances, "vision": VisionSection,
 }
 _TOP_KEYS = ("name", "description", "ball", *_SECTIONS, "estimator", "initial", "trajectory")
 

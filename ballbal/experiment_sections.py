@@ -217,6 +217,18 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class VisionSection:
+    """``vision:`` ``colour_model``: the ball's colour model file (from ``ballbal train-ball``),
+    relative to the experiment file; None: ``balls/<ball>.colour.yaml`` beside the ball preset."""
+
+    colour_model: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.colour_model is not None and not self.colour_model.strip():
+            raise ValueError("colour_model: must be a file path, got an empty string")
+
+
+@dataclass(frozen=True)
 class TrajectorySection:
     """``trajectory:`` reference specs for the ball (in P) and the plate (in W), superimposed."""
 

@@ -68,6 +68,8 @@ class FrameFlag(IntFlag):
 @dataclass(frozen=True)
 class StereoFrame:
     """One stereo frame read from the link; compatible with :class:`vision.sources.StereoPair`.
+    The real rig's cameras hand the loop the same (:mod:`ballbal.rig.camera_pairs`: capture
+    time from the cameras or the recording, no ground truth).
 
     Attributes
     ----------

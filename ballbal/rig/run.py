@@ -3,12 +3,16 @@
 :func:`execute_run` is everything ``run`` does, with keyword arguments (the CLI only parses):
 
 1. load the experiment, the design (``--design`` must match the experiment: refused otherwise)
-   or design it now, the stereo calibration (located in the robot's frame), the ball's colour;
+   or design it now, the stereo calibration (located in the robot's frame), the ball's colour
+   model (:func:`colour_model_file`);
 2. create the run directory (``runs/<name>-<UTC>/``) with copies of the experiment, calibration
    and design; open the step journal, the FRI journal and the event log;
 3. bind the FRI client's UDP port; for the virtual rig start its process
    (:func:`~ballbal.rig.virtual_process.start_virtual_rig`) sending to that port, and read its
-   camera link; for the real rig, the KRC at ``krc_address`` and the two camera sources;
+   camera link; for the real rig, the KRC at ``krc_address`` and the two camera sources
+   (:mod:`~ballbal.rig.camera_pairs`, opened first: a bad source ends the run before anything
+   starts; a recording plays at its capture times, held while the loop is set up, and the run
+   ends with it);
 4. start the FRI thread (tapped, see :class:`~ballbal.rig.loop.FriTap`), wait for command mode,
    run the loop (:func:`~ballbal.rig.loop.drive`) with the live status line; Ctrl-C (SIGINT) or
    SIGTERM asks the supervisor to level the plate and stop;
@@ -37,7 +41,7 @@ import numpy as np
 
 from ballbal.errors import UserError
 from ballbal.rig import priority
-from ballbal.robot.realtime import is_realtime, raised_priority, request_priority
+from ballbal.robot.realtime import is_realtime, raised_priority
 from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.supervisor import State
 
@@ -123,15 +127,19 @@ class RunInputs:
     calibration_path: Path
     cameras: tuple[Any, Any]
     colour_model: Any
+    colour_model_path: Path
 
 
 def load_inputs(experiment_path: Path | None, design_path: Path | None,
-                calibration_path: Path | None, rig: str) -> RunInputs:
-    """Load and cross-check experiment, design, calibration and colour model (UserError)."""
-    from ballbal.config import BALLS_DIR, default_experiment, load_experiment
+                calibration_path: Path | None, rig: str,
+                colour_model_path: Path | None = None) -> RunInputs:
+    """Load and cross-check experiment, design, calibration and colour model (UserError); the
+    colour model is ``colour_model_path`` (``--colour-model``) if given, else see
+    :func:`colour_model_file`."""
+    from ballbal.config import default_experiment, load_experiment
     from ballbal.control.design import DesignError, design_experiment
     from ballbal.designs import check_design_matches, load_design
-    from ballbal.vision.ball_model import colour_model_path, load_colour_model
+    from ballbal.vision.ball_model import load_colour_model
     from ballbal.vision.calib_file import load_calibration, load_stereo_rig
 
     if rig not in RIGS:
@@ -152,69 +160,45 @@ def load_inputs(experiment_path: Path | None, design_path: Path | None,
         if calibration.resolve() == VIRTUAL_RIG_CALIBRATION.resolve() or "virtual rig" in command:
             raise UserError(f"{calibration}: this is the virtual rig's calibration; the real rig "
                             f"needs --calibration from `ballbal calibrate system`")
-    colour_file = colour_model_path(BALLS_DIR / f"{experiment.ball.name}.yaml")
-    if not colour_file.is_file():
-        raise UserError(f"{colour_file}: no colour model for the ball {experiment.ball.name!r}; "
-                        f"run `ballbal train-ball` first")
+    colour_file = colour_model_file(experiment, colour_model_path)
     return RunInputs(experiment, Path(experiment_path) if experiment_path else None, design,
                      Path(design_path) if design_path else None, calibration, cameras,
-                     load_colour_model(colour_file))
+                     load_colour_model(colour_file), colour_file)
 
 
-class _CameraPairReader:
-    """The real rig's two camera sources as a frame reader: a thread pairs their frames by
-    timestamp and keeps the newest pair; ``read(timeout)`` waits for one not read yet."""
+def colour_model_file(experiment: Any, option: Path | None = None) -> Path:
+    """The ball's colour model file: ``option`` (``--colour-model``), else the experiment's
+    ``vision.colour_model`` (relative to the experiment file), else ``balls/<ball>.colour.yaml``
+    beside the ball preset; a file that is not there is a one-line UserError."""
+    from ballbal.config import BALLS_DIR
+    from ballbal.vision.ball_model import colour_model_path
 
-    def __init__(self, left: Any, right: Any, tolerance: float,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        from ballbal.vision.sources import StereoPairer
-
-        self._sources, self._clock = (left, right), clock
-        self._pairer = StereoPairer(tolerance)
-        self._newest: Any = None
-        self._ready = threading.Condition()
-        self._thread = threading.Thread(target=self._run, name="cameras", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        from ballbal.vision.sources import stereo_pairs
-
-        request_priority(None, realtime=priority.READER)  # beside the loop thread
-        for pair in stereo_pairs(*self._sources, self._pairer):
-            frame = _PairFrame(pair.left, pair.right, pair.timestamp, self._clock())
-            with self._ready:
-                self._newest = frame
-                self._ready.notify()
-
-    def read(self, timeout: float | None) -> Any:
-        with self._ready:
-            if self._newest is None:
-                self._ready.wait(timeout)
-            frame, self._newest = self._newest, None
-        return frame
-
-    def latest(self) -> Any:
-        return None  # read() already hands out the newest pair
-
-    def close(self) -> None:
-        for source in self._sources:
-            source.close()
+    if option is not None:
+        path, where = Path(option), "--colour-model"
+    elif experiment.vision.colour_model is not None:
+        base = Path(experiment.source).parent if experiment.source != "<defaults>" else Path()
+        path, where = base / experiment.vision.colour_model, f"{experiment.source}: vision.colour_model"
+    else:
+        path = colour_model_path(BALLS_DIR / f"{experiment.ball.name}.yaml")
+        if not path.is_file():
+            raise UserError(f"{path}: no colour model for the ball {experiment.ball.name!r}; run "
+                            f"`ballbal train-ball` first, or name one with vision.colour_model "
+                            f"or --colour-model")
+        return path
+    if not path.is_file():
+        raise UserError(f"{where}: {path}: no such file; a colour model from `ballbal "
+                        f"train-ball` is needed")
+    return path
 
 
-@dataclasses.dataclass(frozen=True)
-class _PairFrame:
-    left: Any
-    right: Any
-    capture_time: float
-    publish_time: float
+def _open_cameras(left: str, right: str, tolerance: float, period: float) -> Any:
+    """The real rig's two camera sources (a recording plays at one frame per controller step
+    where it gives no capture times) as the loop's frame reader; it starts reading (a
+    recording playing) when the loop first asks for a frame."""
+    from ballbal.rig.camera_pairs import StereoCameraReader
+    from ballbal.vision.sources import open_stereo_sources
 
-
-def _open_camera(spec: str) -> Any:
-    from ballbal.vision.sources import ImageFolderSource, VideoCaptureSource
-
-    if Path(spec).is_dir():
-        return ImageFolderSource(spec)
-    return VideoCaptureSource(int(spec) if spec.isdigit() else spec)
+    return StereoCameraReader(*open_stereo_sources(left, right, 1.0 / period), tolerance, period)
 
 
 @dataclasses.dataclass
@@ -231,7 +215,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                 duration: float | None = None, out: Path = Path("runs"),
                 design_path: Path | None = None, calibration_path: Path | None = None,
                 krc_address: str | None = None, camera_left: str | None = None,
-                camera_right: str | None = None, confirm: bool = False,
+                camera_right: str | None = None, colour_model: Path | None = None,
+                confirm: bool = False,
                 shadow: bool = False, status: bool = True, figures: bool = True,
                 on_step: Callable[[Any], None] | None = None,
                 on_rig_ready: Callable[[Any], None] | None = None) -> RunOutcome:
@@ -257,24 +242,30 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                             "(or run --shadow: the robot stays in monitor mode)")
         if not krc_address:
             raise UserError("--rig real needs --krc-address (the KRC's IP address)")
-    inputs = load_inputs(experiment_path, design_path, calibration_path, rig)
+    inputs = load_inputs(experiment_path, design_path, calibration_path, rig, colour_model)
     experiment = inputs.experiment
     settings = experiment.rig
+    virtual_settings = _virtual_settings(experiment) if rig == "virtual" else None
+    duration = experiment.simulation.duration if duration is None else duration
+    if not duration > 0:
+        raise UserError(f"--duration: {duration} s; must be > 0")
     if rig == "real":
         camera_left = camera_left or settings.cameras.left
         camera_right = camera_right or settings.cameras.right
         if not (camera_left and camera_right):
             raise UserError("--rig real needs --camera-left and --camera-right (or rig.cameras)")
-    virtual_settings = _virtual_settings(experiment) if rig == "virtual" else None
-    duration = experiment.simulation.duration if duration is None else duration
-    if not duration > 0:
-        raise UserError(f"--duration: {duration} s; must be > 0")
-    warm_up(experiment, inputs.design.sample_time)  # compile before anything runs in real time
+        cameras = _open_cameras(camera_left, camera_right, settings.cameras.pair_tolerance,
+                                inputs.design.sample_time)
+    with ExitStack() as opened:  # the cameras, closed if the run ends before it starts
+        if rig == "real":
+            opened.callback(cameras.close)
+        warm_up(experiment, inputs.design.sample_time)  # compile before anything runs in real time
+        opened.pop_all()
     import cv2
 
     cv2.setNumThreads(1)  # a thread pool per call costs more than it gains on small regions
     files = {"experiment": inputs.experiment_path, "calibration": inputs.calibration_path,
-             "design": inputs.design_path}
+             "design": inputs.design_path, "colour_model": inputs.colour_model_path}
     run_dir = RunDirectory(out, experiment.name, {k: v for k, v in files.items() if v})
     if inputs.experiment_path is None:  # the embedded default, resolved
         from ballbal.config import dump_experiment
@@ -288,6 +279,9 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     stop_requested = threading.Event()
     result = None
     with ExitStack() as stack:
+        if rig == "real":
+            reader = cameras
+            stack.callback(reader.close)
         try:
             client = FriProcess((host, port), (krc_address or fri.krc_host, fri.krc_port),
                                 settings.limits, ramp_time=fri.ramp_time)
@@ -314,14 +308,12 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                         settings=dataclasses.asdict(virtual_settings))
             if on_rig_ready is not None:
                 on_rig_ready(handle)
-        else:
-            reader = _CameraPairReader(_open_camera(camera_left), _open_camera(camera_right),
-                                       settings.cameras.pair_tolerance)
-            stack.callback(reader.close)
         if not client.wait_for(lambda f: True, fri.command_timeout):
             raise UserError(f"no FRI packet from the KRC within {fri.command_timeout:g} s")
         vision = Vision(*inputs.cameras, inputs.colour_model, experiment.ball.radius)
         first = reader.read(2.0)
+        if rig == "real":  # a recording waits while the loop is set up
+            reader.pause()
         seen = None
         if first is not None:  # the first calls of the vision stage are slow: not in the loop
             seen = vision.see(first, None)[2].p_world  # the whole image, then its region of
@@ -360,8 +352,14 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         gc.freeze()   # of it would stop the loop for tens of milliseconds
         stack.callback(gc.unfreeze)
         try:
+            recording_ended = lambda: getattr(reader, "ended", False)  # noqa: E731
+            if rig == "real":
+                reader.resume()
             result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
-                           status=line, should_stop=stop_requested.is_set, on_step=on_step)
+                           status=line, on_step=on_step,
+                           should_stop=lambda: stop_requested.is_set() or recording_ended())
+            if result.reason == "stop requested" and not stop_requested.is_set():
+                result.reason = "the cameras' recording ended"
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -372,7 +370,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                           "reason": result.reason if result else "error",
                           "counts": loop.counts,
                           "fri": dataclasses.asdict(stats) if stats is not None else None,
-                          "rig": _rig_status(handle) if rig == "virtual" else None})
+                          "rig": _rig_status(handle) if rig == "virtual" else None,
+                          "cameras": getattr(reader, "counts", None)})
     report = analyze.report_run(run_dir.path, figures=figures)
     return RunOutcome(run_dir.path, result.reason, result.stopped_cleanly, report)
 

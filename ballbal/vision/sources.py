@@ -98,30 +98,61 @@ class Playback:
     The first capture time asked for anchors the recording's clock at the moment it is asked
     (``origin``: (monotonic s, recorded s)); every later time keeps its distance from it, so
     two cameras of one recording that share a playback stay in step whatever their reads cost.
-    ``clock`` and ``sleep`` are injected (tests drive time).
+    :meth:`pause` holds the recording (no frame becomes due) until :meth:`resume`, which moves
+    the origin on by the pause. ``clock`` and ``sleep`` are injected (tests drive time).
     """
+
+    #: s between looks at a paused recording.
+    PAUSE_POLL = 0.005
 
     def __init__(self, clock: Clock = time.monotonic, sleep: Sleep = time.sleep) -> None:
         self._clock, self._sleep = clock, sleep
         self._lock = threading.Lock()
         self.origin: tuple[float, float] | None = None
+        self._paused_at: float | None = None
 
     def capture_time(self, recorded: float) -> float:
         """The monotonic time, s, of the recorded capture time ``recorded`` (s)."""
+        return self._due(recorded)[0]
+
+    def _due(self, recorded: float) -> tuple[float, bool]:
+        """(capture time on the monotonic clock, whether a pause holds it): a pause holds the
+        frames due after it began; one due before keeps its time, however late it is read."""
         with self._lock:
             if self.origin is None:
                 self.origin = (self._clock(), float(recorded))
             start, zero = self.origin
-        return start + (float(recorded) - zero)
+            due = start + (float(recorded) - zero)
+            return due, self._paused_at is not None and due > self._paused_at
 
     def wait(self, recorded: float) -> float:
         """Wait until the frame captured at ``recorded`` is due (at once if it is already);
         returns its capture time on the monotonic clock."""
-        due = self.capture_time(recorded)
-        delay = due - self._clock()
-        if delay > 0:
+        while True:
+            due, held = self._due(recorded)
+            if held:
+                self._sleep(self.PAUSE_POLL)
+                continue
+            delay = due - self._clock()
+            if delay <= 0:
+                return due
             self._sleep(delay)
-        return due
+
+    def pause(self) -> None:
+        """Hold the recording: frames not yet due wait for :meth:`resume`."""
+        with self._lock:
+            if self._paused_at is None:
+                self._paused_at = self._clock()
+
+    def resume(self) -> None:
+        """Go on where the recording was paused (the origin moves on by the pause)."""
+        with self._lock:
+            if self._paused_at is None:
+                return
+            if self.origin is not None:
+                start, zero = self.origin
+                self.origin = (start + self._clock() - self._paused_at, zero)
+            self._paused_at = None
 
 
 class DeviceClock:
@@ -165,7 +196,7 @@ class VideoCaptureSource(FrameSource):
             raise UserError(f"{kind} {self.spec!r}: cannot be opened (is it connected / does the "
                             "file exist / does this OpenCV build support it?)")
         is_file = isinstance(self.spec, str) and Path(self.spec).is_file()
-        self._playback = (playback or Playback(clock, sleep)) if is_file else None
+        self.playback = (playback or Playback(clock, sleep)) if is_file else None
         self._device_clock = DeviceClock()
 
     def read(self) -> Frame | None:
@@ -174,8 +205,8 @@ class VideoCaptureSource(FrameSource):
             return None
         read_at = self._clock()
         stamp_s = self._capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
-        if self._playback is not None:
-            return self._frame(image, self._playback.wait(stamp_s))
+        if self.playback is not None:
+            return self._frame(image, self.playback.wait(stamp_s))
         if stamp_s > 0:
             return self._frame(image, self._device_clock.capture_time(stamp_s, read_at))
         return self._frame(image, read_at)

@@ -350,3 +350,29 @@ def test_a_silent_camera_leaves_at_most_max_waiting_frames():
     for k in range(10):
         assert pairer.add_left(_frame(0.02 * k, k)) == []
     assert len(pairer.left) == 4 and pairer.unpaired_left == 6
+
+
+def test_a_paused_recording_holds_only_the_frames_not_yet_due(tmp_path):
+    fake = FakeTime()
+    source = src.ImageFolderSource(_folder(tmp_path, 4), clock=fake.clock, sleep=fake.sleep)
+    playback = source.playback
+    assert source.read().timestamp == 100.0
+    fake.now += 0.03  # frame 1 (due at 100.02) is waiting when the pause begins
+    playback.pause()
+
+    resumed = []
+
+    def sleep(seconds):  # the recording is resumed after a second of pause
+        fake.sleep(seconds)
+        if fake.now >= 101.03 and not resumed:
+            resumed.append(fake.now)
+            playback.resume()
+
+    playback._sleep = sleep
+    assert source.read().timestamp == pytest.approx(100.02)  # captured before the pause
+    assert resumed == []
+    frame = source.read()
+    paused = resumed[0] - 100.03
+    assert paused >= 1.0 and frame.timestamp == pytest.approx(100.04 + paused)  # held
+    assert fake.now == pytest.approx(frame.timestamp)
+    assert source.read().timestamp == pytest.approx(100.06 + paused)
