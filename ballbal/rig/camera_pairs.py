@@ -111,11 +111,15 @@ class StereoCameraReader:
         self._ready.notify_all()
 
     def read(self, timeout: float | None) -> StereoFrame | None:
-        """The oldest pair not read yet, waiting up to ``timeout`` s (None: forever); None on
-        timeout or when the sources have ended."""
+        """The oldest pair not read yet, waiting up to ``timeout`` s for one; None on timeout
+        (also once the sources have ended: the loop steps at the frame timeout, as without
+        cameras). ``timeout=None`` waits until a pair comes or the sources end."""
         self.start()
         with self._ready:
-            self._ready.wait_for(lambda: self._pairs or self._running == 0, timeout)
+            if timeout is None:
+                self._ready.wait_for(lambda: self._pairs or self._running == 0)
+            else:
+                self._ready.wait_for(lambda: bool(self._pairs), timeout)
             return self._pairs.popleft() if self._pairs else None
 
     def latest(self) -> StereoFrame | None:

@@ -180,7 +180,7 @@ def test_reader_threads_pair_by_capture_time_and_number_the_frames():
     left, right = Scripted(range(8), 0.0), Scripted([0, 1, 2, 4, 5, 6, 7], 0.0005)
     reader = StereoCameraReader(left, right, 0.005, PERIOD, clock=lambda: 99.0, keep=16)
     frames = []
-    while (frame := reader.read(5.0)) is not None:
+    while (frame := reader.read(None)) is not None:
         frames.append(frame)
     assert reader.ended
     assert [f.index for f in frames] == [0, 1, 2, 4, 5, 6, 7]
