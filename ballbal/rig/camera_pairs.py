@@ -38,15 +38,16 @@ class StereoCameraReader:
     left, right : :class:`~ballbal.vision.sources.FrameSource` objects; the reader closes them.
     tolerance : s within which a left and a right frame are one pair.
     period : s between the cameras' frames (1 / frame rate).
-    clock : monotonic clock for the publish time and the timeouts.
+    clock : monotonic clock for the publish time.
     keep : pairs kept for ``read``; older ones are dropped (counted in ``skipped``).
-    start : start reading at once; else at the first :meth:`read` or :meth:`latest` (a
-        recording then starts playing when the loop first asks for a frame).
+
+    Reading starts at the first :meth:`read` or :meth:`latest` (a recording starts playing when
+    the loop first asks for a frame). A source's error (an unreadable image of a recording) ends
+    its reading and is raised by the next :meth:`read`.
     """
 
     def __init__(self, left: Any, right: Any, tolerance: float, period: float,
-                 clock: Callable[[], float] = time.monotonic, keep: int = 8,
-                 start: bool = False) -> None:
+                 clock: Callable[[], float] = time.monotonic, keep: int = 8) -> None:
         self._sources, self._clock, self.period = (left, right), clock, float(period)
         self.pairer = StereoPairer(tolerance)
         self._pairs: deque[StereoFrame] = deque()
@@ -56,11 +57,10 @@ class StereoCameraReader:
         self._running = 0
         self._started = False
         self._stop = threading.Event()
+        self._error: Exception | None = None
         self.skipped = 0
         self._threads = [threading.Thread(target=self._run, args=(side,), daemon=True,
                                           name=f"camera-{side}") for side in ("left", "right")]
-        if start:
-            self.start()
 
     def start(self) -> None:
         """Start the two reading threads (once)."""
@@ -90,6 +90,8 @@ class StereoCameraReader:
                 with self._ready:
                     for pair in add(frame):
                         self._publish(pair)
+        except Exception as error:  # handed to the loop by read()
+            self._error = error
         finally:
             with self._ready:
                 self._running -= 1
@@ -115,6 +117,8 @@ class StereoCameraReader:
         (also once the sources have ended: the loop steps at the frame timeout, as without
         cameras). ``timeout=None`` waits until a pair comes or the sources end."""
         self.start()
+        if self._error is not None:
+            raise self._error
         with self._ready:
             if timeout is None:
                 self._ready.wait_for(lambda: self._pairs or self._running == 0)
@@ -157,6 +161,7 @@ class StereoCameraReader:
     def close(self) -> None:
         """Stop reading and close both sources."""
         self._stop.set()
+        self.resume()  # a paused recording would hold its reading thread
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(timeout=1.0)

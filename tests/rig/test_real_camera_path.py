@@ -22,13 +22,17 @@ import time
 import cv2
 import numpy as np
 import pytest
+import typer
 import yaml
+from typer.testing import CliRunner
 
+from ballbal import cli_rig
 from ballbal.config import BALLS_DIR, load_experiment
 from ballbal.errors import UserError
 from ballbal.model.ball import ball_world_position
 from ballbal.rig.camera_pairs import StereoCameraReader
 from ballbal.rig.log import read_events, read_journal
+from ballbal.rig import run as rig_run
 from ballbal.rig.run import colour_model_file, execute_run
 from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.virtual import home_pose
@@ -189,6 +193,24 @@ def test_reader_threads_pair_by_capture_time_and_number_the_frames():
     assert reader.counts["unpaired_left"] == 1 and reader.counts["paired"] == 7
 
 
+def test_an_unreadable_image_of_a_recording_reaches_the_loop(tmp_path):
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        for k in range(3):
+            cv2.imwrite(str(tmp_path / side / f"{k}.bmp"), np.zeros((4, 4), np.uint8))
+    (tmp_path / "right" / "1.bmp").write_text("not pixels")
+    fake = FakeTime()
+    reader = StereoCameraReader(*sources.open_stereo_sources(
+        str(tmp_path / "left"), str(tmp_path / "right"), clock=fake.clock, sleep=fake.advance),
+        0.005, PERIOD)
+    frames = []
+    with pytest.raises(UserError, match=r"right/1.bmp: not a readable image"):
+        while True:  # a read gives a pair, None once the sources have ended, or the error
+            frames.append(reader.read(None))
+    reader.close()
+    assert all(f is None or f.index == 0 for f in frames)  # at most pair 0 came before it
+
+
 def test_colour_model_from_the_option_the_experiment_or_the_ball(recording, tmp_path):
     experiment = load_experiment(recording["root"] / "experiment.yaml")
     assert colour_model_file(experiment) == recording["root"] / "ball.colour.yaml"
@@ -208,18 +230,42 @@ def test_colour_model_from_the_option_the_experiment_or_the_ball(recording, tmp_
         BALLS_DIR / "basketball.colour.yaml"
 
 
+def _cli():
+    app = typer.Typer(pretty_exceptions_enable=False)
+    cli_rig.register(app)
+    app.command("noop")(lambda: None)  # a second command keeps typer from flattening the app
+    return app
+
+
+def test_the_colour_model_option_is_passed_on(recording, monkeypatch, tmp_path):
+    seen = {}
+
+    def fake(experiment, **kwargs):
+        seen.update(kwargs)
+        return rig_run.RunOutcome(tmp_path, "the cameras' recording ended", True, {})
+
+    monkeypatch.setattr(rig_run, "execute_run", fake)
+    model = recording["root"] / "ball.colour.yaml"
+    result = CliRunner().invoke(_cli(), ["run", "--rig", "real", "--shadow",
+                                         "--colour-model", str(model)])
+    assert result.exit_code == 0, result.output
+    assert seen["colour_model"] == model
+
+
 def test_two_folders_of_different_lengths_end_the_run_before_it_starts(recording, tmp_path):
     short = tmp_path / "short"
     short.mkdir()
     for path in sorted((recording["root"] / "right").glob("*.bmp"))[:50]:
         (short / path.name).write_bytes(path.read_bytes())
-    with pytest.raises(UserError, match=r"has 120 images, .* has 50") as caught:
-        execute_run(recording["root"] / "experiment.yaml", rig="real", shadow=True,
-                    krc_address="127.0.0.1", camera_left=str(recording["root"] / "left"),
-                    camera_right=str(short), out=tmp_path / "runs",
-                    calibration_path=recording["root"] / "calibration.yaml",
-                    status=False, figures=False)
-    assert "\n" not in str(caught.value)
+    result = CliRunner().invoke(_cli(), [
+        "run", str(recording["root"] / "experiment.yaml"), "--rig", "real", "--shadow",
+        "--krc-address", "127.0.0.1", "--camera-left", str(recording["root"] / "left"),
+        "--camera-right", str(short), "--calibration", str(recording["root"] / "calibration.yaml"),
+        "--out", str(tmp_path / "runs"), "--no-status", "--no-figures"])
+    assert result.exit_code == 1, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "has 120 images" in lines[0] and "has 50" in lines[0], lines
+    assert not (tmp_path / "runs").exists()  # refused before anything started
 
 
 _KRC = """
