@@ -228,6 +228,11 @@ def test_colour_model_from_the_option_the_experiment_or_the_ball(recording, tmp_
     (tmp_path / "f.yaml").write_text("name: f\n")
     assert colour_model_file(load_experiment(tmp_path / "f.yaml")) == \
         BALLS_DIR / "basketball.colour.yaml"
+    for text, message in (("vision: {colour_model: ''}", "vision.colour_model: must be a file"),
+                          ("vision: {colour: a.yaml}", "vision.colour: unknown key")):
+        (tmp_path / "g.yaml").write_text(f"name: g\n{text}\n")
+        with pytest.raises(UserError, match=message):
+            load_experiment(tmp_path / "g.yaml")
 
 
 def _cli():
