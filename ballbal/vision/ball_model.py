@@ -24,6 +24,7 @@ import numpy as np
 import yaml
 
 from ballbal.errors import ConfigError
+from ballbal.yaml_files import read_yaml
 
 FORMAT = "ballbal-colour-model"
 VERSION = 1
@@ -262,12 +263,7 @@ def _number_array(path, data, key, shape) -> np.ndarray:
 
 def load_colour_model(path: Path) -> ColourModel:
     """Read a colour model file; any problem is a one-line :class:`ConfigError`."""
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except OSError as error:
-        raise ConfigError(path, "", f"cannot read: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise ConfigError(path, "", f"not valid YAML ({str(error).splitlines()[0]})") from None
+    data = read_yaml(path)
     if not isinstance(data, dict):
         raise ConfigError(path, "", "must be a mapping of keys")
     unknown = sorted(set(data) - _KEYS)

@@ -108,7 +108,8 @@ def test_shipped_basketball_model_loads():
         (lambda t: "\n".join(line for line in t.splitlines() if "min_intensity" not in line),
          r"min_intensity_dn: missing"),
         (lambda t: t.replace("mean_rg:\n-", "mean_rg:\n- x\n-"), r"mean_rg: must be"),
-        (lambda t: "[1, 2", r"not valid YAML"),
+        (lambda t: "[1, 2", r"YAML syntax error at line 1"),
+        (lambda t: t + t.splitlines()[-1] + "\n", r"duplicate key"),
         (lambda t: "- 1\n", r"must be a mapping"),
     ],
 )
