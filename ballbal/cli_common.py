@@ -35,9 +35,31 @@ def report_user_errors(command: Callable[P, T]) -> Callable[P, T]:
     return wrapper
 
 
+def experiment_file(value: Path | None) -> Path | None:
+    """An experiment argument: the file given, else the shipped experiment it names
+    (:func:`ballbal.packaged.find_experiment`); neither is a usage error."""
+    if value is None:
+        return None
+    from ballbal.packaged import find_experiment, shipped_experiments
+
+    found = find_experiment(value)
+    if found.is_dir():
+        raise typer.BadParameter(f"{value} is a directory, expected an experiment file")
+    if not found.exists():
+        names = ", ".join(name.removesuffix(".yaml") for name in shipped_experiments())
+        raise typer.BadParameter(f"file {str(value)!r} does not exist, nor is it a shipped "
+                                 f"experiment ({names})")
+    return found
+
+
+def experiment_argument(help_text: str) -> Any:
+    """The ``typer.Argument`` of an experiment file (see :func:`experiment_file`)."""
+    return typer.Argument(callback=experiment_file, help=help_text)
+
+
 #: The optional experiment argument of ``design``, ``simulate`` and ``run``.
-ExperimentArgument = Annotated[Optional[Path], typer.Argument(
-    exists=True, dir_okay=False, help="Experiment YAML (default: the embedded default).")]
+ExperimentArgument = Annotated[Optional[Path], experiment_argument(
+    "Experiment YAML, or a shipped experiment's name (default: the embedded default).")]
 
 #: The ball preset of the embedded default experiment.
 BallOption = Annotated[Optional[str], typer.Option(help="Ball preset for the default experiment.")]

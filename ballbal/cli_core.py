@@ -18,8 +18,10 @@ def load_experiment_or_default(experiment: Path | None, ball: str | None, demo: 
     if experiment is not None:
         if ball is not None:
             raise UserError("give an experiment file or --ball, not both")
+        from ballbal.packaged import find_experiment
         from ballbal.yaml_files import read_yaml
 
+        experiment = find_experiment(experiment)
         data = read_yaml(experiment)  # a hostile file is refused before the model is imported
         from ballbal.config import experiment_from_mapping
 

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ballbal.cli_common import report_user_errors
+from ballbal.cli_common import experiment_argument, report_user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -17,8 +17,8 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @report_user_errors
     def run(
-        experiment: Annotated[Optional[Path], typer.Argument(
-            exists=True, dir_okay=False, help="Experiment YAML (default: the basketball).")] = None,
+        experiment: Annotated[Optional[Path], experiment_argument(
+            "Experiment YAML, or a shipped experiment's name (default: the basketball).")] = None,
         rig: Annotated[str, typer.Option(help="virtual (starts the virtual rig) or real.")] = "virtual",
         duration: Annotated[Optional[float], typer.Option(
             help="Run this long, s (default: the experiment's simulation.duration).")] = None,

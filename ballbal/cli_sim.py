@@ -9,6 +9,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ballbal.cli_common import (BallOption, ExperimentArgument, check_out_directory,
+                                experiment_argument,
                                 report_user_errors)
 from ballbal.cli_core import load_experiment_or_default
 
@@ -221,7 +222,8 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @report_user_errors
     def batch(
-        experiment: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="Experiment YAML.")],
+        experiment: Annotated[Path, experiment_argument(
+            "Experiment YAML, or a shipped experiment's name.")],
         runs: Annotated[int, typer.Option(min=1, max=100000, help="Number of runs (seeds).")] = 100,
         workers: Annotated[int, typer.Option(min=1, max=64, help="Worker threads (one per core is best).")] = 2,
         out: Annotated[Optional[Path], typer.Option(help="Also write DIR/<name>-batch/batch.json.")] = None,

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ballbal.cli_common import report_user_errors
+from ballbal.cli_common import experiment_argument, report_user_errors
 from ballbal.errors import UserError
 
 
@@ -18,9 +18,9 @@ def register(app: typer.Typer) -> None:
     @app.command("virtual-rig")
     @report_user_errors
     def virtual_rig(
-        experiment: Annotated[Optional[Path], typer.Argument(
-            exists=True, dir_okay=False,
-            help="Experiment YAML (ball, plate, robot poles); default: the basketball.")] = None,
+        experiment: Annotated[Optional[Path], experiment_argument(
+            "Experiment YAML (ball, plate, robot poles), or a shipped experiment's name; "
+            "default: the basketball.")] = None,
         fri_port: Annotated[int, typer.Option(help="UDP port the KRC binds (0: any free).")] = 49939,
         client_port: Annotated[int, typer.Option(help="FRI client's UDP port on 127.0.0.1.")] = 49938,
         camera_link: Annotated[Optional[str], typer.Option(

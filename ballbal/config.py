@@ -58,13 +58,12 @@ from ballbal.experiment_sections import (ControllerSettings, DelaySettings,  # n
                                          SimulationSettings, TrajectorySection,
                                          VisionSection)
 from ballbal.model.state import state_names
+from ballbal.packaged import (BALLS_DIR, EXPERIMENTS_DIR, ball_presets,  # noqa: F401
+                              find_ball_preset, find_experiment)
 from ballbal.rig.settings import RigSettings
 from ballbal.sim.metrics import MetricsSpec
 from ballbal.yaml_files import read_yaml
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-BALLS_DIR = REPO_ROOT / "balls"
-EXPERIMENTS_DIR = REPO_ROOT / "experiments"
 
 _TRAJECTORY_KINDS: dict[str, type] = {
     "step": traj.StepSpec,
@@ -166,17 +165,13 @@ def _spec_to_dict(spec: Any) -> dict[str, Any]:
     return {"kind": kind, **_plain(dataclasses.asdict(spec))}
 
 
-def ball_presets() -> list[str]:
-    """Names of the ball presets shipped in ``balls/``."""
-    return sorted(p.stem for p in BALLS_DIR.glob("*.yaml") if "." not in p.stem)
-
-
 def load_ball(spec: Any, file: str = "<defaults>", path: str = "ball") -> BallParams:
     """A ball from a preset name or an inline mapping {name?, radius, mass, inertia}."""
     if isinstance(spec, str):
-        preset = BALLS_DIR / f"{spec}.yaml"
-        if not preset.is_file():
-            raise ConfigError(file, path, f"no ball preset {spec!r}; presets: {', '.join(ball_presets())}")
+        preset = find_ball_preset(spec)
+        if preset is None:
+            raise ConfigError(file, path, f"no ball preset {spec!r}; presets: "
+                                          f"{', '.join(ball_presets())} (./balls/ or shipped)")
         data = read_yaml(preset)
         if isinstance(data, dict):
             data = {"name": spec, **data}
@@ -394,8 +389,10 @@ def _check_disturbances(experiment: Experiment, file: str) -> None:
 
 
 def load_experiment(path: str | Path) -> Experiment:
-    """Read and validate an experiment YAML file."""
-    return experiment_from_mapping(read_yaml(Path(path)), str(path))
+    """Read and validate an experiment YAML file (``path``, or the shipped experiment it
+    names: :func:`ballbal.packaged.find_experiment`)."""
+    path = find_experiment(path)
+    return experiment_from_mapping(read_yaml(path), str(path))
 
 
 def default_experiment(ball: str = "basketball", **sections: Any) -> Experiment:

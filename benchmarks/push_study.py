@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ballbal.config import experiment_from_mapping
+from ballbal.config import experiment_from_mapping, find_experiment
 from ballbal.sim.closed_loop import simulate
 from ballbal.sim.output import event_responses_of
 
@@ -92,7 +92,7 @@ def main() -> None:
     parser.add_argument("--ball", default=None, help="a ball preset instead of the file's")
     parser.add_argument("--out", default=".")
     args = parser.parse_args()
-    base = yaml.safe_load(Path(args.experiment).read_text())
+    base = yaml.safe_load(find_experiment(args.experiment).read_text())
     base.pop("disturbances", None)
     if args.ball:
         base["ball"] = args.ball

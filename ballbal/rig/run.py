@@ -136,7 +136,7 @@ def load_inputs(experiment_path: Path | None, design_path: Path | None,
     """Load and cross-check experiment, design, calibration and colour model (UserError); the
     colour model is ``colour_model_path`` (``--colour-model``) if given, else see
     :func:`colour_model_file`."""
-    from ballbal.config import default_experiment, load_experiment
+    from ballbal.config import default_experiment, find_experiment, load_experiment
     from ballbal.control.design import DesignError, design_experiment
     from ballbal.designs import check_design_matches, load_design
     from ballbal.vision.ball_model import load_colour_model
@@ -144,6 +144,8 @@ def load_inputs(experiment_path: Path | None, design_path: Path | None,
 
     if rig not in RIGS:
         raise UserError(f"--rig: {rig!r}; allowed: {', '.join(RIGS)}")
+    if experiment_path:
+        experiment_path = find_experiment(experiment_path)
     experiment = load_experiment(experiment_path) if experiment_path else default_experiment()
     if design_path is not None:
         design = load_design(design_path)
@@ -170,7 +172,7 @@ def colour_model_file(experiment: Any, option: Path | None = None) -> Path:
     """The ball's colour model file: ``option`` (``--colour-model``), else the experiment's
     ``vision.colour_model`` (relative to the experiment file), else ``balls/<ball>.colour.yaml``
     beside the ball preset; a file that is not there is a one-line UserError."""
-    from ballbal.config import BALLS_DIR
+    from ballbal.packaged import BALLS_DIR, find_ball_preset
     from ballbal.vision.ball_model import colour_model_path
 
     if option is not None:
@@ -179,7 +181,8 @@ def colour_model_file(experiment: Any, option: Path | None = None) -> Path:
         base = Path(experiment.source).parent if experiment.source != "<defaults>" else Path()
         path, where = base / experiment.vision.colour_model, f"{experiment.source}: vision.colour_model"
     else:
-        path = colour_model_path(BALLS_DIR / f"{experiment.ball.name}.yaml")
+        preset = find_ball_preset(experiment.ball.name)
+        path = colour_model_path(preset or BALLS_DIR / f"{experiment.ball.name}.yaml")
         if not path.is_file():
             raise UserError(f"{path}: no colour model for the ball {experiment.ball.name!r}; run "
                             f"`ballbal train-ball` first, or name one with vision.colour_model "

@@ -20,15 +20,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from ballbal.config_schema import build
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION  # noqa: F401  (the virtual rig's cameras)
 from ballbal.rig.supervisor import SupervisorSettings
 from ballbal.robot.limits import CartesianLimits
-
-#: The calibration that ships for the virtual rig.
-VIRTUAL_RIG_CALIBRATION = Path(__file__).resolve().parents[2] / "calib" / "virtual-rig.yaml"
 
 
 def _positive(name: str, value: float) -> None:

@@ -27,13 +27,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ballbal.config import REPO_ROOT, Experiment
+from ballbal.config import Experiment
 from ballbal.errors import UserError
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION as VIRTUAL_CALIBRATION
 from ballbal.rig.virtual import VirtualRig, VirtualRigSettings
 from ballbal.vision.calib_file import load_stereo_rig
 
-#: The shipped calibration of the virtual cameras.
-VIRTUAL_CALIBRATION = REPO_ROOT / "calib" / "virtual-rig.yaml"
 READY = "virtual rig ready"
 LOOPBACK = "127.0.0.1"
 

@@ -11,6 +11,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from ballbal.errors import ConfigError
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
 from ballbal.vision.calib_file import (
     FORMAT_VERSION, Calibration, calibration_to_dict, load_calibration, save_calibration,
     write_virtual_rig_calibration,
@@ -146,15 +147,15 @@ def test_unreadable_and_invalid_files(tmp_path):
 
 
 def test_shipped_virtual_rig_file_matches_the_virtual_cameras():
-    """``calib/virtual-rig.yaml`` is the exact virtual rig; regenerate it after changing the rig:
+    """``ballbal/data/calib/virtual-rig.yaml`` is the exact virtual rig; regenerate it after changing the rig:
     ``python -c "from ballbal.vision.render import default_virtual_stereo_rig as r;
     from ballbal.vision.calib_file import write_virtual_rig_calibration as w;
-    w('calib/virtual-rig.yaml', *r())"``."""
+    w('ballbal/data/calib/virtual-rig.yaml', *r())"``."""
     from pathlib import Path
 
     from ballbal.vision.render import default_virtual_stereo_rig
 
-    shipped = load_calibration(Path(__file__).parents[2] / "calib" / "virtual-rig.yaml")
+    shipped = load_calibration(VIRTUAL_RIG_CALIBRATION)
     assert shipped.world_frame == "robot"
     for got, want in zip(shipped.stereo_pair(), default_virtual_stereo_rig()):
         np.testing.assert_allclose(got.camera_matrix, want.camera_matrix, rtol=0, atol=1e-12)
