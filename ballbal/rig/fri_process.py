@@ -55,7 +55,7 @@ RING = 8192
 _TARGET_SEQ, _TARGET = 0, slice(1, 6)
 _REQUEST_START, _REQUEST_STOP, _STOP = 6, 7, 8
 _FB_SEQ, _FB_TIME, _FB_STATE, _FB_QUALITY, _FB_POWER, _FB_COMMANDING = 10, 11, 12, 13, 14, 15
-_FB_STATUS, _FB_FAULT, _FB_VALID = 16, 17, 18
+_FB_STATUS, _FB_FAULT, _FB_VALID, _FB_ROBOT = 16, 17, 18, 19  # robot: control * 65536 + error
 _FB_MSR, _FB_SENT, _START_FRAME = slice(20, 32), slice(32, 44), slice(44, 56)
 _START_VALID, _REALTIME, _COUNT = 56, 57, 58
 _CONTROL_WORDS = 64
@@ -119,7 +119,7 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
     c = block.control
     try:
         transport = UdpTransport(local, peer=peer)
-    except OSError as error:
+    except (OSError, ValueError) as error:
         conn.send(("error", str(error)))
         return
     conn.send(("port", transport.local_address[1]))
@@ -165,6 +165,7 @@ def _publish(c: np.ndarray, feedback: Feedback | None, start_frame: Any, realtim
     c[_FB_TIME], c[_FB_STATE], c[_FB_QUALITY] = feedback.time, feedback.state, feedback.quality
     c[_FB_POWER], c[_FB_COMMANDING] = feedback.power, float(feedback.commanding)
     c[_FB_STATUS], c[_FB_FAULT] = feedback.krl_status, feedback.fault
+    c[_FB_ROBOT] = feedback.control * 65536 + feedback.drive_error
     c[_FB_MSR], c[_FB_SENT] = feedback.msr_frame.ravel(), feedback.sent_frame.ravel()
     c[_FB_VALID] = 1.0
     c[_FB_SEQ] += 1
@@ -230,10 +231,12 @@ class FriProcess:
             return None
         words = _read_consistent(c, _FB_SEQ, slice(_FB_TIME, _FB_SENT.stop))
         get = lambda index: words[index - _FB_TIME]  # noqa: E731
+        control, drive_error = divmod(int(get(_FB_ROBOT)), 65536)
         msr = words[_FB_MSR.start - _FB_TIME:_FB_MSR.stop - _FB_TIME].reshape(3, 4)
         sent = words[_FB_SENT.start - _FB_TIME:_FB_SENT.stop - _FB_TIME].reshape(3, 4)
         return Feedback(time=float(get(_FB_TIME)), state=fp.FriState(int(get(_FB_STATE))),
                         quality=fp.FriQuality(int(get(_FB_QUALITY))), power=int(get(_FB_POWER)),
+                        control=control, drive_error=drive_error,
                         msr_frame=msr, msr_pose=lim.pose_from_frame(msr), sent_frame=sent,
                         commanding=bool(get(_FB_COMMANDING)), krl_status=int(get(_FB_STATUS)),
                         fault=int(get(_FB_FAULT)))

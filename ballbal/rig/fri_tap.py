@@ -40,7 +40,8 @@ class FriTap:
 
     Parameters
     ----------
-    transport : the FRI client's transport (``recv``, ``drain``, ``send``).
+    transport : the FRI client's transport (``recv_from``, ``drain``, ``send_to``, ``pin``,
+        ``admit``; ``recv`` and ``send`` too).
     clock : the loop's monotonic clock, s.
     size : answers kept in the ring (8192: 16 s at 2 ms); the loop drains it every frame.
     ring, count : the (size, 15) float64 ring and the (1,) int64 counter to write into.
@@ -67,11 +68,21 @@ class FriTap:
         """Answers recorded so far."""
         return int(self.count[0])
 
-    def recv(self, timeout: float | None) -> bytes | None:
-        data = self.transport.recv(timeout)
-        if data is not None:
+    def recv_from(self, timeout: float | None) -> Any:
+        got = self.transport.recv_from(timeout)
+        if got is not None:
             self._stamp()
-        return data
+        return got
+
+    def recv(self, timeout: float | None) -> bytes | None:
+        got = self.recv_from(timeout)
+        return None if got is None else got[0]
+
+    def pin(self, address: tuple[str, int]) -> None:
+        self.transport.pin(address)
+
+    def admit(self, source: tuple[str, int]) -> bool:
+        return self.transport.admit(source)
 
     def drain(self) -> Any:
         queued = self.transport.drain()
@@ -98,7 +109,12 @@ class FriTap:
         return self.transport.send_errors
 
     def send(self, data: bytes | bytearray | memoryview) -> bool:
-        ok = self.transport.send(data)
+        return self._record(data, self.transport.send(data))
+
+    def send_to(self, data: bytes | bytearray | memoryview, destination: tuple[str, int]) -> bool:
+        return self._record(data, self.transport.send_to(data, destination))
+
+    def _record(self, data: bytes | bytearray | memoryview, ok: bool) -> bool:
         row = self.ring[int(self.count[0]) % self.size]
         row[SEND] = self._clock()
         row[RECV] = self._received

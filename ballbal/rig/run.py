@@ -38,7 +38,7 @@ import numpy as np
 from ballbal.errors import UserError
 from ballbal.rig import priority
 from ballbal.robot.realtime import is_realtime, raised_priority, request_priority
-from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION, check_krc_address
 from ballbal.rig.supervisor import State
 
 RIGS = ("virtual", "real")
@@ -257,6 +257,10 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                             "(or run --shadow: the robot stays in monitor mode)")
         if not krc_address:
             raise UserError("--rig real needs --krc-address (the KRC's IP address)")
+        check_krc_address(krc_address)
+    elif krc_address is not None:
+        raise UserError("--krc-address: only with --rig real (the virtual rig's KRC is on "
+                        "127.0.0.1)")
     inputs = load_inputs(experiment_path, design_path, calibration_path, rig)
     experiment = inputs.experiment
     settings = experiment.rig
@@ -338,10 +342,13 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         else:
             client.request_command_mode()
             stack.callback(_leave_command_mode, client)
-            if not client.wait_for(lambda f: f.commanding and client.start_frame is not None,
-                                   fri.command_timeout):
+            if not client.wait_for(lambda f: f.refusal is not None or (
+                    f.commanding and client.start_frame is not None), fri.command_timeout):
                 raise UserError(f"the KRC did not enter command mode within "
                                 f"{fri.command_timeout:g} s (FRI quality must be PERFECT)")
+            refusal = client.feedback().refusal
+            if refusal is not None:
+                raise UserError(f"command mode refused: {refusal}")
             events.note(time.monotonic(), "command mode", start_frame=client.start_frame)
         if rig == "virtual":  # the ball's pushes and placements count from now
             try:

@@ -18,12 +18,14 @@ client's defaults.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ballbal.config_schema import build
+from ballbal.errors import UserError
 from ballbal.rig.supervisor import SupervisorSettings
 from ballbal.robot.limits import CartesianLimits
 
@@ -36,9 +38,28 @@ def _positive(name: str, value: float) -> None:
         raise ValueError(f"{name}: must be a positive number, got {value!r}")
 
 
-def _port(name: str, value: int) -> None:
-    if not 0 <= value <= 65535:
-        raise ValueError(f"{name}: a UDP port is 0..65535, got {value!r}")
+def _port(name: str, value: int, lowest: int = 0) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lowest <= value <= 65535:
+        raise ValueError(f"{name}: {value!r} is not a UDP port; allowed: a whole number "
+                         f"{lowest}..65535")
+
+
+def ipv4_address_problem(value: object) -> str | None:
+    """What is wrong with ``value`` as the IPv4 address of an FRI end, or None if nothing:
+    ``"<value> is not an IPv4 address; allowed: ..."``."""
+    try:
+        if isinstance(ipaddress.ip_address(value), ipaddress.IPv4Address):
+            return None
+    except ValueError:
+        pass
+    return (f"{value!r} is not an IPv4 address; allowed: four numbers 0..255 separated by "
+            "dots, e.g. 192.168.0.20")
+
+
+def _ipv4(name: str, value: object) -> None:
+    problem = ipv4_address_problem(value)
+    if problem:
+        raise ValueError(f"{name}: {problem}")
 
 
 @dataclass(frozen=True)
@@ -47,9 +68,11 @@ class FriSettings:
 
     Attributes
     ----------
-    client_host, client_port : the PC's address and UDP port (the KRC sends to it).
-    krc_host : the KRC's address (datagrams from any other host are dropped).
-    krc_port : the KRC's UDP port, or None to accept any port of ``krc_host``.
+    client_host, client_port : the PC's IPv4 address and UDP port (the KRC sends to it; port
+        0: any free one).
+    krc_host : the KRC's IPv4 address (datagrams from any other host are dropped).
+    krc_port : the KRC's UDP port, or None: the port of the first valid packet from
+        ``krc_host`` (pinned: other ports are dropped from then on).
     ramp_time : s over which the velocity bound ramps up after entering command mode.
     command_timeout : s to wait for the KRC to enter command mode.
     """
@@ -62,9 +85,11 @@ class FriSettings:
     command_timeout: float = 5.0
 
     def __post_init__(self) -> None:
+        _ipv4("client_host", self.client_host)
         _port("client_port", self.client_port)
+        _ipv4("krc_host", self.krc_host)
         if self.krc_port is not None:
-            _port("krc_port", self.krc_port)
+            _port("krc_port", self.krc_port, lowest=1)  # the port the KRC sends from
         _positive("ramp_time", self.ramp_time)
         _positive("command_timeout", self.command_timeout)
 
@@ -143,6 +168,15 @@ class RigSettings:
             raise ValueError(f"home_pose: must be 5 finite numbers, got {self.home_pose!r}")
         if self.home_pose is not None and (self.home_pose[3] or self.home_pose[4]):
             raise ValueError("home_pose: the home pose is level (alpha_x = alpha_y = 0)")
+
+
+def check_krc_address(value: str) -> str:
+    """``--krc-address`` (it overrides ``rig.fri.krc_host``): ``value`` if it is an IPv4
+    address, else a one-line UserError naming the option and what is allowed."""
+    problem = ipv4_address_problem(value)
+    if problem:
+        raise UserError(f"--krc-address: {problem}")
+    return value
 
 
 def rig_settings_from_mapping(data: Any, file: str = "<defaults>", path: str = "rig"

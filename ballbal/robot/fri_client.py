@@ -9,9 +9,15 @@ Per measurement packet the session
 
 * validates it (a bad datagram is counted by field and not answered: there is no counter to
   reflect);
-* answers with ``reflSeqCount`` = the packet's ``sendSeqCount``, from one preallocated buffer;
-* outside command mode, or with the drives off, mirrors ``msr.cmdCartPos`` into ``cartPos``
-  (no jump when the KRC switches to CMD);
+* answers with ``reflSeqCount`` = the packet's ``sendSeqCount``, from one preallocated buffer,
+  with the command flags of the strategy the packet reports (:func:`answer_flags`);
+* reads the robot's state (``robot.error``, ``robot.power``, ``robot.control``): with a drive
+  error, the drives off, or a strategy other than Cartesian impedance it never commands, and
+  a command-mode request is refused (counted by reason, the KRL request switched to STOP; the
+  reason is :attr:`~ballbal.robot.fri_records.Feedback.refusal`);
+* outside command mode, or refusing it, mirrors ``msr.cmdCartPos`` into ``cartPos`` and
+  ``msr.cmdJntPos + msr.cmdJntPosFriOffset`` into ``jntPos`` (no jump when the KRC switches
+  to CMD);
 * on entering command mode starts from that commanded pose, fixes the start frame (the centre
   of the workspace box) at the first entry, and ramps the velocity bound from 0 to 1 over
   ``ramp_time``;
@@ -42,20 +48,46 @@ import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.fri_records import ClientConfig, Feedback, Statistics, p50_p99_max
+from ballbal.robot.fri_records import (REFUSALS, ClientConfig, Feedback, Statistics,
+                                       command_refusal, p50_p99_max)
 from ballbal.robot.krl_handshake import KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KrlRequest
 
 
 _U16 = struct.Struct("<H")
 _STATE_QUALITY = struct.Struct("<2H")
+_ROBOT = struct.Struct("<3H")  # robot.power, robot.control, robot.error
 _QUALITY_NAMES = tuple(q.name for q in fp.FriQuality)
 _F32 = struct.Struct("<f")
 _O = fp.OFFSET
 _MIRROR = slice(_O["data.cmd_cart_pos"], _O["data.cmd_cart_pos"] + 48)
 _CART = slice(fp.CMD_OFFSET["cmd.cart_pos"], fp.CMD_OFFSET["cmd.cart_pos"] + 48)
 _REQUEST = fp.CMD_OFFSET["krl.int_data"] + 4 * KRL_REQUEST_INDEX
+_FLAGS = fp.CMD_OFFSET["cmd.cmd_flags"]
+_JNT_CMD, _JNT_OFFSET = _O["data.cmd_jnt_pos"], _O["data.cmd_jnt_pos_fri_offset"]
 _VIOLATION_NAMES = [v for v in lim.Violation if v]
 _VIOLATION_BITS = [(int(v), v.name) for v in _VIOLATION_NAMES]
+
+
+def answer_flags(control: int) -> fp.CmdFlag:
+    """``cmd.cmdFlags`` for the strategy ``robot.control`` reports (fri-protocol.md 7.4): the
+    full set from monitor mode on, constant into command mode.
+
+    Cartesian impedance, the strategy ballbal commands: CARTPOS | TCPFT | CARTSTIFF |
+    CARTDAMP (``addTcpFT`` zero, the stiffness and damping of :class:`ClientConfig`). The
+    others are only mirrored, never commanded: POSITION -> JNTPOS; JNT_IMP -> JNTPOS | JNTTRQ
+    (the mirrored posture, zero torque; its stiffness and damping are left to KRL's
+    ``$stiffness``, as ballbal has no joint stiffness of its own to set); OTHER or an unknown
+    value -> none."""
+    if control == fp.FriControl.CART_IMP:
+        return fp.CmdFlag.CARTPOS | fp.CmdFlag.TCPFT | fp.CmdFlag.CARTSTIFF | fp.CmdFlag.CARTDAMP
+    if control == fp.FriControl.POSITION:
+        return fp.CmdFlag.JNTPOS
+    if control == fp.FriControl.JNT_IMP:
+        return fp.CmdFlag.JNTPOS | fp.CmdFlag.JNTTRQ
+    return fp.CmdFlag(0)
+
+
+_FLAGS_BY_CONTROL = {int(c): int(answer_flags(c)) for c in fp.FriControl}
 
 
 class FriSession:
@@ -73,11 +105,12 @@ class FriSession:
         self._clock = clock
         self._lock = threading.Lock()
         self._out = fp.PacketBuffer(fp.CMD_DTYPE)
-        self._out.view("cmd.cmd_flags")[0] = (fp.CmdFlag.CARTPOS | fp.CmdFlag.CARTSTIFF
-                                              | fp.CmdFlag.CARTDAMP)
+        self._out.view("cmd.cmd_flags")[0] = answer_flags(fp.FriControl.CART_IMP)
         self._out.view("cmd.cart_stiffness")[:] = config.cart_stiffness
         self._out.view("cmd.cart_damping")[:] = config.cart_damping
         self._cart = self._out.view("cmd.cart_pos")
+        self._jnt = self._out.view("cmd.jnt_pos")
+        self.sample_time = 0.0  # desiredCmdSampleTime of the latest valid packet, s
         self._send_seq = 0
         self._last_seq: int | None = None
         self._request = KrlRequest.STOP
@@ -107,10 +140,12 @@ class FriSession:
         self._n_wakeup = 0
         self._counts = dict.fromkeys(
             ("received", "answered", "rejected", "missed_sequence", "stale", "late",
-             "rejected_targets", "entries", "refused", "lost", "held_up", "held_up_stale"), 0)
+             "rejected_targets", "entries", "refused", "lost", "held_up", "held_up_stale",
+             "late_answers", "lost_while_busy"), 0)
         self._rejected_by_field: dict[str, int] = {}
         self._shaped = dict.fromkeys((v.name for v in _VIOLATION_NAMES), 0)
         self._quality = dict.fromkeys((q.name for q in fp.FriQuality), 0)
+        self._refusals = dict.fromkeys(REFUSALS, 0)
 
     # ---- controller side (any thread) -------------------------------------------------------
     def set_target_pose(self, pose: np.ndarray) -> bool:
@@ -180,6 +215,13 @@ class FriSession:
         """Count valid measurement packets skipped because a newer one was queued."""
         self._counts["stale"] += n
 
+    def record_lateness(self, late: bool, lost_while_busy: int) -> None:
+        """Count an answer sent more than a cycle after its packet arrived (``late``) and the
+        packets lost (late or skipped) while the FRI thread was busy on the CPU for more than
+        a cycle (called by the thread that owns the socket)."""
+        self._counts["late_answers"] += int(late)
+        self._counts["lost_while_busy"] += lost_while_busy
+
     # ---- FRI side (one thread) ---------------------------------------------------------------
     def screen(self, data: bytes) -> bool:
         """Count a datagram as received; True if it is a valid measurement packet, else count
@@ -214,19 +256,29 @@ class FriSession:
             counts["missed_sequence"] += (seq - self._last_seq - 1) % fp.SEQ_MODULUS
         self._last_seq = seq
         self._quality[_QUALITY_NAMES[quality]] += 1
-        power = _U16.unpack_from(data, _O["robot.power"])[0]
-        if state == fp.FriState.CMD and power != 0:
+        self.sample_time = period
+        power, control, error = _ROBOT.unpack_from(data, _O["robot.power"])
+        flags = _FLAGS_BY_CONTROL.get(control, 0)
+        struct.pack_into("<I", self._out.data, _FLAGS, flags)
+        refusal = command_refusal(power, control, error)[0]
+        if state == fp.FriState.CMD and refusal is None:
             if not self._commanding:
                 self._enter(data, period, now)
             elif not self._refused:
                 self._command_step(now)
         else:
-            if self._commanding and state != fp.FriState.CMD:
+            if self._request == KrlRequest.START and refusal is not None:
+                self._refusals[refusal] += 1
+                self._request = KrlRequest.STOP
+            elif self._commanding and state != fp.FriState.CMD:
                 if self._request == KrlRequest.START:
                     counts["lost"] += 1
                     self._request = KrlRequest.STOP
             self._commanding = False
             self._out.data[_CART] = data[_MIRROR]
+            if flags & fp.CmdFlag.JNTPOS:
+                np.add(np.frombuffer(data, "<f4", fp.N_JOINTS, _JNT_CMD),
+                       np.frombuffer(data, "<f4", fp.N_JOINTS, _JNT_OFFSET), out=self._jnt)
         struct.pack_into("<i", self._out.data, _REQUEST, self._request)
         self._send_seq += 1
         self._out.write_header(self._send_seq, seq)
@@ -304,10 +356,11 @@ class FriSession:
         if data is None:
             return None
         state, quality = struct.unpack_from("<2H", data, _O["intf.state"])
+        power, control, error = _ROBOT.unpack_from(data, _O["robot.power"])
         fault, status = struct.unpack_from("<2i", data, _O["krl.int_data"] + 4 * KRL_FAULT_INDEX)
         msr = np.frombuffer(data, "<f4", 12, _O["data.msr_cart_pos"]).reshape(3, 4).astype(float)
         return Feedback(time=stamp, state=fp.FriState(state), quality=fp.FriQuality(quality),
-                        power=_U16.unpack_from(data, _O["robot.power"])[0],
+                        power=power, control=control, drive_error=error,
                         msr_frame=msr, msr_pose=lim.pose_from_frame(msr),
                         sent_frame=sent.view("<f4").reshape(3, 4).astype(float),
                         commanding=commanding, krl_status=status, fault=fault)
@@ -342,7 +395,8 @@ class FriSession:
             quality_seen=dict(self._quality), turnaround_p50=p50, turnaround_p99=p99,
             turnaround_max=worst, krc_answer_rate=rate, krc_miss_counter=misses,
             wakeup_p50=wake50, wakeup_p99=wake99, wakeup_max=wake_max, held_up=c["held_up"],
-            held_up_stale=c["held_up_stale"])
+            held_up_stale=c["held_up_stale"], late_answers=c["late_answers"],
+            lost_while_busy=c["lost_while_busy"], command_refusals=dict(self._refusals))
 
 
 def _rotvec(w: np.ndarray) -> np.ndarray:

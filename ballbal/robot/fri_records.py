@@ -6,14 +6,18 @@ link's statistics (frozen records, SI units). The session itself is
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
 
-__all__ = ["ClientConfig", "Feedback", "Statistics", "p50_p99_max"]
+__all__ = ["ClientConfig", "Feedback", "REFUSALS", "Statistics", "command_refusal",
+           "p50_p99_max"]
+
+#: Why the client refuses command mode (the keys of ``Statistics.command_refusals``).
+REFUSALS = ("drive_error", "power_off", "strategy")
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,8 @@ class Feedback:
     Attributes
     ----------
     time : host clock at receipt, s. state, quality, power : as on the wire.
+    control : ``robot.control``, the KRC's control strategy (:class:`~fri_protocol.FriControl`
+        values; another number is passed on as is). drive_error : ``robot.error`` bits.
     msr_frame : (3, 4) measured TCP frame, m. msr_pose : (5,) its plate pose.
     sent_frame : (3, 4) the ``cartPos`` last sent. commanding : the last answer commanded.
     krl_status, fault : the KRL handshake slots.
@@ -72,12 +78,41 @@ class Feedback:
     state: fp.FriState
     quality: fp.FriQuality
     power: int
+    control: int
+    drive_error: int
     msr_frame: np.ndarray
     msr_pose: np.ndarray
     sent_frame: np.ndarray
     commanding: bool
     krl_status: int
     fault: int
+
+    @property
+    def refusal(self) -> str | None:
+        """Why the client will not command the robot as it reports itself, or None (see
+        :func:`command_refusal`)."""
+        return command_refusal(self.power, self.control, self.drive_error)[1]
+
+
+def command_refusal(power: int, control: int, drive_error: int) -> tuple[str | None, str | None]:
+    """(reason, message) why command mode is refused for a robot reporting ``power``,
+    ``control`` and ``drive_error`` (``robot.*`` of a measurement packet), or (None, None).
+
+    ballbal commands Cartesian poses only, so it refuses a drive error (the drives brake), the
+    drives off, or any strategy but Cartesian impedance (``robot.control`` 2, KRL
+    ``$stiffness.strategy = 20``). The reasons are :data:`REFUSALS`."""
+    if drive_error:
+        return "drive_error", (f"the KRC reports drive error 0x{drive_error:04x} (robot.error): "
+                               "clear it on the KRC and switch the drives on")
+    if not power:
+        return "power_off", "the drives are off (robot.power = 0): switch them on at the KRC"
+    if control != fp.FriControl.CART_IMP:
+        name = (fp.FriControl(control).name if control in fp.FriControl._value2member_map_
+                else "unknown")
+        return "strategy", (f"the KRC runs the {name} control strategy (robot.control = "
+                            f"{control}); ballbal commands Cartesian impedance only "
+                            "(robot.control = 2, $stiffness.strategy = 20)")
+    return None, None
 
 
 @dataclass(frozen=True)
@@ -94,7 +129,18 @@ class Statistics:
     (each one an answer the KRC misses because the thread was not running, not because an
     answer took long to compute). ``realtime``: the FRI thread runs at the SCHED_FIFO
     priority it asked for (set by :class:`~ballbal.robot.fri_thread.FriClient`; False for a
-    bare session)."""
+    bare session).
+
+    ``dropped_foreign``: datagrams from any address but the KRC's, dropped unanswered (the
+    KRC's address and port are pinned at its first valid packet unless configured).
+    ``late_answers``: answers sent more than a cycle (``desiredCmdSampleTime``) after their
+    packet reached the socket (the KRC counts them missed); ``lost_while_busy``: of those and
+    of the stale packets, the ones for which the FRI thread was on the CPU for more than a
+    cycle since its previous answer -- sifting datagrams (a flood of foreign ones) and
+    answering, not held up by the host; the others are the host's stalls.
+    ``command_refusals``: the times command mode was asked for and refused, by reason
+    (:data:`REFUSALS`: a drive error, the drives off, a strategy other than Cartesian
+    impedance); the KRL request is switched to STOP then."""
 
     received: int
     answered: int
@@ -122,6 +168,9 @@ class Statistics:
     dropped_foreign: int = 0
     send_errors: int = 0
     realtime: bool = False
+    late_answers: int = 0
+    lost_while_busy: int = 0
+    command_refusals: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REFUSALS, 0))
 
 
 def p50_p99_max(values: np.ndarray) -> tuple[float, float, float]:

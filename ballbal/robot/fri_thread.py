@@ -4,6 +4,12 @@ The session (:class:`~ballbal.robot.fri_client.FriSession`) is pure protocol log
 is its I/O: a thread of its own, paced by the KRC (block on receive, answer at once, repeat),
 real-time where permitted (:mod:`ballbal.robot.realtime`), with the receive -> send and the
 arrival -> receive times it measures handed to the session's statistics.
+
+Who is answered: the source of the very packet answered, taken with it from the transport
+(fri-protocol.md section 7.1). The KRC's address and port are pinned at its first valid packet
+unless the port was configured; from then on the transport drops every other source unread
+beyond its address and counts it (``dropped_foreign``), and a datagram queued behind the
+KRC's packet, valid or not, never takes its answer.
 """
 
 from __future__ import annotations
@@ -29,8 +35,9 @@ class FriClient:
     """Runs a :class:`FriSession` on a transport in a thread of its own (named ``"fri"``).
 
     The thread blocks on receive, answers the newest valid queued measurement at once (older
-    valid ones are counted as stale, so received = answered + rejected + stale) and records the
-    receive -> send time. What keeps the answer within its cycle on a busy host
+    valid ones are counted as stale, so received = answered + rejected + stale) to the source
+    it came from, and records the receive -> send time; :meth:`answer_pending` is one such
+    cycle, for a caller that runs it itself. What keeps the answer within its cycle on a busy host
     (:mod:`ballbal.robot.realtime`):
 
     * the thread asks for SCHED_FIFO ``realtime_priority``; if refused it logs one line and
@@ -47,7 +54,8 @@ class FriClient:
 
     Parameters
     ----------
-    transport : a ``UdpTransport`` (bound, peer set) or a ``MemoryTransport``.
+    transport : a ``UdpTransport`` (bound, peer set) or a ``MemoryTransport`` (``recv_from``,
+        ``drain``, ``send_to``, ``pin``, ``admit``, ``peer``).
     config : session parameters.
     clock : host clock, s.
     switch_interval : seconds for ``sys.setswitchinterval`` while running, or None to leave it.
@@ -69,6 +77,9 @@ class FriClient:
         self._thread: threading.Thread | None = None
         self.realtime = False
         self.error: Exception | None = None
+        self.krc: tuple[str, int] | None = None  # the KRC's address once pinned
+        self._held = False
+        self._cpu_at_answer: float | None = None  # the answering thread's CPU time, s
 
     def start(self) -> FriClient:
         """Start the FRI thread."""
@@ -89,35 +100,60 @@ class FriClient:
             self.error = error       # stop answering (the KRC brakes and drops to MON)
 
     def _serve(self) -> None:
-        session, transport, clock = self.session, self.transport, self._clock
-        received_ago = getattr(transport, "received_ago", lambda: None)
-        held_up_after, held = session.config.held_up_after, False
         while not self._stop.is_set():
-            data = transport.recv(0.05)
-            if data is None:
+            self.answer_pending(0.05)
+
+    def answer_pending(self, timeout: float | None) -> bool:
+        """One cycle: wait up to ``timeout`` s for datagrams, answer the newest valid
+        measurement packet of the KRC among those queued; True if an answer was sent.
+
+        A valid packet from another port of the KRC's host before the KRC is pinned, or any
+        datagram whose source the pinned filter refuses, is counted as foreign and dropped;
+        invalid ones are counted by field (``rejected``). Neither delays the answer beyond the
+        time to read it."""
+        session, transport, clock = self.session, self.transport, self._clock
+        first = transport.recv_from(timeout)
+        if first is None:
+            self._cpu_at_answer = None  # idle: the next answer is not late for being busy
+            return False
+        t0, cpu0 = clock(), time.thread_time()
+        woken = transport.received_ago()  # the first packet's age: the wake-up delay
+        queued = transport.drain()
+        batch = [first, *queued] if queued else [first]
+        valid = []
+        for data, source in batch:
+            if self.krc is not None and source != self.krc:
+                transport.admit(source)  # refused (and counted) since the pin below
                 continue
-            t0, cpu0 = clock(), time.thread_time()
-            woken = received_ago()  # the oldest queued packet's age: the wake-up delay
-            queued = transport.drain()
-            stale = 0
-            if queued:  # answer the newest valid packet; older valid ones are stale
-                valid = [d for d in (data, *queued) if session.screen(d)]
-                if not valid:
-                    continue
-                stale = len(valid) - 1
-                session.count_stale(stale)
-                answer = session.receive(valid[-1], t0, screened=True)
-            else:
-                answer = session.receive(data, t0)
-            if woken is not None:
-                session.record_wakeup(woken, stale, held)
-            held = False
-            if answer is not None:
-                transport.send(answer)
-                spent = clock() - t0
-                session.record_turnaround(spent)
-                # off the CPU for most of it: the host (or a lock) held the thread up
-                held = spent - (time.thread_time() - cpu0) > held_up_after
+            if session.screen(data):
+                if self.krc is None:
+                    self.krc = (source[0], int(source[1]))
+                    transport.pin(self.krc)
+                valid.append((data, source))
+        stale = len(valid) - 1 if valid else 0
+        if stale:
+            session.count_stale(stale)
+        if woken is not None:
+            session.record_wakeup(woken, stale, self._held)
+        self._held = False
+        if not valid:
+            return False
+        data, source = valid[-1]
+        answer = session.receive(data, t0, screened=True)
+        transport.send_to(answer, source)  # the source of this very packet: the KRC
+        now, cpu = clock(), time.thread_time()
+        spent = now - t0
+        session.record_turnaround(spent)
+        # off the CPU for most of it: the host (or a lock) held the thread up
+        self._held = spent - (cpu - cpu0) > session.config.held_up_after
+        period = session.sample_time
+        late = woken is not None and woken + spent > period
+        # on the CPU for over a cycle since the previous answer: sifting and answering
+        busy = self._cpu_at_answer is not None and cpu - self._cpu_at_answer > period
+        self._cpu_at_answer = cpu
+        if late or stale:
+            session.record_lateness(late, (int(late) + stale) if busy else 0)
+        return True
 
     @property
     def running(self) -> bool:

@@ -27,6 +27,9 @@ What it does, per cycle (our design; KUKA's internals are not public):
   from the measured pose (else LIMIT). A single missing answer holds the last command;
   ``max_consecutive_misses`` in a row or UNACCEPTABLE quality is a QUALITY fault. A fault
   brakes (rate and acceleration zeroed, the KRL pose set to where the plate is) and goes to MON;
+* the robot's state in ``robot.*`` (drives on, Cartesian impedance, no drive error unless
+  :meth:`KrcSimulator.set_robot` says otherwise); a drive error switches the drives off, and
+  with the drives off no command is applied (the plate holds);
 * the plate follows the commanded pose through the thesis' inner loop
   (``model/robot.py``: ``inner_loop_matrices``), discretised exactly (zero-order hold);
   ``msrCartPos`` is the plate frame plus Gaussian noise (``noise_std``, < 0.1 mm) from a
@@ -184,6 +187,27 @@ class KrcSimulator:
         v("robot.temperature")[:] = 35.0
         v("data.mass_matrix")[:] = np.eye(fp.N_JOINTS)
 
+    def set_robot(self, power: int | None = None, control: int | None = None,
+                  drive_error: int | None = None) -> None:
+        """Set what the KRC reports in ``robot.*`` from the next packet on (None: unchanged):
+        ``power`` drive power bits (0: off), ``control`` the strategy
+        (:class:`~ballbal.robot.fri_protocol.FriControl` or any u16), ``drive_error`` bits
+        (non-zero also switches the drives off)."""
+        v = self._out.view
+        if power is not None:
+            v("robot.power")[0] = power
+        if control is not None:
+            v("robot.control")[0] = control
+        if drive_error is not None:
+            v("robot.error")[0] = drive_error
+            if drive_error:
+                v("robot.power")[0] = 0
+
+    @property
+    def drives_on(self) -> bool:
+        """``robot.power`` is non-zero."""
+        return bool(self._out.view("robot.power")[0])
+
     @property
     def plate(self) -> PlateState:
         """The plate's true pose, rate and acceleration (each (5,)) after the last tick."""
@@ -317,8 +341,8 @@ class KrcSimulator:
             return
         self._cycles_held += 1
         answer, self._answer = self._answer, None
-        if answer is None:
-            return  # hold the last command across a missing answer
+        if answer is None or not self.drives_on:
+            return  # hold the last command across a missing answer, or with the drives off
         flags = struct.unpack_from("<I", answer, _O["cmd.cmd_flags"])[0]
         if flags & fp.CmdFlag.CARTPOS:
             frame = np.frombuffer(answer, "<f4", 12, _CART).reshape(3, 4).astype(float)

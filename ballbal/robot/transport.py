@@ -2,21 +2,27 @@
 
 Both have the same small interface, used by the client (PC side) and the simulated KRC:
 
-* ``recv(timeout) -> bytes | None``: the next datagram accepted from the peer, ``None`` on
-  timeout. Datagrams from any other address are dropped and counted in ``dropped_foreign``.
-* ``send(data)``: one datagram to the peer. With ``reply_to_sender=True`` (the PC side, as every
-  FRI client does) it goes to the source address of the last accepted datagram; otherwise to the
-  configured peer address.
-* ``drain() -> list[bytes]``: the datagrams already queued, without waiting.
-* ``received_ago() -> float | None``: how long ago (s) the datagram ``recv`` returned last
+* ``recv_from(timeout) -> (bytes, source) | None``: the next datagram the peer filter admits,
+  with the address it came from; ``None`` on timeout. Datagrams from any other address are
+  dropped and counted in ``dropped_foreign``. ``recv(timeout)``: the same without the source.
+* ``send_to(data, destination)``: one datagram to ``destination``: the PC answers the source of
+  the very packet it answers (fri-protocol.md section 7.1), taken with that packet from
+  ``recv_from``, never a source remembered from an earlier datagram. ``send(data)``: one datagram
+  to the peer (its port configured, or pinned).
+* ``pin(address)``: from now on admit only ``address``: the client pins the KRC's address and
+  port at the first valid measurement packet when the port was left open.
+* ``admit(source) -> bool``: the peer filter itself (a refused source is counted as foreign),
+  for datagrams already received before a ``pin``.
+* ``drain() -> list[(bytes, source)]``: the datagrams already queued, without waiting.
+* ``received_ago() -> float | None``: how long ago (s) the datagram ``recv_from`` returned last
   arrived at the socket, from the kernel's receive timestamp (Linux ``SO_TIMESTAMPNS``); None
   where the kernel gives none. The simulated KRC books an answer at its arrival, not at the
   moment its own thread got round to reading it: a KRC thread held up for a while must not
   turn answers that came in time into late ones.
 
-The peer filter: a peer given as ``(host, port)`` accepts only that address; ``(host, None)``
-accepts any port of that host (the KRC's own port is configured on the KRC, so the PC may not
-know it).
+The peer filter: a peer given as ``(host, port)`` admits only that address; ``(host, None)``
+admits any port of that host until a ``pin`` (the KRC's own port is configured on the KRC, so
+the PC may not know it).
 """
 
 from __future__ import annotations
@@ -38,23 +44,65 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswit
 _TIMESPEC = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec
 
 Address = tuple[str, int]
+Datagram = tuple[bytes, Address]
 
 
 class _Endpoint:
-    """What both transports share: ``drain`` on top of their ``recv``."""
+    """What both transports share: the peer filter, ``recv``, ``drain`` and ``send`` on top of
+    their ``recv_from`` and ``send_to``."""
 
-    def recv(self, timeout: float | None) -> bytes | None:
+    def __init__(self, peer_host: str, peer_port: int | None) -> None:
+        self._peer_host = peer_host
+        self._peer_port = peer_port
+        self.dropped_foreign = 0
+        self.send_errors = 0
+
+    @property
+    def peer(self) -> tuple[str, int | None]:
+        """(host, port or None) admitted; port None: any port of the host."""
+        return self._peer_host, self._peer_port
+
+    def admit(self, source: Address) -> bool:
+        """True if the peer filter admits ``source``; else count it as foreign."""
+        if source[0] == self._peer_host and self._peer_port in (None, source[1]):
+            return True
+        self.dropped_foreign += 1
+        return False
+
+    def pin(self, address: Address) -> None:
+        """Admit only ``address`` from now on (it must pass the filter as it stands)."""
+        if not (address[0] == self._peer_host and self._peer_port in (None, address[1])):
+            raise ValueError(f"cannot pin {address}: the peer is {self.peer}")
+        self._peer_port = int(address[1])
+
+    def recv_from(self, timeout: float | None) -> Datagram | None:
         raise NotImplementedError
 
-    def drain(self) -> list[bytes]:
-        """The datagrams from the peer already queued, oldest first, without waiting."""
+    def send_to(self, data: bytes | bytearray | memoryview, destination: Address) -> bool:
+        raise NotImplementedError
+
+    def recv(self, timeout: float | None) -> bytes | None:
+        """The next admitted datagram without its source, or None after ``timeout`` s."""
+        got = self.recv_from(timeout)
+        return None if got is None else got[0]
+
+    def send(self, data: bytes | bytearray | memoryview) -> bool:
+        """One datagram to the peer; False (and counted) while its port is not known."""
+        if self._peer_port is None:
+            self.send_errors += 1
+            return False
+        return self.send_to(data, (self._peer_host, self._peer_port))
+
+    def drain(self) -> list[Datagram]:
+        """The admitted datagrams already queued, oldest first, with their sources, without
+        waiting."""
         queued = []
-        while (data := self.recv(0.0)) is not None:
-            queued.append(data)
+        while (got := self.recv_from(0.0)) is not None:
+            queued.append(got)
         return queued
 
     def received_ago(self) -> float | None:
-        """s since the last datagram ``recv`` returned arrived; None: not known here."""
+        """s since the last datagram ``recv_from`` returned arrived; None: not known here."""
         return None
 
 
@@ -64,10 +112,11 @@ class UdpTransport(_Endpoint):
     Parameters
     ----------
     local : (host, port) to bind; port 0 picks a free port (see ``local_address``).
-    peer : (host, port or None) the only address datagrams are accepted from; port ``None``
-        accepts any port of the host. Needs a port unless ``reply_to_sender``.
-    reply_to_sender : send to the source of the last accepted datagram (PC side) instead of
-        ``peer``.
+    peer : (host, port or None) the only address datagrams are admitted from; port ``None``
+        admits any port of the host (until :meth:`pin`). Needs a port unless
+        ``reply_to_sender``.
+    reply_to_sender : the PC side: the peer's port may be left open, answers go to each
+        datagram's source (:meth:`send_to`). False: the KRC side, :meth:`send` to ``peer``.
     """
 
     def __init__(self, local: Address = (DEFAULT_HOST, DEFAULT_PORT),
@@ -75,11 +124,11 @@ class UdpTransport(_Endpoint):
                  reply_to_sender: bool = True) -> None:
         if not reply_to_sender and peer[1] is None:
             raise ValueError("a transport that does not reply to the sender needs a peer port")
-        self._peer_host = socket.gethostbyname(peer[0])
-        self._peer_port = peer[1]
-        self._reply_to_sender = reply_to_sender
-        self._destination: Address | None = None if reply_to_sender else (self._peer_host,
-                                                                          int(peer[1]))
+        try:
+            host = socket.gethostbyname(peer[0])
+        except (OSError, UnicodeError) as error:
+            raise ValueError(f"peer host {peer[0]!r}: not a host address ({error})") from None
+        super().__init__(host, None if peer[1] is None else int(peer[1]))
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.bind(local)
@@ -99,24 +148,16 @@ class UdpTransport(_Endpoint):
             except OSError:
                 pass
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
-        self.dropped_foreign = 0
-        self.send_errors = 0
 
     @property
     def local_address(self) -> Address:
         """(host, port) actually bound."""
         return self._socket.getsockname()
 
-    def _accept(self, address: Address) -> bool:
-        if address[0] == self._peer_host and self._peer_port in (None, address[1]):
-            if self._reply_to_sender:
-                self._destination = address
-            return True
-        self.dropped_foreign += 1
-        return False
-
-    def recv(self, timeout: float | None) -> bytes | None:
-        """Next datagram from the peer, or ``None`` after ``timeout`` seconds (``None``: block).
+    def recv_from(self, timeout: float | None) -> Datagram | None:
+        """Next admitted datagram and its source, or ``None`` after ``timeout`` seconds
+        (``None``: block). Foreign datagrams queued ahead are dropped on the way, without
+        waiting.
 
         Waits with ``select`` (microsecond resolution; socket timeouts round up to whole ms).
         """
@@ -124,10 +165,10 @@ class UdpTransport(_Endpoint):
         while True:
             try:
                 if self._stamped:
-                    size, ancillary, _, address = self._socket.recvmsg_into(
+                    size, ancillary, _, source = self._socket.recvmsg_into(
                         (self._buffer,), self._ancillary)
                 else:
-                    size, address = self._socket.recvfrom_into(self._buffer)
+                    size, source = self._socket.recvfrom_into(self._buffer)
                     ancillary = ()
             except BlockingIOError:
                 if deadline is None:
@@ -137,16 +178,17 @@ class UdpTransport(_Endpoint):
                 if remaining <= 0 or not select.select(self._readable, (), (), remaining)[0]:
                     return None
                 continue
-            if self._accept(address):
+            if self.admit(source):
                 self._arrival = None
                 for level, kind, value in ancillary:
                     if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
                         seconds, nanoseconds = _TIMESPEC.unpack_from(value)
                         self._arrival = seconds + 1e-9 * nanoseconds
-                return bytes(self._view[:size])
+                return bytes(self._view[:size]), source
 
     def received_ago(self) -> float | None:
-        """s since the last datagram :meth:`recv` returned arrived (kernel timestamp), or None.
+        """s since the last datagram :meth:`recv_from` returned arrived (kernel timestamp), or
+        None.
 
         The stamp is wall-clock time (the kernel's only receive clock); an age that is negative
         or over a second (a clock step in between) is not trusted and gives None.
@@ -160,14 +202,10 @@ class UdpTransport(_Endpoint):
         """The socket's file descriptor (for ``select``)."""
         return self._socket.fileno()
 
-    def send(self, data: bytes | bytearray | memoryview) -> bool:
-        """Send one datagram to the peer; False (and counted) if there is nowhere to send or
-        the network refused it."""
-        if self._destination is None:
-            self.send_errors += 1
-            return False
+    def send_to(self, data: bytes | bytearray | memoryview, destination: Address) -> bool:
+        """Send one datagram to ``destination``; False (and counted) if the network refused."""
         try:
-            self._socket.sendto(data, self._destination)
+            self._socket.sendto(data, destination)
         except OSError:
             self.send_errors += 1
             return False
@@ -188,17 +226,17 @@ class MemoryTransport(_Endpoint):
     """One end of an in-memory datagram pair (see :func:`memory_pair`); thread-safe.
 
     ``inject(data, source)`` delivers a datagram as if it came from ``source``, for tests of the
-    peer filter.
+    peer filter; a datagram sent to any address but the other end's is kept in ``elsewhere``
+    as (destination, data), for tests that nothing goes astray.
     """
 
-    def __init__(self, address: Address, peer: Address) -> None:
+    def __init__(self, address: Address, peer: tuple[str, int | None]) -> None:
+        super().__init__(peer[0], peer[1])
         self.address = address
-        self.peer_address = peer
-        self.peer: MemoryTransport | None = None
-        self._queue: collections.deque[tuple[bytes, Address]] = collections.deque()
+        self.other: MemoryTransport | None = None
+        self.elsewhere: list[tuple[Address, bytes]] = []
+        self._queue: collections.deque[Datagram] = collections.deque()
         self._ready = threading.Condition()
-        self.dropped_foreign = 0
-        self.send_errors = 0
         self.closed = False
 
     def inject(self, data: bytes, source: Address) -> None:
@@ -207,24 +245,26 @@ class MemoryTransport(_Endpoint):
             self._queue.append((bytes(data), source))
             self._ready.notify()
 
-    def recv(self, timeout: float | None) -> bytes | None:
-        """Next datagram from the peer, or ``None`` after ``timeout`` seconds."""
+    def recv_from(self, timeout: float | None) -> Datagram | None:
+        """Next admitted datagram and its source, or ``None`` after ``timeout`` seconds."""
         with self._ready:
             while True:
                 if not self._queue and not self._ready.wait_for(lambda: self._queue,
                                                                 timeout):
                     return None
                 data, source = self._queue.popleft()
-                if source == self.peer_address:
-                    return data
-                self.dropped_foreign += 1
+                if self.admit(source):
+                    return data, source
 
-    def send(self, data: bytes | bytearray | memoryview) -> bool:
-        """Deliver one datagram to the other end."""
-        if self.peer is None or self.closed or self.peer.closed:
+    def send_to(self, data: bytes | bytearray | memoryview, destination: Address) -> bool:
+        """Deliver one datagram to the other end if ``destination`` is its address."""
+        if self.other is None or self.closed or self.other.closed:
             self.send_errors += 1
             return False
-        self.peer.inject(bytes(data), self.address)
+        if tuple(destination) != self.other.address:
+            self.elsewhere.append((tuple(destination), bytes(data)))
+            return True
+        self.other.inject(bytes(data), self.address)
         return True
 
     def close(self) -> None:
@@ -233,9 +273,12 @@ class MemoryTransport(_Endpoint):
 
 
 def memory_pair(krc: Address = (DEFAULT_HOST, 49939),
-                client: Address = (DEFAULT_HOST, DEFAULT_PORT)
+                client: Address = (DEFAULT_HOST, DEFAULT_PORT),
+                client_peer: tuple[str, int | None] | None = None
                 ) -> tuple[MemoryTransport, MemoryTransport]:
-    """Two connected in-memory ends: (KRC side, client side)."""
-    krc_end, client_end = MemoryTransport(krc, client), MemoryTransport(client, krc)
-    krc_end.peer, client_end.peer = client_end, krc_end
+    """Two connected in-memory ends: (KRC side, client side). ``client_peer``: what the client
+    end admits (default: exactly ``krc``; ``(host, None)``: any port of the host)."""
+    krc_end = MemoryTransport(krc, client)
+    client_end = MemoryTransport(client, krc if client_peer is None else client_peer)
+    krc_end.other, client_end.other = client_end, krc_end
     return krc_end, client_end

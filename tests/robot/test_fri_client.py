@@ -201,9 +201,9 @@ def feed_and_check(stream) -> int:
             continue
         assert answer is not None
         assert struct.unpack_from("<H", answer, 2) == struct.unpack_from("<H", data, 0)
-        state, power = struct.unpack_from("<H", data, 144)[0], struct.unpack_from("<H", data,
-                                                                                  180)[0]
-        if state != 2 or power == 0:
+        state = struct.unpack_from("<H", data, 144)[0]
+        power, control, error = struct.unpack_from("<3H", data, 180)
+        if state != 2 or power == 0 or control != 2 or error:  # mirrored, never commanded
             run = []
             continue
         frame = sent_frame(answer)
@@ -267,7 +267,7 @@ def test_client_thread_answers_over_the_memory_pair_and_stops_on_a_socket_error(
     class Broken:
         dropped_foreign = send_errors = 0
 
-        def recv(self, timeout):
+        def recv_from(self, timeout):
             raise OSError("socket closed")
 
     broken = FriClient(Broken()).start()
@@ -307,18 +307,24 @@ def test_the_host_holding_up_the_waiting_thread_is_measured_and_its_skipped_pack
         def __init__(self, inner) -> None:
             self.inner, self.go, self.age, self.pause = inner, threading.Event(), 0.0, 0.0
 
-        def recv(self, timeout):
+        def recv_from(self, timeout):
             if not self.go.wait(timeout):
                 return None
             self.go.clear()
-            return self.inner.recv(0.0)
+            return self.inner.recv_from(0.0)
 
         def drain(self):
             return self.inner.drain()
 
-        def send(self, data):
+        def pin(self, address):
+            self.inner.pin(address)
+
+        def admit(self, source):
+            return self.inner.admit(source)
+
+        def send_to(self, data, destination):
             time.sleep(self.pause)  # off the CPU in the middle of an answer
-            return self.inner.send(data)
+            return self.inner.send_to(data, destination)
 
         def received_ago(self):
             return self.age
