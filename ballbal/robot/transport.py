@@ -10,9 +10,15 @@ Both have the same small interface, used by the client (PC side) and the simulat
   ``recv_from``, never a source remembered from an earlier datagram. ``send(data)``: one datagram
   to the peer (its port configured, or pinned).
 * ``pin(address)``: from now on admit only ``address``: the client pins the KRC's address and
-  port at the first valid measurement packet when the port was left open.
+  port at the first valid measurement packet when the port was left open. On Linux the UDP
+  transport then has the kernel drop every other source before it is queued (a socket filter,
+  ``SO_ATTACH_FILTER``), and reads the socket's drop count (``SO_MEMINFO``): a flood from
+  other ports never wakes the reading thread nor costs it any time.
 * ``admit(source) -> bool``: the peer filter itself (a refused source is counted as foreign),
   for datagrams already received before a ``pin``.
+* ``dropped_foreign``: datagrams dropped for their source, by the filter here or (UDP on
+  Linux) in the kernel; the kernel's count is the socket's drop count, which also holds any
+  datagram dropped because the socket's queue was full.
 * ``drain() -> list[(bytes, source)]``: the datagrams already queued, without waiting.
 * ``received_ago() -> float | None``: how long ago (s) the datagram ``recv_from`` returned last
   arrived at the socket, from the kernel's receive timestamp (Linux ``SO_TIMESTAMPNS``); None
@@ -42,6 +48,9 @@ _MAX_DATAGRAM = 65536
 #: SO_TIMESTAMPNS (= SCM_TIMESTAMPNS) on Linux; Python names it from 3.12 only.
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 _TIMESPEC = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec
+_LINUX = sys.platform.startswith("linux")
+_SO_ATTACH_FILTER, _SO_MEMINFO = 26, 55  # Linux socket options, not named by Python
+_MEMINFO = struct.Struct("@9I")  # SK_MEMINFO_*; the socket's drop count is the last
 
 Address = tuple[str, int]
 Datagram = tuple[bytes, Address]
@@ -54,8 +63,18 @@ class _Endpoint:
     def __init__(self, peer_host: str, peer_port: int | None) -> None:
         self._peer_host = peer_host
         self._peer_port = peer_port
-        self.dropped_foreign = 0
+        self._foreign = 0
         self.send_errors = 0
+
+    @property
+    def kernel_dropped(self) -> int:
+        """Datagrams the kernel dropped before they were queued (0 where it does not)."""
+        return 0
+
+    @property
+    def dropped_foreign(self) -> int:
+        """Datagrams dropped for their source (here, or by the kernel's filter)."""
+        return self._foreign + self.kernel_dropped
 
     @property
     def peer(self) -> tuple[str, int | None]:
@@ -66,7 +85,7 @@ class _Endpoint:
         """True if the peer filter admits ``source``; else count it as foreign."""
         if source[0] == self._peer_host and self._peer_port in (None, source[1]):
             return True
-        self.dropped_foreign += 1
+        self._foreign += 1
         return False
 
     def pin(self, address: Address) -> None:
@@ -148,6 +167,23 @@ class UdpTransport(_Endpoint):
             except OSError:
                 pass
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
+        self._kernel_dropped = self._drops_at_pin = 0
+        self.kernel_filter = False  # the kernel drops other sources (after a pin)
+        if self._peer_port is not None:  # configured: filtered from the start
+            self.pin((self._peer_host, self._peer_port))
+
+    def pin(self, address: Address) -> None:
+        """Admit only ``address`` from now on; on Linux the kernel drops every other source
+        before it is queued (counted in ``dropped_foreign``)."""
+        super().pin(address)
+        if _LINUX:
+            try:
+                self._drops_at_pin = self._socket_drops()  # readable, or no filter there
+                code, program = _source_filter(self._peer_host, self._peer_port)
+                self._socket.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, program)
+                self.kernel_filter = True
+            except (OSError, ValueError):
+                self.kernel_filter = False  # the filter here still drops them
 
     @property
     def local_address(self) -> Address:
@@ -186,6 +222,22 @@ class UdpTransport(_Endpoint):
                         self._arrival = seconds + 1e-9 * nanoseconds
                 return bytes(self._view[:size]), source
 
+    @property
+    def kernel_dropped(self) -> int:
+        """The socket's drops in the kernel since its filter was attached (Linux
+        ``SO_MEMINFO``; the last read once the socket is closed): the sources the filter
+        refused, and any datagram dropped because the socket's queue was full."""
+        if self.kernel_filter:
+            try:
+                self._kernel_dropped = self._socket_drops() - self._drops_at_pin
+            except OSError:
+                pass
+        return self._kernel_dropped
+
+    def _socket_drops(self) -> int:
+        return _MEMINFO.unpack(self._socket.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO,
+                                                       _MEMINFO.size))[-1]
+
     def received_ago(self) -> float | None:
         """s since the last datagram :meth:`recv_from` returned arrived (kernel timestamp), or
         None.
@@ -220,6 +272,26 @@ class UdpTransport(_Endpoint):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _source_filter(host: str, port: int) -> tuple[object, bytes]:
+    """A classic BPF socket filter that accepts UDP datagrams from ``host:port`` only: (the
+    instructions' buffer, alive until attached; the ``struct sock_fprog`` pointing to it, for
+    SO_ATTACH_FILTER, which copies the program into the kernel).
+
+    A UDP socket's filter sees the datagram from its UDP header on: the source port is the
+    half-word at 0; the IPv4 source address is at 12 past the network header
+    (``SKF_NET_OFF``). Loaded values are in host order."""
+    import ctypes
+    import ipaddress
+
+    ld_h, ld_w, jeq, ret = 0x28, 0x20, 0x15, 0x06  # BPF_LD|H|ABS, LD|W|ABS, JMP|JEQ|K, RET|K
+    net_source = (-0x100000 + 12) & 0xFFFFFFFF
+    program = ((ld_h, 0, 0, 0), (jeq, 0, 3, port), (ld_w, 0, 0, net_source),
+               (jeq, 0, 1, int(ipaddress.IPv4Address(host))), (ret, 0, 0, 0xFFFFFFFF),
+               (ret, 0, 0, 0))
+    code = ctypes.create_string_buffer(b"".join(struct.pack("@HBBI", *op) for op in program))
+    return code, struct.pack("@HP", len(program), ctypes.addressof(code))
 
 
 class MemoryTransport(_Endpoint):

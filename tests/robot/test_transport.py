@@ -4,6 +4,7 @@ source, answers go where they are sent, and a pin narrows the filter to one port
 from __future__ import annotations
 
 import socket
+import sys
 
 import pytest
 
@@ -34,7 +35,8 @@ def test_udp_gives_each_datagram_with_its_source_and_drops_other_ports_once_pinn
         stranger.sendto(b"intruder", pc.local_address)
         krc.sendto(b"again", pc.local_address)
         assert pc.recv_from(1.0) == (b"again", krc.getsockname())
-        assert pc.dropped_foreign == 1
+        assert pc.dropped_foreign == 1  # by the kernel's filter on Linux, else here
+        assert pc.kernel_filter == sys.platform.startswith("linux")
         assert not pc.admit(stranger.getsockname()) and pc.dropped_foreign == 2
         assert pc.admit(krc.getsockname()) and pc.dropped_foreign == 2
         with pytest.raises(ValueError, match="cannot pin"):
@@ -88,7 +90,6 @@ def test_memory_pair_filters_pins_and_keeps_what_goes_elsewhere() -> None:
 
 
 def test_udp_tells_how_long_ago_a_datagram_arrived() -> None:
-    import sys
     import time
 
     with UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", None)) as a:
