@@ -113,3 +113,28 @@ def test_analyze_prints_the_delay(app, monkeypatch, tmp_path):
     result = runner.invoke(app, ["analyze", str(tmp_path), "--no-figures"])
     assert result.exit_code == 0, result.output
     assert "vision_delay_s: 0.0612" in result.output and "configured_delay_s: None" in result.output
+
+
+@pytest.mark.parametrize("address", ["10.0.0..2", "300.1.2.3", "krc.local", "::1"])
+def test_a_bad_krc_address_is_one_line_naming_the_option(app, no_sockets, address):
+    one_line_error(runner.invoke(app, ["run", "--rig", "real", "--i-understand-the-robot-moves",
+                                       "--krc-address", address]),
+                   "--krc-address", "not an IPv4 address", "192.168.0.20")
+
+
+def test_a_krc_address_for_the_virtual_rig_is_refused(app, no_sockets):
+    one_line_error(runner.invoke(app, ["run", "--krc-address", "10.0.0.2"]),
+                   "--krc-address", "--rig real")
+
+
+@pytest.mark.parametrize(("fri", "key", "allowed"), [
+    ("{krc_host: 10.0.0..2}", "rig.fri.krc_host", "IPv4"),
+    ("{client_host: 300.1.2.3}", "rig.fri.client_host", "IPv4"),
+    ("{krc_port: 0}", "rig.fri.krc_port", "1..65535"),
+    ("{client_port: -1}", "rig.fri.client_port", "0..65535"),
+])
+def test_bad_fri_hosts_and_ports_are_one_line_naming_the_key(app, no_sockets, tmp_path, fri,
+                                                              key, allowed):
+    experiment = tmp_path / "exp.yaml"
+    experiment.write_text(f"name: x\nrig: {{fri: {fri}}}\n")
+    one_line_error(runner.invoke(app, ["run", str(experiment)]), key, allowed)

@@ -208,3 +208,34 @@ def test_no_answer_goes_to_a_hostile_peer_nor_is_lost_to_its_flood() -> None:
     assert run["lost_while_busy"] == 0, run         # nor was an answer lost to the flood
     assert run["dropped_foreign"] >= 0.9 * (flood["sent"] - flood["refused"]), run
     assert run["answered"] >= 1000, run             # the link itself ran, in command mode
+
+
+def test_the_fri_process_passes_the_refusal_and_its_count_through() -> None:
+    """``ballbal run``'s client in its own process, asked for command mode by a KRC whose
+    drives are off: the reason comes back with the feedback (what ``ballbal run`` prints)."""
+    import threading
+
+    from ballbal.rig.fri_process import FriProcess
+    from ballbal.rig.settings import RigSettings
+    from ballbal.robot.krc_sim import run_krc
+    from ballbal.robot.transport import UdpTransport
+
+    fri = FriProcess(("127.0.0.1", 0), ("127.0.0.1", None), RigSettings().limits)
+    try:
+        krc = KrcSimulator()
+        krc.set_robot(power=0)
+        krc_transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", fri.port),
+                                     reply_to_sender=False)
+        thread = threading.Thread(target=run_krc, args=(krc, krc_transport, 1.0), daemon=True)
+        thread.start()
+        fri.request_command_mode()
+        assert fri.wait_for(lambda f: f.refusal is not None, 5.0)
+        feedback = fri.feedback()
+        assert "drives are off" in feedback.refusal and feedback.power == 0
+        assert feedback.control == fp.FriControl.CART_IMP and feedback.drive_error == 0
+        assert fri.wait_for(lambda f: fri.statistics().command_refusals["power_off"] > 0, 5.0)
+        assert fri.statistics().command_refusals["drive_error"] == 0
+        thread.join(5.0)
+        krc_transport.close()
+    finally:
+        fri.stop()
