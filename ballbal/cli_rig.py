@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ballbal.cli_common import experiment_argument, report_user_errors
+from ballbal.cli_common import check_out_directory, experiment_argument, report_user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -50,6 +50,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Balance the ball: camera -> EKF -> LQR -> supervisor -> FRI, journaled; Ctrl-C levels
         the plate and stops. Prints the latencies and writes metrics and figures at the end."""
+        check_out_directory(out)
         from ballbal.rig.run import execute_run
 
         try:

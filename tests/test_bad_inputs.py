@@ -274,6 +274,8 @@ CASES = [
          ("calibrate", "system", "{tmp}/c.yaml", "{tmp}/o.csv", "--out", "{tmp}/taken/c.yaml"),
          "--out: {tmp}/taken/c.yaml cannot be created: {tmp}/taken is a file", 1,
          {"c.yaml": CALIBRATION, "o.csv": "u\n", "taken": "x"}),
+    Case("run-out-is-a-file", ("run", "--out", "{tmp}/taken", "--duration", "1"),
+         "--out: {tmp}/taken is a file", 1, {"taken": "x"}),
     Case("file-and-ball", ("design", "{tmp}/e.yaml", "--ball", "gymnastic"), "not both", 1,
          {"e.yaml": GOOD}),
     Case("unknown-ball", ("design", "--ball", "football", "--out", "{tmp}"),
