@@ -9,13 +9,15 @@ import sys
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 
 from ballbal.cli_common import check_out_file, report_user_errors
 from ballbal.errors import UserError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 BoardOption = Annotated[str, typer.Option("--board", help="Inner corners COLSxROWS, e.g. 9x6.")]
 SquareOption = Annotated[float, typer.Option("--square-size", help="Side of one square, metres (required).")]
@@ -62,6 +64,8 @@ def read_marker_observations(path: Path) -> MarkerObservations:
     """The observations in a CSV with the pixel columns and either the marker in W (``x_W, y_W,
     z_W``, m) or the plate pose from the robot (``x_P .. alpha_y``, m and rad). Every row must
     have one cell per header column (a stray or missing cell would shift the values)."""
+    import numpy as np
+
     try:
         with path.open(newline="", encoding="utf-8") as handle:
             reader = csv.reader(handle)
@@ -173,6 +177,8 @@ def stereo_command(folder: Path, left_pattern: str, right_pattern: str, board_te
                    square_size: float, out: Path, outlier_factor: float, skip_missing: bool,
                    bayer: str | None) -> None:
     """Calibrate both cameras and the pair from synchronised image pairs in one folder."""
+    import numpy as np
+
     check_out_file(out)
     from ballbal.vision import calibration as cal
     from ballbal.vision.calib_file import Calibration, save_calibration
@@ -228,6 +234,8 @@ def _reordered_line(names) -> list[str]:
 def system_command(calibration_path: Path, observations: Path, marker_in_plate: str, fit_marker: bool,
                    out: Path, pixel_noise_px: float | None = None) -> None:
     """Locate a calibrated stereo rig in the robot's world frame W from marker observations."""
+    import numpy as np
+
     check_out_file(out)
     from ballbal.vision.calib_file import Calibration, load_calibration, save_calibration
     from ballbal.vision.system_calibration import OUTLIER_SIGMAS, PIXEL_NOISE_PX, calibrate_system
