@@ -196,14 +196,19 @@ class CameraLinkWriter:
                 self._subscribers.discard(address)
 
     def close(self) -> None:
-        """Remove the link (readers attached keep their mapping until they close)."""
+        """Remove the link (readers attached keep their mapping until they close); removed
+        also while a view of it is still held (unmapped when that goes)."""
         self._buf = None
-        self._shm.close()
         try:
-            self._shm.unlink()
-        except FileNotFoundError:
+            self._shm.close()
+        except BufferError:
             pass
-        self._socket.close()
+        finally:
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:
+                pass
+            self._socket.close()
 
     def __enter__(self) -> CameraLinkWriter:
         return self

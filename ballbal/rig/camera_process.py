@@ -3,14 +3,16 @@
 :class:`CameraProcess` (in the rig's process) starts ``python -c`` :func:`camera_process_main`
 with a JSON config, waits for its ready line and sends it commands; the process runs a
 :class:`~ballbal.rig.virtual_cameras.CameraRig` on the shared snapshot block and the camera
-link and answers JSON commands over UDP 127.0.0.1 (:func:`_serve`) until ``stop`` or the
-death of its parent.
+link and answers JSON commands over UDP 127.0.0.1 (:func:`_serve`) until ``stop``, SIGTERM
+or the death of its parent; it removes the camera link on each of these ways out. Ctrl-C is
+its parent's (the rig's), which stops it in order.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -32,6 +34,7 @@ def camera_process_main() -> None:
     from ballbal.model.params import BallParams, ModelParams, PlateParams
     from ballbal.vision.calib_file import load_stereo_rig
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     config = json.loads(sys.argv[1])
     settings = CameraSettings.from_mapping(config["settings"])
     sys.setswitchinterval(1e-3)
@@ -49,6 +52,7 @@ def camera_process_main() -> None:
     try:
         rig = CameraRig(settings, load_stereo_rig(config["calibration"]), config["radius"],
                         config["pivot_depth"], link, snapshots.read)
+        signal.signal(signal.SIGTERM, lambda *_: rig.stop_event.set())
         print(f"cameras ready control_port={control.getsockname()[1]}", flush=True)
         # this (control) thread shares the lock with the publisher and the renderer
         request_priority(None, realtime=priority.CAMERA_SERVICE)

@@ -30,6 +30,12 @@ The two processes share one block of memory (:class:`_Block`, float64 words):
 :class:`FriProcess` is the loop's side: ``set_target_pose``, ``feedback``, ``statistics``,
 ``request_command_mode``/``request_monitor_mode``, ``wait_for``, ``stop``, and ``tap`` (the
 ring's reader). The child watches its parent and stops when the parent dies.
+
+Lifetime of the block. The loop's side creates it and removes it in ``stop`` (also after a
+failed start). A parent killed outright (``kill -9``) removes nothing: its child, seeing the
+end of file on its pipe or a new parent pid, removes the block itself and exits with status 0,
+printing nothing (no traceback, no resource-tracker warning of a leaked segment). Ctrl-C is
+the loop's: the child ignores SIGINT and is stopped by the loop in order.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -108,21 +115,26 @@ class _TargetTaker:
 def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limits: dict,
            ramp_time: float, relay_period: float, parent: int, conn) -> None:
     """The child: the FRI client on a UDP transport (taking targets at each packet), and the
-    relay of requests and feedback to the shared block."""
+    relay of requests and feedback to the shared block, until a stop request or the death of
+    the parent (then it also removes the block, see the module docstring)."""
     from ballbal.robot.fri_records import ClientConfig
     from ballbal.robot.fri_thread import FriClient, raise_to_realtime
     from ballbal.robot.limits import CartesianLimits
     from ballbal.robot.transport import UdpTransport
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     shm = shared_memory.SharedMemory(name)  # the parent's resource tracker owns it (spawn)
-    block = _Block(shm)
-    c = block.control
     try:
         transport = UdpTransport(local, peer=peer)
     except OSError as error:
-        conn.send(("error", str(error)))
+        _release(shm, orphaned=not _tell(conn, ("error", str(error))))
         return
-    conn.send(("port", transport.local_address[1]))
+    if not _tell(conn, ("port", transport.local_address[1])):
+        transport.close()
+        _release(shm, orphaned=True)
+        return
+    block = _Block(shm)
+    c = block.control
     taker = _TargetTaker(c)
     answered = threading.Event()
     tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count, on_packet=taker,
@@ -133,8 +145,12 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
     client.start()
     raise_to_realtime(priority=RELAY)  # the relay: never preempted while it holds the lock
     seen = {"start": 0.0, "stop": 0.0}
+    orphaned = False
     try:
-        while c[_STOP] == 0 and os.getppid() == parent:
+        while c[_STOP] == 0:
+            if os.getppid() != parent:
+                orphaned = True
+                break
             answered.wait(relay_period)  # woken by each answer; requests at least this often
             answered.clear()
             for key, word, request in (("start", _REQUEST_START, session.request_command_mode),
@@ -144,14 +160,43 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
                     request()
             feedback = session.feedback()  # before the start frame: it is set on entry
             _publish(c, feedback, session.start_frame, client.realtime)
-            if conn.poll():
-                conn.recv()
-                conn.send(("statistics", dataclasses.asdict(session.statistics())))
+            if conn.poll() and not _answer_statistics(conn, session):
+                orphaned = True
+                break
     finally:
         client.stop()
         transport.close()
-        del block, c
-        shm.close()
+        del block, c, taker, tap, client, session
+        _release(shm, orphaned)
+
+
+def _tell(conn, message: tuple) -> bool:
+    """Send ``message`` to the parent; False if the parent is gone."""
+    try:
+        conn.send(message)
+    except OSError:  # a broken pipe: the parent died
+        return False
+    return True
+
+
+def _answer_statistics(conn, session: Any) -> bool:
+    """Answer the parent's request for the session's statistics; False if the parent is gone
+    (the end of file on the pipe that made it readable)."""
+    try:
+        conn.recv()
+    except (EOFError, OSError):
+        return False
+    return _tell(conn, ("statistics", dataclasses.asdict(session.statistics())))
+
+
+def _release(shm: shared_memory.SharedMemory, orphaned: bool) -> None:
+    """Detach the child from the block; an orphan, the last one using it, also removes it."""
+    shm.close()
+    if orphaned:
+        try:
+            shm.unlink()
+        except FileNotFoundError:
+            pass
 
 
 def _publish(c: np.ndarray, feedback: Feedback | None, start_frame: Any, realtime: bool) -> None:
@@ -287,9 +332,13 @@ class FriProcess:
             self.process.join(timeout)
         self.tap = None
         del self._block
-        self._shm.close()
-        self._shm.unlink()
-        self._shm = None
+        shm, self._shm = self._shm, None
+        try:
+            shm.close()
+        except BufferError:  # a view of the block still held: it is unmapped when that goes
+            pass
+        finally:
+            shm.unlink()
 
 
 class _RingReader:

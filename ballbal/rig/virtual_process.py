@@ -8,7 +8,10 @@ one ready line and runs until stopped::
 :func:`start_virtual_rig` runs ``python -m ballbal virtual-rig`` as a child process, waits for
 that line and returns a :class:`VirtualRigHandle` (ports, link name, ``control(...)``,
 ``stop()``; a context manager). The child watches its parent and stops when the parent dies,
-or when its ``duration`` elapses, so it never outlives the run that started it.
+or when its ``duration`` elapses, so it never outlives the run that started it. A rig whose
+parent died ends quietly (exit status 0): its output went to the parent, and nothing reads it
+any more. A rig started for a parent (``parent_pid``) leaves Ctrl-C to that parent, which
+stops it in order; SIGTERM stops it at once.
 """
 
 from __future__ import annotations
@@ -94,10 +97,28 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: rig.stop_event.set())
-        return rig.run(duration, control, parent, on_ready=ready)
+        if parent_pid is not None:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        result = rig.run(duration, control, parent, on_ready=ready)
+        if result["reason"] == "parent died":
+            _silence_output()
+        return result
     finally:
         transport.close()
         control.close()
+
+
+def _silence_output() -> None:
+    """Point stdout and stderr at the null device: the parent that read them is gone, and a
+    write into its closed pipe would fail (a traceback nobody reads, and exit status 1)."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # the pipe is broken, or the stream closed
+            pass
+        os.dup2(null, stream.fileno())
+    os.close(null)
 
 
 def _experiment_file(experiment: str | Path | Experiment | None, folder: Path) -> Path | None:
