@@ -12,11 +12,14 @@ with S the discrete LQR's Riccati solution, so that without active constraints t
 equals the LQR's (a test checks it). The QP is sparse (states and inputs as variables) and is
 solved by OSQP with warm starts; only the bounds change from one instant to the next. State
 constraints start at k = 1 so the problem stays feasible whatever the current state; if OSQP
-still fails, the LQR move clipped to the tilt bound is returned and the failure counted.
+still fails, or the solve misses its :class:`SolveDeadline`, the LQR move clipped to the tilt
+bound is returned and the failure counted.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +49,29 @@ class MpcSettings:
             raise ValueError(f"max_acceleration: must be > 0 m/s^2, got {self.max_acceleration!r}")
 
 
+@dataclass(frozen=True)
+class SolveDeadline:
+    """How long one solve may take: ``seconds`` on ``clock`` (s, monotonic).
+
+    On the wall clock (``time.monotonic``, the default) OSQP itself stops iterating at the
+    deadline: a real-time loop never waits longer. On another clock, a simulated rig's that
+    stands still while the loop computes, the solve runs to its end and is late only if
+    ``clock`` advanced by more than ``seconds`` meanwhile, so that how busy the machine is
+    never decides a move.
+    """
+
+    seconds: float
+    clock: Callable[[], float] = time.monotonic
+
+    def __post_init__(self) -> None:
+        if not self.seconds > 0:
+            raise ValueError(f"seconds: must be > 0, got {self.seconds!r}")
+
+    @property
+    def on_wall_clock(self) -> bool:
+        return self.clock is time.monotonic
+
+
 class ModelPredictiveController:
     """Sparse MPC solved by OSQP; ``move`` returns the input deviation for one instant.
 
@@ -55,14 +81,14 @@ class ModelPredictiveController:
     q, r : (n, n), (m, m) stage weights; s : (n, n) terminal weight (the DARE solution).
     gain : (m, n) the LQR gain, for the fallback.
     settings : horizon and bounds.
-    time_limit : s a solve may take at most (None: no limit); a solve cut short counts as a
-        failure and gives the fallback move (a real-time loop's deadline).
+    deadline : how long a solve may take (None: no limit); a solve cut short or late counts as
+        a failure and gives the fallback move (a real-time loop's deadline).
     tolerance : OSQP's absolute and relative tolerance.
     """
 
     def __init__(self, a_d: np.ndarray, b_d: np.ndarray, q: np.ndarray, r: np.ndarray,
                  s: np.ndarray, gain: np.ndarray, settings: MpcSettings,
-                 time_limit: float | None = None, tolerance: float = 1e-6) -> None:
+                 deadline: SolveDeadline | None = None, tolerance: float = 1e-6) -> None:
         import osqp  # imported here: configs name MpcSettings without needing the solver
 
         n, m = b_d.shape
@@ -70,6 +96,7 @@ class ModelPredictiveController:
         self.n, self.m, self.horizon, self.settings = n, m, horizon, settings
         self.gain = gain
         self.failures = 0
+        self.deadline = deadline
         n_x, n_u = n * (horizon + 1), m * horizon
         cost = sparse.block_diag([sparse.kron(sparse.eye(horizon), q), s,
                                   sparse.kron(sparse.eye(horizon), r)], format="csc")
@@ -94,8 +121,9 @@ class ModelPredictiveController:
         self._solver = osqp.OSQP()
         self._solver.setup(cost, np.zeros(n_x + n_u), constraints, lower, upper, warm_starting=True,
                            verbose=False, eps_abs=tolerance, eps_rel=tolerance, max_iter=4000,
-                           polishing=False, **({} if time_limit is None
-                                               else {"time_limit": time_limit}))
+                           polishing=False, **({"time_limit": deadline.seconds}
+                                               if deadline is not None and deadline.on_wall_clock
+                                               else {}))
         self._n_x = n_x
 
     def _bounds(self, x0: np.ndarray, r: np.ndarray, tilt_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -118,8 +146,10 @@ class ModelPredictiveController:
         tilt_ref = r[_TILT] if tilt_ref is None else tilt_ref
         lower, upper = self._bounds(x_dev, r, tilt_ref)
         self._solver.update(l=lower, u=upper)
+        started = self.deadline.clock() if self.deadline is not None else None
         result = self._solver.solve(raise_error=False)
-        if result.info.status_val in (1, 2):  # solved, solved inaccurate
+        late = started is not None and self.deadline.clock() - started > self.deadline.seconds
+        if result.info.status_val in (1, 2) and not late:  # solved, solved inaccurate
             move = np.array(result.x[self._n_x: self._n_x + self.m])
         else:
             self.failures += 1
@@ -138,7 +168,8 @@ def mpc_command(mpc: ModelPredictiveController, x: np.ndarray, x_ref: np.ndarray
     return r + mpc.move(x[:n] - x_ref[:n], r, x_ref[_TILT_STATES])
 
 
-def mpc_for_design(params, design, settings: MpcSettings, time_limit: float | None = None,
+def mpc_for_design(params, design, settings: MpcSettings,
+                   deadline: SolveDeadline | None = None,
                    tolerance: float = 1e-6) -> ModelPredictiveController:
     """The MPC with the stage weights, rate and terminal cost of an LQR ``design``.
 
@@ -146,7 +177,7 @@ def mpc_for_design(params, design, settings: MpcSettings, time_limit: float | No
     ----------
     params : ModelParams of the plant the design was made for.
     design : a discrete or continuous ``Design`` (its Q, R and sample time are used).
-    time_limit, tolerance : see :class:`ModelPredictiveController`.
+    deadline, tolerance : see :class:`ModelPredictiveController`.
     """
     from ballbal.control import lqr
     from ballbal.control.design import weight_matrices
@@ -157,4 +188,4 @@ def mpc_for_design(params, design, settings: MpcSettings, time_limit: float | No
     a_d, b_d = plant.discretize(a[:n, :n], b[:n], design.sample_time)
     q, r = weight_matrices(design.state_weights, design.input_weights)
     gain, s, _ = lqr.dlqr(a_d, b_d, q, r)
-    return ModelPredictiveController(a_d, b_d, q, r, s, gain, settings, time_limit, tolerance)
+    return ModelPredictiveController(a_d, b_d, q, r, s, gain, settings, deadline, tolerance)

@@ -54,7 +54,7 @@ import numpy as np
 
 from ballbal.control import disturbance_observer as dob
 from ballbal.control.design import Design, command
-from ballbal.control.mpc import mpc_command, mpc_for_design
+from ballbal.control.mpc import SolveDeadline, mpc_command, mpc_for_design
 from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
 from ballbal.rig.pose_history import PoseHistory
@@ -68,8 +68,8 @@ if TYPE_CHECKING:
     from ballbal.rig.vision_stage import Vision
 
 _MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
-#: Share of the frame period an MPC solve may take (5 ms at 50 Hz); a solve cut short gives
-#: the LQR move clipped to the tilt bound, counted in ``mpc_fallbacks``.
+#: Share of the frame period an MPC solve may take (5 ms at 50 Hz) on the loop's clock; a solve
+#: cut short gives the LQR move clipped to the tilt bound, counted in ``mpc_fallbacks``.
 MPC_DEADLINE = 0.25
 #: OSQP's tolerance on the rig: commands within ~1e-4 (rad, m) of the exact optimum, far below
 #: the camera's noise, in half the time of ``simulate``'s 1e-6.
@@ -140,7 +140,8 @@ class RigLoop:
     settings : the rig settings (supervisor, limits, home pose).
     journal : where each step's row goes (columns :func:`journal_columns`), or None.
     events : the event log (transitions, notes), or None.
-    clock : the monotonic clock, s.
+    clock : the monotonic clock, s; also the MPC's solve deadline's (a simulated rig's clock
+        stands still while a step computes: its solves are never late).
     shadow : never command: the KRC stays in monitor mode and the session is never handed a
         target; everything else runs and is journaled, the commands it would have sent
         included. The FRI quality is judged as the KRC reports it, and the estimator's input
@@ -186,8 +187,9 @@ class RigLoop:
         warm_up(experiment, self.period)
         self._mpc = None  # the constrained controller, when the experiment asks for it
         if experiment.controller.kind == "mpc":  # a solve past the deadline: the bounded LQR
+            deadline = SolveDeadline(MPC_DEADLINE * self.period, clock)
             self._mpc = mpc_for_design(experiment.model_params, design, experiment.controller.mpc,
-                                       MPC_DEADLINE * self.period, MPC_TOLERANCE)
+                                       deadline, MPC_TOLERANCE)
             self._mpc.move(np.zeros(self._mpc.n), np.zeros(5))  # the first solve, off the clock
         if events is not None:
             events.note(clock(), "loop start", home=home, start_pose=start,

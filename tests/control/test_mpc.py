@@ -8,7 +8,7 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.control import lqr
 from ballbal.control.design import weight_matrices
-from ballbal.control.mpc import ModelPredictiveController, MpcSettings
+from ballbal.control.mpc import ModelPredictiveController, MpcSettings, SolveDeadline
 from ballbal.model import plant
 
 
@@ -87,10 +87,33 @@ def test_a_solve_past_its_time_limit_is_a_failure_and_gives_the_bounded_lqr_move
     clipped = lqr_move.copy()
     clipped[3:5] = np.clip(clipped[3:5], -0.02, 0.02)
     assert np.abs(lqr_move[3:5]).max() > 0.02
-    late = ModelPredictiveController(ad, bd, q, r, s, k, settings, time_limit=1e-7)
+    late = ModelPredictiveController(ad, bd, q, r, s, k, settings, SolveDeadline(1e-7))
     np.testing.assert_allclose(late.move(x, np.zeros(5)), clipped)
     assert late.failures == 1
     timely = ModelPredictiveController(ad, bd, q, r, s, k, settings)
     solved = timely.move(x, np.zeros(5))
     assert timely.failures == 0 and np.abs(solved[3:5]).max() <= 0.02 + 1e-6
     assert not np.allclose(solved, clipped, atol=1e-4)
+
+
+def test_the_deadline_counts_on_the_clock_it_is_given(model):
+    """On a clock that stands still (a simulated rig's) even a deadline no wall-clock solve
+    meets is met: the move is solved; on one that advances 1 s per reading, a 0.5 s deadline
+    is missed however fast the solve was: the bounded LQR move, counted."""
+    ad, bd, q, r, s, k = model
+    settings = MpcSettings(horizon=25, max_tilt=0.02)
+    x = np.zeros(19)
+    x[15:17] = 0.2
+    clipped = -k @ x
+    clipped[3:5] = np.clip(clipped[3:5], -0.02, 0.02)
+    still = ModelPredictiveController(ad, bd, q, r, s, k, settings,
+                                      SolveDeadline(1e-9, clock=lambda: 0.0))
+    solved = still.move(x, np.zeros(5))
+    assert still.failures == 0 and not np.allclose(solved, clipped, atol=1e-4)
+    ticks = iter(range(100))
+    hurried = ModelPredictiveController(ad, bd, q, r, s, k, settings,
+                                        SolveDeadline(0.5, clock=lambda: float(next(ticks))))
+    np.testing.assert_allclose(hurried.move(x, np.zeros(5)), clipped)
+    assert hurried.failures == 1
+    with pytest.raises(ValueError, match="seconds"):
+        SolveDeadline(0.0)

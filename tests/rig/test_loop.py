@@ -336,16 +336,13 @@ def test_a_short_fri_quality_dip_is_not_a_fault_a_lasting_one_is(experiment, des
     assert "FAULT" in [s for t, s in states if 3.0 < t < 3.3]
 
 
-def test_the_mpc_drives_the_rig_within_its_tilt_bound(tmp_path, monkeypatch):
+def test_the_mpc_drives_the_rig_within_its_tilt_bound(tmp_path):
     """``controller.kind: mpc`` on the rig: a 0.15 m step of the ball's set-point asks the LQR
     of the same weights for 0.084 rad of tilt; the MPC commands at most its 0.03 rad bound,
     reaches it (so the bound is active), and brings the ball to the set-point all the same.
-    The solve's wall-clock deadline is lifted: this test is not about real time, and a busy
-    machine would cut a solve short (a fallback) that a quiet one finishes."""
+    The solve's deadline counts on the rig's clock, which stands still while the loop
+    computes: no solve is late, however busy the machine."""
     from ballbal.config import experiment_from_mapping
-    from ballbal.rig import loop as rig_loop
-
-    monkeypatch.setattr(rig_loop, "MPC_DEADLINE", 50.0)  # 1 s per solve at 50 Hz
 
     experiment = experiment_from_mapping({
         "name": "mpc-on-the-rig", "ball": "basketball",
