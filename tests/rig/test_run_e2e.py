@@ -17,6 +17,7 @@ them.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -26,6 +27,7 @@ import time
 import numpy as np
 import pytest
 
+from ballbal.errors import UserError
 from ballbal.rig.analyze import analyze_run, load_run
 from ballbal.rig.latency import HOST_STALL, host_stalls
 from ballbal.rig.log import read_events, read_journal
@@ -107,14 +109,51 @@ def _run_once(root):
             caught["blackout_at"] = t
             assert rig["handle"].control({"fault": "blackout", "duration": 0.3})["ok"]
 
-    outcome = execute_run(experiment, duration=schedule["blackout"] + 4.5, out=root / "runs",
-                          status=False, figures=True, on_step=on_step,
-                          on_rig_ready=lambda handle: rig.update(handle=handle))
+    try:
+        outcome = execute_run(experiment, duration=schedule["blackout"] + 4.5,
+                              out=root / "runs", status=False, figures=True, on_step=on_step,
+                              on_rig_ready=lambda handle: rig.update(handle=handle))
+    except UserError as error:  # judged by _host_trouble: the host's, or the code's
+        if REFUSED not in str(error) or "handle" not in rig:
+            raise
+        return None, None, None, {"refused": str(error),
+                                  "rig_end": _rig_end_status(rig["handle"])}
     steps = read_journal(outcome.directory / "journal.csv")
     events = read_events(outcome.directory / "events.jsonl")
     caught["rig_output"] = rig["handle"].output  # the rig's and its cameras' log lines
     caught["host_stalls"] = host_stalls(load_run(outcome.directory))
     return outcome, steps, events, caught
+
+
+#: How ``run`` says the KRC refused command mode (its FRI quality was not PERFECT).
+REFUSED = "did not enter command mode"
+#: How the virtual rig's last line begins (its final status follows, as JSON).
+RIG_STOPPED = "virtual rig stopped "
+
+
+def _rig_end_status(handle, timeout=10.0):
+    """The virtual rig's final status (its last line, once the process has ended), or None."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in handle.output:
+            if line.startswith(RIG_STOPPED):
+                return json.loads(line[len(RIG_STOPPED):])
+        time.sleep(0.05)
+    return None
+
+
+def _refused_for_the_host(refused, rig):
+    """Why the host made the KRC refuse command mode: its ticks came late (held up by more
+    than ``HOST_STALL``), or its cycle jitter p99 passed 1 ms, so the answers it graded
+    seemed late. Raises if the rig kept real time: then the refusal is the code's."""
+    rig = rig or {}
+    late = [late for _, late in rig.get("krc_late_at", []) if late > HOST_STALL]
+    jitter = (rig.get("cycle_jitter") or {}).get("p99", 0.0)
+    if not late and not jitter > 1e-3:
+        raise AssertionError(f"{refused}, although the rig kept real time: {rig}")
+    return (f"{refused}: {len(late)} KRC ticks held up by more than {1e3 * HOST_STALL:g} ms "
+            f"(up to {1e3 * max(late, default=0.0):.1f} ms), cycle jitter p99 "
+            f"{1e3 * jitter:.2f} ms")
 
 
 def _near(stalls, t, before):
@@ -131,7 +170,10 @@ def _host_trouble(outcome, steps, events, caught):
     KRC left command mode (the answers the stall cost: more than the supervisor rides out);
     or the supervisor lost vision before the scheduled blackout while the rig's cameras
     captured nothing (a gap in the frames' capture times). Any other fault is the loop's.
+    A KRC that refused command mode: see :func:`_refused_for_the_host`.
     """
+    if "refused" in caught:
+        return _refused_for_the_host(caught["refused"], caught["rig_end"])
     rig = [e for e in events if e["kind"] == "end"][0]["rig"]
     # over the rig's own life (``t``: s since its cameras started, before the loop's set-up),
     # not the loop's steps: on a fresh compiled-code cache the set-up alone takes a while
