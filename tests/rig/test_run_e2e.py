@@ -143,15 +143,15 @@ def _rig_end_status(handle, timeout=10.0):
 
 
 def _refused_for_the_host(refused, rig):
-    """Why the host made the KRC refuse command mode: its ticks came late (held up by more
-    than ``HOST_STALL``), or its cycle jitter p99 passed 1 ms, so the answers it graded
-    seemed late. Raises if the rig kept real time: then the refusal is the code's."""
+    """Why the host made the KRC refuse command mode: it held up the KRC's ticks (one by more
+    than five times ``HOST_STALL``: answers missed), or their cycle jitter p99 passed 1 ms.
+    Raises if the rig kept real time: then the refusal is the code's."""
     rig = rig or {}
-    late = [late for _, late in rig.get("krc_late_at", []) if late > HOST_STALL]
+    late = [late for _, late in rig.get("krc_late_at", []) if late > 5 * HOST_STALL]
     jitter = (rig.get("cycle_jitter") or {}).get("p99", 0.0)
     if not late and not jitter > 1e-3:
         raise AssertionError(f"{refused}, although the rig kept real time: {rig}")
-    return (f"{refused}: {len(late)} KRC ticks held up by more than {1e3 * HOST_STALL:g} ms "
+    return (f"{refused}: {len(late)} KRC ticks held up by more than {5e3 * HOST_STALL:g} ms "
             f"(up to {1e3 * max(late, default=0.0):.1f} ms), cycle jitter p99 "
             f"{1e3 * jitter:.2f} ms")
 
