@@ -54,7 +54,7 @@ def run_under_load(busy: int, paths: list[str], options: list[str]) -> int:
     try:
         with subprocess.Popen([sys.executable, "-m", "pytest", *paths, *options],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              bufsize=1) as pytest:
+                              bufsize=1, env={**os.environ, "PYTHONUNBUFFERED": "1"}) as pytest:
             for line in pytest.stdout:
                 sys.stdout.write(line)
                 match = SUMMARY.match(line.strip())
