@@ -95,10 +95,9 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
                   f"camera_link={name} control_port={control.getsockname()[1]} "
                   f"t0={r.t0:.6f} pid={os.getpid()}", flush=True)
 
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: rig.stop_event.set())
-        if parent_pid is not None:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        stop = lambda *_: rig.stop_event.set()  # noqa: E731
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop if parent_pid is None else signal.SIG_IGN)
         result = rig.run(duration, control, parent, on_ready=ready)
         if result["reason"] == "parent died":
             _silence_output()
