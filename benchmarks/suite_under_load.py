@@ -4,7 +4,8 @@ Every test that is not about real time must pass however busy the machine is; th
 ones may skip, with the host's reason. This starts ``--busy`` processes that spin on the CPU,
 runs pytest on the given paths beside them, and prints pytest's summary line, the load
 average before, during (sampled every second) and after, and pytest's exit status (which it
-returns too). The busy processes end with the run (also on Ctrl-C).
+returns too). The busy processes end with the run (also on Ctrl-C, SIGTERM, or when this
+process is killed).
 
     python benchmarks/suite_under_load.py [--busy N] [PATH ...] [-- PYTEST-OPTION ...]
 
@@ -17,6 +18,7 @@ import argparse
 import multiprocessing
 import os
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -26,10 +28,11 @@ import time
 SUMMARY = re.compile(r"^=+ (.* in [0-9.]+s.*?) =+$")
 
 
-def _spin() -> None:
-    """Busy loop, until killed."""
-    while True:
-        pass
+def _spin(parent: int) -> None:
+    """Busy loop, until killed or its parent is gone."""
+    while os.getppid() == parent:
+        for _ in range(1_000_000):
+            pass
 
 
 def _sample_load(stop: threading.Event, samples: list[float], period: float = 1.0) -> None:
@@ -41,8 +44,8 @@ def run_under_load(busy: int, paths: list[str], options: list[str]) -> int:
     """Run pytest on ``paths`` beside ``busy`` spinning processes; print and return its status."""
     before = os.getloadavg()[0]
     context = multiprocessing.get_context("spawn")
-    spinners = [context.Process(target=_spin, daemon=True, name=f"busy-{k}")
-                for k in range(busy)]
+    spinners = [context.Process(target=_spin, args=(os.getpid(),), daemon=True,
+                                name=f"busy-{k}") for k in range(busy)]
     for spinner in spinners:
         spinner.start()
     samples: list[float] = []
@@ -77,6 +80,7 @@ def run_under_load(busy: int, paths: list[str], options: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the busy processes end too
     argv = sys.argv[1:] if argv is None else argv
     split = argv.index("--") if "--" in argv else len(argv)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
