@@ -24,8 +24,8 @@ import sys
 import threading
 import time
 
-#: pytest's final line: ``== 12 passed, 3 skipped in 61.02s (0:01:01) ==``.
-SUMMARY = re.compile(r"^=+ (.* in [0-9.]+s.*?) =+$")
+#: pytest's final line: ``== 12 passed, 3 skipped in 61.02s (0:01:01) ==`` (bare with -q).
+SUMMARY = re.compile(r"^=* ?(\d+ \w+.* in [0-9.]+s.*?) ?=*$")
 
 
 def _spin(parent: int) -> None:
