@@ -24,7 +24,6 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -38,9 +37,10 @@ from ballbal.vision.render import (  # noqa: E402
 )
 from ballbal.vision.scene_samples import random_placement  # noqa: E402
 from ballbal.vision.triangulate import Quality, StereoBallFinder  # noqa: E402
+from ballbal.packaged import BALLS_DIR
 
 RADIUS = 0.122
-MODEL_PATH = Path(__file__).parents[1] / "balls" / "basketball.colour.yaml"
+MODEL_PATH = BALLS_DIR / "basketball.colour.yaml"
 
 
 def hough_centre(raw: np.ndarray, camera, look: SceneLook):

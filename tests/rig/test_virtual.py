@@ -10,7 +10,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -32,8 +31,9 @@ from ballbal.vision.calib_file import load_stereo_rig
 from ballbal.vision.detect import find_ball
 from ballbal.vision.render import BallScene, SceneLook, clutter_texture, world_from_plate_home
 from ballbal.vision.triangulate import Quality, triangulate
+from ballbal.packaged import BALLS_DIR
 
-COLOUR_MODEL = Path(__file__).parents[2] / "balls" / "basketball.colour.yaml"
+COLOUR_MODEL = BALLS_DIR / "basketball.colour.yaml"
 EXPERIMENT = default_experiment()
 RADIUS = EXPERIMENT.ball.radius
 

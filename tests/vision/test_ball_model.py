@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -27,6 +26,7 @@ from ballbal.vision.render import (
     default_virtual_stereo_rig,
 )
 from ballbal.vision.scene_samples import marked_views
+from ballbal.packaged import BALLS_DIR
 
 RADIUS = 0.122
 
@@ -96,7 +96,7 @@ def test_save_and_load_round_trip(tmp_path, marked):
 
 
 def test_shipped_basketball_model_loads():
-    model = load_colour_model(Path(__file__).parents[2] / "balls" / "basketball.colour.yaml")
+    model = load_colour_model(BALLS_DIR / "basketball.colour.yaml")
     assert model.membership(np.array(SceneLook().ball_bgr) * 200.0) > 0.9
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,9 +19,10 @@ from ballbal.vision.render import (
     world_from_plate_home,
 )
 from ballbal.vision.scene_samples import random_placement
+from ballbal.packaged import BALLS_DIR
 
 RADIUS = 0.122
-MODEL = load_colour_model(Path(__file__).parents[2] / "balls" / "basketball.colour.yaml")
+MODEL = load_colour_model(BALLS_DIR / "basketball.colour.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +153,7 @@ def test_pixel_rays_undo_projection_and_match_opencv():
 def test_shipped_gymnastic_model_finds_the_gymnastic_ball():
     """The gymnastic ball (r = 0.085 m), rendered in its model's colour: found to a fraction of
     a pixel, and neither it nor the basketball model mistakes the other ball for its own."""
-    balls = Path(__file__).parents[2] / "balls"
+    balls = BALLS_DIR
     model = load_colour_model(balls / "gymnastic.colour.yaml")
     radius = 0.085
     camera = default_virtual_stereo_rig()[1]

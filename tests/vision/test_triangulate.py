@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,9 +18,10 @@ from ballbal.vision.render import (
 )
 from ballbal.vision.scene_samples import random_placement
 from ballbal.vision.triangulate import Quality, StereoBallFinder, fuse, to_plate, triangulate
+from ballbal.packaged import BALLS_DIR
 
 RADIUS = 0.122
-MODEL = Path(__file__).parents[2] / "balls" / "basketball.colour.yaml"
+MODEL = BALLS_DIR / "basketball.colour.yaml"
 
 
 @pytest.fixture(scope="module")
