@@ -37,6 +37,7 @@ _COMMAND_MODULES = [
     "ballbal.cli_virtual_rig",
     "ballbal.cli_rig",
     "ballbal.cli_identify",
+    "ballbal.cli_doctor",
 ]
 
 for _name in _COMMAND_MODULES:
