@@ -31,6 +31,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import importlib.metadata
+import math
 import os
 import re
 import select
@@ -493,8 +494,11 @@ class CameraReading:
     ----------
     name : ``"left"`` or ``"right"``. spec : its source specification.
     size : (width, height) pixels of its first frame, or None: no frame.
-    rate_hz : frames per second over the frames' capture times, or None (fewer than two).
-    frames : frames the rate was measured over. recorded : the rate is a recording's.
+    rate_hz : frames per second over the frames' capture times, or None (fewer than two, or
+        a recording without capture times).
+    frames : frames the rate was measured over (a recording: its images).
+    timing : ``"measured"`` (frames read), ``"recorded"`` (a recording's capture times) or
+        ``"untimed"`` (a recording without them, replayed at the controller's rate).
     """
 
     name: str
@@ -502,7 +506,7 @@ class CameraReading:
     size: tuple[int, int] | None
     rate_hz: float | None
     frames: int
-    recorded: bool
+    timing: str
 
 
 def _rate(times: list[float]) -> float | None:
@@ -514,18 +518,20 @@ def read_camera(name: str, spec: str, source, duration: float,
                 clock: Callable[[], float] = time.monotonic) -> CameraReading:
     """Read ``source`` (a :class:`~ballbal.vision.sources.FrameSource`) for ``duration`` s on
     ``clock``; a folder of images is measured on its recorded capture times instead."""
-    from ballbal.vision.sources import ImageFolderSource
+    from ballbal.vision.sources import ImageFolderSource, recorded_times
 
     first = source.read()
     size = None if first is None else (first.image.shape[1], first.image.shape[0])
     if isinstance(source, ImageFolderSource):
-        times = [float(t) for t in source.times]
-        return CameraReading(name, spec, size, _rate(times), len(times), True)
+        times = [float(t) for t in recorded_times(source.paths, rate_hz=math.nan)]
+        if any(map(math.isnan, times)):  # no times in the recording: the rate filled them in
+            return CameraReading(name, spec, size, None, len(times), "untimed")
+        return CameraReading(name, spec, size, _rate(times), len(times), "recorded")
     times = [] if first is None else [first.timestamp]
     end = clock() + duration
     while first is not None and clock() < end and (frame := source.read()) is not None:
         times.append(frame.timestamp)
-    return CameraReading(name, spec, size, _rate(times), len(times), False)
+    return CameraReading(name, spec, size, _rate(times), len(times), "measured")
 
 
 def camera_check(reading: CameraReading, expected_rate_hz: float) -> Check:
@@ -534,8 +540,11 @@ def camera_check(reading: CameraReading, expected_rate_hz: float) -> Check:
     if reading.size is None:
         return Check(name, FAIL, f"{reading.spec}: opened, but gave no frame",
                      "is it streaming (trigger mode, another program holding it)?")
-    what = "recorded" if reading.recorded else f"measured over {reading.frames} frames"
     found = f"{reading.spec}: {reading.size[0]}x{reading.size[1]}"
+    if reading.timing == "untimed":
+        return Check(name, OK, f"{found}, {reading.frames} images without capture times "
+                     f"(replayed at the controller's {expected_rate_hz:g} Hz)")
+    what = "recorded" if reading.timing == "recorded" else f"measured over {reading.frames} frames"
     if reading.rate_hz is None:
         return Check(name, WARN, f"{found}, frame rate unknown (one frame)",
                      "give a recording of more than one image, or check the camera streams")
@@ -565,7 +574,7 @@ def camera_checks(left: str, right: str, expected_rate_hz: float, duration: floa
         try:
             readings.append(read_camera(name, spec, source, duration, clock))
         except UserError as error:
-            readings.append(CameraReading(name, f"{spec} ({error})", None, None, 0, False))
+            readings.append(CameraReading(name, f"{spec} ({error})", None, None, 0, "measured"))
         finally:
             source.close()
     checks = [camera_check(reading, expected_rate_hz) for reading in readings]

@@ -22,6 +22,7 @@ from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
 from ballbal.robot.krc_runner import run_krc
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 from ballbal.robot.transport import UdpTransport
+from ballbal.vision import sources as src
 
 LOOPBACK = "127.0.0.1"
 NOW = datetime(2026, 12, 21, tzinfo=timezone.utc)
@@ -129,6 +130,11 @@ def test_a_port_in_use_fails(client_socket):
     assert sock is None and check.verdict == dr.FAIL and "in use" in check.found
 
 
+def test_a_client_address_not_of_this_host_fails():
+    check, sock = dr.open_fri_port("192.0.2.99", 0)  # TEST-NET-1: no host's address
+    assert sock is None and check.verdict == dr.FAIL and "not an address of this host" in check.found
+
+
 def test_a_client_bound_where_the_krc_cannot_reach_it_fails():
     check = dr.fri_route_check("192.168.0.20", LOOPBACK, 49938, "192.168.0.10")
     assert check.verdict == dr.FAIL and "rig.fri.client_host: 192.168.0.10" in check.fix
@@ -154,6 +160,36 @@ def test_image_folders_give_their_size_and_recorded_rate(tmp_path):
     assert size == (6, 4)
     assert left.verdict == right.verdict == dr.OK
     assert "6x4" in left.found and "50.0 Hz (recorded)" in left.found
+
+
+def test_a_folder_without_capture_times_replays_at_the_controllers_rate(tmp_path):
+    left, right = (tmp_path / side for side in "lr")
+    for folder in (left, right):
+        folder.mkdir()
+        for k in range(3):
+            cv2.imwrite(str(folder / f"img_{k}.png"), np.zeros((4, 6), np.uint8))
+    checks, size = dr.camera_checks(str(left), str(right), 50.0)
+    assert size == (6, 4) and checks[0].verdict == dr.OK
+    assert "3 images without capture times" in checks[0].found and "50 Hz" in checks[0].found
+
+
+def test_a_measured_camera_rate_comes_from_the_frames_capture_times():
+    class Camera:  # a 30 Hz device; the doctor reads it for one second of its clock
+        def __init__(self):
+            self.now = 0.0
+
+        def clock(self):
+            return self.now
+
+        def read(self):
+            self.now += 1 / 30
+            return src.Frame(np.zeros((480, 640, 3), np.uint8), 5.0 + self.now, 0)
+
+    camera = Camera()
+    reading = dr.read_camera("left", "0", camera, 1.0, camera.clock)
+    assert reading.size == (640, 480) and reading.rate_hz == pytest.approx(30.0)
+    check = dr.camera_check(reading, 50.0)
+    assert check.verdict == dr.WARN and "measured over" in check.found
 
 
 def test_a_camera_off_the_controllers_rate_warns(tmp_path):
@@ -330,3 +366,8 @@ def test_bad_options_are_one_line(args, fragment):
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert result.exit_code == 1 and len(lines) == 1 and fragment in lines[0], result.output
     assert lines[0].startswith("error: ")
+
+
+def test_a_port_out_of_range_is_a_usage_error():
+    result = runner.invoke(app, ["doctor", "--krc-port", "0"])
+    assert result.exit_code == 2 and "--krc-port" in result.output
