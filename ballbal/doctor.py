@@ -315,8 +315,8 @@ def cache_location() -> tuple[Path, bool]:
     """(the compiled-code cache directory ballbal uses, whether ballbal named it after its
     sources; see ``ballbal/__init__.py``)."""
     cache_dir = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
-    return cache_dir, re.fullmatch(r"[Nn]umba-[0-9a-f]{16}", cache_dir.name) is not None \
-        and cache_dir.parent.name == "ballbal"
+    named = re.fullmatch(r"[a-z]+-[0-9a-f]{16}", cache_dir.name) is not None
+    return cache_dir, named and cache_dir.parent.name == "ballbal"
 
 
 # --- the FRI link --------------------------------------------------------------------------------
@@ -428,9 +428,8 @@ def krc_checks(heard: Heard, krc_host: str, krc_port: int | None, client: str,
                "the KRC's FRI version or configuration differs from FRI 1.x's layout")
         return [Check("fri packet", FAIL, f"a {len(heard.data)}-byte datagram from {source} is "
                       f"not an FRI 1.x measurement packet ({error.field}: {error.message})", fix)]
-    checks = [_packet_check(packet, heard, source, krc_port), _state_check(packet),
-              _robot_check(packet)]
-    return checks
+    return [_packet_check(packet, heard, source, krc_port), _state_check(packet),
+            _robot_check(packet)]
 
 
 def _packet_check(packet, heard: Heard, source: str, krc_port: int | None) -> Check:

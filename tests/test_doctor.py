@@ -211,6 +211,16 @@ def test_cameras_of_two_sizes_fail(tmp_path):
     assert size is None and checks[-1].verdict == dr.FAIL and "right 8x4" in checks[-1].found
 
 
+def test_diagnose_runs_every_check_in_order(tmp_path):
+    request = dr.DoctorRequest(LOOPBACK, 0, None, None, _folder(tmp_path / "l", 3),
+                               _folder(tmp_path / "r", 3), VIRTUAL_RIG_CALIBRATION, 50.0)
+    checks = dr.diagnose(request, NOW)
+    assert [c.name for c in checks] == [
+        "python", "dependencies", "real-time", "memory lock", "cpu governor", "compiled cache",
+        "fri port", "camera left", "camera right", "calibration", "calibration size"]
+    assert dr.failed(checks) and by_name(checks)["calibration size"].verdict == dr.FAIL
+
+
 # --- the calibration -----------------------------------------------------------------------------
 
 def test_the_virtual_rigs_calibration_is_named_and_refused_for_the_real_rig():
