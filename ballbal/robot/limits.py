@@ -208,6 +208,43 @@ _AXIS_GROUP = (int(Violation.WORKSPACE),) * 3 + (int(Violation.TILT),) * 2 + (in
 _VELOCITY, _ACCELERATION = int(Violation.VELOCITY), int(Violation.ACCELERATION)
 
 
+def axis_step(c: float, u_last: float, target: float, half_extent: float, v_step: float,
+              eps: float, group: int) -> tuple[float, int]:
+    """One coordinate's step of :func:`limit_step` (plain floats): ``(u, shaped)``.
+
+    ``c`` the last command, ``u_last`` its step, ``target`` where the controller wants it,
+    ``half_extent`` the bound on ``|c|``, ``v_step = v_max dt`` (velocity scale included) and
+    ``eps = a_max dt^2`` the bounds on the step and on its change, ``group`` the ``Violation``
+    bit of a target outside the bound. ``shaped`` holds the bits of the bounds that were active.
+    Also compiled by numba (``sim.command_limits``: the frame-level model of the FRI session's
+    shaping): keep it to scalar arithmetic and ``math``.
+    """
+    shaped = 0
+    t = target
+    if t > half_extent or t < -half_extent:
+        shaped |= group
+        t = half_extent if t > half_extent else -half_extent
+    wanted = t - c
+    if abs(wanted) > v_step:
+        shaped |= _VELOCITY
+        wanted_step = v_step if wanted > 0 else -v_step
+    else:
+        wanted_step = wanted
+    if abs(wanted_step - u_last) > eps:
+        shaped |= _ACCELERATION
+    # arrive at the target without overshoot, then respect walls, velocity, acceleration;
+    # the largest step u that can still brake within D: sqrt(eps^2 + 2 eps D) - eps
+    e2 = eps * eps
+    approach = math.copysign(math.sqrt(e2 + 2.0 * eps * abs(wanted)) - eps, wanted)
+    wall_high = math.sqrt(e2 + 2.0 * eps * (half_extent - c if c < half_extent else 0.0)) - eps
+    wall_low = math.sqrt(e2 + 2.0 * eps * (half_extent + c if c > -half_extent else 0.0)) - eps
+    high = min(v_step, wall_high, u_last + eps)
+    low = max(-v_step, -wall_low, u_last - eps)
+    if high < low:
+        high = low
+    return (low if approach < low else high if approach > high else approach), shaped
+
+
 def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: float,
                limits: CartesianLimits, velocity_scale: float = 1.0
                ) -> tuple[np.ndarray, np.ndarray, Violation]:
@@ -227,8 +264,8 @@ def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: f
     c : (6,) the new command, u : (6,) its step, shaped : which bounds were active
         (the target outside the box, or a step the velocity / acceleration bound cut).
 
-    Each coordinate is a 1-D problem, solved with plain floats (six of them: faster than numpy
-    on the FRI thread's hot path).
+    Each coordinate is a 1-D problem (:func:`axis_step`), solved with plain floats (six of
+    them: faster than numpy on the FRI thread's hot path).
     """
     shaped = 0
     steps = []
@@ -236,29 +273,9 @@ def limit_step(c_prev: np.ndarray, u_prev: np.ndarray, target: np.ndarray, dt: f
     for h, v_max, a_max, c, u_last, t, group in zip(
             limits.half_extent_list, limits.max_velocity_list, limits.max_acceleration_list,
             c_prev.tolist(), u_prev.tolist(), target.tolist(), _AXIS_GROUP):
-        v_step, eps = v_max * dt * velocity_scale, a_max * dt2
-        if t > h or t < -h:
-            shaped |= group
-            t = h if t > h else -h
-        wanted = t - c
-        if abs(wanted) > v_step:
-            shaped |= _VELOCITY
-            wanted_step = v_step if wanted > 0 else -v_step
-        else:
-            wanted_step = wanted
-        if abs(wanted_step - u_last) > eps:
-            shaped |= _ACCELERATION
-        # arrive at the target without overshoot, then respect walls, velocity, acceleration;
-        # the largest step u that can still brake within D: sqrt(eps^2 + 2 eps D) - eps
-        e2 = eps * eps
-        approach = math.copysign(math.sqrt(e2 + 2.0 * eps * abs(wanted)) - eps, wanted)
-        wall_high = math.sqrt(e2 + 2.0 * eps * (h - c if c < h else 0.0)) - eps
-        wall_low = math.sqrt(e2 + 2.0 * eps * (h + c if c > -h else 0.0)) - eps
-        high = min(v_step, wall_high, u_last + eps)
-        low = max(-v_step, -wall_low, u_last - eps)
-        if high < low:
-            high = low
-        steps.append(low if approach < low else high if approach > high else approach)
+        step, bits = axis_step(c, u_last, t, h, v_max * dt * velocity_scale, a_max * dt2, group)
+        shaped |= bits
+        steps.append(step)
     u = np.array(steps)
     return c_prev + u, u, Violation(shaped)
 
