@@ -185,6 +185,11 @@ class SimulationSettings:
     the nonlinear one (ignored with ``plant: linear``). ``integrator``: ``dopri5`` (default) integrates the plant adaptively between control
     instants (Dormand-Prince 5(4)) to a local error of ``tolerance`` per step, relative to
     max(1, |x_i|) of each state in SI units; ``rk4`` uses fixed steps of ``dt`` (s).
+    ``command_limits: true`` (default) gives the nonlinear plant the command as the rig's FRI
+    session shapes it (``rig.limits``: velocity, acceleration, workspace, tilt;
+    ``sim.command_limits``), and the estimator predicts with it; ``false`` gives the controller's
+    command unlimited (for studies of the controller alone). ``plant: linear`` is the linear loop,
+    unlimited either way.
     """
 
     duration: float = 20.0
@@ -196,6 +201,7 @@ class SimulationSettings:
     sample_rate_hz: float = 100.0
     linear: bool = True
     estimator_start: str = "measurement"
+    command_limits: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.duration <= 3600:
@@ -214,6 +220,9 @@ class SimulationSettings:
         if self.estimator_start not in ESTIMATOR_STARTS:
             raise ValueError(f"estimator_start: must be {' or '.join(ESTIMATOR_STARTS)}, got "
                              f"{self.estimator_start!r}")
+        if not isinstance(self.command_limits, bool):
+            raise ValueError(f"command_limits: must be true or false, got "
+                             f"{self.command_limits!r}")
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,12 @@ random direction, the thesis saw > 10 cm) and dropouts (``noise.dropout_rate``: 
 the robot reports the plate pose with noise ``noise.robot_std`` (< 0.1 mm). Ball measurements
 reach the estimator ``delay.ball_frames`` frames later, robot poses ``delay.robot_frames`` later.
 The EKF (with the delay compensation of ``estimator.delay_compensation``) gives the estimate the
-LQR acts on (``control.design``). Optionally the linearised plant runs beside it with the same
+LQR acts on (``control.design``). The robot gets the controller's command as the rig's FRI
+session shapes it (``simulation.command_limits``, on by default: the experiment's
+``rig.limits``, 2 ms cycles, ``sim.command_limits``), held over each frame as the mean of its
+cycles, and the estimator predicts with that command, as the rig's does; the limits' box is
+about the plate's start position (``simulation.plant: linear``, the linear loop, is unlimited,
+as the linearised twin is). Optionally the linearised plant runs beside it with the same
 controller, the same measurement errors and the same (linear) estimator: thesis ch. 4 compares
 both.
 
@@ -56,7 +61,7 @@ from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.model import plant
 from ballbal.model.params import PlantDisturbance
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
-from ballbal.sim import loop_kernel
+from ballbal.sim import command_limits, loop_kernel
 from ballbal.sim.contact import ContactCheck, contact_check
 from ballbal.sim.measurements import MeasurementErrors, draw_errors
 from ballbal.sim.metrics import Metrics, compute_metrics
@@ -77,8 +82,11 @@ class SimulationResult:
         the linearised plant, or None.
     frame_t : (F,) control instants, s. measurements : (F, 7) plate pose and ball position taken
         at each instant (what the robot and camera saw, before the delay; NaN: dropped).
-    estimates : (F, n) the EKF's estimate at each instant. commands : (F, 5) the command u held
-        from each instant. command_reference : (F, 5) the reference plate pose r.
+    estimates : (F, n) the EKF's estimate at each instant. commands : (F, 5) the controller's
+        command u at each instant (its target for the robot). robot_commands : (F, 5) the
+        command the robot got, held from each instant: u shaped by the FRI session's limits
+        over the frame (its mean; ``simulation.command_limits``), u itself without them.
+        command_reference : (F, 5) the reference plate pose r.
     linear_estimates, linear_commands : the twin's, or None.
     errors : the drawn measurement errors. status : (F,) ball measurement status codes
         (``replay_kernel.STATUS_NAMES``). counters : status counts.
@@ -92,6 +100,8 @@ class SimulationResult:
     events : the disturbance events applied, at their control instants (``sim.scenario``).
     disturbance_estimates : (F, 2) the disturbance observer's a_hat (m/s^2, in P) after each
         frame's estimate, or None without ``controller.disturbance_observer``.
+    command_shaping : frames in which the limits shaped the command (``frames``) and in which
+        each bound was active (``command_limits.shaping_counts``), or None without them.
     """
 
     experiment: Any
@@ -119,6 +129,8 @@ class SimulationResult:
     mpc_fallbacks: int | None = None
     events: tuple[ScheduledEvent, ...] = ()
     disturbance_estimates: np.ndarray | None = None
+    robot_commands: np.ndarray | None = None
+    command_shaping: dict[str, int] | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -217,7 +229,11 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
         ad_frame=ad_f, bd_frame=bd_f,
         stop_bound=experiment.plate.half_size,
         maneuver=est_filter.maneuver_parameters(settings, period),
-        observer=dob.observer_parameters(experiment, period))
+        observer=dob.observer_parameters(experiment, period),
+        limit_cycles=(command_limits.cycles_per_frame(period)
+                      if sim.command_limits and sim.plant == "nonlinear" else 0),
+        limit_dt=command_limits.FRI_CYCLE_TIME,
+        limits=command_limits.arrays(experiment.rig.limits, 5))
     if settings.kind == "steady_state":
         arrays["steady_state"] = (ad_f, bd_f) + steady_state_filter(ad_f, arrays["Q"],
                                                                    arrays["H"], R)
@@ -275,7 +291,7 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
                                                    jump_from_prediction=jump, maneuver=maneuver),
                        np.zeros(4),
                        np.array([setup.period / setup.samples_per_frame]),
-                       np.zeros(2, dtype=np.int64), *_run_own(setup))
+                       np.zeros(2, dtype=np.int64), *_run_own(setup), *_limiter(x0))
     total = setup.n_frames + 1
     if setup.mpc is not None:
         stopped, out["mpc_fallbacks"] = _run_mpc_frames(setup, errors, state, out, progress,
@@ -303,7 +319,20 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     out["steps"] = (int(state.steps[0]), int(state.steps[1]))
     if not setup.arrays["observer"][dob.P_ON]:
         out.pop("ahat")
+    if setup.arrays["limit_cycles"]:
+        out["command_shaping"] = command_limits.shaping_counts(state.shaping)
     return out
+
+
+def _limiter(x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The command limiter of a run from the plate pose x0[:5]: its state (2, 5) (at rest at
+    the start pose), the origin of its coordinates (the start position, level) and its
+    counts."""
+    origin = np.zeros(5)
+    origin[:3] = x0[:3]
+    limiter = np.zeros((2, 5))
+    limiter[0] = x0[:5] - origin
+    return limiter, origin, np.zeros(1 + len(command_limits.SHAPING_BITS), dtype=np.int64)
 
 
 def _run_own(setup: LoopSetup) -> tuple[tuple, np.ndarray]:
@@ -335,6 +364,9 @@ class _LoopState:
     steps: np.ndarray
     targs: tuple  # the EKF transition's arguments, this run's (``_run_own``)
     observer: np.ndarray  # the disturbance observer's state
+    limiter: np.ndarray  # the command limiter's state (2, 5) (``_limiter``)
+    origin: np.ndarray  # the start position its coordinates are relative to (5,)
+    shaping: np.ndarray  # frames it shaped (``command_limits.shaping_counts``)
 
 
 def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
@@ -371,6 +403,7 @@ def _outputs(s: int, f: int, n: int, linear: bool) -> dict[str, np.ndarray]:
     return dict(xs=np.full((s, n), np.nan), xls=np.full((twin, n), np.nan),
                 meas=np.full((f, 7), np.nan), xhat=np.full((f, n), np.nan),
                 xhat_lin=np.full((f if linear else 1, n), np.nan), us=np.full((f, 5), np.nan),
+                held=np.full((f, 5), np.nan),
                 us_lin=np.full((f if linear else 1, 5), np.nan),
                 status=np.zeros(f, dtype=np.int64), ahat=np.full((f, 2), np.nan))
 
@@ -382,7 +415,7 @@ def warm_up(setup: LoopSetup) -> None:
                                np.zeros((1, 5)))
     est = replay_kernel.new_estimator(setup.x0, setup.P0, 0)
     state = _LoopState(est, est, np.zeros(4), np.zeros(1), np.zeros(2, dtype=np.int64),
-                       *_run_own(setup))
+                       *_run_own(setup), *_limiter(setup.x0))
     _call_loop(setup, errors, state, _outputs(1, 1, n, True), 0, 0)
 
 
@@ -399,9 +432,10 @@ def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
         a["Q"], a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
         a["max_consecutive"], a["linear_twin"], a["ad_sample"], a["bd_sample"], a["ad_frame"],
         a["bd_frame"], state.est_lin, a["stop_bound"], state.integ, estimate_only,
-        command_given, a["observer"], state.observer, out["xs"], out["xls"],
-        out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["us_lin"], out["status"],
-        out["ahat"])
+        command_given, a["observer"], state.observer, a["limit_cycles"], a["limit_dt"],
+        a["limits"], state.limiter, state.origin, state.shaping, out["xs"], out["xls"],
+        out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["held"], out["us_lin"],
+        out["status"], out["ahat"])
 
 
 def simulate(experiment: Any, design: Design | None = None, seed: int | None = None,
@@ -472,4 +506,5 @@ def assemble(experiment: Any, design: Design, setup: LoopSetup, errors: Measurem
             e.frame * setup.samples_per_frame for e in raw.get("events", ())]), wall_time=wall,
         integrator_steps=raw["steps"], mpc_fallbacks=raw.get("mpc_fallbacks"),
         events=raw.get("events", ()),
-        disturbance_estimates=raw["ahat"][:frames] if "ahat" in raw else None)
+        disturbance_estimates=raw["ahat"][:frames] if "ahat" in raw else None,
+        robot_commands=raw["held"][:frames], command_shaping=raw.get("command_shaping"))

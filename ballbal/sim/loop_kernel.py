@@ -9,7 +9,15 @@ compensation and the ball gate). Nothing in the loop allocates memory per frame.
 Timing (frame k at t_k = k T): the camera image and the robot pose are taken at t_k; they
 reach the estimator at frames k + ball_delay and k + robot_delay; the estimator's step k uses
 the command held over (t_{k-1}, t_k) and what arrived, and returns the estimate at t_k; the
-controller then computes u_k = r_k - K (x_hat_k - x_ref,k) - K_i z_k, held until t_{k+1}.
+controller then computes u_k = r_k - K (x_hat_k - x_ref,k) - K_i z_k, the target of the
+frame.
+
+Command limits (``simulation.command_limits``): the robot does not get u_k itself but what the
+FRI session makes of it over the frame's 2 ms cycles (``sim.command_limits.shape_frame``: the
+rig's velocity, acceleration, workspace and tilt bounds, from a limiter state carried from frame
+to frame), held over (t_k, t_{k+1}) as the mean of those cycles; the estimator predicts with that
+held command, as the rig's does. Without them the held command is u_k. The linearised twin is
+never limited (it is the linear reference).
 
 With the disturbance observer (``controller.disturbance_observer``,
 ``control.disturbance_observer``) the estimator's step k is followed by the observer's: a fused
@@ -31,6 +39,7 @@ import numpy as np
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
 from ballbal.estimation.replay_kernel import FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step
 from ballbal.model.plant import affine_into, rhs, rk4_inplace
+from ballbal.sim.command_limits import SHAPING_BITS, shape_frame
 from ballbal.sim.integrator import dopri5_hold
 
 _jit = numba.njit(cache=True)
@@ -39,6 +48,7 @@ _jit = numba.njit(cache=True)
 #: ``integrator`` codes of ``run_loop``: the nonlinear plant by RK4 or Dormand-Prince, or the
 #: linearised plant stepped exactly over each sample (``simulation.plant: linear``).
 INTEGRATORS = {"rk4": 0, "dopri5": 1, "linear": 2}
+_BITS = np.array([bit for _, bit in SHAPING_BITS], dtype=np.int64)
 
 
 @_jit
@@ -50,6 +60,28 @@ def _command(r, K, xh, x_ref, Ki, integ, out):
         for j in range(n):
             acc -= K[i, j] * (xh[j] - x_ref[j])
         out[i] = acc
+
+
+@_jit
+def _hold_command(u, limit_cycles, limit_dt, limits, limiter, origin, shaping, target, out):
+    """out (5,) = the command held over the frame for the controller's u (5,): u itself, or
+    (``limit_cycles`` > 0) the FRI session's shaping of it from ``limiter`` (2, 5), in
+    coordinates relative to ``origin`` (5,) (``limits``: ``command_limits.arrays``); counts the
+    frame in ``shaping`` (frames shaped, then per bound of ``_BITS``). target (5,) is scratch."""
+    if limit_cycles <= 0:
+        out[:] = u
+        return
+    for i in range(5):
+        target[i] = u[i] - origin[i]
+    bits = shape_frame(limiter, target, limit_cycles, limit_dt, limits[0], limits[1], limits[2],
+                       limits[3], 0, 0.0, out)
+    for i in range(5):
+        out[i] += origin[i]
+    if bits != 0:
+        shaping[0] += 1
+        for j in range(_BITS.shape[0]):
+            if bits & _BITS[j]:
+                shaping[1 + j] += 1
 
 
 @_jit
@@ -66,11 +98,12 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
                           robot_noise, robot_delay, ball_delay, est, comp_robot, comp_ball, targs,
                           Q, H, R, R_ball, d_max, nis_max, max_consecutive, linear_twin,
                           ad_frame, bd_frame, est_lin, integ, estimate_only, xls, meas, xhat,
-                          xhat_lin, us, us_lin, status, samples_per_frame, zr, zb, empty,
+                          xhat_lin, us, held, us_lin, status, samples_per_frame, zr, zb, empty,
                           empty_b, obs_prm, obs, x_ref_c, r_c, x_c, ahat):
     """Frame k of ``run_loop`` up to the command: the measurements taken at the plant state x
     (n,), those arriving, the estimates, the disturbance observer's step, and (unless
-    ``estimate_only``, then True is returned) the commands u_k of the loop and the twin. zr
+    ``estimate_only``, then True is returned) the commands u_k of the loop and the twin; the
+    estimator predicts with the command held over the last frame (``held``). zr
     (5,), zb (2,), empty (n, n), empty_b (n, 5), x_ref_c (n,), r_c (5,), x_c (n,) are
     scratch."""
     # measurements taken now, and those that arrive now
@@ -89,7 +122,7 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
             zr[:] = meas[kr, :5]
         if has_b:
             zb[:] = meas[kb, 5:7]
-        xh, _, st = estimator_step(est, us[k - 1], zr, has_r, zb, has_b, k, comp_robot,
+        xh, _, st = estimator_step(est, held[k - 1], zr, has_r, zb, has_b, k, comp_robot,
                                    comp_ball, False, empty, empty_b, targs, Q, H, R,
                                    R_ball, d_max, nis_max, max_consecutive)
         status[k] = st
@@ -135,7 +168,8 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
              d_max, nis_max, max_consecutive,
              linear_twin, ad_sample, bd_sample, ad_frame, bd_frame, est_lin,
              stop_bound, integ, estimate_only, command_given, obs_prm, obs,
-             xs, xls, meas, xhat, xhat_lin, us, us_lin, status, ahat):
+             limit_cycles, limit_dt, limits, limiter, origin, shaping,
+             xs, xls, meas, xhat, xhat_lin, us, held, us_lin, status, ahat):
     """Simulate frames ``k_start <= k < k_stop`` of ``n_frames`` periods, writing in place.
 
     Resumable: the plant state at frame k is ``xs[k * samples_per_frame]`` (set ``xs[0]`` and
@@ -171,10 +205,15 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     (``control.disturbance_observer.observer_parameters``, ``new_state``; all-zero parameters:
     off). With it on, the observer writes the estimated force into ``targs[4]`` (the EKF
     transition's parameters): give each run its own copy.
+    limit_cycles, limit_dt, limits, limiter, origin, shaping : the command limits
+    (``_hold_command``): FRI cycles per frame (0: none) of limit_dt (s), the bounds, the limiter
+    state (2, 5) (carried over calls), the start pose (5,) the coordinates are relative to, and
+    the counts (int64 (6,)) of frames shaped.
 
     Outputs: xs, xls (S, n) true states of the nonlinear plant and the twin; meas (N + 1, 7)
     measurements taken at each frame (NaN when dropped); xhat, xhat_lin (N + 1, n) estimates;
-    us, us_lin (N + 1, 5) commands; status (N + 1,) ball measurement status; ahat (N + 1, 2)
+    us, us_lin (N + 1, 5) commands (the controllers' targets); held (N + 1, 5) the command held
+    over each frame (the robot's; written before the plant's period); status (N + 1,) ball measurement status; ahat (N + 1, 2)
     the observer's a_hat (m/s^2) after each frame's estimate (written only when it is on).
 
     Returns -1, or the number of periods completed when the run stopped (ball off the plate).
@@ -186,7 +225,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
     zb = np.zeros(2)
     empty = np.zeros((n, n))
     empty_b = np.zeros((n, 5))
-    x_ref_c, r_c, x_c = np.empty(n), np.empty(5), np.empty(n)
+    x_ref_c, r_c, x_c, target = np.empty(n), np.empty(5), np.empty(n), np.empty(5)
     x, k1 = np.empty(n), np.empty(n)
     for k in range(k_start, min(k_stop, n_frames + 1)):
         x[:] = xs[k * samples_per_frame]
@@ -195,15 +234,17 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
                 k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_present, robot_noise,
                 robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
                 d_max, nis_max, max_consecutive, linear_twin, ad_frame, bd_frame, est_lin,
-                integ, estimate_only, xls, meas, xhat, xhat_lin, us, us_lin, status,
+                integ, estimate_only, xls, meas, xhat, xhat_lin, us, held, us_lin, status,
                 samples_per_frame, zr, zb, empty, empty_b, obs_prm, obs, x_ref_c, r_c, x_c,
                 ahat)
             if stopped:
                 return -2
+        _hold_command(us[k], limit_cycles, limit_dt, limits, limiter, origin, shaping, target,
+                      held[k])
         if k == n_frames:
             return -1
         # the plant over the period, zero-order hold
-        u = us[k]
+        u = held[k]
         if integrator == 1:  # the input jumped: the first stage afresh
             rhs(x, u, gains, code, prm, k1)
         for j in range(samples_per_frame):

@@ -7,7 +7,8 @@ Files:
 - ``trajectory.csv``: one row per output sample; columns
 
   ``t`` (s); the true states by their names in ``model/state.py`` (``x_P .. alpha_y``, ``dx_P ..``,
-  ``ddx_P ..``, ``x_B, y_B, dx_B, dy_B`` (, ``sigma``)); the commands ``r_x_P .. r_alpha_y``;
+  ``ddx_P ..``, ``x_B, y_B, dx_B, dy_B`` (, ``sigma``)); the controller's commands
+  ``r_x_P .. r_alpha_y`` (its targets; the robot got them shaped by the command limits);
   the reference ``ref_`` + pose and ball names; the measurements ``meas_`` + output names (what
   the robot and the camera saw at the last control instant, before the delay; empty: dropped);
   the estimates ``est_`` + state names; the linearised twin ``lin_`` + state names and
@@ -18,7 +19,9 @@ Files:
   ``rolling_contact_holds`` (``contact.ContactCheck``) and ``stable`` (the run completed,
   the ball stayed on the plate and its rolling contact could hold); the twin's metrics under
   ``linear``; under ``run``: completed, end time, estimator counts, the RMS ball estimation
-  error, the contact check's numbers, the wall time and the real-time factor; under
+  error, the contact check's numbers, the wall time and the real-time factor, and (with
+  ``simulation.command_limits``) ``command_shaping``: the frames in which the FRI limits shaped
+  the command, in all and per bound (workspace, tilt, yaw, velocity, acceleration); under
   ``disturbance_events`` each push or placement's response (``sim.event_metrics``: peak
   excursion, recovery into ``metrics.event_band_m``, ball lost) and under
   ``disturbance_summary`` the worst of them.
@@ -102,6 +105,8 @@ def metrics_document(result: SimulationResult) -> dict[str, Any]:
     }
     if result.mpc_fallbacks is not None:
         doc["run"]["mpc_fallbacks"] = result.mpc_fallbacks
+    if result.command_shaping is not None:
+        doc["run"]["command_shaping"] = result.command_shaping
     if result.linear_metrics is not None:
         doc["linear"] = result.linear_metrics.to_dict()
     responses = event_responses_of(result)

@@ -16,8 +16,9 @@ from ballbal.sim.output import ball_estimation_rms
 
 
 def _reference_estimates(result):
-    """Feed the run's recorded measurements and commands to BallPlateEstimator's generic path
-    (the pure EKF steps, FifoReplay and BallGate in Python)."""
+    """Feed the run's recorded measurements and the commands the robot got to
+    BallPlateEstimator's generic path (the pure EKF steps, FifoReplay and BallGate in
+    Python)."""
     e = result.experiment
     params = e.model_params
     model = est_filter.plant_model(params, e.estimator, result.design.sample_time)
@@ -30,7 +31,7 @@ def _reference_estimates(result):
         z_robot = result.measurements[k - dr, :5] if k >= dr else None
         z_ball = (result.measurements[k - db, 5:7]
                   if k >= db and np.isfinite(result.measurements[k - db, 5]) else None)
-        out.append(est.step(result.commands[k - 1], z_robot, z_ball).x.copy())
+        out.append(est.step(result.robot_commands[k - 1], z_robot, z_ball).x.copy())
     return np.array(out), est
 
 
@@ -42,6 +43,7 @@ def test_compiled_loop_estimates_equal_ball_plate_estimator(mode):
     result = simulate(e)
     reference, est = _reference_estimates(result)
     assert result.errors.outlier.sum() > 0 and result.errors.dropout.sum() > 0
+    assert result.command_shaping["frames"] > 10  # the estimator predicted with shaped commands
     np.testing.assert_allclose(result.estimates, reference, rtol=0, atol=1e-9)
     assert result.counters["fused"] == est.counters.ball_fused
     assert result.counters["jump"] + result.counters["innovation"] == sum(
@@ -89,12 +91,14 @@ def test_delay_compensation_cuts_the_ball_estimation_error_of_a_moving_ball():
 
 
 def test_linearised_twin_matches_the_nonlinear_plant_for_a_small_displacement():
-    e = default_experiment(simulation={"duration": 3.0}, initial={"x_B": 0.005},
+    # the unlimited loop: the twin is the linear reference of the controller and the plant
+    unlimited = {"duration": 3.0, "command_limits": False}
+    e = default_experiment(simulation=unlimited, initial={"x_B": 0.005},
                            noise={"ball_std": 0.0, "robot_std": 0.0})
     result = simulate(e)
     x, x_lin = result.states[:, 15], result.linear_states[:, 15]
     assert np.max(np.abs(x - x_lin)) < 0.01 * 0.005
-    big = simulate(default_experiment(simulation={"duration": 3.0},
+    big = simulate(default_experiment(simulation=unlimited,
                                       initial={"x_B": 0.2, "alpha_y": 0.15},
                                       noise={"ball_std": 0.0, "robot_std": 0.0}))
     assert np.max(np.abs(big.states[:, 15] - big.linear_states[:, 15])) > 1e-3
@@ -143,7 +147,8 @@ def test_linear_plant_is_the_exact_zero_order_hold_of_the_linearisation():
     u = result.held(result.commands)
     predicted = result.states[:-1] @ ad.T + u[:-1] @ bd.T
     np.testing.assert_allclose(result.states[1:], predicted, rtol=0, atol=1e-12)
-    nonlinear = simulate(default_experiment(simulation={"duration": 1.0, "sample_rate_hz": 100},
+    nonlinear = simulate(default_experiment(simulation={"duration": 1.0, "sample_rate_hz": 100,
+                                                        "command_limits": False},
                                             initial={"x_B": 0.05, "dy_B": 0.1}))
     # near rest the two plants agree closely, but not exactly
     gap = np.max(np.abs(result.states[:, 15:17] - nonlinear.states[:, 15:17]))

@@ -1,16 +1,22 @@
-"""The frame-level model of the FRI session's command shaping: against ``limit_step`` cycle by
-cycle and against the session's own cycles."""
+"""The frame-level model of the FRI session's command shaping, and ``simulate`` with it: the model
+against ``limit_step`` cycle by cycle and against the session's own cycles; the plant and the
+estimator get the shaped command; ``simulation.command_limits: false`` is the unlimited loop."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from ballbal.config import default_experiment, experiment_from_mapping
+from ballbal.errors import ConfigError
 from ballbal.rig.settings import RigLimits
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import FriSession
 from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 from ballbal.sim import command_limits as cl
+from ballbal.sim.closed_loop import simulate
+from ballbal.sim.output import metrics_document
 
 DT = cl.FRI_CYCLE_TIME
 LIMITS = RigLimits()
@@ -91,3 +97,42 @@ def test_the_frame_limiter_follows_the_fri_sessions_cycles():
     assert krc.faults == [] and len(sent) == 10
     assert worst < 1e-6, worst
     assert shaped > 10  # the targets' jumps were cut to the velocity bound
+
+
+def _replayed(result) -> np.ndarray:
+    """The robot's commands of a run, shaped again from its controller's commands (F, 5)."""
+    e = result.experiment
+    start = np.zeros(5)
+    start[:3] = result.states[0, :3]
+    limiter = cl.FrameLimiter(e.rig.limits, result.design.sample_time)
+    limiter.reset(np.r_[result.states[0, :5] - start, 0.0])
+    return np.array([limiter.frame(np.r_[u - start, 0.0])[0][:5] + start
+                     for u in result.commands])
+
+
+@pytest.mark.parametrize("kind", ["lqr", "mpc"])
+def test_simulate_gives_the_plant_and_the_estimator_the_shaped_command(kind):
+    e = default_experiment(simulation={"duration": 1.5, "linear": False},
+                           initial={"x_B": 0.12, "y_B": -0.05}, controller={"kind": kind})
+    result = simulate(e)
+    np.testing.assert_allclose(result.robot_commands, _replayed(result), rtol=0, atol=1e-12)
+    # the controller asked for tilt jumps the limits cut: the robot got less, later
+    assert np.abs(result.robot_commands - result.commands).max() > 1e-3
+    rate = np.abs(np.diff(result.robot_commands[:, 3:5], axis=0)) / result.design.sample_time
+    assert rate.max() <= LIMITS.max_angular_velocity + 1e-9
+    assert result.command_shaping["frames"] >= result.command_shaping["acceleration"] > 0
+    assert metrics_document(result)["run"]["command_shaping"] == result.command_shaping
+
+
+def test_without_command_limits_the_robot_gets_the_controllers_command():
+    e = default_experiment(simulation={"duration": 1.0, "linear": False,
+                                       "command_limits": False}, initial={"x_B": 0.12})
+    result = simulate(e)
+    np.testing.assert_array_equal(result.robot_commands, result.commands)
+    assert result.command_shaping is None
+    assert "command_shaping" not in metrics_document(result)["run"]
+
+
+def test_command_limits_must_be_true_or_false():
+    with pytest.raises(ConfigError, match="simulation.command_limits"):
+        experiment_from_mapping({"name": "x", "simulation": {"command_limits": "yes"}})
