@@ -40,6 +40,15 @@ One step, for a frame captured at ``t_c`` that arrives at ``t``:
 
 Coordinates. The robot commands poses in its base frame W; the model's plate pose is relative to
 the home pose (translation only; the home is level), so ``u_model = u_robot - home``.
+
+The estimator's command. In command mode the robot does not get the loop's target but what the
+FRI session makes of it, cycle by cycle, within the limits; the estimator predicts with that:
+the session's shaping over the frame (:class:`~ballbal.sim.command_limits.FrameLimiter`, the
+mean of its cycles, as ``simulate``'s plant gets it), from the session's command when command
+mode began (its ramp counted from the loop's first step in command mode), advanced once per
+frame, skipped frames included. The supervisor's own moves (hold, levelling) are targets like
+the controller's and pass the session's limits too. Outside command mode the estimator takes the
+target itself.
 """
 
 from __future__ import annotations
@@ -62,6 +71,7 @@ from ballbal.rig.settings import RigSettings
 from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
 from ballbal.robot.krl_handshake import KrcFault
+from ballbal.sim.command_limits import FrameLimiter
 from ballbal.vision.triangulate import Quality, to_plate
 
 if TYPE_CHECKING:
@@ -178,6 +188,9 @@ class RigLoop:
         self._sent = start.copy()
         self._sent_c = self._coordinates(start)  # limit coordinates of the last command
         self._sent_step = np.zeros(6)
+        #: the FRI session's shaping of the targets, for the estimator's command
+        self._limiter = FrameLimiter(settings.limits, self.period, settings.fri.ramp_time)
+        self._limiter_start = self._start_frame  # the session's start frame, once commanding
         self._integral = np.zeros(2)
         self._balance_since: float | None = None
         self._last_seen: list[np.ndarray] = []  # recent sightings in W, for the ROI
@@ -238,7 +251,28 @@ class RigLoop:
             self._frame_index, int(index))
         for _ in range(min(max(gap, 0), _MAX_CATCH_UP)):
             self.estimator.step(self._u_model, None, None)
+            self._hold(self._sent)  # the session went on towards the last target
             self.counts["skipped_frames"] += 1
+
+    def _begin_commanding(self, feedback: Any) -> None:
+        """Command mode began: the session starts from its command then, at rest."""
+        start = getattr(self.fri, "start_frame", None)
+        self._limiter_start = self._start_frame if start is None else np.asarray(start)
+        self._limiter.reset(lim.relative_coordinates(np.asarray(feedback.sent_frame, dtype=float),
+                                                     self._limiter_start))
+
+    def _hold(self, target: np.ndarray) -> None:
+        """The command held over the coming frame for the target pose (5,), model coordinates
+        (module docstring); a shadow run keeps the KRC's own command."""
+        if self.shadow:
+            return
+        if not self._was_commanding:
+            self._u_model = target - self.home
+            return
+        mean, _ = self._limiter.frame(lim.relative_coordinates(lim.frame_from_pose(target),
+                                                               self._limiter_start))
+        self._u_model = lim.pose_from_frame(lim.frame_from_relative(mean, self._limiter_start)
+                                            ) - self.home
 
     def _coordinates(self, pose: np.ndarray) -> np.ndarray:
         """(6,) limit coordinates of a plate pose (5,), relative to the home pose."""
@@ -280,6 +314,8 @@ class RigLoop:
         quality = int(feedback.quality) if judged else 0
         if self._was_commanding and not commanding and self.command_lost is None:
             self._lose_command_mode(t, feedback)
+        if commanding and not self._was_commanding:
+            self._begin_commanding(feedback)
         self._was_commanding = commanding
         if quality >= FRI_QUALITY_OK:
             self._quality_ok_at = t
@@ -358,8 +394,7 @@ class RigLoop:
         sent_c = self._coordinates(decision.command)
         self._sent_step, self._sent_c = sent_c - self._sent_c, sent_c
         self._sent = decision.command
-        if not self.shadow:
-            self._u_model = decision.command - self.home
+        self._hold(decision.command)
         self.steps += 1
         self.last = dict(t=t, state=decision.state, ball=estimate.x[BALL_POS].copy(),
                          seen=seen, quality=quality, latency=t_command - t,

@@ -162,6 +162,33 @@ def test_the_krc_leaving_command_mode_ends_the_run(experiment, design, tmp_path)
     assert rows["commanding"].iloc[-1] == 0 and (rows["commanding"] == 1).sum() > 100
 
 
+def test_the_estimator_predicts_with_the_commands_the_fri_session_sent(experiment, design,
+                                                                       tmp_path):
+    """Over each frame the estimator's command is the mean of the session's 10 cycles towards the
+    loop's target (float32 on the wire), not the target. (The frames that queued up while the
+    loop started are taken at once, in WAIT, whose target the session already holds.)"""
+    rigs, steps = [], []
+
+    def record(loop):
+        steps.append((rigs[0].t, loop._u_model.copy(), loop._sent - loop.home))
+
+    rig, loop, result, rows, events = run(experiment, design, tmp_path, 3.0, setup=rigs.append,
+                                          on_step=record)
+    start = rig.session.start_frame
+    worst, shaped, frames = 0.0, 0.0, 0
+    for (t0, held, target), (t1, _, _) in zip(steps[:-1], steps[1:]):
+        cycles = [frame for t, frame in rig.sent if t0 < t <= t1]
+        if len(cycles) != 10:
+            continue
+        frames += 1
+        mean = np.mean([lim.relative_coordinates(frame, start) for frame in cycles], axis=0)
+        got = lim.pose_from_frame(lim.frame_from_relative(mean, start)) - loop.home
+        worst = max(worst, np.abs(got - held).max())
+        shaped = max(shaped, np.abs(target - held).max())
+    assert frames > 130 and worst < 2e-6, (frames, worst)
+    assert shaped > 1e-4, shaped  # the limits held the robot back from the targets
+
+
 def test_no_ball_keeps_the_plate_home(experiment, design, tmp_path):
     rig, loop, result, rows, events = run(experiment, design, tmp_path, 1.5, ball=None)
     assert set(rows["state"]) <= {"WAIT", "STOPPED"}
