@@ -190,6 +190,7 @@ class RigLoop:
         self._sent_step = np.zeros(6)
         #: the FRI session's shaping of the targets, for the estimator's command
         self._limiter = FrameLimiter(settings.limits, self.period, settings.fri.ramp_time)
+        self._limiter.frame(np.zeros(6))  # its kernel loaded now, off the clock (reset later)
         self._limiter_start = self._start_frame  # the session's start frame, once commanding
         self._integral = np.zeros(2)
         self._balance_since: float | None = None
