@@ -12,35 +12,43 @@ import ballbal
 
 PACKAGE = Path(ballbal.__file__).parent
 
+#: Imports numba the way ballbal's kernel modules do, and prints the cache directory numba got.
+PRINT_CACHE_DIR = "import ballbal._numba, numba; print(numba.config.CACHE_DIR)"
 
-def _cache_dir(pythonpath: Path, env_extra: dict[str, str]) -> str:
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    env.update(PYTHONPATH=str(pythonpath), **env_extra)
-    out = subprocess.run([sys.executable, "-c", "import ballbal, os; "
-                          "print(os.environ['NUMBA_CACHE_DIR'])"],
-                         env=env, capture_output=True, text=True, check=True, cwd=pythonpath)
+
+def _cache_dir(env: dict[str, str], cwd: Path | None = None) -> str:
+    out = subprocess.run([sys.executable, "-c", PRINT_CACHE_DIR], env=env, capture_output=True,
+                         text=True, check=True, cwd=cwd)
     return out.stdout.strip()
+
+
+def _copy_env(pythonpath: Path, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(pythonpath), **extra)
+    return env
 
 
 def test_a_changed_kernel_source_gets_a_new_cache_and_other_edits_keep_it(tmp_path):
     copy = tmp_path / "src"
     shutil.copytree(PACKAGE, copy / "ballbal", ignore=shutil.ignore_patterns("__pycache__"))
-    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
-    first = _cache_dir(copy, env)
+    env = _copy_env(copy, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    first = _cache_dir(env, cwd=copy)
     assert first.startswith(str(tmp_path / "cache" / "ballbal" / "numba-"))
     with open(copy / "ballbal" / "cli.py", "a") as f:  # no numba in it
         f.write("\n# an edit\n")
-    assert _cache_dir(copy, env) == first
+    assert _cache_dir(env, cwd=copy) == first
     with open(copy / "ballbal" / "model" / "plant.py", "a") as f:  # compiled kernels
         f.write("\n# an edit\n")
-    assert _cache_dir(copy, env) != first
+    assert _cache_dir(env, cwd=copy) != first
 
 
 def test_the_users_numba_cache_dir_is_kept(tmp_path):
     mine = str(tmp_path / "mine")
-    env = {k: v for k, v in os.environ.items()}
-    env.update(NUMBA_CACHE_DIR=mine)
-    out = subprocess.run([sys.executable, "-c", "import ballbal, os; "
-                          "print(os.environ['NUMBA_CACHE_DIR'])"],
-                         env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == mine
+    assert _cache_dir({**os.environ, "NUMBA_CACHE_DIR": mine}) == mine
+
+
+def test_numba_imported_before_ballbal_still_gets_the_cache(tmp_path):
+    env = _copy_env(PACKAGE.parent, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", "import numba; " + PRINT_CACHE_DIR], env=env,
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.strip().startswith(str(tmp_path / "cache" / "ballbal" / "numba-"))

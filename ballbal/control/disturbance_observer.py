@@ -95,7 +95,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 import scipy.linalg
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 Transition = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]

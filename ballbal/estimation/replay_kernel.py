@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.estimation.row_update import (ball_nis, constant_gain_update, propagate,

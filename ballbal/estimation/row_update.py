@@ -8,7 +8,7 @@ a Cholesky solve, the steady-state filter's constant-gain update and the ball's 
 
 from __future__ import annotations
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.estimation.ekf import _backward_transposed, _forward

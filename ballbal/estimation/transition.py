@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.estimation import ekf

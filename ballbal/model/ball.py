@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import Any
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.model import _generated as gen

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 import scipy.linalg
 

@@ -10,7 +10,7 @@ place without allocating.
 
 from __future__ import annotations
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.model.stack import stack_buffer

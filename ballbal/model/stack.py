@@ -10,6 +10,7 @@ counted.
 
 from __future__ import annotations
 
+from ballbal._numba import numba  # noqa: F401  (the compiled-code cache first)
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic

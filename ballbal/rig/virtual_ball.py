@@ -8,7 +8,7 @@ to its end. Off the plate (|x_B| or |y_B| > half size) or non-finite, the ball i
 
 from __future__ import annotations
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.model import ball as ball_model

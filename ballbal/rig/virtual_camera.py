@@ -21,7 +21,7 @@ only where something moves:
 
 from __future__ import annotations
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.vision.geometry import PinholeCamera, transform_points

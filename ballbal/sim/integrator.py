@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from ballbal._numba import numba
 
 from ballbal.model.plant import rhs
 from ballbal.model.stack import stack_buffer

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.estimation.replay_kernel import ABSENT, FUSED, NON_FINITE, TOO_OLD, gate_ball

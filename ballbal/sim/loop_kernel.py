@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 import yaml
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import functools
 
 import cv2
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 

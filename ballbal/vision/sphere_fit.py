@@ -13,7 +13,7 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 

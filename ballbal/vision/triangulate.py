@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
-import numba
+from ballbal._numba import numba
 import numpy as np
 
 from ballbal.vision.ball_model import ColourModel

@@ -1,0 +1,50 @@
+"""numba, imported with ballbal's compiled-code cache set up: every module that compiles
+kernels imports numba from here (``from ballbal._numba import numba``), never directly.
+
+numba checks a cached kernel against its own file only: a kernel whose callee (in another file)
+changed would run stale machine code. One cache directory per version of the files that use
+numba rules that out (an edit elsewhere keeps the cache). The directory is named here, when the
+first kernel module is imported, so commands that compile nothing neither hash the sources nor
+import numba. The user's own ``NUMBA_CACHE_DIR`` is left alone; old directories under
+``~/.cache/ballbal`` may be deleted at any time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+
+PACKAGE = Path(__file__).parent
+
+
+def sources_digest(package: Path = PACKAGE) -> str:
+    """A hash (16 hex digits) of the names and contents of the package's files that use numba."""
+    digest = hashlib.sha1()
+    for path in sorted(package.rglob("*.py")):
+        source = path.read_bytes()
+        if b"numba" in source:
+            digest.update(path.relative_to(package).as_posix().encode())
+            digest.update(source)
+    return digest.hexdigest()[:16]
+
+
+def compiled_code_cache() -> str:
+    """The cache directory of compiled kernels: the user's ``NUMBA_CACHE_DIR`` if set, else
+    ``$XDG_CACHE_HOME/ballbal/numba-<digest>`` (``~/.cache`` without ``XDG_CACHE_HOME``)."""
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return os.environ["NUMBA_CACHE_DIR"]
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ballbal"
+    return str(base / f"numba-{sources_digest()}")
+
+
+_numba_was_loaded = "numba" in sys.modules
+os.environ["NUMBA_CACHE_DIR"] = compiled_code_cache()
+
+import numba  # noqa: E402  (after the cache directory is set: numba reads it on import)
+
+if _numba_was_loaded:  # imported before ballbal's kernels: read the directory again
+    numba.core.config.reload_config()
+
+__all__ = ["numba"]
