@@ -19,6 +19,7 @@ derivatives (central differences for a :class:`CurveSpec` without user derivativ
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -133,8 +134,13 @@ def _heart_raw(theta: np.ndarray) -> tuple[np.ndarray, ...]:
     return x, dx, ddx, y, dy, ddy
 
 
-_HEART_Y = _heart_raw(np.linspace(0, 2 * np.pi, 200001))[3]
-_HEART_Y_MID = 0.5 * (_HEART_Y.max() + _HEART_Y.min())  # bounding-box centre of the raw curve
+@functools.cache
+def _heart_y_mid() -> float:
+    """The bounding-box centre of the raw curve's y (computed on first use, not on import)."""
+    y = _heart_raw(np.linspace(0, 2 * np.pi, 200001))[3]
+    return 0.5 * float(y.max() + y.min())
+
+
 _HEART_WIDTH = 32.0
 
 
@@ -162,7 +168,7 @@ class HeartSpec(Timing):
         w = 2 * np.pi / self.period
         x, dx, ddx, y, dy, ddy = _heart_raw(self.phase + w * s)
         g = self.size / _HEART_WIDTH
-        return (g * _stack(x, y - _HEART_Y_MID), g * w * _stack(dx, dy),
+        return (g * _stack(x, y - _heart_y_mid()), g * w * _stack(dx, dy),
                 g * w**2 * _stack(ddx, ddy))
 
     def evaluate(self, t: np.ndarray) -> Samples:
