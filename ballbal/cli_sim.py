@@ -217,7 +217,7 @@ def register(app: typer.Typer) -> None:
             exists=True, dir_okay=False, help="Design file from `ballbal design` (default: design now).")] = None,
     ) -> None:
         """Simulate the closed loop of an experiment; write plots, metrics and the trajectory."""
-        run_simulate(experiment, ball, out, design)
+        run_simulate(experiment, ball, out, design, progress=sys.stderr.isatty())
 
     @app.command()
     @report_user_errors
