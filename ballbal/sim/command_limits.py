@@ -20,9 +20,9 @@ The limiter state is ``(2, m)``: the last cycle's command ``c`` and its step ``u
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from ballbal._numba import numba
 from ballbal.robot import limits as lim
 
 #: s, the FRI command cycle of the KRC (``intf.desired_cmd_sample_time``, the virtual KRC's).
