@@ -28,14 +28,16 @@ import numba
 import numpy as np
 
 from ballbal.model import _generated as gen
+from ballbal.model.native import shared
 from ballbal.model.params import ModelParams
 from ballbal.model.stack import stack_buffer
 
 _jit = numba.njit(cache=True, error_model="numpy")
 
-_SYSTEMS = tuple(_jit(getattr(gen, f"{v}_{s}_system"))
+# compiled once and called by name (``native``): the kernels below link no copy of them
+_SYSTEMS = tuple(shared(getattr(gen, f"{v}_{s}_system"))
                  for v in ("physical", "thesis") for s in ("flat", "rounded"))
-_JACOBIANS = tuple(_jit(getattr(gen, f"{v}_{s}_jac"))
+_JACOBIANS = tuple(shared(getattr(gen, f"{v}_{s}_jac"))
                    for v in ("physical", "thesis") for s in ("flat", "rounded"))
 _system0, _system1, _system2, _system3 = _SYSTEMS
 _jac0, _jac1, _jac2, _jac3 = _JACOBIANS
