@@ -61,6 +61,8 @@ import math
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
 from ballbal.estimation.row_update import (ball_nis, constant_gain_update, propagate,
                                           selection_update)
@@ -219,6 +221,18 @@ def _state_rows(H, state_row):
         if found < 0:
             raise ValueError("the compiled estimator needs H to select state rows")
         state_row[r] = found
+
+
+@intrinsic
+def run_time(typingctx, value):
+    """``value`` typed as what it is at run time (``True`` a boolean, not the literal ``True``).
+
+    A kernel called with a constant is compiled once per constant value: ``estimator_step``'s
+    ``linear`` passed as ``run_time(False)`` and ``run_time(True)`` compiles it (and what it
+    calls) once for both."""
+    def codegen(context, builder, signature, args):
+        return context.cast(builder, args[0], signature.args[0], signature.return_type)
+    return types.unliteral(value)(value), codegen
 
 
 @_jit
@@ -531,7 +545,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         if steady:
             constant_gain_update(x, z, state_row, gains, yw[0])
         elif k > 0:
-            selection_update(x, P, z, rows, k, R, scratch)
+            selection_update(x, P, z, rows, run_time(k), R, scratch)
         if time <= complete:
             ax[:] = x
             if not steady:

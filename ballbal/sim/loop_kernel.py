@@ -29,7 +29,8 @@ import numba
 import numpy as np
 
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
-from ballbal.estimation.replay_kernel import FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step
+from ballbal.estimation.replay_kernel import (FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step,
+                                             run_time)
 from ballbal.model.plant import affine_into, rhs, rk4_inplace
 from ballbal.sim.integrator import dopri5_hold
 
@@ -90,7 +91,7 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
         if has_b:
             zb[:] = meas[kb, 5:7]
         xh, _, st = estimator_step(est, us[k - 1], zr, has_r, zb, has_b, k, comp_robot,
-                                   comp_ball, False, empty, empty_b, targs, Q, H, R,
+                                   comp_ball, run_time(False), empty, empty_b, targs, Q, H, R,
                                    R_ball, d_max, nis_max, max_consecutive)
         status[k] = st
         report = est[8]  # the arrived ball measurement's innovation (NaN unless gated)
@@ -106,7 +107,7 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
                 for i in range(2):
                     zb[i] = xls[kb * samples_per_frame, 15 + i] + ball_noise[kb, i]
             xh_l, _, _ = estimator_step(est_lin, us_lin[k - 1], zr, has_r, zb, has_b, k,
-                                        comp_robot, comp_ball, True, ad_frame, bd_frame,
+                                        comp_robot, comp_ball, run_time(True), ad_frame, bd_frame,
                                         targs, Q, H, R, R_ball, d_max, nis_max,
                                         max_consecutive)
     xhat[k] = xh
