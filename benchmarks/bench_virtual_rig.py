@@ -25,7 +25,8 @@ from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter
 from ballbal.rig.virtual import VirtualBall, VirtualRigSettings
 from ballbal.rig.virtual_cameras import surface_frame
 from ballbal.rig.virtual_camera import VirtualCamera
-from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.virtual_process import start_virtual_rig
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport
@@ -41,7 +42,7 @@ def _ms(values) -> str:
 
 
 def bench_render() -> None:
-    cameras = load_stereo_rig(VIRTUAL_CALIBRATION)
+    cameras = load_stereo_rig(VIRTUAL_RIG_CALIBRATION)
     look = SceneLook()
     floor = clutter_texture(look, np.random.default_rng(1))
     fast = [VirtualCamera(c, look, floor, np.random.default_rng(2)) for c in cameras]

@@ -40,9 +40,10 @@ from typing import Any
 import numpy as np
 
 from ballbal.errors import UserError
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig import priority
 from ballbal.robot.realtime import is_realtime, raised_priority
-from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION, check_krc_address
+from ballbal.rig.settings import check_krc_address
 from ballbal.rig.supervisor import State
 
 RIGS = ("virtual", "real")

@@ -25,7 +25,6 @@ from typing import Any
 
 from ballbal.config_schema import build
 from ballbal.errors import UserError
-from ballbal.packaged import VIRTUAL_RIG_CALIBRATION  # noqa: F401  (the virtual rig's cameras)
 from ballbal.rig.supervisor import SupervisorSettings
 from ballbal.robot.limits import CartesianLimits
 

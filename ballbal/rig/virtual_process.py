@@ -32,7 +32,7 @@ from typing import Any
 
 from ballbal.config import Experiment
 from ballbal.errors import UserError
-from ballbal.packaged import VIRTUAL_RIG_CALIBRATION as VIRTUAL_CALIBRATION
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.virtual import VirtualRig, VirtualRigSettings
 from ballbal.vision.calib_file import load_stereo_rig
 
@@ -54,7 +54,7 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
                       client_port: int = 49938, camera_link: str | None = None,
                       control_port: int = 0, duration: float = 3600.0,
                       parent_pid: int | None = None,
-                      calibration: Path = VIRTUAL_CALIBRATION) -> dict[str, Any]:
+                      calibration: Path = VIRTUAL_RIG_CALIBRATION) -> dict[str, Any]:
     """Run the virtual rig in this process until stopped; returns the final status.
 
     Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.

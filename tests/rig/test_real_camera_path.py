@@ -34,7 +34,7 @@ from ballbal.rig.camera_pairs import StereoCameraReader
 from ballbal.rig.log import read_events, read_journal
 from ballbal.rig import run as rig_run
 from ballbal.rig.run import colour_model_file, execute_run
-from ballbal.rig.settings import VIRTUAL_RIG_CALIBRATION
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.virtual import home_pose
 from ballbal.rig.virtual_camera import VirtualCamera
 from ballbal.rig.virtual_cameras import surface_frame

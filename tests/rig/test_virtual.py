@@ -22,7 +22,8 @@ from ballbal.rig.virtual import VirtualRig, VirtualRigSettings, settings_from_ma
 from ballbal.rig.virtual_ball import VirtualBall
 from ballbal.rig.virtual_cameras import CameraRig, CameraSnapshot
 from ballbal.rig.virtual_camera import VirtualCamera
-from ballbal.rig.virtual_process import VIRTUAL_CALIBRATION, start_virtual_rig
+from ballbal.packaged import BALLS_DIR, VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.virtual_process import start_virtual_rig
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport
@@ -31,7 +32,6 @@ from ballbal.vision.calib_file import load_stereo_rig
 from ballbal.vision.detect import find_ball
 from ballbal.vision.render import BallScene, SceneLook, clutter_texture, world_from_plate_home
 from ballbal.vision.triangulate import Quality, triangulate
-from ballbal.packaged import BALLS_DIR
 
 COLOUR_MODEL = BALLS_DIR / "basketball.colour.yaml"
 EXPERIMENT = default_experiment()
@@ -41,7 +41,7 @@ RADIUS = EXPERIMENT.ball.radius
 # --- parts, in this process ---------------------------------------------------------------------
 
 def test_fast_camera_matches_the_reference_renderer():
-    left, _ = load_stereo_rig(VIRTUAL_CALIBRATION)
+    left, _ = load_stereo_rig(VIRTUAL_RIG_CALIBRATION)
     look = SceneLook(noise_std_dn=0.0)
     floor = clutter_texture(look, np.random.default_rng(1))
     reference = BallScene(left, look, floor, np.random.default_rng(2))
@@ -107,7 +107,7 @@ def camera_rig():
     settings = VirtualRigSettings(latency=0.06, blackouts=((1.0, 0.5),))
     plate = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
     snap = CameraSnapshot(0.0, plate, plate[:3] + [0.1, 0.05, RADIUS])
-    rig = CameraRig(settings, load_stereo_rig(VIRTUAL_CALIBRATION), RADIUS, 0.0, link,
+    rig = CameraRig(settings, load_stereo_rig(VIRTUAL_RIG_CALIBRATION), RADIUS, 0.0, link,
                     lambda: snap)
     rig.t0 = 0.0
     yield rig, snap
@@ -375,7 +375,7 @@ def test_rendered_ball_found_within_a_few_mm_of_the_truth(rig):
     time.sleep(0.3)  # the plate levels (the ball of the FRI test rolled off meanwhile)
     placed = handle.control({"place_ball": [-0.08, 0.1]})
     assert placed["ok"]
-    left, right = load_stereo_rig(VIRTUAL_CALIBRATION)
+    left, right = load_stereo_rig(VIRTUAL_RIG_CALIBRATION)
     model = load_colour_model(COLOUR_MODEL)
     errors = []
     for frame in _frames(reader, 0.6):
@@ -405,7 +405,7 @@ def test_blackout_and_removed_ball(rig):
     assert handle.control({"place_ball": [0.0, 0.0]})["ok"]
     assert handle.control({"remove_ball": True})["ok"]
     removed = handle.t0 + handle.status()["t"]
-    left, right = load_stereo_rig(VIRTUAL_CALIBRATION)
+    left, right = load_stereo_rig(VIRTUAL_RIG_CALIBRATION)
     model = load_colour_model(COLOUR_MODEL)
     frames = [f for f in _frames(reader, 0.3) if f.capture_time > removed + 0.01]
     assert frames and all(f.flags & FrameFlag.NO_BALL and f.ball_world is None for f in frames)
