@@ -142,18 +142,27 @@ def _rig_end_status(handle, timeout=10.0):
     return None
 
 
-def _refused_for_the_host(refused, rig):
-    """Why the host made the KRC refuse command mode: it held up the KRC's ticks (one by more
-    than five times ``HOST_STALL``: answers missed), or their cycle jitter p99 passed 1 ms.
-    Raises if the rig kept real time: then the refusal is the code's."""
+def _krc_held_up(rig):
+    """How the host held up the virtual rig's KRC (a tick by more than five times
+    ``HOST_STALL``: answers missed; or a cycle jitter p99 over 1 ms), or None if it kept real
+    time."""
     rig = rig or {}
     late = [late for _, late in rig.get("krc_late_at", []) if late > 5 * HOST_STALL]
     jitter = (rig.get("cycle_jitter") or {}).get("p99", 0.0)
     if not late and not jitter > 1e-3:
-        raise AssertionError(f"{refused}, although the rig kept real time: {rig}")
-    return (f"{refused}: {len(late)} KRC ticks held up by more than {5e3 * HOST_STALL:g} ms "
+        return None
+    return (f"{len(late)} KRC ticks held up by more than {5e3 * HOST_STALL:g} ms "
             f"(up to {1e3 * max(late, default=0.0):.1f} ms), cycle jitter p99 "
             f"{1e3 * jitter:.2f} ms")
+
+
+def _refused_for_the_host(refused, rig):
+    """Why the host made the KRC refuse command mode (:func:`_krc_held_up`). Raises if the rig
+    kept real time: then the refusal is the code's."""
+    held = _krc_held_up(rig)
+    if held is None:
+        raise AssertionError(f"{refused}, although the rig kept real time: {rig}")
+    return f"{refused}: {held}"
 
 
 def _near(stalls, t, before):
@@ -319,17 +328,19 @@ def _journal(root, name, timeout, process):
 
 
 def _ended_by_a_host_stall(run_dir):
-    """Why a run ended by itself, when the KRC left command mode after the host held the FRI
-    thread up (for more than five times ``HOST_STALL``, its own statistics say): ten
-    answers missed in a row, whatever the code does. None otherwise."""
+    """Why a run ended by itself, when the KRC left command mode after the host held up the
+    FRI thread (for more than five times ``HOST_STALL``, its own statistics say: ten answers
+    missed in a row, whatever the code does) or the virtual rig's KRC (:func:`_krc_held_up`).
+    None otherwise."""
     ends = [e for e in read_events(run_dir / "events.jsonl") if e["kind"] == "end"]
     if not ends or not ends[0]["reason"].startswith("the KRC left command mode"):
         return None
     fri = ends[0]["fri"] or {}
     held = np.nanmax([fri.get("wakeup_max", np.nan), fri.get("turnaround_max", np.nan), 0.0])
-    if held <= 5 * HOST_STALL:
-        return None
-    return f"{ends[0]['reason']}: the host held the FRI thread up {1e3 * held:.0f} ms"
+    if held > 5 * HOST_STALL:
+        return f"{ends[0]['reason']}: the host held the FRI thread up {1e3 * held:.0f} ms"
+    krc = _krc_held_up(ends[0].get("rig"))
+    return None if krc is None else f"{ends[0]['reason']}: {krc}"
 
 
 def _skip_if_ended_by_a_host_stall(journal):
