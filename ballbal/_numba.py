@@ -7,6 +7,13 @@ numba rules that out (an edit elsewhere keeps the cache). The directory is named
 first kernel module is imported, so commands that compile nothing neither hash the sources nor
 import numba. The user's own ``NUMBA_CACHE_DIR`` is left alone; old directories under
 ``~/.cache/ballbal`` may be deleted at any time.
+
+The kernels are optimised at LLVM level 1 (:data:`OPTIMISATION_LEVEL`), not numba's default 3,
+unless the user sets ``NUMBA_OPT``: measured on the embedded default (``benchmarks/bench_compile.py``
+and a 60 s ``simulate`` of ``push.yaml``), level 1 compiles the first run in 71 CPU s instead
+of 107 and runs the closed loop as fast (0.22 vs 0.28 CPU s); the renderer's vectorised passes
+are about 10 % slower (8.9 vs 8.0 ms per stereo pair); level 0 runs the loop 14x slower.
+The level is part of the cache directory's name: numba's own cache index does not record it.
 """
 
 from __future__ import annotations
@@ -30,17 +37,24 @@ def sources_digest(package: Path = PACKAGE) -> str:
     return digest.hexdigest()[:16]
 
 
+#: LLVM optimisation level of ballbal's kernels when the user sets no ``NUMBA_OPT``.
+OPTIMISATION_LEVEL = "1"
+
+
 def compiled_code_cache() -> str:
     """The cache directory of compiled kernels: the user's ``NUMBA_CACHE_DIR`` if set, else
-    ``$XDG_CACHE_HOME/ballbal/numba-<digest>`` (``~/.cache`` without ``XDG_CACHE_HOME``)."""
+    ``$XDG_CACHE_HOME/ballbal/numba-<digest>-o<level>`` (``~/.cache`` without
+    ``XDG_CACHE_HOME``; the level is ``NUMBA_OPT``'s, else :data:`OPTIMISATION_LEVEL`)."""
     if "NUMBA_CACHE_DIR" in os.environ:
         return os.environ["NUMBA_CACHE_DIR"]
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ballbal"
-    return str(base / f"numba-{sources_digest()}")
+    level = os.environ.get("NUMBA_OPT", OPTIMISATION_LEVEL)
+    return str(base / f"numba-{sources_digest()}-o{level}")
 
 
 _numba_was_loaded = "numba" in sys.modules
 os.environ["NUMBA_CACHE_DIR"] = compiled_code_cache()
+os.environ.setdefault("NUMBA_OPT", OPTIMISATION_LEVEL)
 
 import numba  # noqa: E402  (after the cache directory is set: numba reads it on import)
 

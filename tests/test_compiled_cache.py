@@ -52,3 +52,21 @@ def test_numba_imported_before_ballbal_still_gets_the_cache(tmp_path):
     out = subprocess.run([sys.executable, "-c", "import numba; " + PRINT_CACHE_DIR], env=env,
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip().startswith(str(tmp_path / "cache" / "ballbal" / "numba-"))
+
+
+def test_kernels_are_optimised_at_level_1_unless_the_user_says_otherwise(tmp_path):
+    env = _copy_env(PACKAGE.parent, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    env.pop("NUMBA_OPT", None)
+    probe = "import ballbal._numba, numba; print(int(numba.config.OPT), numba.config.CACHE_DIR)"
+
+    def level_and_directory(**extra: str) -> tuple[str, str]:
+        out = subprocess.run([sys.executable, "-c", probe], env={**env, **extra},
+                             capture_output=True, text=True, check=True)
+        level, directory = out.stdout.split()
+        return level, directory
+
+    level, default_dir = level_and_directory()
+    assert level == "1" and default_dir.endswith("-o1")
+    level, own_dir = level_and_directory(NUMBA_OPT="3")
+    assert level == "3" and own_dir.endswith("-o3")
+    assert own_dir.rsplit("-", 1)[0] == default_dir.rsplit("-", 1)[0]  # same sources
