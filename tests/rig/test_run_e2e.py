@@ -36,6 +36,8 @@ from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 from ballbal.robot import limits as lim
 
+from host_timing import krc_held_up
+
 CATCH_TO_STEP = 20.5   # s of holding still after the catch
 STEP_TO_FAULTS = 6.0   # s to follow the step
 FAULTS_TO_BLACKOUT = 6.0
@@ -142,24 +144,10 @@ def _rig_end_status(handle, timeout=10.0):
     return None
 
 
-def _krc_held_up(rig):
-    """How the host held up the virtual rig's KRC (a tick by more than five times
-    ``HOST_STALL``: answers missed; or a cycle jitter p99 over 1 ms), or None if it kept real
-    time."""
-    rig = rig or {}
-    late = [late for _, late in rig.get("krc_late_at", []) if late > 5 * HOST_STALL]
-    jitter = (rig.get("cycle_jitter") or {}).get("p99", 0.0)
-    if not late and not jitter > 1e-3:
-        return None
-    return (f"{len(late)} KRC ticks held up by more than {5e3 * HOST_STALL:g} ms "
-            f"(up to {1e3 * max(late, default=0.0):.1f} ms), cycle jitter p99 "
-            f"{1e3 * jitter:.2f} ms")
-
-
 def _refused_for_the_host(refused, rig):
-    """Why the host made the KRC refuse command mode (:func:`_krc_held_up`). Raises if the rig
+    """Why the host made the KRC refuse command mode (:func:`krc_held_up`). Raises if the rig
     kept real time: then the refusal is the code's."""
-    held = _krc_held_up(rig)
+    held = krc_held_up(rig)
     if held is None:
         raise AssertionError(f"{refused}, although the rig kept real time: {rig}")
     return f"{refused}: {held}"
@@ -330,7 +318,7 @@ def _journal(root, name, timeout, process):
 def _ended_by_a_host_stall(run_dir):
     """Why a run ended by itself, when the KRC left command mode after the host held up the
     FRI thread (for more than five times ``HOST_STALL``, its own statistics say: ten answers
-    missed in a row, whatever the code does) or the virtual rig's KRC (:func:`_krc_held_up`).
+    missed in a row, whatever the code does) or the virtual rig's KRC (:func:`krc_held_up`).
     None otherwise."""
     ends = [e for e in read_events(run_dir / "events.jsonl") if e["kind"] == "end"]
     if not ends or not ends[0]["reason"].startswith("the KRC left command mode"):
@@ -339,7 +327,7 @@ def _ended_by_a_host_stall(run_dir):
     held = np.nanmax([fri.get("wakeup_max", np.nan), fri.get("turnaround_max", np.nan), 0.0])
     if held > 5 * HOST_STALL:
         return f"{ends[0]['reason']}: the host held the FRI thread up {1e3 * held:.0f} ms"
-    krc = _krc_held_up(ends[0].get("rig"))
+    krc = krc_held_up(ends[0].get("rig"))
     return None if krc is None else f"{ends[0]['reason']}: {krc}"
 
 

@@ -33,6 +33,8 @@ from ballbal.vision.detect import find_ball
 from ballbal.vision.render import BallScene, SceneLook, clutter_texture, world_from_plate_home
 from ballbal.vision.triangulate import Quality, triangulate
 
+from host_timing import krc_held_up
+
 COLOUR_MODEL = BALLS_DIR / "basketball.colour.yaml"
 EXPERIMENT = default_experiment()
 RADIUS = EXPERIMENT.ball.radius
@@ -326,7 +328,11 @@ def test_fri_command_mode_is_perfect_and_the_plate_follows(rig):
     np.testing.assert_allclose(home, [0.6, 0.0, 0.5, 0.0, 0.0], atol=1e-3)
     session.request_command_mode()
     assert client.wait_for(lambda f: f.state == fp.FriState.CMD, 10.0)
-    assert session.feedback().quality == fp.FriQuality.PERFECT
+    quality = session.feedback().quality
+    if quality != fp.FriQuality.PERFECT:  # PERFECT is needed to enter, a stalled host loses it
+        held = krc_held_up(handle.status())
+        assert held is not None, f"command mode at {quality.name}, the rig kept real time"
+        pytest.skip(f"the host held up the virtual rig's KRC: {held}")
     before = session.statistics().quality_seen
     target = home + np.array([0.02, 0.0, 0.0, 0.0, math.radians(1.0)])
     end = time.monotonic() + 1.5
