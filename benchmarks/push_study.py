@@ -7,6 +7,10 @@ row per (variant, size): worst and median recovery, peak excursion, peak tilt, b
 writes ``push_study.png`` (recovery time and peak tilt against push size, median and worst).
 
     python benchmarks/push_study.py [--experiment experiments/push.yaml] [--out DIR]
+
+``--rolling-in`` instead: the ball of ``experiments/rolling-in.yaml`` put down 10 cm off the
+centre rolling towards it at 0.2 m/s, from each of 8 directions, ``--seeds`` seeds each; prints
+when it settled for good within 5 mm (median, worst, how many within 2.5 s) and the peaks.
 """
 
 from __future__ import annotations
@@ -82,6 +86,34 @@ def study(base: dict, variant: dict, sizes: list[float], seeds: int) -> dict[flo
     return rows
 
 
+def rolling_in(seeds: int, experiment: str = "rolling-in") -> None:
+    """Print the rolling-in study (see the module docstring)."""
+    base = yaml.safe_load(find_experiment(experiment).read_text())
+    (placement,) = base["disturbances"]["placements"]
+    distance = float(np.hypot(*placement["position"]))
+    speed = float(np.hypot(*placement["velocity"]))
+    recovery, peak, tilt = [], [], []
+    for direction in range(8):
+        angle = direction * math.pi / 4
+        unit = np.array([math.cos(angle), math.sin(angle)])
+        doc = dict(base)
+        doc["disturbances"] = {**base["disturbances"], "placements": [{
+            "time": placement["time"], "position": np.round(distance * unit, 6).tolist(),
+            "velocity": np.round(-speed * unit, 6).tolist()}]}
+        experiment_ = experiment_from_mapping(doc, "rolling-in study")
+        for seed in range(seeds):
+            result = simulate(experiment_, seed=seed)
+            (response,) = event_responses_of(result)
+            recovery.append(response.recovery_time)
+            peak.append(response.peak_excursion)
+            tilt.append(float(np.max(np.hypot(result.states[:, 3], result.states[:, 4]))))
+    rec = np.array(recovery)
+    print(f"rolling in from {1e3 * distance:.0f} mm at {speed:.2f} m/s, 8 directions x {seeds} "
+          f"seeds: settled within 5 mm median {np.median(rec):.2f} s, worst {np.max(rec):.2f} s, "
+          f"{int(np.sum(rec <= 2.5))} of {rec.size} within 2.5 s; peak excursion worst "
+          f"{1e3 * np.max(peak):.0f} mm, peak tilt worst {np.max(tilt):.3f} rad")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--experiment", default="experiments/push.yaml")
@@ -91,7 +123,12 @@ def main() -> None:
                         help="comma-separated names of VARIANTS, or 'mismatch' (MISMATCH)")
     parser.add_argument("--ball", default=None, help="a ball preset instead of the file's")
     parser.add_argument("--out", default=".")
+    parser.add_argument("--rolling-in", action="store_true",
+                        help="the rolling-in study instead of the pushes")
     args = parser.parse_args()
+    if args.rolling_in:
+        rolling_in(args.seeds)
+        return
     base = yaml.safe_load(find_experiment(args.experiment).read_text())
     base.pop("disturbances", None)
     if args.ball:
