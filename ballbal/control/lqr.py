@@ -8,15 +8,19 @@ The cost minimised is
     J = sum_k (x_k^T Q x_k + u_k^T R u_k)        (discrete, ZOH at the controller rate)
 
 and the control law is u = r - K (x - x_ref) (plus -K_i z for the integral states z).
-Solvers: python-control's ``lqr`` / ``dlqr``.
+Solvers: scipy's Riccati solvers (``solve_continuous_are`` / ``solve_discrete_are``), the ones
+python-control's ``lqr`` / ``dlqr`` call when slycot is absent, with the same gain and poles
+(``tests/control/test_lqr.py`` compares the two). Called directly, they spare every command
+that designs (``design``, ``simulate``, ``batch``, ``run``) python-control's import, which
+brings scipy.signal and matplotlib.pyplot: 2-3 s of a 10 s ``simulate``'s start here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
+import scipy.linalg
 
 from ballbal.model.state import BALL_POS, state_names
 
@@ -25,15 +29,23 @@ N_DESIGN_STATES = 19
 
 
 def lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Continuous LQR: gain K (m, n), Riccati solution S (n, n), closed-loop poles E (n,)."""
-    k, s, e = control.lqr(a, b, q, r)
-    return np.asarray(k), np.asarray(s), np.asarray(e)
+    """Continuous LQR: gain K (m, n), Riccati solution S (n, n), closed-loop poles E (n,).
+    K = R^-1 B^T S with S the stabilising solution of the continuous algebraic Riccati equation;
+    E the eigenvalues of A - B K."""
+    a, b, q, r = (np.asarray(m, dtype=float) for m in (a, b, q, r))
+    s = scipy.linalg.solve_continuous_are(a, b, q, r)
+    k = np.linalg.solve(r, b.T @ s)
+    return k, s, np.linalg.eigvals(a - b @ k)
 
 
 def dlqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Discrete LQR: gain K (m, n), Riccati solution S (n, n), closed-loop poles E (n,)."""
-    k, s, e = control.dlqr(a, b, q, r)
-    return np.asarray(k), np.asarray(s), np.asarray(e)
+    """Discrete LQR: gain K (m, n), Riccati solution S (n, n), closed-loop poles E (n,).
+    K = (R + B^T S B)^-1 B^T S A with S the stabilising solution of the discrete algebraic
+    Riccati equation; E the eigenvalues of A - B K."""
+    a, b, q, r = (np.asarray(m, dtype=float) for m in (a, b, q, r))
+    s = scipy.linalg.solve_discrete_are(a, b, q, r)
+    k = np.linalg.solve(r + b.T @ s @ b, b.T @ s @ a)
+    return k, s, np.linalg.eigvals(a - b @ k)
 
 
 @dataclass(frozen=True)

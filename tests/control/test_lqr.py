@@ -35,6 +35,34 @@ def test_scalar_discrete_closed_form():
     assert e[0] == pytest.approx(a - b * k[0, 0])
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_gain_riccati_solution_and_poles_are_python_controls(seed):
+    rng = np.random.default_rng(seed)
+    n, m = 6, 2
+    a, b = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+    root = rng.normal(size=(n, n))
+    q, r = root @ root.T + 0.1 * np.eye(n), np.diag(rng.uniform(0.1, 2.0, m))
+    for ours, theirs, system in ((lqr.lqr, control.lqr, a), (lqr.dlqr, control.dlqr, 0.3 * a)):
+        k, s, e = ours(system, b, q, r)
+        k_ref, s_ref, e_ref = theirs(system, b, q, r)
+        np.testing.assert_allclose(k, k_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(s, s_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.sort_complex(e), np.sort_complex(np.asarray(e_ref)),
+                                   rtol=1e-9, atol=1e-12)
+
+
+def test_a_command_that_designs_does_not_import_python_control():
+    import subprocess
+    import sys
+
+    probe = ("import sys; from ballbal.config import default_experiment; "
+             "from ballbal.control.design import design_experiment; "
+             "design_experiment(default_experiment()); print('control' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+
+
 @pytest.mark.parametrize("kind", ["discrete", "continuous"])
 @pytest.mark.parametrize("variant", ["physical", "thesis"])
 def test_design_agrees_with_python_control_and_scipy(kind, variant):
