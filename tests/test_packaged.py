@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import zipfile
@@ -55,9 +56,10 @@ def test_the_users_own_ball_preset_comes_first_and_is_listed(tmp_path, monkeypat
     assert load_ball("basketball").mass == 0.6  # the user's, not the shipped 0.94 kg
 
 
-def test_a_wheel_carries_the_shipped_files(tmp_path):
-    """The wheel a user installs holds every shipped file (built without the network when the
-    build backend is at hand, else skipped: building needs setuptools >= 68)."""
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    """ballbal's wheel, built from this checkout without the network (skipped outside a source
+    checkout or without setuptools >= 68, the build requirement of pyproject.toml)."""
     root = BALLS_DIR.parents[2]
     if not (root / "pyproject.toml").is_file():
         pytest.skip("not a source checkout")
@@ -68,13 +70,47 @@ def test_a_wheel_carries_the_shipped_files(tmp_path):
         pytest.skip("setuptools or packaging missing: the wheel cannot be built offline")
     if Version(setuptools.__version__) < Version("68"):
         pytest.skip(f"setuptools {setuptools.__version__} < 68 (pyproject's build requirement)")
+    folder = tmp_path_factory.mktemp("wheel")
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                            "-q", "-w", str(tmp_path), str(root)], capture_output=True, text=True,
+                            "-q", "-w", str(folder), str(root)], capture_output=True, text=True,
                            timeout=120)
     assert build.returncode == 0, build.stderr
-    (wheel,) = tmp_path.glob("ballbal-*.whl")
+    (built,) = folder.glob("ballbal-*.whl")
+    return built
+
+
+def test_a_wheel_carries_the_shipped_files(wheel):
+    """The wheel a user installs holds every shipped file."""
+    root = BALLS_DIR.parents[2]
     names = set(zipfile.ZipFile(wheel).namelist())
     shipped = {p.relative_to(root).as_posix()
                for folder in (BALLS_DIR, EXPERIMENTS_DIR, VIRTUAL_RIG_CALIBRATION.parent)
                for p in folder.iterdir() if p.is_file()}
     assert shipped and shipped <= names, sorted(shipped - names)
+
+
+@pytest.mark.slow
+def test_the_installed_wheel_runs_the_main_job_from_an_empty_directory(wheel, tmp_path):
+    """The README's main job (``ballbal simulate``, the embedded default) from the installed
+    wheel, in an empty directory, with an empty compiled-code cache: the dependencies are this
+    environment's, ballbal is the wheel's (installed into a folder of its own, first on the
+    path), so nothing of the checkout is reachable."""
+    site = tmp_path / "site"
+    install = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q",
+                              "--target", str(site), str(wheel)], capture_output=True,
+                             text=True, timeout=120)
+    assert install.returncode == 0, install.stderr
+    empty = tmp_path / "work"
+    empty.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
+    env.update(PYTHONPATH=str(site), XDG_CACHE_HOME=str(tmp_path / "cache"), MPLBACKEND="Agg")
+    where = subprocess.run([sys.executable, "-c", "import ballbal; print(ballbal.__file__)"],
+                           cwd=empty, env=env, capture_output=True, text=True, check=True)
+    assert where.stdout.strip().startswith(str(site)), where.stdout
+    run = subprocess.run([sys.executable, "-m", "ballbal", "simulate"], cwd=empty, env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    (out,) = (empty / "runs").iterdir()
+    assert {"metrics.json", "experiment.yaml", "trajectory.csv"} <= {p.name for p in out.iterdir()}
+    assert list(out.glob("*.png")), sorted(p.name for p in out.iterdir())
+    assert "Traceback" not in run.stderr
