@@ -11,6 +11,10 @@ writes ``push_study.png`` (recovery time and peak tilt against push size, median
 ``--rolling-in`` instead: the ball of ``experiments/rolling-in.yaml`` put down 10 cm off the
 centre rolling towards it at 0.2 m/s, from each of 8 directions, ``--seeds`` seeds each; prints
 when it settled for good within 5 mm (median, worst, how many within 2.5 s) and the peaks.
+
+``--seed-spread N``: the experiment as it is (``experiments/push.yaml``: eight pushes) with N
+noise seeds, and how much two runs that differ only in their camera noise differ push by push:
+the yardstick for comparing a simulated run with a rig run, whose noise is its own.
 """
 
 from __future__ import annotations
@@ -114,6 +118,26 @@ def rolling_in(seeds: int, experiment: str = "rolling-in") -> None:
           f"{1e3 * np.max(peak):.0f} mm, peak tilt worst {np.max(tilt):.3f} rad")
 
 
+def seed_spread(experiment: str, seeds: int) -> None:
+    """Print the seed spread of the experiment's events (see the module docstring)."""
+    from ballbal.config import load_experiment
+
+    loaded = load_experiment(experiment)
+    rec = np.array([[ev.recovery_time for ev in event_responses_of(simulate(loaded, seed=s))
+                     if ev.kind == "push"] for s in range(seeds)])
+    first, second = np.triu_indices(seeds, 1)
+    a, b = rec[first], rec[second]
+    both = np.isfinite(a) & np.isfinite(b)
+    gap = np.abs(a[both] - b[both])
+    print(f"{loaded.name}: {rec.shape[1]} pushes x {seeds} seeds; recovery median per seed "
+          + ", ".join(f"{np.median(r):.2f}" for r in rec) + " s")
+    print(f"two seeds, the same push ({a.size} pairs): both back within 5 mm before the next "
+          f"push in {int(both.sum())}, only one of them in {int(np.sum(np.isfinite(a) ^ np.isfinite(b)))}; "
+          f"where both, |difference| median {np.median(gap):.2f} s, 90th percentile "
+          f"{np.percentile(gap, 90):.2f} s, max {np.max(gap):.2f} s, over 0.5 s in "
+          f"{100 * np.mean(gap > 0.5):.0f} %")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--experiment", default="experiments/push.yaml")
@@ -125,7 +149,12 @@ def main() -> None:
     parser.add_argument("--out", default=".")
     parser.add_argument("--rolling-in", action="store_true",
                         help="the rolling-in study instead of the pushes")
+    parser.add_argument("--seed-spread", type=int, default=0, metavar="N",
+                        help="the experiment's own pushes with N seeds, compared push by push")
     args = parser.parse_args()
+    if args.seed_spread:
+        seed_spread(args.experiment, args.seed_spread)
+        return
     if args.rolling_in:
         rolling_in(args.seeds)
         return
