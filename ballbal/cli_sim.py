@@ -127,7 +127,7 @@ def _with_models(experiment: Any, plant: str | None, estimator: str | None) -> A
     import dataclasses
 
     from ballbal.errors import UserError
-    from ballbal.estimation.filter import KINDS
+    from ballbal.estimation.settings import KINDS
     from ballbal.experiment_sections import PLANTS
 
     for option, value, allowed in (("--plant", plant, PLANTS), ("--estimator", estimator, KINDS)):

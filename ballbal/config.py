@@ -50,7 +50,7 @@ from ballbal.config_schema import build, construct, describe, finite, join
 from ballbal.control import trajectory as traj
 from ballbal.disturbances import Disturbances, plant_params
 from ballbal.errors import ConfigError
-from ballbal.estimation.filter import EstimatorSettings
+from ballbal.estimation.settings import EstimatorSettings
 from ballbal.estimation.presets import ESTIMATOR_PRESETS, EXPERIMENT_DEFAULTS
 from ballbal.model.params import BallParams, ModelParams, PlateParams
 from ballbal.experiment_sections import (ControllerSettings, DelaySettings,  # noqa: F401

@@ -27,8 +27,9 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from ballbal.estimation import ekf, replay_kernel
-from ballbal.estimation.filter import (BallPlateEstimator, EstimatorSettings, initial_covariance,
+from ballbal.estimation.filter import (BallPlateEstimator, initial_covariance,
                                        plant_model)
+from ballbal.estimation.settings import EstimatorSettings
 from ballbal.estimation.gating import chi2_threshold
 from ballbal.model import state
 from ballbal.model.params import BallParams, ModelParams

@@ -39,6 +39,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from ballbal.estimation.replay_kernel import maneuver_onset as onset_in_ring
+from ballbal.estimation.settings import JUMP_REFERENCES
 
 
 class Reason(str, enum.Enum):
@@ -86,10 +87,6 @@ def jump_from_prediction_exceeds(z: np.ndarray, predicted: np.ndarray, d_max: fl
 def innovation_exceeds(nis: float, dof: int, probability: float) -> bool:
     """Innovation gate: is the NIS beyond the chi-square ``probability`` quantile?"""
     return bool(nis > chi2_threshold(probability, dof))
-
-
-#: What the jump test compares a ball measurement with (see ``BallGate``).
-JUMP_REFERENCES = ("measurement", "prediction")
 
 
 @dataclass

@@ -9,7 +9,8 @@ from estimation_models import constant_velocity, matrix_sqrt, pendulum, simulate
 
 from ballbal.estimation import ekf
 from ballbal.estimation.delay import Augmented, Channel, FifoReplay, FilterModel
-from ballbal.estimation.filter import BallPlateEstimator, EstimatorSettings
+from ballbal.estimation.filter import BallPlateEstimator
+from ballbal.estimation.settings import EstimatorSettings
 
 ROBOT, BALL = slice(0, 2), slice(2, 4)
 NO_GATE = dict(d_max=None, mahalanobis_gate=None)

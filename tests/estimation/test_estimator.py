@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from ballbal.estimation import ekf
-from ballbal.estimation.filter import (BallPlateEstimator, EstimatorSettings, PlantTransition,
+from ballbal.estimation.filter import (BallPlateEstimator, PlantTransition,
                                        initial_covariance, measurement_noise, plant_model,
                                        process_noise)
+from ballbal.estimation.settings import EstimatorSettings
 from ballbal.model import plant, state
 from ballbal.model.params import BallParams, ModelParams
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from estimation_models import constant_velocity
 
-from ballbal.estimation.filter import BallPlateEstimator, EstimatorSettings
+from ballbal.estimation.filter import BallPlateEstimator
+from ballbal.estimation.settings import EstimatorSettings
 from ballbal.estimation.gating import (BallGate, Reason, chi2_threshold, jump_exceeds,
                                       jump_from_prediction_exceeds)
 

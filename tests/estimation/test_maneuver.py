@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from ballbal.estimation import ekf, replay_kernel
-from ballbal.estimation.filter import (BallPlateEstimator, EstimatorSettings, initial_covariance,
+from ballbal.estimation.filter import (BallPlateEstimator, initial_covariance,
                                        maneuver_parameters, plant_model)
+from ballbal.estimation.settings import EstimatorSettings
 from ballbal.estimation.gating import BallGate, chi2_threshold, maneuver_onset
 from ballbal.model import plant, state
 from ballbal.model.params import BallParams, ModelParams

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from ballbal.estimation import ekf
-from ballbal.estimation.filter import (BallPlateEstimator, EstimatorSettings, initial_covariance,
+from ballbal.estimation.filter import (BallPlateEstimator, initial_covariance,
                                        linear_frame_model, plant_model)
+from ballbal.estimation.settings import EstimatorSettings
 from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.model import state
 from ballbal.model.params import BallParams, ModelParams
