@@ -25,3 +25,12 @@ def test_the_command_line_imports_no_heavy_library():
 
 def test_the_kernel_modules_bring_numba():  # the check above can fail
     assert "numba" in _modules_loaded_by("import ballbal.model.plant")
+
+
+def test_reading_an_experiment_loads_no_kernel_and_designing_no_python_control():
+    assert not {"numba", "control"} & _modules_loaded_by(
+        "from ballbal.config import default_experiment; default_experiment()")
+    assert "control" not in _modules_loaded_by(
+        "from ballbal.config import default_experiment\n"
+        "from ballbal.control.design import design_experiment\n"
+        "design_experiment(default_experiment())")

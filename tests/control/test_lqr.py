@@ -51,18 +51,6 @@ def test_gain_riccati_solution_and_poles_are_python_controls(seed):
                                    rtol=1e-9, atol=1e-12)
 
 
-def test_a_command_that_designs_does_not_import_python_control():
-    import subprocess
-    import sys
-
-    probe = ("import sys; from ballbal.config import default_experiment; "
-             "from ballbal.control.design import design_experiment; "
-             "design_experiment(default_experiment()); print('control' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "False"
-
-
 @pytest.mark.parametrize("kind", ["discrete", "continuous"])
 @pytest.mark.parametrize("variant", ["physical", "thesis"])
 def test_design_agrees_with_python_control_and_scipy(kind, variant):
