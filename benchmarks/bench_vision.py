@@ -29,6 +29,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballbal.vision.ball_model import load_colour_model  # noqa: E402
+from ballbal.rig.virtual_camera import VirtualCamera  # noqa: E402
 from ballbal.vision.render import (  # noqa: E402
     BallScene,
     SceneLook,
@@ -102,14 +103,20 @@ def main() -> None:
     rng = np.random.default_rng(4)
     warm = [s.render(*random_placement(rng, RADIUS, occluded=False), RADIUS).image for s in scenes]
     ours_stereo(*warm, finder, None)  # loads the compiled kernels: not part of a frame's time
+    cameras = [VirtualCamera(c, look, floor, np.random.default_rng(k))
+               for k, c in enumerate((left, right), start=5)]
+    for camera in cameras:  # loads the compiled passes
+        camera.render(*random_placement(rng, RADIUS, occluded=False), RADIUS)
     rows = {"ours (tracking ROI)": [], "ours (lost: whole image)": [], "HSV + HoughCircles": []}
-    render_s = []
+    render_s, virtual_s = [], []
     for i in range(n_pairs):
         ball, plate = random_placement(rng, RADIUS, occluded=i % 4 == 0)
         brightness = rng.uniform(0.7, 1.3)
         (raw_l, raw_r), dt = _timed(lambda: [s.render(ball, plate, RADIUS, brightness=brightness)
                                              .image for s in scenes])
         render_s.append(dt / 2)
+        _, dt = _timed(lambda: [c.render(ball, plate, RADIUS) for c in cameras])
+        virtual_s.append(dt / 2)
         predicted = ball + rng.normal(0.0, 0.02, 3)
         for name, fn, args in (
             ("ours (tracking ROI)", ours_stereo, (raw_l, raw_r, finder, predicted)),
@@ -120,7 +127,9 @@ def main() -> None:
             rows[name].append((dt, None if p is None else np.linalg.norm(p - ball)))
 
     print(f"{n_pairs} rendered 659x493 Bayer stereo pairs, ball at ~1.5 m, one core (CPU {cpu})")
-    print(f"render: median {1e3 * np.median(render_s):.2f} ms per camera frame")
+    print(f"render, per camera frame: the reference (numpy) median {1e3 * np.median(render_s):.2f}"
+          f" ms; the virtual rig's cameras median {1e3 * np.median(virtual_s):.2f} ms, p99 "
+          f"{1e3 * np.percentile(virtual_s, 99):.2f} ms (target 2 ms)")
     summary = {}
     for name, results in rows.items():
         times = np.array([t for t, _ in results])

@@ -13,10 +13,12 @@ only where something moves:
   the ball (Lambert-shaded sphere, in depth order with the plate) in its own; both get their
   edge coverage from the signed distance divided by its central-difference gradient, as
   ``BallScene.render`` does without motion blur;
-* the passes are branch-free float32 loops over planar (structure-of-arrays) rays padded by one
-  pixel, so the compiler vectorises them (~2 ms for a stereo pair instead of ~10 ms for the
-  per-pixel scalar version this replaced). ``tests/rig/test_virtual.py`` checks that the two
-  renderers agree to a digital number or two.
+* the passes are float32 loops over planar (structure-of-arrays) rays padded by one pixel; the
+  edge coverage (a square root and a division) is computed only within ``_EDGE_BAND`` of an
+  edge, and the ball's pass skips the pixels of its box the ball does not cover: about 2.5 ms
+  per camera frame here on a quiet core, 3.6 ms on a loaded one (``benchmarks/bench_vision.py``
+  prints it; 4.5 ms with the coverage computed everywhere, ~10 ms for the reference).
+  ``tests/rig/test_virtual.py`` checks that the two renderers agree to a digital number or two.
 """
 
 from __future__ import annotations
@@ -81,10 +83,13 @@ def _coverage(s, i, j):
     """Area fraction inside an edge at image pixel (i, j) of the padded signed buffer ``s``:
     1 or 0 away from the edge, else 0.5 - s / |central gradient|, clipped."""
     v = s[i + 1, j + 1]
+    if v < -_EDGE_BAND:
+        return _F(1.0)
+    if v > _EDGE_BAND:
+        return _F(0.0)
     gx = _F(0.5) * (s[i + 1, j + 2] - s[i + 1, j])
     gy = _F(0.5) * (s[i + 2, j + 1] - s[i, j + 1])
-    ramp = min(max(_F(0.5) - v / max(np.sqrt(gx * gx + gy * gy), _F(1e-12)), _F(0.0)), _F(1.0))
-    return _F(1.0) if v < -_EDGE_BAND else (_F(0.0) if v > _EDGE_BAND else ramp)
+    return min(max(_F(0.5) - v / max(np.sqrt(gx * gx + gy * gy), _F(1e-12)), _F(0.0)), _F(1.0))
 
 
 @_jit
@@ -117,6 +122,8 @@ def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p
         a_even, a_odd = (k[5], k[6]) if i % 2 == 0 else (k[6], k[7])
         for j in range(box[2], box[3]):
             b_cov = _coverage(b_signed, i, j)
+            if b_cov == _F(0.0):  # not the ball's: the pixel keeps its value
+                continue
             p_cov = _coverage(p_signed, i, j)
             x_, y_, z_ = rx[i + 1, j + 1], ry[i + 1, j + 1], rz[i + 1, j + 1]
             proj = x_ * cx + y_ * cy + z_ * cz
@@ -132,8 +139,7 @@ def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p
             under_ball = b_col + (_F(1.0) - b_cov) * base
             plate_first = under_ball + p_cov * (p_col - under_ball)
             value = ball_first if b_depth < p_depth[i + 1, j + 1] else plate_first
-            shaded = _expose(value, noise[dy + i, dx + j])
-            out[i, j] = shaded if b_cov > _F(0.0) else out[i, j]
+            out[i, j] = _expose(value, noise[dy + i, dx + j])
 
 
 def _union(a: np.ndarray, b: np.ndarray) -> np.ndarray:
