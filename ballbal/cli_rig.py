@@ -45,6 +45,10 @@ def register(app: typer.Typer) -> None:
             "--shadow", help="Never command: the KRC stays in monitor mode and the plate where "
                              "it is; the commands the controller would send are journaled.",
         )] = False,
+        lockstep: Annotated[bool, typer.Option(
+            "--lockstep", help="The virtual rig keeps its own clock and waits for the loop: as "
+                               "fast as the host computes, the same run for a seed (virtual "
+                               "rig only).")] = False,
         status: Annotated[bool, typer.Option(help="Live status line on stderr.")] = True,
         figures: Annotated[bool, typer.Option(help="Write the figures at the end.")] = True,
     ) -> None:
@@ -59,7 +63,7 @@ def register(app: typer.Typer) -> None:
                                   krc_address=krc_address, camera_left=camera_left,
                                   camera_right=camera_right, colour_model=colour_model,
                                   confirm=i_understand_the_robot_moves, shadow=shadow,
-                                  status=status, figures=figures)
+                                  status=status, figures=figures, lockstep=lockstep)
         except KeyboardInterrupt:  # before the loop ran: nothing was commanded yet
             print("error: interrupted while starting the run", file=sys.stderr)
             raise typer.Exit(code=130) from None

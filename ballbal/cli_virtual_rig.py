@@ -36,6 +36,13 @@ def register(app: typer.Typer) -> None:
             help="The rig settings as a JSON object (overrides --settings).", hidden=True)] = None,
         parent_pid: Annotated[Optional[int], typer.Option(
             help="Stop when this process dies (default: the parent).", hidden=True)] = None,
+        lockstep: Annotated[bool, typer.Option(
+            "--lockstep", help="Keep a virtual clock and wait for the client: each FRI packet "
+                               "after the answer to the last, each camera frame after the "
+                               "loop's step on the last (deterministic for a seed).")] = False,
+        clock: Annotated[Optional[str], typer.Option(
+            help="The lockstep clock to run on (shared memory; default: a new one, named in "
+                 "the ready line).", hidden=True)] = None,
     ) -> None:
         """Run the virtual rig: FRI on 127.0.0.1, ball physics, two cameras on a camera link."""
         import dataclasses
@@ -59,6 +66,7 @@ def register(app: typer.Typer) -> None:
             rig_settings = dataclasses.replace(rig_settings, seed=seed)
         result = serve_virtual_rig(loaded, rig_settings, fri_port=fri_port, client_port=client_port,
                                    camera_link=camera_link, control_port=control_port,
-                                   duration=duration, parent_pid=parent_pid)
+                                   duration=duration, parent_pid=parent_pid,
+                                   lockstep=lockstep, clock=clock)
         print("virtual rig stopped " + json.dumps(result), flush=True)
 

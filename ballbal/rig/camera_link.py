@@ -11,6 +11,8 @@ Layout of the segment (little endian), created by :class:`CameraLinkWriter` unde
 
 * a link header (:data:`_LINK`): magic, format version, slot count, image width and height, the
   writer's notification UDP port (127.0.0.1), the writer's pid and the newest published count;
+  then (:data:`_ACK`) the reader's acknowledgement: the publications it is done with (-1: no
+  reader attached yet);
 * ``n_slots`` slots, each a slot header (:data:`_SLOT`) followed by the left and the right image.
   Slot header: ``seq`` (seqlock word), frame index, capture and publish time (s, monotonic),
   flags (:class:`FrameFlag`), and ground truth for tests and analysis only: the ball centre in W
@@ -27,6 +29,14 @@ Notification: the writer binds a UDP socket on 127.0.0.1 (port in the link heade
 binds its own, sends a subscribe datagram, and then ``read(timeout)`` blocks in ``select`` on
 its socket instead of polling; the writer sends each subscriber the published count after every
 frame and forgets a subscriber whose socket is gone.
+
+Acknowledgement (what a lockstep rig waits for, :mod:`ballbal.rig.lockstep`): a reader writes how
+many publications it has taken when it attaches and at every :meth:`CameraLinkReader.read` (a
+new read means the caller is done with the frames read before: its step on them is over) and
+sends the writer's socket a datagram; :meth:`CameraLinkWriter.wait_acknowledged` waits for it.
+A real-time writer never waits, and the words cost the reader a store and a datagram per read.
+A slot flagged :attr:`FrameFlag.MISSING` carries no frame, only its time (a lockstep rig's
+frame that never came, so that the loop steps without one then); readers return None for it.
 """
 
 from __future__ import annotations
@@ -42,15 +52,20 @@ from multiprocessing import resource_tracker, shared_memory
 
 import numpy as np
 
+from ballbal.errors import UserError
 from ballbal.vision.render import GC655C_SIZE
 from ballbal.vision.sources import Frame, StereoPair
 
 MAGIC = 0x42424C4B  # "BBLK"
-VERSION = 1
+VERSION = 2
 #: Link header: magic, version, n_slots, width, height, notify port, writer pid, published count.
 _LINK = struct.Struct("<IIIIIIiQ")
 #: Slot header: seq, index, capture time, publish time, flags, ball centre (3), plate pose (5).
 _SLOT = struct.Struct("<QQddI4x3d5d")
+#: The reader's acknowledgement (int64) after the link header.
+_ACK = struct.Struct("<q")
+_ACK_OFFSET = 40
+_ACK_NOTE = b"ack"
 _SUBSCRIBE = b"subscribe"
 _NOTE = struct.Struct("<Q")
 
@@ -63,6 +78,7 @@ class FrameFlag(IntFlag):
     DROPPED_RIGHT = 2
     OUTLIER = 4  #: the ball was drawn somewhere else than where it is
     NO_BALL = 8  #: no ball in the scene (not placed yet, removed, fallen off)
+    MISSING = 16  #: no frame at all: the slot holds a lockstep rig's frame time only
 
 
 @dataclass(frozen=True)
@@ -138,6 +154,7 @@ class CameraLinkWriter:
         self._buf = self._shm.buf
         self._count = 0
         self._write_link_header()
+        _ACK.pack_into(self._buf, _ACK_OFFSET, -1)
 
     def _write_link_header(self) -> None:
         width, height = self.image_size
@@ -148,6 +165,24 @@ class CameraLinkWriter:
     def published(self) -> int:
         """Frames published so far."""
         return self._count
+
+    @property
+    def acknowledged(self) -> int:
+        """Publications the reader is done with (-1: no reader has attached yet)."""
+        return _ACK.unpack_from(self._buf, _ACK_OFFSET)[0]
+
+    def wait_acknowledged(self, count: int, timeout: float, stop=None) -> bool:
+        """Wait until the reader is done with ``count`` publications (``count`` 0: until one
+        attaches), for up to ``timeout`` s of wall time, or until ``stop`` (an Event) is set;
+        True if it is."""
+        deadline = time.monotonic() + timeout
+        while self.acknowledged < count:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or (stop is not None and stop.is_set()):
+                return False
+            select.select((self._socket,), (), (), min(remaining, 0.05))
+            self._take_subscriptions()
+        return True
 
     def publish(self, index: int, capture_time: float, left: np.ndarray | None,
                 right: np.ndarray | None, flags: FrameFlag = FrameFlag.NONE,
@@ -182,14 +217,18 @@ class CameraLinkWriter:
         self._notify()
         return published
 
-    def _notify(self) -> None:
-        while True:  # take new subscriptions
+    def _take_subscriptions(self) -> None:
+        """Take the subscriptions (and drop the acknowledgement notes) that came."""
+        while True:
             try:
                 data, address = self._socket.recvfrom(64)
             except (BlockingIOError, ConnectionError):
-                break
+                return
             if data == _SUBSCRIBE:
                 self._subscribers.add(address)
+
+    def _notify(self) -> None:
+        self._take_subscriptions()
         note = _NOTE.pack(self._count)
         for address in list(self._subscribers):
             try:
@@ -236,16 +275,23 @@ class CameraLinkReader:
     ``read(timeout)`` returns the oldest frame not read yet that is still in the ring (frames
     overwritten before they were read are counted in ``skipped``), waiting up to ``timeout`` s for
     one; ``latest()`` the newest frame without waiting. A torn copy is rejected and counted in
-    ``torn``. Raises ``FileNotFoundError`` if no writer has created ``name``.
+    ``torn``. A :attr:`FrameFlag.MISSING` slot is read as None (counted in ``missing``): no frame
+    came then. Each ``read`` first acknowledges the frames read so far (module docstring).
+    Raises ``FileNotFoundError`` if no writer has created ``name``.
 
     Parameters
     ----------
     name : the link's shared-memory name.
-    clock : monotonic clock for the timeouts.
+    clock : monotonic clock for the timeouts (a lockstep rig's virtual clock: it moves only
+        while the rig ticks).
+    stall_timeout : s of wall time after which a ``read`` that got nothing gives up with a
+        one-line :class:`~ballbal.errors.UserError` (a lockstep rig that stopped would
+        otherwise hold the virtual clock, and the read, for ever); None: never.
     """
 
-    def __init__(self, name: str, clock=time.monotonic) -> None:
-        self.name, self._clock = name, clock
+    def __init__(self, name: str, clock=time.monotonic,
+                 stall_timeout: float | None = None) -> None:
+        self.name, self._clock, self.stall_timeout = name, clock, stall_timeout
         self._shm = attach_shared_memory(name)
         magic, version, self.n_slots, width, height, port, self.writer_pid, _ = _LINK.unpack_from(
             self._shm.buf, 0)
@@ -257,11 +303,23 @@ class CameraLinkReader:
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._socket.bind(("127.0.0.1", 0))
         self._socket.setblocking(False)
-        self._socket.sendto(_SUBSCRIBE, ("127.0.0.1", port))
+        self._writer = ("127.0.0.1", port)
+        self._socket.sendto(_SUBSCRIBE, self._writer)
         self._next = self.published  # frames published before attaching are not read
         self.read_count = 0
         self.skipped = 0
         self.torn = 0
+        self.missing = 0
+        self._acknowledge()
+
+    def _acknowledge(self) -> None:
+        """Tell the writer the publications taken so far are done with."""
+        if _ACK.unpack_from(self._shm.buf, _ACK_OFFSET)[0] != self._next:
+            _ACK.pack_into(self._shm.buf, _ACK_OFFSET, self._next)
+            try:
+                self._socket.sendto(_ACK_NOTE, self._writer)
+            except OSError:  # the writer is gone: nobody waits
+                pass
 
     @property
     def published(self) -> int:
@@ -310,16 +368,25 @@ class CameraLinkReader:
             return frame
 
     def read(self, timeout: float | None = 0.1) -> StereoFrame | None:
-        """The next frame in order, waiting up to ``timeout`` s (None: forever); None on timeout."""
+        """The next frame in order, waiting up to ``timeout`` s (None: forever); None on timeout
+        or for a missing frame."""
+        self._acknowledge()
         deadline = None if timeout is None else self._clock() + timeout
+        stalled = None if self.stall_timeout is None else time.monotonic() + self.stall_timeout
         while True:
             self._drain_notes()
             frame = self._take()
             if frame is not None:
-                return frame
+                return self._present(frame)
             remaining = None if deadline is None else deadline - self._clock()
             if remaining is not None and remaining <= 0:
                 return None
+            if stalled is not None:
+                left = stalled - time.monotonic()
+                if left <= 0:
+                    raise UserError(f"camera link {self.name}: no frame for "
+                                    f"{self.stall_timeout:g} s; the virtual rig stopped")
+                remaining = left if remaining is None else min(remaining, left)
             select.select((self._socket,), (), (), remaining)
 
     def latest(self) -> StereoFrame | None:
@@ -329,7 +396,14 @@ class CameraLinkReader:
         if self._next < newest - 1:
             self.skipped += newest - 1 - self._next
             self._next = newest - 1
-        return self._take()
+        frame = self._take()
+        return None if frame is None else self._present(frame)
+
+    def _present(self, frame: StereoFrame) -> StereoFrame | None:
+        if frame.flags & FrameFlag.MISSING:
+            self.missing += 1
+            return None
+        return frame
 
     def _drain_notes(self) -> None:
         while True:

@@ -36,6 +36,14 @@ failed start). A parent killed outright (``kill -9``) removes nothing: its child
 end of file on its pipe or a new parent pid, removes the block itself and exits with status 0,
 printing nothing (no traceback, no resource-tracker warning of a leaked segment). Ctrl-C is
 the loop's: the child ignores SIGINT and is stopped by the loop in order.
+
+Lockstep (``clock``: the name of a :class:`~ballbal.rig.lockstep.LockstepClock`): the child's
+clock is the rig's virtual one, and what the relay does at its own pace the FRI thread does at
+each packet instead (:class:`_Requests` when a packet arrives, the feedback published just before
+the answer leaves, see ``FriTap(lockstep=True)``), so that the rig, going on once it has the
+answer, finds them done: the loop's step lands between two determined packets. The relay then
+only watches the parent and answers for the statistics. The child removes the clock with its
+block when orphaned.
 """
 
 from __future__ import annotations
@@ -91,6 +99,24 @@ def _read_consistent(control: np.ndarray, seq: int, part: slice | int) -> Any:
             return value
 
 
+class _Requests:
+    """Requests (command mode, monitor mode) counted in the block, handed to the session."""
+
+    def __init__(self, control: np.ndarray) -> None:
+        self._c = control
+        self._seen = {_REQUEST_START: 0.0, _REQUEST_STOP: 0.0}
+        self.session: Any = None
+
+    def __call__(self) -> None:
+        for word, seen in self._seen.items():
+            if self._c[word] != seen:
+                self._seen[word] = self._c[word]
+                if word == _REQUEST_START:
+                    self.session.request_command_mode()
+                else:
+                    self.session.request_monitor_mode()
+
+
 class _TargetTaker:
     """The FRI thread's side of the target hand-over (see the module docstring): a new target
     in the block goes to the session; one caught mid-write waits for the next packet."""
@@ -113,10 +139,12 @@ class _TargetTaker:
 
 
 def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limits: dict,
-           ramp_time: float, relay_period: float, parent: int, conn) -> None:
+           ramp_time: float, relay_period: float, parent: int, conn,
+           clock_name: str | None = None) -> None:
     """The child: the FRI client on a UDP transport (taking targets at each packet), and the
     relay of requests and feedback to the shared block, until a stop request or the death of
-    the parent (then it also removes the block, see the module docstring)."""
+    the parent (then it also removes the block, see the module docstring); ``clock_name``:
+    in lockstep on that clock."""
     from ballbal.robot.fri_records import ClientConfig
     from ballbal.robot.fri_thread import FriClient, raise_to_realtime
     from ballbal.robot.limits import CartesianLimits
@@ -135,16 +163,33 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
         return
     block = _Block(shm)
     c = block.control
-    taker = _TargetTaker(c)
+    lockstep = None
+    if clock_name is not None:
+        from ballbal.rig.lockstep import LockstepClock
+
+        lockstep = LockstepClock(clock_name, attach=shared_memory.SharedMemory)
+    clock = time.monotonic if lockstep is None else lockstep.now
+    taker, requests = _TargetTaker(c), _Requests(c)
     answered = threading.Event()
-    tap = FriTap(transport, time.monotonic, ring=block.ring, count=block.count, on_packet=taker,
-                 on_sent=answered.set)
+    holder: dict[str, Any] = {}
+
+    def publish() -> None:
+        session = holder["client"].session  # before the start frame: it is set on entry
+        _publish(c, session.feedback(), session.start_frame, holder["client"].realtime)
+
+    def at_packet() -> None:
+        requests()
+        taker()
+
+    tap = FriTap(transport, clock, ring=block.ring, count=block.count,
+                 on_packet=taker if lockstep is None else at_packet,
+                 on_sent=answered.set if lockstep is None else publish,
+                 lockstep=lockstep is not None)
     config = ClientConfig(limits=CartesianLimits(**limits), ramp_time=ramp_time)
-    client = FriClient(tap, config, clock=time.monotonic)
-    session = taker.session = client.session
+    client = holder["client"] = FriClient(tap, config, clock=clock)
+    session = taker.session = requests.session = client.session
     client.start()
     raise_to_realtime(priority=RELAY)  # the relay: never preempted while it holds the lock
-    seen = {"start": 0.0, "stop": 0.0}
     orphaned = False
     try:
         while c[_STOP] == 0:
@@ -153,20 +198,18 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
                 break
             answered.wait(relay_period)  # woken by each answer; requests at least this often
             answered.clear()
-            for key, word, request in (("start", _REQUEST_START, session.request_command_mode),
-                                       ("stop", _REQUEST_STOP, session.request_monitor_mode)):
-                if c[word] != seen[key]:
-                    seen[key] = c[word]
-                    request()
-            feedback = session.feedback()  # before the start frame: it is set on entry
-            _publish(c, feedback, session.start_frame, client.realtime)
+            if lockstep is None:
+                requests()
+                publish()
             if conn.poll() and not _answer_statistics(conn, session):
                 orphaned = True
                 break
     finally:
         client.stop()
         transport.close()
-        del block, c, taker, tap, client, session
+        del block, c, taker, requests, tap, client, session, holder
+        if lockstep is not None:
+            lockstep.close(unlink=orphaned)
         _release(shm, orphaned)
 
 
@@ -228,11 +271,13 @@ class FriProcess:
     relay_period : s between relays of requests and feedback when no KRC packet comes (with
         packets, the relay follows each answer; targets never wait for the relay).
     timeout : s to wait for the child to bind its port.
+    clock : the name of a :class:`~ballbal.rig.lockstep.LockstepClock`: run in lockstep on it
+        (the module docstring); None: real time.
     """
 
     def __init__(self, local: tuple[str, int], peer: tuple[str, int | None], limits: Any,
                  ramp_time: float = 0.5, relay_period: float = 0.005,
-                 timeout: float = 30.0) -> None:
+                 timeout: float = 30.0, clock: str | None = None) -> None:
         self._shm = shared_memory.SharedMemory(create=True, size=_Block.size())
         self._block = _Block(self._shm)
         self._block.control[:] = 0.0
@@ -242,7 +287,7 @@ class FriProcess:
         self.process = context.Process(
             target=_serve, name="ballbal-fri", daemon=True,
             args=(self._shm.name, local, peer, dataclasses.asdict(limits), ramp_time,
-                  relay_period, os.getpid(), child))
+                  relay_period, os.getpid(), child, clock))
         self.process.start()
         if not self._conn.poll(timeout):
             self.stop()

@@ -48,12 +48,16 @@ class FriTap:
     on_packet : called (no arguments, in the FRI thread) when datagrams arrived, after their
         receive time is stamped and before the session answers them.
     on_sent : called (no arguments, in the FRI thread) after each answer is sent and stamped.
+    lockstep : for a lockstep rig (:mod:`ballbal.rig.lockstep`), which goes on once it has the
+        answer: the row is written and ``on_sent`` called *before* the answer leaves, so that
+        both are in place when the rig goes on; no arrival time (NaN: the kernel's stamp is
+        wall time, ``clock`` virtual).
     """
 
     def __init__(self, transport: Any, clock: Callable[[], float], size: int = 8192,
                  ring: np.ndarray | None = None, count: np.ndarray | None = None,
                  on_packet: Callable[[], None] | None = None,
-                 on_sent: Callable[[], None] | None = None) -> None:
+                 on_sent: Callable[[], None] | None = None, lockstep: bool = False) -> None:
         self.transport = transport
         self._clock = clock
         self.ring = np.zeros((size, ROW_WIDTH)) if ring is None else ring
@@ -62,6 +66,7 @@ class FriTap:
         self._received = self._arrived = math.nan
         self._on_packet = on_packet
         self._on_sent = on_sent
+        self.lockstep = lockstep
 
     @property
     def written(self) -> int:
@@ -92,7 +97,7 @@ class FriTap:
 
     def _stamp(self) -> None:
         self._received = self._clock()
-        age = self.transport.received_ago()
+        age = None if self.lockstep else self.transport.received_ago()
         self._arrived = self._received - age if age is not None else math.nan
         if self._on_packet is not None:
             self._on_packet()
@@ -109,12 +114,18 @@ class FriTap:
         return self.transport.send_errors
 
     def send(self, data: bytes | bytearray | memoryview) -> bool:
+        if self.lockstep:
+            self._record(data)
+            return self.transport.send(data)
         return self._record(data, self.transport.send(data))
 
     def send_to(self, data: bytes | bytearray | memoryview, destination: tuple[str, int]) -> bool:
+        if self.lockstep:
+            self._record(data)
+            return self.transport.send_to(data, destination)
         return self._record(data, self.transport.send_to(data, destination))
 
-    def _record(self, data: bytes | bytearray | memoryview, ok: bool) -> bool:
+    def _record(self, data: bytes | bytearray | memoryview, ok: bool = True) -> bool:
         row = self.ring[int(self.count[0]) % self.size]
         row[SEND] = self._clock()
         row[RECV] = self._received

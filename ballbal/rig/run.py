@@ -19,6 +19,12 @@
 5. always, also after an error: back to monitor mode, FRI thread stopped, journals closed, the
    virtual rig stopped; then the report (:func:`ballbal.rig.analyze.report_run`).
 
+``lockstep`` (``--lockstep``, virtual rig only): the rig keeps a virtual clock and waits for the
+loop (:mod:`ballbal.rig.lockstep`); the run creates that clock first and gives it to the FRI
+client's process, the rig, the camera link reader, the loop, ``drive`` and the events, and its
+set-up waits count the rig's frames instead of wall time: a run is the same for a seed, on a
+quiet host or a loaded one.
+
 The real rig needs ``confirm=True`` (``--i-understand-the-robot-moves``) and refuses the virtual
 rig's calibration: a real KRC is never commanded from a calibration of cameras that do not exist.
 A ``shadow`` run commands nothing (the KRC stays in monitor mode) and needs no confirmation: it
@@ -223,7 +229,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                 confirm: bool = False,
                 shadow: bool = False, status: bool = True, figures: bool = True,
                 on_step: Callable[[Any], None] | None = None,
-                on_rig_ready: Callable[[Any], None] | None = None) -> RunOutcome:
+                on_rig_ready: Callable[[Any], None] | None = None,
+                lockstep: bool = False) -> RunOutcome:
     """Run the loop on a rig and write the run directory; see the module docstring.
 
     ``on_rig_ready(handle)`` is called with the virtual rig's handle once it runs, and
@@ -240,6 +247,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     from ballbal.rig.vision_stage import Vision
     from ballbal.rig.status import StatusLine
 
+    if lockstep and rig != "virtual":
+        raise UserError("--lockstep: only with --rig virtual")
     if rig == "real":
         if not (confirm or shadow):
             raise UserError("--rig real moves the robot: add --i-understand-the-robot-moves "
@@ -290,9 +299,16 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         if rig == "real":
             reader = cameras
             stack.callback(reader.close)
+        virtual_clock = None
+        if lockstep:
+            from ballbal.rig.lockstep import LockstepClock
+
+            virtual_clock = stack.enter_context(LockstepClock())
+        clock = time.monotonic if virtual_clock is None else virtual_clock.now
         try:
             client = FriProcess((host, port), (krc_address or fri.krc_host, fri.krc_port),
-                                settings.limits, ramp_time=fri.ramp_time)
+                                settings.limits, ramp_time=fri.ramp_time,
+                                clock=virtual_clock.name if virtual_clock else None)
         except OSError as error:
             raise UserError(f"rig.fri.client_port: cannot bind {host}:{port}: {error}") from None
         stack.callback(client.stop)
@@ -307,16 +323,23 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
 
             handle = start_virtual_rig(experiment, virtual_settings,
                                        client_port=client.port,
-                                       duration=duration + 120.0)
+                                       duration=duration + 120.0, lockstep=lockstep,
+                                       clock=virtual_clock.name if virtual_clock else None)
             stack.callback(handle.stop)
-            reader = CameraLinkReader(handle.camera_link_name)
+            reader = CameraLinkReader(handle.camera_link_name, clock=clock,
+                                      stall_timeout=LOCKSTEP_STALL if lockstep else None)
             stack.callback(reader.close)
-            events.note(time.monotonic(), "virtual rig started", pid=handle.pid,
-                        fri_port=handle.fri_port, t0=handle.t0,
+            events.note(clock(), "virtual rig started", pid=handle.pid,
+                        fri_port=handle.fri_port, t0=handle.t0, lockstep=lockstep,
                         settings=dataclasses.asdict(virtual_settings))
             if on_rig_ready is not None:
                 on_rig_ready(handle)
-        if not client.wait_for(lambda f: True, fri.command_timeout):
+
+        def wait_for(predicate: Callable[[Any], bool], timeout: float) -> bool:
+            return _wait_for_feedback(client, reader if lockstep else None, clock, predicate,
+                                      timeout)
+
+        if not wait_for(lambda f: True, fri.command_timeout):
             raise UserError(f"no FRI packet from the KRC within {fri.command_timeout:g} s")
         vision = Vision(*inputs.cameras, inputs.colour_model, experiment.ball.radius)
         first = reader.read(2.0)
@@ -331,33 +354,33 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                         + [0.0, 0.0, experiment.ball.radius] if feedback is not None else None)
             vision.see(first, seen)                     # interest (None: the whole again)
         loop = RigLoop(experiment, inputs.design, vision, client, settings, journal,
-                       events, clock=time.monotonic, shadow=shadow)
+                       events, clock=clock, shadow=shadow)
         if shadow:
-            events.note(time.monotonic(), "shadow: the KRC stays in monitor mode, nothing is "
+            events.note(clock(), "shadow: the KRC stays in monitor mode, nothing is "
                         "commanded")
         else:
             client.request_command_mode()
-            stack.callback(_leave_command_mode, client)
-            if not client.wait_for(lambda f: f.refusal is not None or (
+            stack.callback(_leave_command_mode, client, wait_for)
+            if not wait_for(lambda f: f.refusal is not None or (
                     f.commanding and client.start_frame is not None), fri.command_timeout):
                 raise UserError(f"the KRC did not enter command mode within "
                                 f"{fri.command_timeout:g} s (FRI quality must be PERFECT)")
             refusal = client.feedback().refusal
             if refusal is not None:
                 raise UserError(f"command mode refused: {refusal}")
-            events.note(time.monotonic(), "command mode", start_frame=client.start_frame)
+            events.note(clock(), "command mode", start_frame=client.start_frame)
         if rig == "virtual":  # the ball's pushes and placements count from now
             try:
                 answer = handle.control({"scenario": "start"})
             except (OSError, TimeoutError) as error:
                 raise UserError(f"the virtual rig did not start its scenario: {error}") from None
-            events.note(time.monotonic(), "scenario start", rig_time=answer.get("t"))
-            _warm_vision_on_the_ball(vision, reader)
+            events.note(clock(), "scenario start", rig_time=answer.get("t"))
+            _warm_vision_on_the_ball(vision, reader, clock)
         line = StatusLine(rate_hz=settings.status_rate_hz) if status else None
         previous = {sig: signal.signal(sig, lambda *_: stop_requested.set())
                     for sig in (signal.SIGINT, signal.SIGTERM)}
         loop_priority = stack.enter_context(_raised_priority())
-        events.note(time.monotonic(), "priorities", fri_realtime=client.realtime,
+        events.note(clock(), "priorities", fri_realtime=client.realtime,
                     loop=loop_priority, loop_realtime=is_realtime(loop_priority))
         gc.collect()  # the start-up heap out of the collector's reach: a full collection
         gc.freeze()   # of it would stop the loop for tens of milliseconds
@@ -367,7 +390,7 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             if rig == "real":
                 reader.resume()
             result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
-                           status=line, on_step=on_step,
+                           status=line, on_step=on_step, clock=clock,
                            should_stop=lambda: stop_requested.is_set() or recording_ended())
             if result.reason == "stop requested" and not stop_requested.is_set():
                 result.reason = "the cameras' recording ended"
@@ -377,7 +400,7 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             if line is not None:
                 line.close()
             stats = client.statistics()
-            events.write({"t": time.monotonic(), "kind": "end",
+            events.write({"t": clock(), "kind": "end",
                           "reason": result.reason if result else "error",
                           "counts": loop.counts,
                           "fri": dataclasses.asdict(stats) if stats is not None else None,
@@ -387,13 +410,14 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     return RunOutcome(run_dir.path, result.reason, result.stopped_cleanly, report)
 
 
-def _warm_vision_on_the_ball(vision: Any, reader: Any, wait: float = 0.5) -> None:
+def _warm_vision_on_the_ball(vision: Any, reader: Any, clock: Callable[[], float],
+                             wait: float = 0.5) -> None:
     """Run the vision stage on the first frame that shows the ball (the virtual rig puts it
     down at the scenario's start, after the first warm-up saw an empty plate), so that the
     kernels of a found ball (its outline) load now and not in the real-time loop; gives up
-    after ``wait`` s."""
-    end = time.monotonic() + wait
-    while time.monotonic() < end:
+    after ``wait`` s of the run's ``clock``."""
+    end = clock() + wait
+    while clock() < end:
         frame = reader.read(0.1)
         if frame is not None:
             found = vision.see(frame, None)[2].p_world  # the whole image, then its region
@@ -402,10 +426,33 @@ def _warm_vision_on_the_ball(vision: Any, reader: Any, wait: float = 0.5) -> Non
                 return
 
 
-def _leave_command_mode(client: Any) -> None:
+def _leave_command_mode(client: Any, wait_for: Callable[..., bool]) -> None:
     """Ask the KRC for monitor mode and give it half a second to get there."""
     client.request_monitor_mode()
-    client.wait_for(lambda feedback: not feedback.commanding, 0.5)
+    wait_for(lambda feedback: not feedback.commanding, 0.5)
+
+
+#: s of wall time a lockstep run's camera link may bring nothing before the run ends (the
+#: rig waits at most ``lockstep.STEP_TIMEOUT`` for a step, ``ANSWER_TIMEOUT`` per packet).
+LOCKSTEP_STALL = 30.0
+
+
+def _wait_for_feedback(client: Any, reader: Any, clock: Callable[[], float],
+                       predicate: Callable[[Any], bool], timeout: float) -> bool:
+    """``client.wait_for(predicate, timeout)``; with a lockstep rig's ``reader``, by frames:
+    each read tells the rig that the loop's side is done with the last frame, and the rig goes
+    on to the next (20 ms of virtual time), so the predicate is checked at determined times,
+    ``timeout`` s of ``clock`` at most."""
+    if reader is None:
+        return client.wait_for(predicate, timeout)
+    deadline = clock() + timeout
+    while True:
+        feedback = client.feedback()
+        if feedback is not None and predicate(feedback):
+            return True
+        if clock() >= deadline:
+            return False
+        reader.read(timeout)
 
 
 def _raised_priority() -> Any:

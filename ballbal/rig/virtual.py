@@ -43,6 +43,13 @@ The ball and what happens to it come from the experiment, as in ``simulate``: th
 and rolling resistance; the KRC's inner loop has the true robot poles) and the events of
 ``disturbances`` (pushes; placements -- without one, the ball is put at rest at the centre at
 the start); the vision delay's mismatch lengthens the camera latency (``virtual_process``).
+
+**Lockstep** (``lockstep``, :mod:`ballbal.rig.lockstep`): the same rig on a virtual clock. The
+KRC thread runs :func:`~ballbal.robot.krc_runner.run_krc_lockstep` instead of ``run_krc``; before
+each tick the cameras (:class:`~ballbal.rig.virtual_cameras.LockstepCameras`, in this process)
+render and publish what is due and wait for the loop's step. Control messages act at the tick
+the rig is at (it waits for the loop, so a message the loop's side sends between two of its
+steps acts at the frame it stepped on); the schedule's times are virtual.
 """
 
 from __future__ import annotations
@@ -68,8 +75,9 @@ from ballbal.model.params import ModelParams
 from ballbal.rig import priority
 from ballbal.rig.virtual_ball import VirtualBall
 from ballbal.robot.realtime import request_priority
-from ballbal.rig.virtual_cameras import SnapshotBlock, percentiles
+from ballbal.rig.virtual_cameras import CameraSnapshot, SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
+from ballbal.robot.krc_runner import run_krc_lockstep
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
 from ballbal.vision.render import PLATE_HOME_WORLD
 
@@ -183,7 +191,8 @@ class Snapshot:
 
 
 class _LossyTransport:
-    """A transport whose sends are lost with a probability (FRI packet loss)."""
+    """A transport whose sends are lost with a probability (FRI packet loss); ``send`` is
+    False for a lost one (a lockstep KRC waits for no answer to it)."""
 
     def __init__(self, transport, rng: np.random.Generator, rate: float) -> None:
         self._transport, self._rng, self.rate = transport, rng, rate
@@ -195,7 +204,7 @@ class _LossyTransport:
     def send(self, data) -> bool:
         if self.rate > 0 and self._rng.random() < self.rate:
             self.lost += 1
-            return True
+            return False
         return self._transport.send(data)
 
     @property
@@ -216,12 +225,20 @@ class VirtualRig:
     transport : the KRC's UDP transport (bound; peer = the FRI client's address).
     cameras : factory ``cameras(snapshot_block_name)`` of the camera side (a
         :class:`~ballbal.rig.camera_process.CameraProcess`, or anything with
-        ``command(dict) -> dict`` and ``stop()``).
+        ``command(dict) -> dict`` and ``stop()``; in lockstep a
+        :class:`~ballbal.rig.virtual_cameras.LockstepCameras`).
     clock : monotonic clock, s.
+    lockstep : the :class:`~ballbal.rig.lockstep.LockstepClock` to run on (then ``clock`` is
+        its time), or None: real time.
+    stop_event : the Event that stops the rig (None: a new one; given, the lockstep cameras
+        can share it).
     """
 
     def __init__(self, experiment: Experiment, settings: VirtualRigSettings, transport,
-                 cameras, clock=time.monotonic) -> None:
+                 cameras, clock=time.monotonic, lockstep=None,
+                 stop_event: threading.Event | None = None) -> None:
+        self.lockstep = lockstep
+        clock = lockstep.now if lockstep is not None else clock
         self.settings, self._clock = settings, clock
         seeds = np.random.SeedSequence(settings.seed).spawn(6)
         params = experiment.plant_params  # the true ball and robot
@@ -237,7 +254,7 @@ class VirtualRig:
         self.events = ball_events(experiment.disturbances, settings.remove_ball_at)
         #: rig time (s) at which the scenario's (the ball events') time is 0; None: held
         self.scenario_start: float | None = None if settings.hold_scenario else 0.0
-        self.stop_event = threading.Event()
+        self.stop_event = threading.Event() if stop_event is None else stop_event
         self.t0 = clock()  # reset when run() starts
         self._plate_before = self._plate_vector()
         self.snapshot = Snapshot(self.t0, self._plate_before[:5].copy(),
@@ -285,7 +302,23 @@ class VirtualRig:
         self.snapshot = Snapshot(now, plate[:5], plate[5:10], ball)
         self.block.write(now, plate[:5], None if ball is None else ball[:2])
 
+    def _frames(self, t: float) -> None:
+        """Lockstep: the cameras' work before the tick at ``t`` (the scene of the last tick)."""
+        snap = self.snapshot
+        world = None if snap.ball is None else ball_model.ball_world_position(
+            snap.ball[:2], snap.pose, self.ball.params)
+        self.cameras.tick(t, CameraSnapshot(snap.time, snap.pose, world))
+
     def _run_krc(self) -> None:
+        if self.lockstep is not None:
+            from ballbal.rig.lockstep import ANSWER_TIMEOUT
+
+            if self.cameras.wait_for_reader():
+                self.krc_counts = run_krc_lockstep(
+                    self.krc, self.transport, self.lockstep.set, self.stop_event.is_set,
+                    ANSWER_TIMEOUT, before_tick=self._frames, on_tick=self._on_tick,
+                    timing=self.krc_timing)
+            return
         self.krc_counts = run_krc(self.krc, self.transport, math.inf, clock=self._clock,
                                   on_tick=self._on_tick, realtime_priority=True,
                                   timing=self.krc_timing, late_at=self.krc_late_at)

@@ -17,6 +17,12 @@ each trigger and drawn a little later (:func:`render_delay`), between the loop's
 Commands are JSON objects over UDP 127.0.0.1 (forwarded by the rig's control socket):
 ``{"start": t0}``,
 ``{"fault": ...}``, ``{"status": true}``, ``{"stop": true}``.
+
+:class:`LockstepCameras` is the camera side of a lockstep rig (:mod:`ballbal.rig.lockstep`):
+the same :class:`CameraRig` in the rig's own process and thread, driven by the KRC's ticks on
+the virtual clock instead of threads on the wall clock (determinism is worth more there than
+rendering beside the KRC): a frame taken at each trigger, published at its time, and the rig
+held until the loop has stepped on it.
 """
 
 from __future__ import annotations
@@ -334,3 +340,72 @@ class CameraRig:
         for thread in threads:
             thread.start()
         return threads
+
+
+class LockstepCameras:
+    """The cameras of a lockstep rig, ticked by its KRC thread (see the module docstring).
+
+    At the first tick at or after each trigger (k / ``frame_rate_hz``) the newest snapshot is
+    rendered (:meth:`CameraRig.render_frame`, faults and all); at the first tick at or after
+    its due time (capture + latency + jitter) the frame is published, or, when it never came
+    (a blackout, both images dropped), a :attr:`~ballbal.rig.camera_link.FrameFlag.MISSING`
+    slot with its capture time; then the tick waits until the reader is done with it (up to
+    ``step_timeout`` s of wall time; counted in ``counts["step_timeouts"]``).
+
+    Parameters
+    ----------
+    cameras : the :class:`CameraRig` (its clock the virtual one; its threads never started).
+    stop : an Event that ends the waits.
+    step_timeout : s of wall time to wait for the loop's step.
+    """
+
+    def __init__(self, cameras: CameraRig, stop: threading.Event, step_timeout: float) -> None:
+        self.cameras, self.link, self._stop = cameras, cameras.link, stop
+        self.step_timeout = step_timeout
+        self._period = 1.0 / cameras.settings.frame_rate_hz
+        self._index = 0
+        self._pending: deque = deque()
+        self.counts = {"step_timeouts": 0, "missing_slots": 0}
+
+    def wait_for_reader(self) -> bool:
+        """Wait (until ``stop``) for the loop to attach to the link; True once it has."""
+        while not self._stop.is_set():
+            if self.link.wait_acknowledged(0, 0.5, self._stop):
+                return True
+        return False
+
+    def tick(self, t: float, snap: CameraSnapshot) -> None:
+        """The cameras' work at the virtual time ``t``, s (``snap``: the scene now)."""
+        cameras = self.cameras
+        while t + 1e-9 >= self._index * self._period:
+            frame = cameras.render_frame(self._index, snap)
+            if frame is None:
+                frame = (snap.time + cameras.settings.latency,
+                         (self._index, snap.time, None, None, FrameFlag.MISSING,
+                          snap.ball_world, snap.pose))
+            last = self._pending[-1][0] if self._pending else -math.inf
+            self._pending.append((max(frame[0], last), frame[1]))
+            self._index += 1
+        while self._pending and self._pending[0][0] <= t + 1e-9:
+            _, frame = self._pending.popleft()
+            self.link.publish(*frame)
+            if frame[4] & FrameFlag.MISSING:
+                self.counts["missing_slots"] += 1
+            else:
+                cameras.counts["published"] += 1
+            if not self.link.wait_acknowledged(self.link.published, self.step_timeout,
+                                               self._stop) and not self._stop.is_set():
+                self.counts["step_timeouts"] += 1
+
+    def command(self, message: dict[str, Any]) -> dict[str, Any]:
+        """A camera command (:meth:`CameraRig.command`); ``start`` and ``stop`` are the rig's."""
+        if "start" in message or message.get("stop"):
+            return {"ok": True}
+        answer = self.cameras.command(message)
+        if message.get("status"):
+            answer["camera_counts"] = {**answer["camera_counts"], **self.counts}
+        return answer
+
+    def stop(self) -> None:
+        """Remove the camera link."""
+        self.link.close()

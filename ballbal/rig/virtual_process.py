@@ -5,6 +5,10 @@ one ready line and runs until stopped::
 
     virtual rig ready fri_port=49939 client_port=49938 camera_link=ballbal-rig-812 control_port=40211 t0=5123.456789 pid=812
 
+In lockstep (:mod:`ballbal.rig.lockstep`) the cameras render in the rig's process, the rig runs on
+the :class:`~ballbal.rig.lockstep.LockstepClock` named by ``clock`` (or its own, then named in
+the ready line, ``clock=...``), and ``t0`` is 0.
+
 :func:`start_virtual_rig` runs ``python -m ballbal virtual-rig`` as a child process, waits for
 that line and returns a :class:`VirtualRigHandle` (ports, link name, ``control(...)``,
 ``stop()``; a context manager). The child watches its parent and stops when the parent dies,
@@ -54,8 +58,10 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
                       client_port: int = 49938, camera_link: str | None = None,
                       control_port: int = 0, duration: float = 3600.0,
                       parent_pid: int | None = None,
-                      calibration: Path = VIRTUAL_RIG_CALIBRATION) -> dict[str, Any]:
+                      calibration: Path = VIRTUAL_RIG_CALIBRATION, lockstep: bool = False,
+                      clock: str | None = None) -> dict[str, Any]:
     """Run the virtual rig in this process until stopped; returns the final status.
+    ``lockstep``: on a virtual clock (the module docstring), the one named ``clock`` if given.
 
     Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.
     """
@@ -64,6 +70,8 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
     if not duration > 0:
         raise UserError(f"--duration: {duration} s; must be > 0")
+    if clock is not None and not lockstep:
+        raise UserError("--clock: only with --lockstep")
     name = camera_link or f"ballbal-rig-{os.getpid()}"
     try:
         transport = UdpTransport((LOOPBACK, fri_port), peer=(LOOPBACK, client_port),
@@ -84,15 +92,25 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
                "calibration": str(calibration), "radius": params.ball.radius,
                "pivot_depth": params.plate.pivot_depth, "ball": dataclasses.asdict(params.ball),
                "plate": dataclasses.asdict(params.plate)}
+    virtual_clock = None
     try:
-        load_stereo_rig(calibration)  # a bad file is a one-line error here, not in the child
-        rig = VirtualRig(experiment, settings, transport,
-                         lambda block: CameraProcess({**cameras, "snapshot": block}))
+        stereo = load_stereo_rig(calibration)  # a bad file is a one-line error here
+        if lockstep:
+            virtual_clock = _lockstep_clock(clock)
+            stop = threading.Event()
+            rig = VirtualRig(experiment, settings, transport,
+                             _lockstep_cameras(settings, stereo, params, name, virtual_clock,
+                                               stop),
+                             lockstep=virtual_clock, stop_event=stop)
+        else:
+            rig = VirtualRig(experiment, settings, transport,
+                             lambda block: CameraProcess({**cameras, "snapshot": block}))
 
         def ready(r: VirtualRig) -> None:
+            named = f" clock={virtual_clock.name}" if virtual_clock is not None else ""
             print(f"{READY} fri_port={transport.local_address[1]} client_port={client_port} "
                   f"camera_link={name} control_port={control.getsockname()[1]} "
-                  f"t0={r.t0:.6f} pid={os.getpid()}", flush=True)
+                  f"t0={r.t0:.6f} pid={os.getpid()}{named}", flush=True)
 
         stop = lambda *_: rig.stop_event.set()  # noqa: E731
         signal.signal(signal.SIGTERM, stop)
@@ -104,6 +122,44 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
     finally:
         transport.close()
         control.close()
+        if virtual_clock is not None:
+            virtual_clock.close()
+
+
+def _lockstep_clock(name: str | None) -> Any:
+    """The lockstep clock named ``name`` (attached), or a new one (UserError if not there)."""
+    from ballbal.rig.lockstep import LockstepClock
+
+    try:
+        return LockstepClock(name)
+    except FileNotFoundError:
+        raise UserError(f"--clock: no lockstep clock {name!r}") from None
+
+
+def _lockstep_cameras(settings: VirtualRigSettings, stereo: Any, params: Any, link: str,
+                      clock: Any, stop: threading.Event) -> Any:
+    """The factory of a lockstep rig's cameras: a CameraRig in this process on the link
+    ``link`` and the virtual ``clock``, ticked by the KRC thread."""
+    from ballbal.rig.camera_link import CameraLinkWriter
+    from ballbal.rig.lockstep import STEP_TIMEOUT
+    from ballbal.rig.virtual_cameras import CameraRig, CameraSettings, LockstepCameras
+
+    def cameras(_block: str) -> LockstepCameras:
+        try:
+            writer = CameraLinkWriter(link, clock=clock.now)
+        except FileExistsError:
+            raise UserError(f"camera link {link!r} exists already (another rig runs, or a "
+                            f"killed one left /dev/shm/{link}: remove it)") from None
+        try:
+            rig = CameraRig(CameraSettings.from_mapping(dataclasses.asdict(settings)), stereo,
+                            params.ball.radius, params.plate.pivot_depth, writer, lambda: None,
+                            clock=clock.now)
+        except BaseException:
+            writer.close()
+            raise
+        return LockstepCameras(rig, stop, STEP_TIMEOUT)
+
+    return cameras
 
 
 def _silence_output() -> None:
@@ -143,8 +199,10 @@ class VirtualRigHandle:
     client_port : the FRI client's port the KRC sends to.
     camera_link_name : name for :class:`~ballbal.rig.camera_link.CameraLinkReader`.
     control_port : UDP port of the control socket.
-    t0 : the rig's time zero (``time.monotonic()``); scheduled faults count from it.
+    t0 : the rig's time zero (``time.monotonic()``; 0 in lockstep); scheduled faults count
+        from it.
     pid : the process id.
+    clock : the name of the lockstep clock, or None (real time).
     """
 
     def __init__(self, process: subprocess.Popen, info: dict[str, str], output, tmp) -> None:
@@ -155,6 +213,7 @@ class VirtualRigHandle:
         self.control_port = int(info["control_port"])
         self.t0 = float(info["t0"])
         self.pid = int(info["pid"])
+        self.clock = info.get("clock")
 
     @property
     def output(self) -> list[str]:
@@ -215,7 +274,8 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
                       settings: VirtualRigSettings = VirtualRigSettings(), *,
                       fri_port: int = 0, client_port: int = 49938,
                       camera_link: str | None = None, duration: float = 3600.0,
-                      timeout: float = 60.0, python: str = sys.executable) -> VirtualRigHandle:
+                      timeout: float = 60.0, python: str = sys.executable,
+                      lockstep: bool = False, clock: str | None = None) -> VirtualRigHandle:
     """Start the virtual rig as a child process and wait until it is ready.
 
     Parameters
@@ -226,8 +286,10 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
     fri_port : the KRC's UDP port (0: any free one, see ``handle.fri_port``).
     client_port : the UDP port the FRI client listens on (the KRC sends there).
     camera_link : the link's name; None picks a unique one.
-    duration : s after which the rig stops by itself.
+    duration : s after which the rig stops by itself (virtual s in lockstep).
     timeout : s to wait for the ready line.
+    lockstep, clock : run in lockstep (:mod:`ballbal.rig.lockstep`) on the clock named
+        ``clock`` (None: the rig's own, see ``handle.clock``).
     """
     tmp = tempfile.TemporaryDirectory(prefix="ballbal-rig-")
     path = _experiment_file(experiment, Path(tmp.name))
@@ -236,7 +298,8 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
                "--fri-port", str(fri_port), "--client-port", str(client_port),
                "--camera-link", name, "--control-port", "0", "--duration", str(duration),
                "--parent-pid", str(os.getpid()),
-               "--settings-json", json.dumps(dataclasses.asdict(settings))]
+               "--settings-json", json.dumps(dataclasses.asdict(settings)),
+               *(["--lockstep"] if lockstep else []), *(["--clock", clock] if clock else [])]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, bufsize=1)
     lines: collections.deque = collections.deque(maxlen=200)

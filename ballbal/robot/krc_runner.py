@@ -1,7 +1,10 @@
-"""Real-time pacing of the simulated KRC: one tick per FRI cycle on a transport.
+"""Pacing of the simulated KRC on a transport: in real time, or in lockstep with its client.
 
-:func:`run_krc` is the loop of ``ballbal virtual-krc`` and of the virtual rig's KRC thread; the
-controller itself (states, grading, the plate) is :class:`~ballbal.robot.krc_sim.KrcSimulator`.
+:func:`run_krc` is the loop of ``ballbal virtual-krc`` and of the virtual rig's KRC thread: one
+tick per FRI cycle of wall time. :func:`run_krc_lockstep` is the virtual rig's in lockstep
+(:mod:`ballbal.rig.lockstep`): tick k at the virtual time k T, the next packet only once the
+answer to this one came. The controller itself (states, grading, the plate) is
+:class:`~ballbal.robot.krc_sim.KrcSimulator` in both.
 """
 
 from __future__ import annotations
@@ -109,5 +112,58 @@ def run_krc(simulator: KrcSimulator, transport, duration: float,
     counts = dict(simulator.counts)
     counts.update(timing)
     counts["realtime"] = int(realtime)
+    counts["foreign"] = getattr(transport, "dropped_foreign", 0)
+    return counts
+
+
+def run_krc_lockstep(simulator: KrcSimulator, transport, set_time: Callable[[float], None],
+                     should_stop: Callable[[], bool], answer_timeout: float,
+                     before_tick: Callable[[float], None] | None = None,
+                     on_tick: Callable[[KrcSimulator], None] | None = None,
+                     timing: dict[str, int] | None = None) -> dict[str, int]:
+    """Run ``simulator`` in lockstep on ``transport`` until ``should_stop()``.
+
+    Tick k: ``set_time(k T)``, then ``before_tick(k T)`` (the rig's cameras, which may wait for
+    the loop), then the tick and its packet; a packet that left (``transport.send`` true) is
+    waited for until its answer arrived, up to ``answer_timeout`` s of wall time (then it is
+    missed, as a packet is whose answer did not come within the cycle: counted in
+    ``answer_timeouts``); every datagram is received at k T. Then ``on_tick(simulator)``.
+    Nothing sleeps: a run takes the time its parts compute. Returns the simulator's counters
+    plus ``answer_timeouts`` and ``ticks``; ``timing``: a dict kept up to date with those two
+    while the run goes on (for a status read from another thread).
+    """
+    period = simulator.config.cycle_time
+    timing = {} if timing is None else timing
+    timing.update(answer_timeouts=0, ticks=0)
+    k = 0
+    while not should_stop():
+        now = k * period
+        set_time(now)
+        if before_tick is not None:
+            before_tick(now)
+            if should_stop():
+                break
+        while (data := transport.recv(0.0)) is not None:  # a late answer, or a stray one
+            simulator.receive(data, now)
+        packet = simulator.tick(now)
+        if packet is not None and transport.send(packet):
+            simulator.sent(now)
+            deadline = time.monotonic() + answer_timeout
+            while simulator.awaiting_answer:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or should_stop():
+                    timing["answer_timeouts"] += int(remaining <= 0)
+                    break
+                data = transport.recv(min(remaining, 0.05))
+                if data is not None:
+                    simulator.receive(data, now)
+        elif packet is None and simulator.closing:
+            break
+        if on_tick is not None:
+            on_tick(simulator)
+        k += 1
+        timing["ticks"] = k
+    counts = dict(simulator.counts)
+    counts.update(timing)
     counts["foreign"] = getattr(transport, "dropped_foreign", 0)
     return counts

@@ -42,7 +42,8 @@ Embedding (the virtual rig)::
                              reply_to_sender=False)
     run_krc(sim, transport, duration, on_tick=lambda s: ball.advance(s.plate, s.config.cycle_time))
 
-or, without real time, call ``sim.tick(t)`` / ``sim.receive(answer, t)`` in lockstep.
+or, without real time, call ``sim.tick(t)`` / ``sim.receive(answer, t)`` in lockstep
+(:func:`~ballbal.robot.krc_runner.run_krc_lockstep`).
 """
 
 from __future__ import annotations
@@ -217,6 +218,11 @@ class KrcSimulator:
     def plate_vector(self) -> np.ndarray:
         """(15,) a copy of the plate's [pose, rate, acceleration] after the last tick."""
         return self._x.copy()
+
+    @property
+    def awaiting_answer(self) -> bool:
+        """The newest packet sent has no answer yet (what lockstep pacing waits for)."""
+        return bool(self._pending) and self._pending[-1][2] is None
 
     # ---- the PC's answers --------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> None:
