@@ -19,10 +19,13 @@ Commands are JSON objects over UDP 127.0.0.1 (forwarded by the rig's control soc
 ``{"fault": ...}``, ``{"status": true}``, ``{"stop": true}``.
 
 :class:`LockstepCameras` is the camera side of a lockstep rig (:mod:`ballbal.rig.lockstep`):
-the same :class:`CameraRig` in the rig's own process and thread, driven by the KRC's ticks on
-the virtual clock instead of threads on the wall clock (determinism is worth more there than
-rendering beside the KRC): a frame taken at each trigger, published at its time, and the rig
-held until the loop has stepped on it.
+the same :class:`CameraRig` in the rig's own process, driven by the KRC's ticks on the virtual
+clock instead of threads on the wall clock: a frame taken at each trigger, published at its
+time, and the rig held until the loop has stepped on it. What a frame shows (faults, outliers,
+noise) is drawn in the KRC's thread at the trigger, so it follows the virtual clock and the
+control messages in order; only the drawing of its images goes to one worker thread (in
+order: the cameras' noise), which renders while the loop steps on the frames before (the
+latency, three frames, is the time it has).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import struct
 import threading
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import shared_memory
 from typing import Any
@@ -230,6 +234,12 @@ class CameraRig:
 
     def render_frame(self, index: int, snap: CameraSnapshot) -> tuple | None:
         """(due time, link.publish arguments) of one frame, or None when it never arrives."""
+        plan = self.plan_frame(index, snap)
+        return None if plan is None else self.draw(plan)
+
+    def plan_frame(self, index: int, snap: CameraSnapshot) -> tuple | None:
+        """What one frame shows (every random draw but the cameras' own noise, in trigger
+        order): the arguments of :meth:`draw`, or None when the frame never arrives."""
         faults = self.faults
         self.counts["frames"] += 1
         if faults.in_blackout(snap.time - self.t0):
@@ -251,10 +261,16 @@ class CameraRig:
             self.counts["outliers"] += 1
         elif self.ball_noise_std > 0:
             shown = truth + surface[:3, :2] @ self._noise_rng.normal(0.0, self.ball_noise_std, 2)
+        due = snap.time + self.settings.latency + faults.uniform(-1, 1) * faults.latency_jitter
+        return due, index, snap, shown, surface, lost, flags
+
+    def draw(self, plan: tuple) -> tuple:
+        """(due time, link.publish arguments) of a frame :meth:`plan_frame` planned: its two
+        images rendered (each camera's frames in order: their noise is drawn here)."""
+        due, index, snap, shown, surface, lost, flags = plan
         images = [None if miss else camera.render(shown, surface, self.radius)
                   for camera, miss in zip(self.cameras, lost)]
-        due = snap.time + self.settings.latency + faults.uniform(-1, 1) * faults.latency_jitter
-        return due, (index, snap.time, images[0], images[1], flags, truth, snap.pose)
+        return due, (index, snap.time, images[0], images[1], flags, snap.ball_world, snap.pose)
 
     def _camera_loop(self) -> None:
         # cameras keep their frame rate whatever else the host does (below the loop's priority)
@@ -346,7 +362,8 @@ class LockstepCameras:
     """The cameras of a lockstep rig, ticked by its KRC thread (see the module docstring).
 
     At the first tick at or after each trigger (k / ``frame_rate_hz``) the newest snapshot is
-    rendered (:meth:`CameraRig.render_frame`, faults and all); at the first tick at or after
+    planned (:meth:`CameraRig.plan_frame`, faults and all) and handed to the drawing worker
+    (:meth:`CameraRig.draw`); at the first tick at or after
     its due time (capture + latency + jitter) the frame is published, or, when it never came
     (a blackout, both images dropped), a :attr:`~ballbal.rig.camera_link.FrameFlag.MISSING`
     slot with its capture time; then the tick waits until the reader is done with it (up to
@@ -365,7 +382,9 @@ class LockstepCameras:
         self._period = 1.0 / cameras.settings.frame_rate_hz
         self._index = 0
         self._pending: deque = deque()
-        self.counts = {"step_timeouts": 0, "missing_slots": 0}
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="lockstep-cameras")
+        #: step_wait_us: wall time spent waiting for the loop's steps
+        self.counts = {"step_timeouts": 0, "missing_slots": 0, "step_wait_us": 0}
 
     def wait_for_reader(self) -> bool:
         """Wait (until ``stop``) for the loop to attach to the link; True once it has."""
@@ -378,24 +397,36 @@ class LockstepCameras:
         """The cameras' work at the virtual time ``t``, s (``snap``: the scene now)."""
         cameras = self.cameras
         while t + 1e-9 >= self._index * self._period:
-            frame = cameras.render_frame(self._index, snap)
-            if frame is None:
-                frame = (snap.time + cameras.settings.latency,
-                         (self._index, snap.time, None, None, FrameFlag.MISSING,
-                          snap.ball_world, snap.pose))
+            plan = cameras.plan_frame(self._index, snap)
+            if plan is None:
+                due = snap.time + cameras.settings.latency
+                frame = (self._index, snap.time, None, None, FrameFlag.MISSING, snap.ball_world,
+                         snap.pose)
+            else:
+                due, frame = plan[0], self._worker.submit(self._draw, plan)
             last = self._pending[-1][0] if self._pending else -math.inf
-            self._pending.append((max(frame[0], last), frame[1]))
+            self._pending.append((max(due, last), frame))
             self._index += 1
         while self._pending and self._pending[0][0] <= t + 1e-9:
             _, frame = self._pending.popleft()
+            if not isinstance(frame, tuple):
+                frame = frame.result()
             self.link.publish(*frame)
             if frame[4] & FrameFlag.MISSING:
                 self.counts["missing_slots"] += 1
             else:
                 cameras.counts["published"] += 1
+            started = time.monotonic()
             if not self.link.wait_acknowledged(self.link.published, self.step_timeout,
                                                self._stop) and not self._stop.is_set():
                 self.counts["step_timeouts"] += 1
+            self.counts["step_wait_us"] += round(1e6 * (time.monotonic() - started))
+
+    def _draw(self, plan: tuple) -> tuple:
+        started = time.perf_counter()
+        frame = self.cameras.draw(plan)[1]
+        self.cameras._render_times.append(time.perf_counter() - started)
+        return frame
 
     def command(self, message: dict[str, Any]) -> dict[str, Any]:
         """A camera command (:meth:`CameraRig.command`); ``start`` and ``stop`` are the rig's."""
@@ -407,5 +438,6 @@ class LockstepCameras:
         return answer
 
     def stop(self) -> None:
-        """Remove the camera link."""
+        """Stop the drawing worker, remove the camera link."""
+        self._worker.shutdown(cancel_futures=True)
         self.link.close()

@@ -129,12 +129,13 @@ def run_krc_lockstep(simulator: KrcSimulator, transport, set_time: Callable[[flo
     missed, as a packet is whose answer did not come within the cycle: counted in
     ``answer_timeouts``); every datagram is received at k T. Then ``on_tick(simulator)``.
     Nothing sleeps: a run takes the time its parts compute. Returns the simulator's counters
-    plus ``answer_timeouts`` and ``ticks``; ``timing``: a dict kept up to date with those two
-    while the run goes on (for a status read from another thread).
+    plus ``answer_timeouts``, ``ticks`` and ``answer_wait_us`` (the wall time spent waiting for
+    answers); ``timing``: a dict kept up to date with those while the run goes on (for a status
+    read from another thread).
     """
     period = simulator.config.cycle_time
     timing = {} if timing is None else timing
-    timing.update(answer_timeouts=0, ticks=0)
+    timing.update(answer_timeouts=0, ticks=0, answer_wait_us=0)
     k = 0
     while not should_stop():
         now = k * period
@@ -148,7 +149,8 @@ def run_krc_lockstep(simulator: KrcSimulator, transport, set_time: Callable[[flo
         packet = simulator.tick(now)
         if packet is not None and transport.send(packet):
             simulator.sent(now)
-            deadline = time.monotonic() + answer_timeout
+            sent = time.monotonic()
+            deadline = sent + answer_timeout
             while simulator.awaiting_answer:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or should_stop():
@@ -157,6 +159,7 @@ def run_krc_lockstep(simulator: KrcSimulator, transport, set_time: Callable[[flo
                 data = transport.recv(min(remaining, 0.05))
                 if data is not None:
                     simulator.receive(data, now)
+            timing["answer_wait_us"] += round(1e6 * (time.monotonic() - sent))
         elif packet is None and simulator.closing:
             break
         if on_tick is not None:
