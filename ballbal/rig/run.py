@@ -314,9 +314,11 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         stack.callback(client.stop)
         sync = {"sync_priority": priority.SYNC}  # beside the real-time loop thread
         events = stack.enter_context(run_dir.open_events(**sync))
+        # flushed on the run's clock: a killed lockstep run loses its last virtual second at most
         journal = stack.enter_context(run_dir.open_journal(journal_columns(
-            experiment.model_params.has_spin), **sync))
-        fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS, **sync))
+            experiment.model_params.has_spin), clock=clock, **sync))
+        fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS,
+                                                  clock=clock, **sync))
         if rig == "virtual":
             from ballbal.rig.camera_link import CameraLinkReader
             from ballbal.rig.virtual_process import start_virtual_rig
@@ -326,14 +328,15 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                                        duration=duration + 120.0, lockstep=lockstep,
                                        clock=virtual_clock.name if virtual_clock else None)
             stack.callback(handle.stop)
-            reader = CameraLinkReader(handle.camera_link_name, clock=clock,
-                                      stall_timeout=LOCKSTEP_STALL if lockstep else None)
-            stack.callback(reader.close)
             events.note(clock(), "virtual rig started", pid=handle.pid,
-                        fri_port=handle.fri_port, t0=handle.t0, lockstep=lockstep,
+                        fri_port=handle.fri_port, t0=handle.t0, clock=handle.clock,
                         settings=dataclasses.asdict(virtual_settings))
             if on_rig_ready is not None:
                 on_rig_ready(handle)
+            # (a lockstep rig's clock starts when its reader attaches)
+            reader = CameraLinkReader(handle.camera_link_name, clock=clock,
+                                      stall_timeout=LOCKSTEP_STALL if lockstep else None)
+            stack.callback(reader.close)
 
         def wait_for(predicate: Callable[[Any], bool], timeout: float) -> bool:
             return _wait_for_feedback(client, reader if lockstep else None, clock, predicate,
@@ -441,18 +444,19 @@ def _wait_for_feedback(client: Any, reader: Any, clock: Callable[[], float],
                        predicate: Callable[[Any], bool], timeout: float) -> bool:
     """``client.wait_for(predicate, timeout)``; with a lockstep rig's ``reader``, by frames:
     each read tells the rig that the loop's side is done with the last frame, and the rig goes
-    on to the next (20 ms of virtual time), so the predicate is checked at determined times,
-    ``timeout`` s of ``clock`` at most."""
+    on to the next (20 ms of virtual time) and waits there, so the predicate is checked at
+    determined times only, once per frame (never before the first: until it comes, the rig
+    runs on its own), ``timeout`` s of ``clock`` at most."""
     if reader is None:
         return client.wait_for(predicate, timeout)
     deadline = clock() + timeout
     while True:
+        reader.read(timeout)
         feedback = client.feedback()
         if feedback is not None and predicate(feedback):
             return True
         if clock() >= deadline:
             return False
-        reader.read(timeout)
 
 
 def _raised_priority() -> Any:
