@@ -5,7 +5,8 @@ The run's process group -- the run, its FRI child, the virtual rig and its camer
 resource trackers -- is watched from outside: after the kill no process of the group may be
 left, the group's stderr (the run's, which its FRI child and its resource tracker share) shows
 no traceback and no warning of leaked shared memory, and none of the /dev/shm segments the
-group had mapped remains.
+group had mapped remains; in real time and in lockstep (whose clock the run creates and its
+FRI child removes when orphaned).
 """
 
 from __future__ import annotations
@@ -75,14 +76,16 @@ def _looping(root: Path) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux's /proc")
-def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_path):
+@pytest.mark.parametrize("lockstep", [False, True], ids=["realtime", "lockstep"])
+def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_path, lockstep):
     experiment = tmp_path / "killed.yaml"
     experiment.write_text("name: killed\nball: basketball\n")
     stderr_path = tmp_path / "stderr.txt"
     with open(stderr_path, "w") as stderr:
         run = subprocess.Popen([sys.executable, "-m", "ballbal", "run", str(experiment),
                                 "--duration", "60", "--out", str(tmp_path / "runs"),
-                                "--no-status", "--no-figures"], stdout=subprocess.DEVNULL,
+                                "--no-status", "--no-figures", *(["--lockstep"] * lockstep)],
+                               stdout=subprocess.DEVNULL,
                                stderr=stderr, start_new_session=True)
     try:
         if not _wait_until(lambda: _looping(tmp_path) or run.poll() is not None, START_TIMEOUT):
@@ -95,8 +98,8 @@ def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_pa
             raise AssertionError(f"the run ended before its kill: {said}")
         children = [pid for pid in _group(run.pid) if pid != run.pid]
         segments = _segments([run.pid, *children])
-        # the FRI block, the virtual rig's snapshot block, the camera link
-        assert len(segments) >= 3, segments
+        # the FRI block, the virtual rig's snapshot block, the camera link (and the clock)
+        assert len(segments) >= 3 + lockstep, segments
         os.kill(run.pid, signal.SIGKILL)
         run.wait(10.0)
         killed = time.monotonic()
