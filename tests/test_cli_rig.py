@@ -59,6 +59,26 @@ def test_run_passes_its_options_on(app, monkeypatch, tmp_path):
     assert "plate levelled" in result.output
 
 
+def test_lockstep_is_passed_on(app, monkeypatch, tmp_path):
+    seen = {}
+
+    def fake(experiment, **kwargs):
+        seen.update(kwargs)
+        return rig_run.RunOutcome(tmp_path, "duration reached", True, {})
+
+    monkeypatch.setattr(rig_run, "execute_run", fake)
+    result = runner.invoke(app, ["run", "--lockstep", "--out", str(tmp_path), "--no-status"])
+    assert result.exit_code == 0, result.output
+    assert seen["lockstep"] is True and seen["rig"] == "virtual"
+
+
+def test_lockstep_is_refused_on_the_real_rig(app, no_sockets):
+    one_line_error(runner.invoke(app, ["run", "--rig", "real", "--lockstep",
+                                       "--i-understand-the-robot-moves",
+                                       "--krc-address", "10.0.0.2"]),
+                   "--lockstep: only with --rig virtual")
+
+
 def test_real_rig_needs_the_confirmation(app, no_sockets):
     one_line_error(runner.invoke(app, ["run", "--rig", "real", "--krc-address", "10.0.0.2"]),
                    "--i-understand-the-robot-moves")

@@ -149,3 +149,38 @@ def test_missing_link_and_duplicate_name():
             CameraLinkWriter(writer.name)
         with pytest.raises(ValueError, match="uint8"):
             writer.publish(0, 0.0, np.zeros((H, W), np.uint16), None)
+
+
+def test_a_reader_acknowledges_what_it_is_done_with_and_reads_a_missing_slot_as_none():
+    writer = CameraLinkWriter(_name("ack"), n_slots=4)
+    assert writer.acknowledged == -1  # no reader yet
+    reader = CameraLinkReader(writer.name)
+    try:
+        assert writer.acknowledged == 0 and writer.wait_acknowledged(0, 0.0)
+        writer.publish(0, 1.0, *_images(0))
+        writer.publish(1, 1.02, None, None, FrameFlag.MISSING)
+        assert not writer.wait_acknowledged(1, 0.05)  # handed out is not done with
+        assert reader.read(1.0).index == 0
+        assert not writer.wait_acknowledged(1, 0.05)  # the step on it goes on
+        started = time.monotonic()
+        assert reader.read(1.0) is None and time.monotonic() - started < 0.5  # at once
+        assert reader.missing == 1 and writer.acknowledged == 1
+        done = threading.Thread(target=reader.read, args=(0.2,))
+        done.start()
+        assert writer.wait_acknowledged(2, 1.0)  # the next read says the last step is over
+        done.join()
+        stop = threading.Event()
+        stop.set()
+        assert not writer.wait_acknowledged(3, 5.0, stop)  # a stop ends the wait
+    finally:
+        reader.close()
+        writer.close()
+
+
+def test_a_stalled_link_ends_a_read_with_one_line():
+    from ballbal.errors import UserError
+
+    with CameraLinkWriter(_name("stall"), n_slots=4) as writer:
+        with CameraLinkReader(writer.name, clock=lambda: 0.0, stall_timeout=0.1) as reader:
+            with pytest.raises(UserError, match="no frame for 0.1 s"):
+                reader.read(1.0)  # a clock that stands (a stopped lockstep rig's) never times out

@@ -257,9 +257,3 @@ def test_kill_loses_at_most_a_second_and_ctrl_c_levels(experiment):
     assert rows["state"].iloc[-1] == "STOPPED" and rows.attrs["dropped_lines"] == 0
     assert rows["t"].iloc[-1] < 30.0  # stopped by the signal, long before its 60 s
 
-
-def test_lockstep_is_refused_on_the_real_rig(capsys):
-    from ballbal.errors import UserError
-
-    with pytest.raises(UserError, match="--lockstep: only with --rig virtual"):
-        execute_run(rig="real", lockstep=True, confirm=True, krc_address="192.168.0.2")

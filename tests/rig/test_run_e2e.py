@@ -12,7 +12,8 @@ The virtual rig is real time on a host that may not be: a shared virtual machine
 holds up even its highest-priority threads for milliseconds. A run that such a stall spoiled
 (:func:`_host_trouble` says when, from the host stalls the rig and the FRI client record) is
 run once more; a host that spoils both runs skips the tests with the reason, and never passes
-them.
+them. The same story in lockstep (``tests/rig/test_lockstep.py``) never skips: that is the
+check of the loop on any host; this one is the check of real time.
 """
 
 from __future__ import annotations
