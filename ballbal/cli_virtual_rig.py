@@ -39,7 +39,9 @@ def register(app: typer.Typer) -> None:
         lockstep: Annotated[bool, typer.Option(
             "--lockstep", help="Keep a virtual clock and wait for the client: each FRI packet "
                                "after the answer to the last, each camera frame after the "
-                               "loop's step on the last (deterministic for a seed).")] = False,
+                               "loop's step on the last (deterministic for a seed); its clock starts "
+                               "when a loop attaches to the camera link, --duration counts "
+                               "its time.")] = False,
         clock: Annotated[Optional[str], typer.Option(
             help="The lockstep clock to run on (shared memory; default: a new one, named in "
                  "the ready line).", hidden=True)] = None,

@@ -30,10 +30,12 @@ so: the loop's step and its FRI target land between two known packets (the FRI t
 targets and requests when a packet arrives, and publishes its feedback before it answers);
 the rig's random draws follow its ticks and frames; control messages (pushes, faults) act at
 the tick the rig is waiting at, which is the step of the loop that sent them; the loop's set-up
-waits count frames (``run``'s ``_wait_for_feedback``) instead of wall time. The FRI client's
-statistics that are wall time by nature (answer turnaround, wake-up delay, the lateness counts
-that follow from them) stay wall time and are not in the journal; ``fri.csv``'s ``t_recv`` and
-``t_send`` are virtual (equal), its ``t_arrival`` NaN.
+waits count frames (``run``'s ``_wait_for_feedback``) instead of wall time. What the virtual
+clock cannot measure reads 0: the loop's latencies (``t_vision``, ``t_command`` equal ``t``),
+the FRI answer's turnaround (``fri.csv``'s ``t_recv`` equals its ``t_send``); the FRI client's
+wake-up delays come from the kernel's stamps and stay wall time (in the run's end event, with
+the lateness counts that follow from them, not in the journals); ``fri.csv``'s ``t_arrival``
+is NaN.
 """
 
 from __future__ import annotations

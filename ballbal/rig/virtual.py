@@ -304,10 +304,14 @@ class VirtualRig:
 
     def _frames(self, t: float) -> None:
         """Lockstep: the cameras' work before the tick at ``t`` (the scene of the last tick)."""
+        self.cameras.tick(t, self._scene)
+
+    def _scene(self) -> CameraSnapshot:
+        """The cameras' view of the newest snapshot (the ball's centre in W)."""
         snap = self.snapshot
         world = None if snap.ball is None else ball_model.ball_world_position(
             snap.ball[:2], snap.pose, self.ball.params)
-        self.cameras.tick(t, CameraSnapshot(snap.time, snap.pose, world))
+        return CameraSnapshot(snap.time, snap.pose, world)
 
     def _run_krc(self) -> None:
         if self.lockstep is not None:

@@ -393,10 +393,12 @@ class LockstepCameras:
                 return True
         return False
 
-    def tick(self, t: float, snap: CameraSnapshot) -> None:
-        """The cameras' work at the virtual time ``t``, s (``snap``: the scene now)."""
+    def tick(self, t: float, scene) -> None:
+        """The cameras' work at the virtual time ``t``, s (``scene()``: the
+        :class:`CameraSnapshot` now, asked for at triggers only)."""
         cameras = self.cameras
         while t + 1e-9 >= self._index * self._period:
+            snap = scene()
             plan = cameras.plan_frame(self._index, snap)
             if plan is None:
                 due = snap.time + cameras.settings.latency
