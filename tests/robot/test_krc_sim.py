@@ -257,3 +257,43 @@ def test_after_a_late_tick_the_pacing_restarts_its_grid_and_never_bunches_packet
     np.testing.assert_allclose(short, [period - 0.7e-3], atol=1e-9)   # only the grid kept
     np.testing.assert_allclose(np.sort(gaps)[-3:], [period + 0.7e-3, period + 1.3e-3,
                                                     period + 5e-3], atol=1e-9)
+
+
+def test_lockstep_pacing_sends_each_packet_after_the_last_ones_answer() -> None:
+    """``run_krc_lockstep`` with a session answering through a fake transport: tick k at
+    exactly k T, each packet only once the last one was answered, a packet the transport
+    lost (``send`` False) not waited for, one left unanswered waited for until the timeout
+    (counted) and booked missed; the link is PERFECT (every answer at its packet's time),
+    so the KRL handshake enters command mode."""
+    from ballbal.robot.krc_runner import run_krc_lockstep
+
+    session = FriSession(ClientConfig(), clock=lambda: times[-1])
+    times: list[float] = [0.0]
+    before: list[float] = []
+    log = {"sent": 0, "lost": 0, "queue": []}
+    lose, ignore = {40}, {60}
+
+    class Transport:
+        def send(self, data: bytes) -> bool:
+            assert not log["queue"], "a packet left before the last one's answer came"
+            log["sent"] += 1
+            if log["sent"] in lose:
+                log["lost"] += 1
+                return False
+            if log["sent"] not in ignore:
+                log["queue"].append(bytes(session.receive(data, times[-1])))
+            return True
+
+        def recv(self, timeout: float):
+            return log["queue"].pop(0) if log["queue"] else None
+
+    sim = KrcSimulator(KrcConfig(home_pose=HOME))
+    session.request_command_mode()
+    report = run_krc_lockstep(sim, Transport(), times.append, lambda: len(times) > 501, 0.01,
+                              before_tick=before.append)
+    assert report["ticks"] == 500 and report["answer_timeouts"] == 1
+    np.testing.assert_array_equal(times[1:], np.arange(501) * T)  # exactly k T
+    assert before == times[1:]
+    assert report["sent"] == log["sent"] and report["missed"] == 2  # the lost one, the ignored one
+    assert report["answered"] == log["sent"] - 3  # the last one is booked at the next tick
+    assert sim.state == fp.FriState.CMD and session.feedback().commanding
