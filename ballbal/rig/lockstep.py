@@ -50,9 +50,11 @@ from ballbal.rig.camera_link import attach_shared_memory
 
 #: Journal (``journal.csv``) columns that differ between two lockstep runs of one seed.
 TIMING_COLUMNS = ("cpu_step",)
-#: Wall time (s) the rig waits for the loop to finish a step on a frame, and for an FRI answer.
-STEP_TIMEOUT = 10.0
-ANSWER_TIMEOUT = 2.0
+#: Wall time (s) the rig waits for the loop to finish a step on a frame (minutes: on a cold
+#: compiled-code cache the loop's first frames compile the vision's kernels), and for an FRI
+#: answer (nothing compiles there). A rig whose loop died stops with it (it watches its parent).
+STEP_TIMEOUT = 300.0
+ANSWER_TIMEOUT = 10.0
 
 
 class LockstepClock:

@@ -435,8 +435,8 @@ def _leave_command_mode(client: Any, wait_for: Callable[..., bool]) -> None:
     wait_for(lambda feedback: not feedback.commanding, 0.5)
 
 
-#: s of wall time a lockstep run's camera link may bring nothing before the run ends (the
-#: rig waits at most ``lockstep.STEP_TIMEOUT`` for a step, ``ANSWER_TIMEOUT`` per packet).
+#: s of wall time a lockstep run's reader waits for a frame before it ends the run: the rig
+#: stopped (it waits for the loop, or at most ``lockstep.ANSWER_TIMEOUT`` for an FRI answer).
 LOCKSTEP_STALL = 30.0
 
 
