@@ -46,8 +46,6 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from ballbal.rig.camera_link import attach_shared_memory
-
 #: Journal (``journal.csv``) columns that differ between two lockstep runs of one seed.
 TIMING_COLUMNS = ("cpu_step",)
 #: Wall time (s) the rig waits for the loop to finish a step on a frame (minutes: on a cold
@@ -63,17 +61,20 @@ class LockstepClock:
     Parameters
     ----------
     name : attach to this clock; None creates one (the creator removes it in :meth:`close`).
-    attach : how to attach to ``name``: by default without registering it with this process'
-        resource tracker (:func:`~ballbal.rig.camera_link.attach_shared_memory`); a child
-        sharing its creator's tracker (``multiprocessing`` spawn) attaches plainly.
+    attach : how to attach to ``name``; None (default): without registering it with this
+        process' resource tracker (:func:`~ballbal.rig.camera_link.attach_shared_memory`); a
+        child sharing its creator's tracker (``multiprocessing`` spawn, the FRI client's
+        process, which imports no vision for it) attaches plainly.
     """
 
-    def __init__(self, name: str | None = None, attach=attach_shared_memory) -> None:
+    def __init__(self, name: str | None = None, attach=None) -> None:
         self._owner = name is None
         if name is None:
             name = f"ballbal-clock-{os.getpid()}-{time.monotonic_ns() % 10**9}"
             self._shm = shared_memory.SharedMemory(name, create=True, size=8)
         else:
+            if attach is None:
+                from ballbal.rig.camera_link import attach_shared_memory as attach
             self._shm = attach(name)
         self.name = name
         self._time = np.ndarray((1,), np.float64, self._shm.buf, 0)
