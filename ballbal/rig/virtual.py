@@ -3,7 +3,7 @@
 What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_virtual_rig`):
 
 * **KRC** (thread ``krc``, SCHED_FIFO when permitted): :class:`~ballbal.robot.krc_sim.KrcSimulator`
-  paced by :func:`~ballbal.robot.krc_sim.run_krc` on UDP 127.0.0.1, every FRI cycle. Its
+  paced by :func:`~ballbal.robot.krc_runner.run_krc` on UDP 127.0.0.1, every FRI cycle. Its
   Cartesian pose q is the plate's pivot in W; at home the top surface's centre is at
   :data:`~ballbal.vision.render.PLATE_HOME_WORLD`, level.
 * **Ball** (:mod:`virtual_ball`, in the KRC thread, after every tick): the ``physical`` model
@@ -77,8 +77,8 @@ from ballbal.rig.virtual_ball import VirtualBall
 from ballbal.robot.realtime import request_priority
 from ballbal.rig.virtual_cameras import CameraSnapshot, SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
-from ballbal.robot.krc_runner import run_krc_lockstep
-from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+from ballbal.robot.krc_runner import run_krc, run_krc_lockstep
+from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 from ballbal.vision.render import PLATE_HOME_WORLD
 
 

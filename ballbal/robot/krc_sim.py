@@ -4,7 +4,7 @@
 one FRI cycle of ``cycle_time`` and returns the measurement packet to send (None while OFF);
 ``receive(data, now)`` takes a datagram from the PC. ``plate`` gives the plate's pose, rate and
 acceleration after each tick, so the virtual rig can embed the class and move a ball with them.
-:func:`~ballbal.robot.krc_runner.run_krc` (importable from here too) paces a simulator in real
+:func:`~ballbal.robot.krc_runner.run_krc` paces a simulator in real
 time on a transport (``ballbal virtual-krc``).
 
 What it does, per cycle (our design; KUKA's internals are not public):
@@ -60,11 +60,10 @@ from ballbal.model.robot import gains, inner_loop_matrices
 from ballbal.model.state import ACCEL, N_AXES, N_ROBOT, POSE, RATE
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot import limits as lim
-from ballbal.robot.krc_runner import run_krc
 from ballbal.robot.krl_handshake import (KRL_FAULT_INDEX, KRL_REQUEST_INDEX, KRL_STATUS_INDEX,
                                          KrcFault, KrlRequest, KrlStatus)
 
-__all__ = ["KrcConfig", "KrcSimulator", "PlateState", "run_krc"]
+__all__ = ["KrcConfig", "KrcSimulator", "PlateState"]
 
 
 @dataclass(frozen=True)

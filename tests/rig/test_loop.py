@@ -248,7 +248,8 @@ def test_fri_process_relays_targets_feedback_and_answers():
 
     from ballbal.rig.fri_process import FriProcess
     from ballbal.rig.fri_tap import turnaround
-    from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+    from ballbal.robot.krc_runner import run_krc
+    from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
     from ballbal.robot.transport import UdpTransport
 
     settings = RigSettings()

@@ -276,7 +276,8 @@ def test_two_folders_of_different_lengths_end_the_run_before_it_starts(recording
 _KRC = """
 import sys
 import numpy as np
-from ballbal.robot.krc_sim import KrcConfig, KrcSimulator, run_krc
+from ballbal.robot.krc_runner import run_krc
+from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
 from ballbal.robot.transport import UdpTransport
 home = tuple(float(v) for v in sys.argv[1].split(","))
 transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", int(sys.argv[2])),

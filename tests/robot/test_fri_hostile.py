@@ -221,7 +221,7 @@ def test_the_fri_process_passes_the_refusal_and_its_count_through() -> None:
 
     from ballbal.rig.fri_process import FriProcess
     from ballbal.rig.settings import RigSettings
-    from ballbal.robot.krc_sim import run_krc
+    from ballbal.robot.krc_runner import run_krc
     from ballbal.robot.transport import UdpTransport
 
     fri = FriProcess(("127.0.0.1", 0), ("127.0.0.1", None), RigSettings().limits)
