@@ -233,6 +233,8 @@ def test_a_stall_of_the_krc_is_its_lateness_not_the_clients_miss() -> None:
     # the 20 ms stall, less the part of a cycle it began in (a loaded host measured 14.6 ms)
     assert report["worst_tick_late_us"] >= 10_000 and report["late_ticks"] >= 1
     assert report["overruns"] >= 1                   # the grid restarted, no burst of packets
+    if 402 not in missed:  # fewer than 402 ticks in 1.2 s of 2 ms cycles: the host's stalls
+        pytest.skip(f"the host stalled the KRC: {len(missed)} ticks in 1.2 s ({report})")
     if report["worst_tick_late_us"] < 40_000:        # (a host that stalls the test as well
         # may lose answers for real) the answer to the packet sent before the stall, booked in
         # the two ticks after it, is not a miss; the host's own stalls elsewhere in the run
