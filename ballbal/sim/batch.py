@@ -89,7 +89,9 @@ def lockstep_applies(experiment: Any) -> bool:
             and not experiment.controller.disturbance_observer)
 
 
-def _batch_experiment(experiment: Any) -> Any:
+def batch_experiment(experiment: Any) -> Any:
+    """The experiment as a batch runs it: no linearised twin, sampled at the control rate (only
+    the metrics are kept). ``simulate`` of it gives a batch run's metrics."""
     sim = dataclasses.replace(experiment.simulation, linear=False,
                               sample_rate_hz=experiment.controller.rate_hz)
     return dataclasses.replace(experiment, simulation=sim)
@@ -97,22 +99,34 @@ def _batch_experiment(experiment: Any) -> Any:
 
 def _row(metrics: dict[str, Any], estimation_rms: float, completed: bool, seconds: float
          ) -> dict[str, Any]:
+    """A run's row: ``values`` (``KEYS``, None where undefined), ``on`` (ball on the plate),
+    ``completed``, ``seconds`` simulated, ``settled`` (inside the settling band at the end, or
+    no band to settle into), ``events`` and ``all_recovered`` (every disturbance event back
+    inside its band)."""
     metrics = metrics | {"ball_estimation_rms_m": estimation_rms}
     return {"values": [metrics.get(k) for k in KEYS], "on": metrics["ball_on_plate"],
-            "completed": completed, "seconds": seconds}
+            "completed": completed, "seconds": seconds,
+            "settled": metrics.get("settling_time_s") is not None
+            or metrics.get("band_m") == 0.0,
+            "events": int(metrics.get("events", 0)),
+            "all_recovered": bool(metrics.get("all_recovered", True))}
+
+
+def run_row(experiment: Any, design: Design, setup: LoopSetup, seed: int,
+            x0: np.ndarray) -> dict[str, Any]:
+    """One run of the per-run engine from ``x0`` (n,) with the errors of ``seed``: its row
+    (see ``_row``). ``experiment`` is a ``batch_experiment``, ``setup`` its ``loop_setup``."""
+    errors = draw_errors(experiment.noise, setup.n_frames + 1, np.random.default_rng(seed))
+    raw = run_frames(setup, errors, x0=x0)
+    result = assemble(experiment, design, setup, errors, raw, 0.0)
+    events = summarise(event_responses_of(result))  # the worst disturbance event's
+    return _row(result.metrics.to_dict() | events, ball_estimation_rms(result),
+                result.completed, float(result.t[-1]))
 
 
 def _run_block(experiment: Any, design: Design, setup: LoopSetup, seeds: np.ndarray,
                initial: np.ndarray) -> list[dict[str, Any]]:
-    rows = []
-    for seed, x0 in zip(seeds, initial):
-        errors = draw_errors(experiment.noise, setup.n_frames + 1, np.random.default_rng(seed))
-        raw = run_frames(setup, errors, x0=x0)
-        result = assemble(experiment, design, setup, errors, raw, 0.0)
-        events = summarise(event_responses_of(result))  # the worst disturbance event's
-        rows.append(_row(result.metrics.to_dict() | events, ball_estimation_rms(result),
-                         result.completed, float(result.t[-1])))
-    return rows
+    return [run_row(experiment, design, setup, seed, x0) for seed, x0 in zip(seeds, initial)]
 
 
 def _lockstep_arrays(setup: LoopSetup) -> dict[str, Any]:
@@ -204,7 +218,7 @@ def simulate_batch(experiment: Any, design: Design, runs: int, workers: int = 2,
         raise ValueError(f"engine: must be one of {', '.join(ENGINES)}, got {engine!r}")
     if runs < 1:
         raise ValueError(f"runs: must be >= 1, got {runs}")
-    experiment = _batch_experiment(experiment)
+    experiment = batch_experiment(experiment)
     names = state_names(experiment.model_params.has_spin)
     base = initial_state(experiment)
     initial = np.tile(base, (runs, 1))
