@@ -32,6 +32,7 @@ def _root() -> None:
 _COMMAND_MODULES = [
     "ballbal.cli_core",
     "ballbal.cli_sim",
+    "ballbal.cli_sweep",
     "ballbal.cli_robot",
     "ballbal.cli_vision_calib",
     "ballbal.cli_vision_ball",

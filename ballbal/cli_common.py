@@ -35,6 +35,17 @@ def report_user_errors(command: Callable[P, T]) -> Callable[P, T]:
     return wrapper
 
 
+def progress_bar(label: str):
+    """A rich progress bar on stderr and the callback that advances it (fraction 0..1)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(TextColumn(label), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                        TimeElapsedColumn(), transient=True, console=Console(stderr=True))
+    task = progress.add_task(label, total=1.0)
+    return progress, (lambda fraction: progress.update(task, completed=fraction))
+
+
 def experiment_file(value: Path | None) -> Path | None:
     """An experiment argument: the file given, else the shipped experiment it names
     (:func:`ballbal.packaged.find_experiment`); neither is a usage error."""

@@ -9,8 +9,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from ballbal.cli_common import (BallOption, ExperimentArgument, check_out_directory,
-                                experiment_argument,
-                                report_user_errors)
+                                experiment_argument, progress_bar, report_user_errors)
 from ballbal.cli_core import load_experiment_or_default
 
 
@@ -27,17 +26,6 @@ def _design(experiment: Any, design_path: Path | None):
         return design_experiment(experiment)
     except DesignError as error:
         raise UserError(f"{experiment.source}: controller: {error}") from None
-
-
-def _progress_bar(label: str):
-    """A rich progress bar on stderr and the callback that advances it."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    progress = Progress(TextColumn(label), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                        TimeElapsedColumn(), transient=True, console=Console(stderr=True))
-    task = progress.add_task(label, total=1.0)
-    return progress, (lambda fraction: progress.update(task, completed=fraction))
 
 
 def summary(result: Any, directory: Path) -> str:
@@ -112,7 +100,7 @@ def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
     from ballbal.sim.output import write_run
 
     if progress:
-        bar, callback = _progress_bar(f"simulating {experiment.name}")
+        bar, callback = progress_bar(f"simulating {experiment.name}")
         with bar:
             result = simulate(experiment, design, progress=callback)
     else:
@@ -185,7 +173,7 @@ def run_batch(experiment_path: Path, runs: int, out: Path | None, workers: int,
     initial_spread = parse_spread(spread, experiment.model_params.has_spin)
     design = _design(experiment, None)
     if progress:
-        bar, callback = _progress_bar(f"{runs} runs of {experiment.name}")
+        bar, callback = progress_bar(f"{runs} runs of {experiment.name}")
         with bar:
             result = simulate_batch(experiment, design, runs=runs, workers=workers,
                                     initial_spread=initial_spread, progress=callback)

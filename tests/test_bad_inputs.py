@@ -267,6 +267,22 @@ CASES = [
          "--out: {tmp}/good is a file", 1, {"e.yaml": GOOD, "good": "x"}),
     Case("batch-out-is-a-file", ("batch", "{tmp}/e.yaml", "--out", "{tmp}/taken"),
          "--out: {tmp}/taken is a file", 1, {"e.yaml": GOOD, "taken": "x"}),
+    *(Case(f"sweep-{name}", ("sweep", "{tmp}/e.yaml", *(a for s in sets for a in ("--set", s)),
+                              "--out", "{tmp}/out"), fragment, 1, {"e.yaml": GOOD})
+      for name, sets, fragment in (
+          ("unknown-key", ("ball.mas=1,2",), "--set ball.mas=1: {tmp}/e.yaml: ball.mas: "),
+          ("unknown-section", ("balls.mass=1,2",), "--set balls.mass=1: the experiment has "
+                                                   "no key 'balls'; keys there: name, "),
+          ("bad-value", ("ball.mass=1,-1",), "--set ball.mass=-1: {tmp}/e.yaml: ball.mass: "),
+          ("list-index", ("disturbances.pushes.0.dv.0=0.1,0.2",),
+           "disturbances.pushes is an empty list"),
+          ("not-values", ("ball.mass",), "--set ball.mass: expected KEY=VALUES"),
+          ("linspace-count", ("ball.mass=1:2:x",), "a:b:n needs a whole number of values"),
+          ("range-without-sample", ("ball.mass=1~2",), "a range a~b is drawn from in a random "
+                                                      "sample only"),
+          ("twice", ("ball.mass=1,2", "ball=gymnastic"), "--set ball: swept twice"))),
+    Case("sweep-without-set", ("sweep", "{tmp}/e.yaml"), "error: --set: missing (required)", 2,
+         {"e.yaml": GOOD}),
     Case("calibrate-out-is-a-directory",
          ("calibrate", "intrinsics", "{tmp}/a.png", "--square-size", "0.025", "--out", "{tmp}"),
          "--out: {tmp} is a directory, expected a file name", 1, {"a.png": b""}),

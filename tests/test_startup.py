@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 #: Libraries that take tenths of a second to seconds to import.
-HEAVY = ("numba", "scipy", "cv2", "matplotlib", "control", "pandas", "sympy")
+HEAVY = ("numba", "scipy", "cv2", "matplotlib", "control", "pandas", "sympy", "dask",
+         "distributed", "pyarrow")
 
 
 def _modules_loaded_by(code: str) -> set[str]:

@@ -151,8 +151,8 @@ class SweepStore:
         self.parts = directory / "parts"
         self._next_part = 0
 
-    def open(self) -> None:
-        """Write ``sweep.yaml``, or check that the one there is this sweep's."""
+    def check(self) -> None:
+        """Refuse a directory that holds another sweep (its ``sweep.yaml``'s id differs)."""
         definition = self.directory / "sweep.yaml"
         if definition.exists():
             try:
@@ -164,7 +164,12 @@ class SweepStore:
                 raise UserError(f"--out: {self.directory} holds another sweep (definition "
                                 f"{there_id}, this one {self.points.definition_id}); give "
                                 "another --out, or the same experiment, --set and --seeds")
-        else:
+
+    def open(self) -> None:
+        """Write ``sweep.yaml``, or check that the one there is this sweep's."""
+        self.check()
+        definition = self.directory / "sweep.yaml"
+        if not definition.exists():
             self.directory.mkdir(parents=True, exist_ok=True)
             definition.write_text(yaml.safe_dump(self.points.definition(), sort_keys=False))
         self.parts.mkdir(exist_ok=True)

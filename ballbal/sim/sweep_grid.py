@@ -12,7 +12,7 @@ A sweep is an experiment file plus one ``--set KEY=VALUES`` per swept key:
   the experiment's own validation then says whether it is allowed.
 - ``VALUES`` is ``a:b:n`` (``n`` values from ``a`` to ``b``, evenly spaced; integers where ``a``
   and ``b`` are integers and every value is whole), ``v1,v2,...`` (a list of YAML scalars:
-  numbers, strings, ``true``/``false``) or, with a random sample (``sample > 0``), ``a~b``: a
+  numbers, ``1e-3`` too, strings, ``true``/``false``) or, with a random sample (``sample > 0``), ``a~b``: a
   value drawn uniformly from ``[a, b]`` (integers if both are integers).
 
 Without a sample the points are the full grid, the first key varying slowest. With
@@ -80,7 +80,12 @@ def _scalar(text: str, item: str) -> Any:
         value = yaml.safe_load(text) if text.strip() else None
     except yaml.YAMLError:
         value = None
-    if isinstance(value, bool) or isinstance(value, (int, str)):
+    if isinstance(value, str):
+        try:  # YAML 1.1 reads 1e-3 (no dot) as a string; here it is the number
+            value = float(value)
+        except ValueError:
+            return value
+    if isinstance(value, (bool, int)):
         return value
     if isinstance(value, float) and math.isfinite(value):
         return value
@@ -197,6 +202,9 @@ def _set_path(document: dict[str, Any], key: str, value: Any, item: str) -> None
             else:
                 node = node[part]
         elif isinstance(node, list):
+            if not node:
+                raise UserError(f"--set {item}: {where} is an empty list (give its items in "
+                                "the file, then sweep them by index)")
             if not part.isdigit() or int(part) >= len(node):
                 raise UserError(f"--set {item}: {where} is a list of {len(node)} items; name "
                                 f"one by its index 0..{len(node) - 1}, got {part!r}")
