@@ -3,8 +3,9 @@ spread over the workers of a Dask cluster, kept in a directory as they finish.
 
 The engine
     A task is one point and up to ``SEEDS_PER_TASK`` of its seeds: the worker builds the point's
-    design and loop set-up once (0.1 s: LQR 70 ms, loop set-up 25 ms) and then runs each seed
-    (a 20 s run: about 0.1 s), the runs of ``ballbal batch`` (``batch.run_row``: nonlinear or
+    design and loop set-up once (0.1 s: LQR 70 ms, loop set-up 25 ms; a design is kept by its
+    ``design_hash``, so a sweep over a push or the noise designs once per worker) and then runs
+    each seed (a 20 s run: about 0.1 s), the runs of ``ballbal batch`` (``batch.run_row``: nonlinear or
     linear plant, any estimator, sampled at the control rate, the same metric row). A run
     depends on its point and its seed alone, never on the worker or the task it ran in, so
     every row can be reproduced with ``simulate(batch_experiment(point), seed=seed)``.
@@ -71,30 +72,58 @@ class SweepInterrupted(UserError):
 
 # --- the workers ------------------------------------------------------------------------------
 
-def run_point(experiment: Any, seeds: list[int]) -> list[dict[str, Any]]:
-    """The rows (``batch.run_row``) of ``experiment``'s runs with ``seeds``: one design."""
+#: A worker's designs by ``Experiment.design_hash``: points that differ in what the design does
+#: not depend on (a push, the noise, a delay) share one.
+_DESIGNS: dict[str, Any] = {}
+#: The most designs a worker keeps.
+MAX_DESIGNS = 64
+
+
+def _design(experiment: Any) -> Any:
     from ballbal.control.design import DesignError, design_experiment
+
+    key = experiment.design_hash
+    if key not in _DESIGNS:
+        try:
+            design = design_experiment(experiment)
+        except DesignError as error:
+            raise UserError(f"{experiment.source}: controller: {error}") from None
+        if len(_DESIGNS) >= MAX_DESIGNS:
+            _DESIGNS.pop(next(iter(_DESIGNS)))
+        _DESIGNS[key] = design
+    return _DESIGNS[key]
+
+
+def run_point(experiment: Any, seeds: list[int]) -> list[dict[str, Any]]:
+    """The rows (``batch.run_row``) of ``experiment``'s runs with ``seeds``: one design (the
+    worker's, if it has designed this one before) and one loop set-up."""
     from ballbal.sim.batch import batch_experiment, run_row
     from ballbal.sim.closed_loop import initial_state, loop_setup, single_threaded_blas
 
     experiment = batch_experiment(experiment)
     with single_threaded_blas():
-        try:
-            design = design_experiment(experiment)
-        except DesignError as error:
-            raise UserError(f"{experiment.source}: controller: {error}") from None
+        design = _design(experiment)
         setup = loop_setup(experiment, design)
         x0 = initial_state(experiment)
         return [run_row(experiment, design, setup, seed, x0) for seed in seeds]
 
 
-def warm_worker(experiment: Any) -> float:
-    """Load (or compile) the kernels in this process with a short run; its wall time (s)."""
+#: Dask's nanny starts its workers with this glibc setting (64 KiB), which also switches off
+#: glibc's sliding mmap threshold: every large array is then mapped and unmapped afresh, and a
+#: run takes 1.7x as long (measured: 32 runs of 10 s, 0.80 s vs 1.37 s in one process). The
+#: local cluster starts its workers without it; ``warm_worker`` reports a worker that has it.
+TRIM_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+TRIM_SETTING = f"distributed.nanny.pre-spawn-environ.{TRIM_VARIABLE}"
+
+
+def warm_worker(experiment: Any) -> tuple[float, str | None]:
+    """Load (or compile) the kernels in this process with a short run: its wall time (s) and
+    this process's ``TRIM_VARIABLE`` (None if unset)."""
     start = time.perf_counter()
     short = dataclasses.replace(experiment, simulation=dataclasses.replace(
         experiment.simulation, duration=WARM_UP_DURATION))
     run_point(short, [0])
-    return time.perf_counter() - start
+    return time.perf_counter() - start, os.environ.get(TRIM_VARIABLE)
 
 
 # --- the directory ----------------------------------------------------------------------------
@@ -236,7 +265,8 @@ class SweepStore:
 @contextmanager
 def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
     """A ``distributed.Client``: of ``scheduler``'s cluster, or of a new ``LocalCluster`` of
-    ``workers`` single-threaded processes on 127.0.0.1 (closed on exit)."""
+    ``workers`` single-threaded processes on 127.0.0.1 (closed on exit), started without
+    ``TRIM_VARIABLE``."""
     import logging
 
     from distributed import Client, LocalCluster
@@ -252,9 +282,12 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
         finally:
             client.close()
         return
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    import dask
+
+    with dask.config.set({TRIM_SETTING: None}):  # see TRIM_VARIABLE
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.ERROR)
     client = Client(cluster)
     try:
         yield client
@@ -332,8 +365,14 @@ def run_sweep(points: SweepPoints, directory: Path, client: Any,
     say(f"warming {workers} Dask worker{'s' if workers != 1 else ''} (loading the compiled "
         "kernels; compiling them on an empty cache takes minutes)")
     start = clock()
-    client.run(warm_worker, points.experiments[tasks[0][0]])
+    trims = [trim for _, trim in client.run(warm_worker, points.experiments[tasks[0][0]]
+                                            ).values() if trim is not None]
     warm = clock() - start
+    if trims:
+        say(f"{len(trims)} of {workers} workers run with {TRIM_VARIABLE}={trims[0]} (Dask's "
+            "default), which makes every run about 1.7x slower; start them with "
+            f"DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__{TRIM_VARIABLE}=134217728 or "
+            "unset")
     say(f"running {sum(len(s) for _, s in tasks)} runs in {len(tasks)} tasks on {workers} "
         f"worker{'s' if workers != 1 else ''}")
     kept, waiting, computed, simulated = len(done), [], 0, 0.0

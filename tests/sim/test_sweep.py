@@ -4,7 +4,6 @@ again computes only the runs it lacks."""
 
 from __future__ import annotations
 
-import logging
 import math
 import shutil
 
@@ -166,11 +165,7 @@ def test_a_point_s_runs_are_cut_into_tasks_of_at_most_seeds_per_task():
 
 @pytest.fixture(scope="module")
 def client():
-    from distributed import Client, LocalCluster
-
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
-            Client(cluster) as c:
+    with sweep_engine.dask_client(None, 2) as c:  # local, 127.0.0.1
         yield c
 
 
