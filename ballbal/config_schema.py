@@ -9,6 +9,7 @@ Domain code never sees a dict.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import types
@@ -104,6 +105,13 @@ def convert(hint: Any, value: Any, file: str, path: str) -> Any:
     raise ConfigError(file, path, f"cannot be set from a file (type {hint})")
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    """``get_type_hints`` of a dataclass, once per class (it evaluates every annotation: most of
+    the time of reading an experiment, a sweep's hundreds of points read many)."""
+    return get_type_hints(cls)
+
+
 def build(cls: type, data: Any, file: str, path: str, exclude: tuple[str, ...] = (),
           extra: dict[str, Any] | None = None) -> Any:
     """Instantiate dataclass ``cls`` from the mapping ``data`` (``None`` means all defaults).
@@ -114,7 +122,7 @@ def build(cls: type, data: Any, file: str, path: str, exclude: tuple[str, ...] =
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(file, path, f"expected a mapping, got {describe(data)}")
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")}
     allowed = [name for name in fields if name not in exclude]
     for key in data:

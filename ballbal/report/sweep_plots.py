@@ -72,6 +72,17 @@ def _curve(runs: pd.DataFrame, key: str, column: str | None, label: str, scale: 
     return _save(fig, path)
 
 
+#: The most tick labels along a heat map's side (every k-th cell is labelled beyond).
+MAX_TICKS = 10
+
+
+def _cell_ticks(set_ticks, values: np.ndarray, labels: list[str] | None, **style) -> None:
+    step = -(-len(values) // MAX_TICKS)
+    cells = range(0, len(values), step)
+    set_ticks(cells, [labels[i] if labels is not None else f"{values[i]:.3g}" for i in cells],
+              **style)
+
+
 def _map(runs: pd.DataFrame, keys: tuple[str, str], column: str | None, label: str,
          scale: float, unit: str, path: Path) -> Path:
     points = runs.groupby("point", sort=True)[list(keys)].first()
@@ -84,19 +95,21 @@ def _map(runs: pd.DataFrame, keys: tuple[str, str], column: str | None, label: s
     fig, ax = plt.subplots(figsize=(6.5, 5))
     xs, ys = np.unique(x), np.unique(y)
     cmap = "RdYlGn" if column is None else "viridis"
+    scale_range = {"vmin": 0.0, "vmax": 100.0} if column is None else {}
     if len(xs) * len(ys) == len(points) and len(set(zip(x, y))) == len(points):  # a grid
         grid = np.full((len(ys), len(xs)), np.nan)
         grid[np.searchsorted(ys, y), np.searchsorted(xs, x)] = value.to_numpy()
         mesh = ax.pcolormesh(np.arange(len(xs) + 1) - 0.5, np.arange(len(ys) + 1) - 0.5,
-                             np.ma.masked_invalid(grid), cmap=cmap, shading="flat")
-        ax.set_xticks(range(len(xs)), x_labels or [f"{v:.4g}" for v in xs])
-        ax.set_yticks(range(len(ys)), y_labels or [f"{v:.4g}" for v in ys])
+                             np.ma.masked_invalid(grid), cmap=cmap, shading="flat",
+                             **scale_range)
+        _cell_ticks(ax.set_xticks, xs, x_labels, rotation=45, ha="right")
+        _cell_ticks(ax.set_yticks, ys, y_labels)
         if grid.size <= 100:
             for (i, j), v in np.ndenumerate(grid):
                 ax.text(j, i, "-" if not np.isfinite(v) else f"{v:.3g}", ha="center",
                         va="center", fontsize=7, color="w" if column is not None else "k")
     else:  # a random sample: no grid
-        mesh = ax.scatter(x, y, c=value.to_numpy(), cmap=cmap, s=30)
+        mesh = ax.scatter(x, y, c=value.to_numpy(), cmap=cmap, s=30, **scale_range)
         if x_labels is not None:
             ax.set_xticks(x_ticks, x_labels)
         if y_labels is not None:

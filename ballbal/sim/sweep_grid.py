@@ -217,10 +217,12 @@ def _set_path(document: dict[str, Any], key: str, value: Any, item: str) -> None
                             f"{part!r}")
 
 
-def point_experiment(base: Experiment, values: dict[str, Any]) -> Experiment:
-    """The experiment of one point: ``base`` resolved, ``values`` put at their keys, validated
-    as an experiment file is (a mistake: a UserError naming the --set, key and value)."""
-    document = copy.deepcopy(base.to_dict())
+def point_experiment(base: Experiment, values: dict[str, Any],
+                     resolved: dict[str, Any] | None = None) -> Experiment:
+    """The experiment of one point: ``base`` resolved (``resolved``: its ``to_dict()``, if at
+    hand), ``values`` put at their keys, validated as an experiment file is (a mistake: a
+    UserError naming the --set, key and value)."""
+    document = copy.deepcopy(base.to_dict() if resolved is None else resolved)
     for key, value in values.items():
         _set_path(document, key, value, f"{key}={value}")
     try:
@@ -295,6 +297,7 @@ def sweep_points(base: Experiment, items: list[str], seeds: int = 1, sample: int
     axes = parse_axes(items, sample)
     _check_range_ends(base, axes)
     values = point_values(axes, sample, sample_seed)
-    experiments = tuple(point_experiment(base, v) for v in values)
+    resolved = base.to_dict()
+    experiments = tuple(point_experiment(base, v, resolved) for v in values)
     return SweepPoints(base, axes, seeds, sample, sample_seed, tuple(values), experiments,
                        tuple(point_id(v) for v in values))

@@ -221,6 +221,30 @@ def test_a_sweep_started_again_computes_only_the_missing_runs(client, tmp_path):
     assert run_sweep(points, directory, client).computed == 3
 
 
+def test_a_sweep_stopped_early_keeps_its_finished_rows(client, tmp_path):
+    points, directory = _tiny(), tmp_path / "s"
+
+    def ctrl_c(fraction):
+        raise KeyboardInterrupt
+
+    with pytest.raises(sweep_engine.SweepInterrupted) as caught:
+        run_sweep(points, directory, client, progress=ctrl_c)
+    assert (caught.value.done, caught.value.total) == (2, 4)  # the first task's two runs
+    assert str(caught.value) == (f"interrupted: 2 of 4 runs kept in {directory}; run the same "
+                                 f"command with --out {directory} to compute the rest")
+    assert not (directory / "runs.parquet").exists()
+    rest = run_sweep(points, directory, client)
+    assert (rest.computed, rest.tasks, rest.table.num_rows) == (2, 1, 4)
+
+
+def test_a_worker_with_dask_s_malloc_setting_is_told(monkeypatch):
+    monkeypatch.setenv(sweep_engine.TRIM_VARIABLE, "65536")
+    wall, trim = sweep_engine.warm_worker(_tiny().experiments[0])
+    assert trim == "65536" and wall > 0
+    monkeypatch.delenv(sweep_engine.TRIM_VARIABLE)
+    assert sweep_engine.warm_worker(_tiny().experiments[0])[1] is None
+
+
 def test_a_directory_of_another_sweep_is_refused_before_any_run(tmp_path):
     points = _tiny()
     SweepStore(tmp_path, points).open()
