@@ -86,6 +86,8 @@ def run_sweep_command(experiment_path: Path, sets: list[str], seeds: int, sample
         print(line, file=sys.stderr)
 
     with dask_client(scheduler, workers) as client:
+        if client.dashboard_link:
+            status(f"Dask dashboard: {client.dashboard_link}")
         if progress:
             bar, callback = progress_bar(f"{len(points.values) * seeds} runs")
             with bar:

@@ -10,7 +10,8 @@ The engine
     depends on its point and its seed alone, never on the worker or the task it ran in, so
     every row can be reproduced with ``simulate(batch_experiment(point), seed=seed)``.
     By default the cluster is a ``LocalCluster`` of one single-threaded worker process per core
-    on 127.0.0.1; ``scheduler`` names an existing cluster instead. Every worker loads the
+    on 127.0.0.1 (its dashboard on a free port of 127.0.0.1); ``scheduler`` names an existing
+    cluster instead. Every worker loads the
     compiled kernels (a short run) before the first task, so the timed work is simulation only.
 
 The directory
@@ -284,10 +285,12 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
         return
     import dask
 
+    # CRITICAL: a worker whose heartbeat meets the closing scheduler logs a traceback; what
+    # fails in a task reaches the client as the task's exception anyway
     with dask.config.set({TRIM_SETTING: None}):  # see TRIM_VARIABLE
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.CRITICAL)
     client = Client(cluster)
     try:
         yield client
