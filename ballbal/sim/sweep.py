@@ -368,8 +368,14 @@ def run_sweep(points: SweepPoints, directory: Path, client: Any,
     say(f"warming {workers} Dask worker{'s' if workers != 1 else ''} (loading the compiled "
         "kernels; compiling them on an empty cache takes minutes)")
     start = clock()
-    trims = [trim for _, trim in client.run(warm_worker, points.experiments[tasks[0][0]]
-                                            ).values() if trim is not None]
+    try:
+        warmed = client.run(warm_worker, points.experiments[tasks[0][0]])
+    except UserError:
+        raise
+    except Exception as error:  # e.g. a remote worker without ballbal
+        raise UserError(f"the Dask workers cannot run ballbal: {type(error).__name__}: "
+                        f"{str(error).splitlines()[0] if str(error) else ''}") from None
+    trims = [trim for _, trim in warmed.values() if trim is not None]
     warm = clock() - start
     if trims:
         say(f"{len(trims)} of {workers} workers run with {TRIM_VARIABLE}={trims[0]} (Dask's "

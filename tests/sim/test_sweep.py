@@ -237,6 +237,14 @@ def test_a_sweep_stopped_early_keeps_its_finished_rows(client, tmp_path):
     assert (rest.computed, rest.tasks, rest.table.num_rows) == (2, 1, 4)
 
 
+def test_scheduler_names_an_existing_cluster(client, tmp_path):
+    address = client.scheduler_info()["address"]
+    assert address.startswith("tcp://127.0.0.1:")
+    with sweep_engine.dask_client(address, workers=1) as other:
+        run = run_sweep(_tiny(), tmp_path / "s", other)
+    assert (run.workers, run.computed) == (2, 4)  # the cluster's two workers, not one
+
+
 def test_a_worker_with_dask_s_malloc_setting_is_told(monkeypatch):
     monkeypatch.setenv(sweep_engine.TRIM_VARIABLE, "65536")
     wall, trim = sweep_engine.warm_worker(_tiny().experiments[0])
