@@ -9,7 +9,10 @@ the compiled kernels (timed apart), then ``sim.sweep.run_sweep`` runs every run 
 directory. Both clusters stay up and the measurements take turns, ``--repeat`` rounds of: the
 same tasks in this process without Dask (one core's speed, the yardstick), 1 worker, 2
 workers, so that a neighbour's load falls on all three alike. Printed: simulated seconds per
-wall second of the runs (the warm-up excluded), median and range; the ratios 2 workers /
+wall second of the runs (the warm-up excluded), median and range, and per CPU second of the
+processes that simulate (which a neighbour's load does not change: equal per-CPU rates on 1
+and 2 workers mean the work scales, and the wall ratio is then the cores the host gave); the
+ratios 2 workers /
 1 worker and 1 worker / in-process (what Dask costs), per round; and the load average, since
 the host is shared.
 
@@ -31,20 +34,28 @@ from ballbal.sim.sweep import dask_client, missing_tasks, run_point, run_sweep, 
 from ballbal.sim.sweep_grid import sweep_points
 
 
-def in_process(points) -> float:
-    """Simulated s per wall s of the sweep's tasks run here, one after the other, without Dask:
-    the speed of one core the workers are measured against."""
-    start, simulated = time.perf_counter(), 0.0
+def in_process(points) -> tuple[float, float]:
+    """Simulated s per wall s and per CPU s of the sweep's tasks run here, one after the other,
+    without Dask: the speed of one core the workers are measured against."""
+    start, cpu, simulated = time.perf_counter(), time.process_time(), 0.0
     for point, seeds in missing_tasks(points, set()):
         simulated += sum(r["seconds"] for r in run_point(points.experiments[point], seeds))
-    return simulated / (time.perf_counter() - start)
+    return (simulated / (time.perf_counter() - start),
+            simulated / (time.process_time() - cpu))
 
 
-def on_cluster(points, client) -> tuple[float, float]:
-    """(simulated s per wall s, warm-up s) of the sweep into a fresh directory."""
+def _cpu(client) -> float:
+    """CPU s used so far by the cluster's worker processes, together."""
+    return sum(client.run(time.process_time).values())
+
+
+def on_cluster(points, client) -> tuple[float, float, float]:
+    """(simulated s per wall s, simulated s per CPU s of the workers, warm-up s) of the sweep
+    into a fresh directory."""
+    cpu = _cpu(client)
     with tempfile.TemporaryDirectory() as folder:
         run = run_sweep(points, Path(folder) / "sweep", client)
-    return run.rate, run.warm_up_s
+    return run.rate, run.simulated_s / (_cpu(client) - cpu), run.warm_up_s
 
 
 def main() -> None:
@@ -62,17 +73,21 @@ def main() -> None:
           f"{args.points * args.seeds * args.duration:g} simulated s per sweep, "
           f"{args.repeat} rounds (in-process, 1 worker, 2 workers in turn)")
     warm_worker(points.experiments[0])
-    rates: dict[str, list[float]] = {"in-process, no Dask": [], "1 Dask worker": [],
-                                     "2 Dask workers": []}
+    names = ("in-process, no Dask", "1 Dask worker", "2 Dask workers")
+    rates: dict[str, list[float]] = {name: [] for name in names}
+    per_cpu: dict[str, list[float]] = {name: [] for name in names}
     with dask_client(None, 1) as one, dask_client(None, 2) as two:
-        warm = {1: on_cluster(points, one)[1], 2: on_cluster(points, two)[1]}  # + the designs
+        warm = {1: on_cluster(points, one)[2], 2: on_cluster(points, two)[2]}  # + the designs
         for _ in range(args.repeat):
-            rates["in-process, no Dask"].append(in_process(points))
-            rates["1 Dask worker"].append(on_cluster(points, one)[0])
-            rates["2 Dask workers"].append(on_cluster(points, two)[0])
-    for name, values in rates.items():
+            for name, measured in zip(names, (in_process(points), on_cluster(points, one),
+                                              on_cluster(points, two))):
+                rates[name].append(measured[0])
+                per_cpu[name].append(measured[1])
+    for name in names:
+        values = rates[name]
         print(f"  {name:<20} {np.median(values):6.0f} simulated s per wall s (median; "
-              f"{min(values):.0f}-{max(values):.0f})")
+              f"{min(values):.0f}-{max(values):.0f}), {np.median(per_cpu[name]):.0f} per CPU s "
+              "of the processes that simulate")
     ratio = np.array(rates["2 Dask workers"]) / np.array(rates["1 Dask worker"])
     cost = np.array(rates["1 Dask worker"]) / np.array(rates["in-process, no Dask"])
     print(f"  2 workers / 1 worker: {np.median(ratio):.2f}x (rounds {min(ratio):.2f}-"
