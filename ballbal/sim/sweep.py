@@ -155,14 +155,23 @@ def row_schema(points: SweepPoints) -> Any:
                       *(pa.field(k, types.get(k, pa.bool_())) for k in FLAGS)])
 
 
-def flat_row(points: SweepPoints, point: int, seed: int, row: dict[str, Any]) -> dict[str, Any]:
-    """A ``batch`` row of (point, seed) as a sweep row (module docstring)."""
+def text_keys(points: SweepPoints) -> frozenset[str]:
+    """The swept keys whose column holds text (words, or numbers mixed with words)."""
+    import pyarrow as pa
+
+    return frozenset(k for k in points.keys
+                     if _column_type([v[k] for v in points.values]) == pa.string())
+
+
+def flat_row(points: SweepPoints, point: int, seed: int, row: dict[str, Any],
+             text: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """A ``batch`` row of (point, seed) as a sweep row (module docstring); the values of the
+    ``text`` keys (``text_keys``) as strings."""
     from ballbal.sim.batch import KEYS
 
     success = (row["completed"] and bool(row["on"]) and row["settled"]
                and row["all_recovered"])
-    values = {key: (v if isinstance(v, (bool, int, float)) else str(v))
-              for key, v in points.values[point].items()}
+    values = {key: str(v) if key in text else v for key, v in points.values[point].items()}
     return {"point": point, "point_id": points.ids[point], **values, "seed": seed,
             **{k: float("nan") if v is None else float(v) for k, v in zip(KEYS, row["values"])},
             "ball_on_plate": bool(row["on"]), "completed": bool(row["completed"]),
@@ -178,6 +187,7 @@ class SweepStore:
         self.directory = directory
         self.points = points
         self.schema = row_schema(points)
+        self.text_keys = text_keys(points)
         self.parts = directory / "parts"
         self._next_part = 0
 
@@ -393,7 +403,8 @@ def run_sweep(points: SweepPoints, directory: Path, client: Any,
         for future in as_completed(futures):
             point, seeds = task_of[future.key]
             rows = future.result()
-            waiting += [flat_row(points, point, s, r) for s, r in zip(seeds, rows)]
+            waiting += [flat_row(points, point, s, r, store.text_keys)
+                        for s, r in zip(seeds, rows)]
             computed += len(rows)
             simulated += sum(r["seconds"] for r in rows)
             if len(waiting) >= FLUSH_ROWS or clock() - last_flush >= FLUSH_SECONDS:

@@ -253,6 +253,24 @@ def test_a_worker_with_dask_s_malloc_setting_is_told(monkeypatch):
     assert sweep_engine.warm_worker(_tiny().experiments[0])[1] is None
 
 
+def test_a_key_of_words_or_of_numbers_and_words_is_a_text_column(tmp_path):
+    points = sweep_points(default_experiment(), ["ball=basketball,gymnastic",
+                                                 "delay.ball_frames=2,3"])
+    store = SweepStore(tmp_path, points)
+    store.open()
+    assert store.text_keys == {"ball"}
+    assert sweep_engine._column_type([1, "two"]) == "string"
+    assert sweep_engine._column_type([1, 2.5]) == "double"
+    row = {"values": [None] * len(KEYS), "on": True, "completed": True, "seconds": 1.0,
+           "settled": True, "events": 0, "all_recovered": True}
+    store.append([sweep_engine.flat_row(points, 3, 0, row, store.text_keys)])
+    kept = store.read().to_pylist()
+    assert [(r["point"], r["ball"], r["delay.ball_frames"], r["success"]) for r in kept] == [
+        (3, "gymnastic", 3, True)]
+    assert math.isnan(kept[0]["rms_error_m"])
+    assert store.done() == {(3, 0)}
+
+
 def test_a_directory_of_another_sweep_is_refused_before_any_run(tmp_path):
     points = _tiny()
     SweepStore(tmp_path, points).open()
