@@ -274,6 +274,24 @@ class SweepStore:
 # --- the cluster and the loop -----------------------------------------------------------------
 
 @contextmanager
+def _ctrl_c_ignored() -> Iterator[None]:
+    """SIGINT ignored while the local workers are spawned: they inherit it, so a Ctrl-C in the
+    terminal (sent to every process of the group) reaches this process alone, which stops the
+    sweep and closes the cluster, instead of a traceback from each worker."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
 def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
     """A ``distributed.Client``: of ``scheduler``'s cluster, or of a new ``LocalCluster`` of
     ``workers`` single-threaded processes on 127.0.0.1 (closed on exit), started without
@@ -297,7 +315,7 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
 
     # CRITICAL: a worker whose heartbeat meets the closing scheduler logs a traceback; what
     # fails in a task reaches the client as the task's exception anyway
-    with dask.config.set({TRIM_SETTING: None}):  # see TRIM_VARIABLE
+    with dask.config.set({TRIM_SETTING: None}), _ctrl_c_ignored():  # see TRIM_VARIABLE
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                silence_logs=logging.CRITICAL)
