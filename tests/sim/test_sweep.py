@@ -237,6 +237,19 @@ def test_a_sweep_stopped_early_keeps_its_finished_rows(client, tmp_path):
     assert (rest.computed, rest.tasks, rest.table.num_rows) == (2, 1, 4)
 
 
+def _sigint_disposition():
+    import signal
+
+    return signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+def test_the_local_workers_leave_a_ctrl_c_to_the_sweep(client):
+    import signal
+
+    assert set(client.run(_sigint_disposition).values()) == {True}  # ignored in the workers
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # not here
+
+
 def test_scheduler_names_an_existing_cluster(client, tmp_path):
     address = client.scheduler_info()["address"]
     assert address.startswith("tcp://127.0.0.1:")
