@@ -5,14 +5,15 @@ The engine
     A task is one point and up to ``SEEDS_PER_TASK`` of its seeds: the worker builds the point's
     design and loop set-up once (0.1 s: LQR 70 ms, loop set-up 25 ms; a design is kept by its
     ``design_hash``, so a sweep over a push or the noise designs once per worker) and then runs
-    each seed (a 20 s run: about 0.1 s), the runs of ``ballbal batch`` (``batch.run_row``: nonlinear or
-    linear plant, any estimator, sampled at the control rate, the same metric row). A run
-    depends on its point and its seed alone, never on the worker or the task it ran in, so
-    every row can be reproduced with ``simulate(batch_experiment(point), seed=seed)``.
+    each seed (a 20 s run: about 0.1 s). One task per run would spend as long on set-up as on
+    simulation. The runs are those of ``ballbal batch`` (``batch.run_row``: nonlinear or linear
+    plant, any estimator, sampled at the control rate, the same metric row). A run depends on
+    its point and its seed alone, never on the worker or the task it ran in, so every row can
+    be reproduced with ``simulate(batch_experiment(point), seed=seed)``.
     By default the cluster is a ``LocalCluster`` of one single-threaded worker process per core
     on 127.0.0.1 (its dashboard on a free port of 127.0.0.1); ``scheduler`` names an existing
-    cluster instead. Every worker loads the
-    compiled kernels (a short run) before the first task, so the timed work is simulation only.
+    cluster instead. Every worker loads the compiled kernels (a short run) before the first
+    task, so the timed work is simulation only.
 
 The directory
     ``sweep.yaml`` holds the definition (``SweepPoints.definition``, with its

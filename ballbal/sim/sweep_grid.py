@@ -12,8 +12,9 @@ A sweep is an experiment file plus one ``--set KEY=VALUES`` per swept key:
   the experiment's own validation then says whether it is allowed.
 - ``VALUES`` is ``a:b:n`` (``n`` values from ``a`` to ``b``, evenly spaced; integers where ``a``
   and ``b`` are integers and every value is whole), ``v1,v2,...`` (a list of YAML scalars:
-  numbers, ``1e-3`` too, strings, ``true``/``false``) or, with a random sample (``sample > 0``), ``a~b``: a
-  value drawn uniformly from ``[a, b]`` (integers if both are integers).
+  numbers, ``1e-3`` too, strings, ``true``/``false``) or, with a random sample
+  (``sample > 0``), ``a~b``: a value drawn uniformly from ``[a, b]`` (integers if both are
+  integers).
 
 Without a sample the points are the full grid, the first key varying slowest. With
 ``sample = N`` they are N points, each key's value drawn from ``default_rng(sample_seed)``:
