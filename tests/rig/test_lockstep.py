@@ -29,7 +29,8 @@ from ballbal.rig.lockstep import TIMING_COLUMNS, LockstepClock
 from ballbal.rig.log import read_events, read_journal
 from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
-from ballbal.robot import limits as lim
+
+from run_checks import assert_blackout_levels_the_plate, commands_beyond_the_limits
 
 CATCH_TO_STEP = 20.5  # s of holding still after the catch (the trajectory's time)
 PUSH_AT = 27.5        # s from the scenario's start (the experiment's time)
@@ -124,32 +125,14 @@ def test_faults_keep_the_ball_then_a_blackout_levels_the_plate(story):
     assert 0.95 < faulty["frame_ok"].mean() < 1 and faulty["seen_left"].mean() < 0.97  # dropouts
     end = [e for e in events if e["kind"] == "end"][0]
     assert end["rig"]["fri_lost"] > 0
-    transitions = [(e["t"], e["from"], e["to"], e["cause"]) for e in events
-                   if e["kind"] == "transition" and e["t"] > sent["blackout"]]
-    assert transitions[0][1:3] == ("BALANCE", "FAULT") and "vision lost" in transitions[0][3]
-    assert [t[2] for t in transitions[:3]] == ["FAULT", "LEVEL", "WAIT"]
     blackout = steps[(steps["t"] > sent["blackout"]) & (steps["t"] < sent["blackout"] + 0.45)]
     assert (blackout["frame_ok"] == 0).sum() >= 10  # the loop stepped on without frames
-    last = steps.iloc[-1]
-    assert abs(last["cmd_alpha_x"]) < 1e-9 and abs(last["cmd_alpha_y"]) < 1e-9
-    assert abs(last["msr_alpha_x"]) < 2e-3 and abs(last["msr_alpha_y"]) < 2e-3
-    assert end["rig"]["krc_faults"] == []  # the levelling did not jump either
+    assert_blackout_levels_the_plate(steps, events, sent["blackout"])
 
 
 def test_every_command_sent_satisfied_the_limits(story):
-    from ballbal.config import load_experiment
-
-    outcome, steps, events, sent = story
-    limits = load_experiment(outcome.directory / "experiment.yaml").rig.limits
-    start = np.array([e for e in events if e.get("message") == "command mode"][0]["start_frame"])
-    fri = read_journal(outcome.directory / "fri.csv")
-    frames = fri[[c for c in fri.columns if c.startswith("cart_")]].to_numpy().reshape(-1, 3, 4)
-    assert len(frames) > 15000
-    c = np.array([lim.relative_coordinates(f, start) for f in frames])
-    steps_c = np.diff(c, axis=0)
-    broken = [k for k in range(2, len(c))
-              if lim.check_step(c[k - 1], steps_c[k - 2], c[k], 0.002, limits, 2e-5)]
-    assert broken == []
+    outcome, _, events, _ = story
+    assert commands_beyond_the_limits(outcome.directory, events, min_commands=15000) == []
 
 
 def test_the_journal_runs_on_the_virtual_clock(story):

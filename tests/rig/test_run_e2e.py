@@ -35,9 +35,9 @@ from ballbal.rig.log import read_events, read_journal
 from ballbal.robot.realtime import compiles_at_realtime, realtime_permitted
 from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
-from ballbal.robot import limits as lim
 
 from host_timing import krc_held_up
+from run_checks import assert_blackout_levels_the_plate, commands_beyond_the_limits
 
 CATCH_TO_STEP = 20.5   # s of holding still after the catch
 STEP_TO_FAULTS = 6.0   # s to follow the step
@@ -252,32 +252,12 @@ def test_faults_keep_the_ball_then_a_blackout_levels_the_plate(e2e_run):
     assert (faulty["state"] == "BALANCE").all()
     assert np.hypot(faulty["true_x_B"], faulty["true_y_B"]).max() < 0.1  # on the plate
     assert (faulty["ball_status"].isin(["jump", "innovation"])).sum() >= 3  # outliers gated
-    transitions = [(e["t"], e["from"], e["to"], e["cause"]) for e in events
-                   if e["kind"] == "transition" and e["t"] > caught["blackout_at"]]
-    assert transitions[0][1:3] == ("BALANCE", "FAULT") and "vision lost" in transitions[0][3]
-    assert [t[2] for t in transitions[:3]] == ["FAULT", "LEVEL", "WAIT"]
-    last = steps.iloc[-1]
-    assert abs(last["cmd_alpha_x"]) < 1e-9 and abs(last["cmd_alpha_y"]) < 1e-9
-    assert abs(last["msr_alpha_x"]) < 2e-3 and abs(last["msr_alpha_y"]) < 2e-3
-    end = [e for e in events if e["kind"] == "end"][0]
-    assert end["rig"]["krc_faults"] == []  # the levelling did not jump either
+    assert_blackout_levels_the_plate(steps, events, caught["blackout_at"])
 
 
 def test_every_command_sent_satisfied_the_limits(e2e_run):
-    from ballbal.config import load_experiment
-
-    outcome, steps, events, caught = e2e_run
-    limits = load_experiment(outcome.directory / "experiment.yaml").rig.limits
-    start = np.array([e for e in events if e.get("message") == "command mode"][0]["start_frame"])
-    fri = read_journal(outcome.directory / "fri.csv")
-    frames = fri[[c for c in fri.columns if c.startswith("cart_")]].to_numpy().reshape(-1, 3, 4)
-    assert len(frames) > 10000
-    c = np.array([lim.relative_coordinates(f, start) for f in frames])
-    steps_c = np.diff(c, axis=0)
-    period = 0.002
-    broken = [k for k in range(2, len(c))
-              if lim.check_step(c[k - 1], steps_c[k - 2], c[k], period, limits, 2e-5)]
-    assert broken == []
+    outcome, _, events, _ = e2e_run
+    assert commands_beyond_the_limits(outcome.directory, events, min_commands=10000) == []
 
 
 def test_latencies_are_reported_and_analyze_finds_the_delay(e2e_run):

@@ -1,0 +1,42 @@
+"""Judgements of a finished ``ballbal run`` that the real-time and the lockstep end-to-end tests
+share: the supervisor's answer to a blackout, and every command checked against the limits from
+the run's own files."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ballbal.rig.log import read_journal
+from ballbal.robot import limits as lim
+
+
+def assert_blackout_levels_the_plate(steps, events, blackout_at: float) -> None:
+    """After the blackout at ``blackout_at`` (s, the run's clock): BALANCE -> FAULT (vision
+    lost) -> LEVEL -> WAIT, the last command level and the plate at it, no KRC fault."""
+    transitions = [(e["t"], e["from"], e["to"], e["cause"]) for e in events
+                   if e["kind"] == "transition" and e["t"] > blackout_at]
+    assert transitions[0][1:3] == ("BALANCE", "FAULT") and "vision lost" in transitions[0][3]
+    assert [t[2] for t in transitions[:3]] == ["FAULT", "LEVEL", "WAIT"]
+    last = steps.iloc[-1]
+    assert abs(last["cmd_alpha_x"]) < 1e-9 and abs(last["cmd_alpha_y"]) < 1e-9
+    assert abs(last["msr_alpha_x"]) < 2e-3 and abs(last["msr_alpha_y"]) < 2e-3
+    end = [e for e in events if e["kind"] == "end"][0]
+    assert end["rig"]["krc_faults"] == []  # the levelling did not jump either
+
+
+def commands_beyond_the_limits(directory, events, min_commands: int) -> list[int]:
+    """Indices of the FRI commands of the run in ``directory`` (``fri.csv``, relative to the
+    start frame of its ``events``) that break a limit of its experiment's ``rig.limits``
+    (workspace, tilt, velocity, acceleration over the 2 ms cycle); asserts that at least
+    ``min_commands`` were sent."""
+    from ballbal.config import load_experiment
+
+    limits = load_experiment(directory / "experiment.yaml").rig.limits
+    start = np.array([e for e in events if e.get("message") == "command mode"][0]["start_frame"])
+    fri = read_journal(directory / "fri.csv")
+    frames = fri[[c for c in fri.columns if c.startswith("cart_")]].to_numpy().reshape(-1, 3, 4)
+    assert len(frames) > min_commands
+    c = np.array([lim.relative_coordinates(f, start) for f in frames])
+    steps = np.diff(c, axis=0)
+    return [k for k in range(2, len(c))
+            if lim.check_step(c[k - 1], steps[k - 2], c[k], 0.002, limits, 2e-5)]
