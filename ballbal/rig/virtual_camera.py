@@ -15,9 +15,9 @@ only where something moves:
   ``BallScene.render`` does without motion blur;
 * the passes are float32 loops over planar (structure-of-arrays) rays padded by one pixel; the
   edge coverage (a square root and a division) is computed only within ``_EDGE_BAND`` of an
-  edge, and the ball's pass skips the pixels of its box the ball does not cover: about 2.5 ms
-  per camera frame here on a quiet core, 3.6 ms on a loaded one (``benchmarks/bench_vision.py``
-  prints it; 4.5 ms with the coverage computed everywhere, ~10 ms for the reference).
+  edge, and the ball's pass skips the pixels of its box the ball does not cover: 2.5-3.6 ms
+  per camera frame here, measured on a loaded machine (``benchmarks/bench_vision.py`` prints
+  it), against 4.5 ms with the coverage computed everywhere and ~10 ms for the reference.
   ``tests/rig/test_virtual.py`` checks that the two renderers agree to a digital number or two.
 """
 
