@@ -13,7 +13,8 @@ holds up even its highest-priority threads for milliseconds. A run that such a s
 (:func:`_host_trouble` says when, from the host stalls the rig and the FRI client record) is
 run once more; a host that spoils both runs skips the tests with the reason, and never passes
 them. The same story in lockstep (``tests/rig/test_lockstep.py``) never skips: that is the
-check of the loop on any host; this one is the check of real time.
+check of the loop on any host; this one is the check of real time, kept out of the default run
+(marker ``realtime``; ``pytest -m realtime`` runs it, best on a quiet machine).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from ballbal.rig.supervisor import State
 
 from host_timing import krc_held_up
 from run_checks import assert_blackout_levels_the_plate, commands_beyond_the_limits
+
+pytestmark = pytest.mark.realtime
 
 CATCH_TO_STEP = 20.5   # s of holding still after the catch
 STEP_TO_FAULTS = 6.0   # s to follow the step
