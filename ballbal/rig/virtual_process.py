@@ -205,8 +205,9 @@ class VirtualRigHandle:
     clock : the name of the lockstep clock, or None (real time).
     """
 
-    def __init__(self, process: subprocess.Popen, info: dict[str, str], output, tmp) -> None:
-        self.process, self._output, self._tmp = process, output, tmp
+    def __init__(self, process: subprocess.Popen, info: dict[str, str], output, tmp,
+                 pump: threading.Thread | None = None) -> None:
+        self.process, self._output, self._tmp, self._pump = process, output, tmp, pump
         self.fri_port = int(info["fri_port"])
         self.client_port = int(info["client_port"])
         self.camera_link_name = info["camera_link"]
@@ -217,7 +218,10 @@ class VirtualRigHandle:
 
     @property
     def output(self) -> list[str]:
-        """Lines the rig printed (stdout and stderr) so far."""
+        """Lines the rig printed (stdout and stderr) so far; all of them once it has exited
+        (its last lines are still on their way through the pipe when its exit is seen)."""
+        if self._pump is not None and self.process.poll() is not None:
+            self._pump.join(timeout=5.0)
         return list(self._output)
 
     def control(self, message: dict[str, Any], timeout: float = 2.0) -> dict[str, Any]:
@@ -305,12 +309,13 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
     lines: collections.deque = collections.deque(maxlen=200)
     ready: list[str] = []
     event = threading.Event()
-    threading.Thread(target=_pump, args=(process.stdout, lines, ready, event), daemon=True,
-                     name="virtual-rig-output").start()
+    pump = threading.Thread(target=_pump, args=(process.stdout, lines, ready, event),
+                            daemon=True, name="virtual-rig-output")
+    pump.start()
     if not event.wait(timeout) or not ready:
         process.kill()
         process.wait()
         tmp.cleanup()
         raise RuntimeError("the virtual rig did not get ready: " + " | ".join(list(lines)[-5:]))
     info = dict(item.split("=", 1) for item in ready[0][len(READY):].split())
-    return VirtualRigHandle(process, info, lines, tmp)
+    return VirtualRigHandle(process, info, lines, tmp, pump)
