@@ -1,6 +1,6 @@
 """Judgements of a finished ``ballbal run`` that the real-time and the lockstep end-to-end tests
-share: the supervisor's answer to a blackout, and every command checked against the limits from
-the run's own files."""
+share: the ball kept through the faults, the supervisor's answer to a blackout, and every
+command checked against the limits from the run's own files."""
 
 from __future__ import annotations
 
@@ -8,6 +8,16 @@ import numpy as np
 
 from ballbal.rig.log import read_journal
 from ballbal.robot import limits as lim
+
+
+def faults_kept_the_ball(steps, faults_at: float, blackout_at: float):
+    """The steps between the faults' start and the blackout (s, the run's clock), asserted
+    balancing with the ball on the plate and the outliers gated; returned for more checks."""
+    faulty = steps[(steps["t"] > faults_at) & (steps["t"] < blackout_at)]
+    assert (faulty["state"] == "BALANCE").all()
+    assert np.hypot(faulty["true_x_B"], faulty["true_y_B"]).max() < 0.1  # on the plate
+    assert (faulty["ball_status"].isin(["jump", "innovation"])).sum() >= 3  # outliers gated
+    return faulty
 
 
 def assert_blackout_levels_the_plate(steps, events, blackout_at: float) -> None:

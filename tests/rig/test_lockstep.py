@@ -30,7 +30,8 @@ from ballbal.rig.log import read_events, read_journal
 from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 
-from run_checks import assert_blackout_levels_the_plate, commands_beyond_the_limits
+from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,
+                        faults_kept_the_ball)
 
 CATCH_TO_STEP = 20.5  # s of holding still after the catch (the trajectory's time)
 PUSH_AT = 27.5        # s from the scenario's start (the experiment's time)
@@ -118,10 +119,7 @@ def test_catch_hold_step_and_push(story):
 
 def test_faults_keep_the_ball_then_a_blackout_levels_the_plate(story):
     outcome, steps, events, sent = story
-    faulty = steps[(steps["t"] > sent["faults"]) & (steps["t"] < sent["blackout"])]
-    assert (faulty["state"] == "BALANCE").all()
-    assert np.hypot(faulty["true_x_B"], faulty["true_y_B"]).max() < 0.1  # on the plate
-    assert (faulty["ball_status"].isin(["jump", "innovation"])).sum() >= 3  # outliers gated
+    faulty = faults_kept_the_ball(steps, sent["faults"], sent["blackout"])
     assert 0.95 < faulty["frame_ok"].mean() < 1 and faulty["seen_left"].mean() < 0.97  # dropouts
     end = [e for e in events if e["kind"] == "end"][0]
     assert end["rig"]["fri_lost"] > 0

@@ -38,7 +38,8 @@ from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 
 from host_timing import krc_held_up
-from run_checks import assert_blackout_levels_the_plate, commands_beyond_the_limits
+from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,
+                        faults_kept_the_ball)
 
 pytestmark = pytest.mark.realtime
 
@@ -251,10 +252,7 @@ def test_catch_hold_and_step(e2e_run):
 
 def test_faults_keep_the_ball_then_a_blackout_levels_the_plate(e2e_run):
     outcome, steps, events, caught = e2e_run
-    faulty = steps[(steps["t"] > caught["faults_at"]) & (steps["t"] < caught["blackout_at"])]
-    assert (faulty["state"] == "BALANCE").all()
-    assert np.hypot(faulty["true_x_B"], faulty["true_y_B"]).max() < 0.1  # on the plate
-    assert (faulty["ball_status"].isin(["jump", "innovation"])).sum() >= 3  # outliers gated
+    faults_kept_the_ball(steps, caught["faults_at"], caught["blackout_at"])
     assert_blackout_levels_the_plate(steps, events, caught["blackout_at"])
 
 
