@@ -48,7 +48,11 @@ def _time_plot(result: Any, names: tuple[str, ...], path: Path, title: str,
     axes[0].legend(loc="upper right", fontsize=7, ncol=4)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    # fixed margins (inches), not tight_layout: it draws the figure once more to measure it
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=1.15 / width, right=1 - 0.15 / width, bottom=0.5 / height,
+                        top=1 - 0.4 / height, hspace=0.12)
+    fig.align_ylabels(axes)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
