@@ -1,8 +1,11 @@
 """Judgements of a finished ``ballbal run`` that the real-time and the lockstep end-to-end tests
-share: the ball kept through the faults, the supervisor's answer to a blackout, and every
-command checked against the limits from the run's own files."""
+share: the ball kept through the faults, the supervisor's answer to a blackout, every command
+checked against the limits from the run's own files; and the wait for a ``ballbal run``
+subprocess's journal (wall time: the run is another process)."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -50,3 +53,18 @@ def commands_beyond_the_limits(directory, events, min_commands: int) -> list[int
     steps = np.diff(c, axis=0)
     return [k for k in range(2, len(c))
             if lim.check_step(c[k - 1], steps[k - 2], c[k], 0.002, limits, 2e-5)]
+
+
+def journal_once_it_spans(folder, pattern: str, span: float, timeout: float, process):
+    """The journal matching ``pattern`` under ``folder`` once it spans ``span`` s of the run's
+    clock; if the run (``process``) ended first, its journal as it is (None if it wrote none)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = sorted(folder.glob(pattern))
+        rows = read_journal(found[0]) if found else None
+        if rows is not None and len(rows) > 10 and rows["t"].iloc[-1] - rows["t"].iloc[0] > span:
+            return found[0]
+        if process.poll() is not None:
+            return found[0] if found else None
+        time.sleep(0.1)
+    raise AssertionError(f"no journal {pattern} under {folder} after {timeout} s")

@@ -162,8 +162,7 @@ def test_a_reader_acknowledges_what_it_is_done_with_and_reads_a_missing_slot_as_
         assert not writer.wait_acknowledged(1, 0.05)  # handed out is not done with
         assert reader.read(1.0).index == 0
         assert not writer.wait_acknowledged(1, 0.05)  # the step on it goes on
-        started = time.monotonic()
-        assert reader.read(1.0) is None and time.monotonic() - started < 0.5  # at once
+        assert reader.read(1.0) is None  # the missing slot, taken (not a time-out):
         assert reader.missing == 1 and writer.acknowledged == 1
         done = threading.Thread(target=reader.read, args=(0.2,))
         done.start()

@@ -31,7 +31,7 @@ from ballbal.rig.run import execute_run
 from ballbal.rig.supervisor import State
 
 from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,
-                        faults_kept_the_ball)
+                        faults_kept_the_ball, journal_once_it_spans)
 
 CATCH_TO_STEP = 20.5  # s of holding still after the catch (the trajectory's time)
 PUSH_AT = 27.5        # s from the scenario's start (the experiment's time)
@@ -193,17 +193,11 @@ def test_two_runs_of_a_seed_are_the_same(experiment, story):
 
 
 def _journal(root, timeout, process, span):
-    """The journal under ``root`` once it spans ``span`` s, or as it is if the run ended."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        found = sorted(root.glob("lockstep-*/journal.csv"))
-        rows = read_journal(found[0]) if found else None
-        if rows is not None and len(rows) > 10 and rows["t"].iloc[-1] - rows["t"].iloc[0] > span:
-            return found[0]
-        if process.poll() is not None:
-            raise AssertionError(f"the run ended early: {process.communicate()[0]}")
-        time.sleep(0.1)
-    raise AssertionError(f"no journal under {root} after {timeout} s")
+    """The journal under ``root`` once it spans ``span`` s; the run must not have ended."""
+    journal = journal_once_it_spans(root, "lockstep-*/journal.csv", span, timeout, process)
+    if process.poll() is not None:
+        raise AssertionError(f"the run ended early: {process.communicate()[0]}")
+    return journal
 
 
 def test_kill_loses_at_most_a_second_and_ctrl_c_levels(experiment):

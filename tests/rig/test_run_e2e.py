@@ -39,7 +39,7 @@ from ballbal.rig.supervisor import State
 
 from host_timing import krc_held_up
 from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,
-                        faults_kept_the_ball)
+                        faults_kept_the_ball, journal_once_it_spans)
 
 pytestmark = pytest.mark.realtime
 
@@ -285,16 +285,9 @@ def _start(root, name):
 
 def _journal(root, name, timeout, process):
     """The journal of run ``name`` once it spans 3 s, or as it is if the run ended first."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        found = sorted((root / "runs").glob(f"{name}-*/journal.csv"))
-        rows = read_journal(found[0]) if found else None
-        if rows is not None and len(rows) > 10 and rows["t"].iloc[-1] - rows["t"].iloc[0] > 3:
-            return found[0]
-        if process.poll() is not None and found:
-            return found[0]
-        time.sleep(0.2)
-    raise AssertionError(f"no journal of {name} after {timeout} s")
+    journal = journal_once_it_spans(root / "runs", f"{name}-*/journal.csv", 3.0, timeout, process)
+    assert journal is not None, f"run {name} ended without a journal: {process.communicate()[0]}"
+    return journal
 
 
 def _ended_by_a_host_stall(run_dir):
