@@ -33,6 +33,7 @@ _COMMAND_MODULES = [
     "ballbal.cli_core",
     "ballbal.cli_sim",
     "ballbal.cli_sweep",
+    "ballbal.cli_tune",
     "ballbal.cli_robot",
     "ballbal.cli_vision_calib",
     "ballbal.cli_vision_ball",

@@ -39,10 +39,8 @@ def write_robot_poles(path: Path, axis_poles: dict[str, tuple[float, float, floa
     """Set ``robot.axis_poles.<axis>`` of the experiment file ``path`` for each axis given
     (rad/s), keeping every other key; the result is validated before it replaces the file.
     PyYAML round trip: comments and the original layout are not kept."""
-    import yaml
-
     from ballbal.config import experiment_from_mapping
-    from ballbal.yaml_files import read_yaml
+    from ballbal.yaml_files import dump_yaml, read_yaml
 
     data = read_yaml(path)
     if not isinstance(data, dict):
@@ -57,13 +55,7 @@ def write_robot_poles(path: Path, axis_poles: dict[str, tuple[float, float, floa
     robot["axis_poles"] = axes
     data["robot"] = robot
     experiment_from_mapping(data, str(path))  # a ConfigError names the file and the key
-    class Dumper(yaml.SafeDumper):
-        """Multi-line strings (a description) as literal blocks, as written by hand."""
-
-    Dumper.add_representer(str, lambda dumper, value: dumper.represent_scalar(
-        "tag:yaml.org,2002:str", value, style="|" if "\n" in value else None))
-    text = yaml.dump(data, Dumper=Dumper, sort_keys=False, default_flow_style=None,
-                     allow_unicode=True)
+    text = dump_yaml(data)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "w", encoding="utf-8") as file:

@@ -159,3 +159,18 @@ def _path_part(parent: Any, index: Any) -> str | int:
     if isinstance(parent, yaml.MappingNode) and isinstance(index, yaml.ScalarNode):
         return index.value
     return "" if parent is None else "<key>"
+
+
+class _HandDumper(yaml.SafeDumper):
+    """Multi-line strings (a description) as literal blocks, as written by hand."""
+
+
+_HandDumper.add_representer(str, lambda dumper, value: dumper.represent_scalar(
+    "tag:yaml.org,2002:str", value, style="|" if "\n" in value else None))
+
+
+def dump_yaml(data: Any) -> str:
+    """YAML text of ``data`` as a person writes it: keys in their order, short lists and
+    mappings of scalars on one line, multi-line strings as literal blocks."""
+    return yaml.dump(data, Dumper=_HandDumper, sort_keys=False, default_flow_style=None,
+                     allow_unicode=True)

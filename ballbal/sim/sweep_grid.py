@@ -187,8 +187,10 @@ def point_id(values: dict[str, Any]) -> str:
     return digest(values)
 
 
-def _set_path(document: dict[str, Any], key: str, value: Any, item: str) -> None:
-    """Put ``value`` at the dotted ``key`` of ``document`` (list items by index)."""
+def _set_path(document: dict[str, Any], key: str, value: Any, item: str,
+              option: str = "--set") -> None:
+    """Put ``value`` at the dotted ``key`` of ``document`` (list items by index); a mistake is
+    a UserError naming ``option`` and ``item``."""
     parts = key.split(".")
     node: Any = document
     for depth, part in enumerate(parts):
@@ -196,7 +198,7 @@ def _set_path(document: dict[str, Any], key: str, value: Any, item: str) -> None
         last = depth == len(parts) - 1
         if isinstance(node, dict):
             if part not in node and not last:
-                raise UserError(f"--set {item}: {where} has no key {part!r}; keys there: "
+                raise UserError(f"{option} {item}: {where} has no key {part!r}; keys there: "
                                 f"{', '.join(map(str, node)) or '(none)'}")
             if last:
                 node[part] = value
@@ -204,33 +206,34 @@ def _set_path(document: dict[str, Any], key: str, value: Any, item: str) -> None
                 node = node[part]
         elif isinstance(node, list):
             if not node:
-                raise UserError(f"--set {item}: {where} is an empty list (give its items in "
+                raise UserError(f"{option} {item}: {where} is an empty list (give its items in "
                                 "the file, then sweep them by index)")
             if not part.isdigit() or int(part) >= len(node):
-                raise UserError(f"--set {item}: {where} is a list of {len(node)} items; name "
+                raise UserError(f"{option} {item}: {where} is a list of {len(node)} items; name "
                                 f"one by its index 0..{len(node) - 1}, got {part!r}")
             if last:
                 node[int(part)] = value
             else:
                 node = node[int(part)]
         else:
-            raise UserError(f"--set {item}: {where} is the value {node!r}, it has no key "
+            raise UserError(f"{option} {item}: {where} is the value {node!r}, it has no key "
                             f"{part!r}")
 
 
 def point_experiment(base: Experiment, values: dict[str, Any],
-                     resolved: dict[str, Any] | None = None) -> Experiment:
+                     resolved: dict[str, Any] | None = None, option: str = "--set"
+                     ) -> Experiment:
     """The experiment of one point: ``base`` resolved (``resolved``: its ``to_dict()``, if at
     hand), ``values`` put at their keys, validated as an experiment file is (a mistake: a
-    UserError naming the --set, key and value)."""
+    UserError naming ``option`` -- the --set --, the key and the value)."""
     document = copy.deepcopy(base.to_dict() if resolved is None else resolved)
     for key, value in values.items():
-        _set_path(document, key, value, f"{key}={value}")
+        _set_path(document, key, value, f"{key}={value}", option)
     try:
         return experiment_from_mapping(document, base.source)
     except UserError as error:
         shown = ", ".join(f"{k}={v}" for k, v in values.items())
-        raise UserError(f"--set {shown}: {error}") from None
+        raise UserError(f"{option} {shown}: {error}") from None
 
 
 def _check_range_ends(base: Experiment, axes: tuple[Axis, ...]) -> None:
