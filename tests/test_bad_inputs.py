@@ -283,6 +283,30 @@ CASES = [
           ("twice", ("ball.mass=1,2", "ball=gymnastic"), "--set ball: swept twice"))),
     Case("sweep-without-set", ("sweep", "{tmp}/e.yaml"), "error: --set: missing (required)", 2,
          {"e.yaml": GOOD}),
+    *(Case(f"tune-{name}", ("tune", "{tmp}/e.yaml", "--objective", "rms_error_m", *args,
+                             "--out", "{tmp}/out"), fragment, 1, {"e.yaml": GOOD})
+      for name, args, fragment in (
+          ("unknown-key", ("--search", "controller.q.xB=1:9"),
+           "--search controller.q.xB=1:9: the experiment has no key 'controller.q.xB'"),
+          ("reversed-range", ("--search", "controller.q.x_B=9:1:log"),
+           "--search controller.q.x_B=9:1:log: the range needs LOW < HIGH, got 9:1"),
+          ("log-from-zero", ("--search", "controller.r.r_x_P=0:1:log"), "a log range needs "
+                                                                       "LOW > 0, got 0"),
+          ("bad-end", ("--search", "ball.mass=0.5:-2"), "the range needs LOW < HIGH"),
+          ("invalid-end", ("--search", "ball.radius=-0.1:0.2"),
+           "--search ball.radius=-0.1: {tmp}/e.yaml: ball.radius: "),
+          ("bad-metric", ("--bound", "tilt<=0.1"), "--bound tilt<=0.1: 'tilt' is not a "
+                                                  "metric; allowed: settling_time_s, "),
+          ("bad-bound", ("--bound", "max_tilt_rad<0.1"), "expected METRIC<=VALUE"),
+          ("bad-aggregate", ("--aggregate", "median"), "--aggregate median: allowed: mean, "
+                                                       "max, p90"),
+          ("set-two-values", ("--set", "ball.mass=0.8,1.0"), "--set ball.mass: tune takes one "
+                                                             "value per key"))),
+    Case("tune-bad-objective", ("tune", "{tmp}/e.yaml", "--objective", "recovery"),
+         "error: --objective recovery: 'recovery' is not a metric; allowed: ", 1,
+         {"e.yaml": GOOD}),
+    Case("tune-without-objective", ("tune", "{tmp}/e.yaml"),
+         "error: --objective: missing (required)", 2, {"e.yaml": GOOD}),
     Case("calibrate-out-is-a-directory",
          ("calibrate", "intrinsics", "{tmp}/a.png", "--square-size", "0.025", "--out", "{tmp}"),
          "--out: {tmp} is a directory, expected a file name", 1, {"a.png": b""}),

@@ -140,7 +140,9 @@ def parse_parameter(item: str, resolved: dict[str, Any]) -> Parameter:
                             "dotted paths of the resolved experiment, e.g. controller.q.x_B, "
                             "ball.mass, delay.ball_frames)") from None
         if isinstance(base, bool) or not isinstance(base, (int, float)):
-            raise UserError(f"--search {item}: {key} is {base!r} in the experiment, not a "
+            shown = (f"a mapping (keys {', '.join(base)})" if isinstance(base, dict) else
+                     f"a list of {len(base)} items" if isinstance(base, list) else repr(base))
+            raise UserError(f"--search {item}: {key} is {shown} in the experiment, not a "
                             "number; only numbers can be searched")
         bases.append(base)
     integer = all(isinstance(b, int) for b in bases)
@@ -164,21 +166,19 @@ def default_space(resolved: dict[str, Any]) -> tuple[Parameter, ...]:
 
 def search_space(base: Any, items: list[str]) -> tuple[Parameter, ...]:
     """The parameters of ``--search`` items (or the default space), each range's ends
-    validated as experiments of ``base``; a key searched twice, or inside another, is a
-    UserError."""
+    validated as experiments of ``base``; a key searched twice is a UserError."""
     from ballbal.sim.sweep_grid import point_experiment
 
     resolved = base.to_dict()
     space = (tuple(parse_parameter(item, resolved) for item in items) if items
              else default_space(resolved))
-    seen: list[str] = []
+    seen: dict[str, str] = {}
     for parameter in space:
         for key in parameter.keys:
-            for other in seen:
-                if key == other or key.startswith(other + ".") or other.startswith(key + "."):
-                    raise UserError(f"--search {parameter.name}: {key} is searched twice "
-                                    f"(also in --search {other}=...)")
-            seen.append(key)
+            if key in seen:
+                raise UserError(f"--search {parameter.name}: {key} is searched twice (also "
+                                f"in --search {seen[key]}=...)")
+            seen[key] = parameter.name
     for parameter in space:
         for end in (parameter.low, parameter.high):
             point_experiment(base, parameter.values(end), resolved, option="--search")
