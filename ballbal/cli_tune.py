@@ -53,6 +53,7 @@ def write_outputs(study: Any, base: Any, settings: dict[str, Any], sampler_seed:
 
     from ballbal.config import experiment_from_mapping
     from ballbal.report.tune_plots import write_tune_figures
+    from ballbal.sim.sweep_grid import point_experiment
     from ballbal.sim.tune import trial_rows, tuned_header
     from ballbal.sim.tune_space import tuned_mapping, value_at
     from ballbal.yaml_files import dump_yaml, read_yaml
@@ -92,14 +93,15 @@ def write_outputs(study: Any, base: Any, settings: dict[str, Any], sampler_seed:
             if edge:
                 lines.append(f"  the best {parameter.name} lies at the {edge} end of its "
                              "range: a wider --search range may do better")
-        document = tuned_mapping(read_yaml(base.source), resolved,
-                                 {**settings, **values, "name": f"{base.name}-tuned"},
-                                 base.source)
+        written_in = {**settings, **values, "name": f"{base.name}-tuned"}
+        document = tuned_mapping(read_yaml(base.source), resolved, written_in, base.source)
         tuned = directory / "tuned.yaml"
+        expected = point_experiment(base, written_in).to_dict()
+        if experiment_from_mapping(document, str(tuned)).to_dict() != expected:
+            document = expected  # a file the keys cannot be written into: the resolved form
         header = "".join(f"# {line}\n" for line in tuned_header(study, base.source,
                                                                   sampler_seed))
         tuned.write_text(header + dump_yaml(document))
-        experiment_from_mapping(document, str(tuned))  # what was written loads
         written.insert(0, "tuned.yaml")
     lines.append(f"  wrote {directory}/ ({', '.join(written)})")
     return "\n".join(lines)

@@ -95,7 +95,9 @@ def value_at(document: Any, key: str) -> Any:
     return node
 
 
-def _number(text: str, item: str, what: str) -> int | float:
+def _number(text: str, where: str) -> int | float:
+    """The finite number ``text`` (an ``int`` if written as one); else a UserError
+    ``<where> '<text>' is not a number``."""
     text = text.strip()
     try:
         return int(text)
@@ -106,7 +108,7 @@ def _number(text: str, item: str, what: str) -> int | float:
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
-        raise UserError(f"--search {item}: {what} {text!r} is not a number")
+        raise UserError(f"{where} {text!r} is not a number")
     return value
 
 
@@ -123,7 +125,8 @@ def parse_parameter(item: str, resolved: dict[str, Any]) -> Parameter:
     if len(parts) not in (2, 3) or (len(parts) == 3 and not log):
         raise UserError(f"--search {item}: expected LOW:HIGH or LOW:HIGH:log after the =, got "
                         f"{text.strip()!r}")
-    low, high = _number(parts[0], item, "low end"), _number(parts[1], item, "high end")
+    low = _number(parts[0], f"--search {item}: low end")
+    high = _number(parts[1], f"--search {item}: high end")
     if not low < high:
         raise UserError(f"--search {item}: the range needs LOW < HIGH, got {low}:{high}")
     if log and low <= 0:
@@ -211,12 +214,7 @@ def parse_bound(item: str) -> Bound:
     metric, sign, text = item.partition("<=")
     if not sign:
         raise UserError(f"--bound {item}: expected METRIC<=VALUE, e.g. max_tilt_rad<=0.15")
-    try:
-        limit = float(text)
-    except ValueError:
-        limit = math.nan
-    if not math.isfinite(limit):
-        raise UserError(f"--bound {item}: {text.strip()!r} is not a number")
+    limit = float(_number(text, f"--bound {item}:"))
     return Bound(_metric(metric.strip(), "--bound", item), limit)
 
 
@@ -267,6 +265,7 @@ class Score:
     objective : the aggregate over the runs the objective is defined in (NaN if none).
     bounds : each bound's worst run (NaN if defined in none). failed_runs : runs failed.
     runs : runs of the trial. note : why runs failed ('' if none did).
+    limits : each bound's limit.
     """
 
     objective: float

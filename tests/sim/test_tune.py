@@ -139,6 +139,7 @@ def test_the_command_writes_a_tuned_file_that_the_other_commands_take(tmp_path):
     assert best <= base and trials["best_so_far"].iloc[-1] == best
     text = (out / "tuned.yaml").read_text()
     assert text.startswith(f"# tuned by ballbal tune from {experiment}\n")
+    assert "\nball: basketball\n" in text  # the file's own form, not the resolved experiment
     tuned = load_experiment(out / "tuned.yaml")
     chosen = trials.loc[trials["objective"] == best, "controller.q.x_B,controller.q.y_B"]
     assert tuned.name == "short-push-tuned" and tuned.simulation.duration == 3.5

@@ -79,7 +79,8 @@ def test_a_key_searched_twice_and_an_invalid_range_end_are_refused(base):
     with pytest.raises(UserError, match=r"controller.q.x_B is searched twice \(also in "
                                         r"--search controller.q.x_B=...\)"):
         search_space(base, ["controller.q.x_B=1:5", "controller.q.x_B=2:5"])
-    with pytest.raises(UserError, match=r"^--search ball.mass=-1.0: /data/t.yaml: ball.mass: must be"):
+    with pytest.raises(UserError, match=r"^--search ball.mass=-1.0: /data/t.yaml: ball.mass: "
+                                        r"must be"):
         search_space(base, ["ball.mass=-1:2"])
 
 
