@@ -19,7 +19,7 @@ def doctor_request(experiment_path: Path | None, krc_address: str | None,
     from ballbal.config import default_experiment, load_experiment
     from ballbal.doctor import DoctorRequest
     from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
-    from ballbal.rig.settings import check_krc_address
+    from ballbal.rig.runtime.settings import check_krc_address
 
     if krc_address is not None:
         check_krc_address(krc_address)

@@ -1,9 +1,9 @@
 """``ballbal identify RUN_DIR [--write EXPERIMENT]``: the robot's inner loop identified from a run.
 
-Thin: read the run (:func:`ballbal.rig.identify.read_run`), take the experiment's poles as the
-start and the fallback, identify (:func:`ballbal.rig.identify.identify`), print the table,
-write ``identify.json`` and ``identify.png`` into the run directory and, with ``--write``, the
-identified axes' poles into an experiment's ``robot.axis_poles``.
+Thin: read the run (:func:`ballbal.rig.analysis.identify.read_run`), take the experiment's poles as
+the start and the fallback, identify (:func:`ballbal.rig.analysis.identify.identify`), print the
+table, write ``identify.json`` and ``identify.png`` into the run directory and, with ``--write``,
+the identified axes' poles into an experiment's ``robot.axis_poles``.
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def run_identify(run_dir: Path, write: Path | None = None, command: str = "fri",
     """Everything ``identify`` does (see the module docstring); returns the identification."""
     import numpy as np
 
-    from ballbal.rig.identify import COMMAND_SOURCES, identify, modelled, read_run
+    from ballbal.rig.analysis.identify import COMMAND_SOURCES, identify, modelled, read_run
 
     if command not in COMMAND_SOURCES:
         raise UserError(f"--command: {command!r}; allowed: {', '.join(COMMAND_SOURCES)}")

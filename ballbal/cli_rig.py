@@ -55,7 +55,7 @@ def register(app: typer.Typer) -> None:
         """Balance the ball: camera -> EKF -> LQR -> supervisor -> FRI, journaled; Ctrl-C levels
         the plate and stops. Prints the latencies and writes metrics and figures at the end."""
         check_out_directory(out)
-        from ballbal.rig.run import execute_run
+        from ballbal.rig.runtime.run import execute_run
 
         try:
             outcome = execute_run(experiment, rig=rig, duration=duration, out=out,
@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
         figures: Annotated[bool, typer.Option(help="Write delay.png and overlay.png.")] = True,
     ) -> None:
         """Vision delay (ball in W vs the plate, thesis 5.3.2) and simulation vs experiment."""
-        from ballbal.rig.analyze import analyze_run
+        from ballbal.rig.analysis.analyze import analyze_run
 
         doc = analyze_run(run_dir, figures=figures)
         reason = doc.pop("vision_delay_undetermined", None)

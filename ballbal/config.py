@@ -60,7 +60,7 @@ from ballbal.experiment_sections import (ControllerSettings, DelaySettings,  # n
 from ballbal.model.state import state_names
 from ballbal.packaged import (BALLS_DIR, EXPERIMENTS_DIR, ball_presets,  # noqa: F401
                               find_ball_preset, find_experiment)
-from ballbal.rig.settings import RigSettings
+from ballbal.rig.runtime.settings import RigSettings
 from ballbal.sim.metrics import MetricsSpec
 from ballbal.yaml_files import read_yaml
 

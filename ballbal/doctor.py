@@ -10,7 +10,7 @@ What is checked, in order:
 
 * the host: the Python version and ballbal's dependencies against the installed distribution's
   minimums; real-time scheduling (``SCHED_FIFO`` for the priorities of
-  :mod:`ballbal.rig.priority`) and memory locking; the CPU frequency governor; the
+  :mod:`ballbal.rig.runtime.priority`) and memory locking; the CPU frequency governor; the
   compiled-code cache (a cold one costs the first ``simulate`` a minute or two of compiling);
 * the FRI link: the client's UDP port free, the route to the KRC (which address of this host
   the KRC must send to), one measurement packet from the KRC within ``krc_timeout`` s, decoded
@@ -213,8 +213,8 @@ def probe_privileges(status: Path = Path("/proc/self/status")) -> Privileges:
 
 def realtime_check(privileges: Privileges) -> Check:
     """SCHED_FIFO for the rig's threads: the real rig's highest priority is the FRI thread's,
-    the virtual rig's the simulated KRC's (:mod:`ballbal.rig.priority`)."""
-    from ballbal.rig import priority
+    the virtual rig's the simulated KRC's (:mod:`ballbal.rig.runtime.priority`)."""
+    from ballbal.rig.runtime import priority
 
     if not privileges.fifo_permitted:
         return Check("real-time", WARN, "SCHED_FIFO not permitted: the FRI thread runs at normal "

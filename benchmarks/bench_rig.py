@@ -7,7 +7,7 @@ the virtual rig -- simulated KRC, ball, two rendered Bayer cameras -- in a third
 - frame arrival -> FRI command (frame published on the camera link -> the first FRI answer that
   carries the frame's command), p50 / p99 / max; target p99 <= 5 ms (the thesis' vision delay,
   for scale: 60 ms); and the same over the frames with no host stall shortly before their
-  command (``rig/latency.host_stalls``: what the loop takes where the host kept real time);
+  command (``rig/analysis/latency.host_stalls``: what the loop takes where the host kept real time);
 - FRI answer turnaround (KRC packet received -> answer sent, every packet at the 2 ms cycle
   while vision runs), p50 / p99 / max; target p99 <= 1 ms; and what the KRC saw: answers
   missed, quality;
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ballbal.rig.analyze import load_run
-from ballbal.rig.latency import HOST_STALL, STALL_REACH, latencies
-from ballbal.rig.run import execute_run
+from ballbal.rig.analysis.analyze import load_run
+from ballbal.rig.analysis.latency import HOST_STALL, STALL_REACH, latencies
+from ballbal.rig.runtime.run import execute_run
 
 TARGETS_MS = {"frame_to_fri": 5.0, "frame_to_fri_clear": 5.0, "fri_answer": 1.0}
 

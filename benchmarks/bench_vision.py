@@ -29,7 +29,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballbal.vision.ball_model import load_colour_model  # noqa: E402
-from ballbal.rig.virtual_camera import VirtualCamera  # noqa: E402
+from ballbal.rig.virtual.render import VirtualCamera  # noqa: E402
 from ballbal.vision.render import (  # noqa: E402
     BallScene,
     SceneLook,

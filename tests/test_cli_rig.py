@@ -8,7 +8,7 @@ import typer
 from typer.testing import CliRunner
 
 from ballbal import cli_rig
-from ballbal.rig import run as rig_run
+from ballbal.rig.runtime import run as rig_run
 
 runner = CliRunner()
 
@@ -127,7 +127,7 @@ def test_analyze_of_a_directory_without_a_journal(app, tmp_path):
 
 
 def test_analyze_prints_the_delay(app, monkeypatch, tmp_path):
-    monkeypatch.setattr("ballbal.rig.analyze.analyze_run",
+    monkeypatch.setattr("ballbal.rig.analysis.analyze.analyze_run",
                         lambda directory, figures: {"vision_delay_s": 0.0612,
                                                     "configured_delay_s": None})
     result = runner.invoke(app, ["analyze", str(tmp_path), "--no-figures"])

@@ -26,7 +26,7 @@ def plot_identification(sample_time: np.ndarray, measured: np.ndarray, modelled:
     command_time : (n,) start times of the FRI cycles, s (same clock).
     command : (n, 5) the commanded pose per cycle, m and rad.
     fits : per axis an object with ``axis``, ``unit``, ``identified``, ``fitted``, ``reason``,
-        ``fitted_poles``, ``delay``, ``rms`` (:class:`ballbal.rig.identify.AxisFit`).
+        ``fitted_poles``, ``delay``, ``rms`` (:class:`ballbal.rig.analysis.identify.AxisFit`).
     path : the PNG to write. title : the figure's title.
     """
     t0 = float(command_time[0]) if len(command_time) else float(sample_time[0])

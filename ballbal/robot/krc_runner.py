@@ -2,7 +2,7 @@
 
 :func:`run_krc` is the loop of ``ballbal virtual-krc`` and of the virtual rig's KRC thread: one
 tick per FRI cycle of wall time. :func:`run_krc_lockstep` is the virtual rig's in lockstep
-(:mod:`ballbal.rig.lockstep`): tick k at the virtual time k T, the next packet only once the
+(:mod:`ballbal.rig.virtual.lockstep`): tick k at the virtual time k T, the next packet only once the
 answer to this one came. The controller itself (states, grading, the plate) is
 :class:`~ballbal.robot.krc_sim.KrcSimulator` in both.
 """

@@ -14,7 +14,7 @@ from ballbal.model import ball, plant
 from ballbal.model.ball import ROLLING_SPEED_SCALE, ball_derivative, ball_energy, centre_and_normal
 from ballbal.model.params import BallParams, ModelParams, PlantDisturbance, PlateParams
 from ballbal.model.state import BALL_POS, BALL_VEL, SPIN, state_index
-from ballbal.rig.virtual_ball import VirtualBall
+from ballbal.rig.virtual.ball import VirtualBall
 
 BASKETBALL = BallParams("basketball", 0.122, 0.94, 0.0093)
 GYMNASTIC = BallParams("gymnastic", 0.085, 0.417, 0.0012)

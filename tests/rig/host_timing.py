@@ -4,12 +4,12 @@ the reason if it did (a failure stays a failure on a host that kept time)."""
 
 from __future__ import annotations
 
-from ballbal.rig.latency import HOST_STALL
+from ballbal.rig.analysis.latency import HOST_STALL
 
 
 def krc_held_up(rig):
     """How the host held up the virtual rig's KRC (``rig``: its status, as
-    :meth:`~ballbal.rig.virtual_process.VirtualRigHandle.status` or a run's end event give it):
+    :meth:`~ballbal.rig.virtual.process.VirtualRigHandle.status` or a run's end event give it):
     a tick by more than five times ``HOST_STALL`` (answers missed), or a cycle jitter p99 over
     1 ms; None if it kept real time."""
     rig = rig or {}

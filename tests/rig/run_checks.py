@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from ballbal.rig.log import read_journal
+from ballbal.rig.runtime.journal import read_journal
 from ballbal.robot import limits as lim
 
 

@@ -10,10 +10,10 @@ import pytest
 
 from ballbal.errors import UserError
 from ballbal.model.state import POSE_NAMES, state_names
-from ballbal.rig.analyze import analyze_run, load_run, report_run, vision_delay
-from ballbal.rig.latency import STALL_REACH, host_stalls, latencies
-from ballbal.rig.fri_tap import FRI_COLUMNS
-from ballbal.rig.loop import journal_columns
+from ballbal.rig.analysis.analyze import analyze_run, load_run, report_run, vision_delay
+from ballbal.rig.analysis.latency import STALL_REACH, host_stalls, latencies
+from ballbal.rig.runtime.fri_tap import FRI_COLUMNS
+from ballbal.rig.runtime.loop import journal_columns
 
 HOME = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
 
@@ -144,8 +144,8 @@ def test_vision_delay_of_a_ball_rolling_on_a_moving_plate():
     """A ball balanced, not fixed: it rolls on the plate (the virtual rig's physics) while the
     plate moves and tilts; the camera sees it 60 ms late. The rolling model finds the delay."""
     from ballbal.config import default_experiment
-    from ballbal.rig.delay import estimate_delay
-    from ballbal.rig.virtual_ball import VirtualBall
+    from ballbal.rig.analysis.delay_measurement import estimate_delay
+    from ballbal.rig.virtual.ball import VirtualBall
 
     params = default_experiment().model_params
     dt, delay = 0.002, 0.06
@@ -178,7 +178,7 @@ def test_vision_delay_of_a_ball_rolling_on_a_moving_plate():
 
 
 def test_the_run_summary_names_the_mpcs_fallbacks_when_it_drove():
-    from ballbal.rig.analyze import latency_text
+    from ballbal.rig.analysis.analyze import latency_text
 
     doc = {"rms_error_m": 0.001, "ball_on_plate": True,
            "run": {"ball_source": "truth", "balanced_s": 9.5, "steps": 500,
@@ -197,7 +197,7 @@ def test_a_rig_runs_disturbance_events_are_measured_and_set_beside_the_simulatio
     beside the same experiment simulated."""
     import math
 
-    from ballbal.rig.disturbance_report import compare_with_simulation, rig_event_responses
+    from ballbal.rig.analysis.disturbance_report import compare_with_simulation, rig_event_responses
 
     directory = write_run(tmp_path, n=400, motion=0.0)
     (directory / "experiment.yaml").write_text(

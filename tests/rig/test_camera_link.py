@@ -10,7 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag, StereoFrame
+from ballbal.rig.virtual.camera_link import (CameraLinkReader, CameraLinkWriter, FrameFlag,
+                                             StereoFrame)
 from ballbal.vision.sources import StereoPair
 
 H, W = 493, 659

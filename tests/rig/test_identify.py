@@ -20,10 +20,10 @@ from ballbal.config import load_experiment
 from ballbal.model.plant import discretize
 from ballbal.model.robot import gains, inner_loop_matrices
 from ballbal.model.state import N_AXES, POSE, POSE_NAMES
-from ballbal.rig import identify as ident
-from ballbal.rig.fri_tap import FRI_COLUMNS, FriTap
-from ballbal.rig.log import Journal
-from ballbal.rig.loop import journal_columns
+from ballbal.rig.analysis import identify as ident
+from ballbal.rig.runtime.fri_tap import FRI_COLUMNS, FriTap
+from ballbal.rig.runtime.journal import Journal
+from ballbal.rig.runtime.loop import journal_columns
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import FriSession
 from ballbal.robot.fri_records import ClientConfig

@@ -5,7 +5,7 @@ dropouts, outliers and FRI loss, a blackout that ends in FAULT and a level plate
 every command, ``analyze`` -- but in lockstep: the rig's virtual clock waits for the loop and
 the FRI client, so a busy host makes the run slower, never different, and nothing here skips.
 Two short runs of one seed (one through ``execute_run``, one through the command line) give
-the same journal but for the columns of :data:`~ballbal.rig.lockstep.TIMING_COLUMNS`, and
+the same journal but for the columns of :data:`~ballbal.rig.virtual.lockstep.TIMING_COLUMNS`, and
 ``fri.csv`` byte for byte; the long run's first seconds are theirs too. The journal's ``t`` is
 the virtual clock: steps exactly one frame apart, each at its frame's publication. A run
 killed outright keeps its journal to within a (virtual) second of the kill; Ctrl-C levels the
@@ -24,11 +24,11 @@ import time
 import numpy as np
 import pytest
 
-from ballbal.rig.analyze import analyze_run
-from ballbal.rig.lockstep import TIMING_COLUMNS, LockstepClock
-from ballbal.rig.log import read_events, read_journal
-from ballbal.rig.run import execute_run
-from ballbal.rig.supervisor import State
+from ballbal.rig.analysis.analyze import analyze_run
+from ballbal.rig.virtual.lockstep import TIMING_COLUMNS, LockstepClock
+from ballbal.rig.runtime.journal import read_events, read_journal
+from ballbal.rig.runtime.run import execute_run
+from ballbal.rig.runtime.supervisor import State
 
 from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,
                         faults_kept_the_ball, journal_once_it_spans)

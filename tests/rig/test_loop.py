@@ -13,12 +13,12 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
 from ballbal.model.state import BALL_POS
-from ballbal.rig.log import Journal, read_events, read_journal, EventLog
-from ballbal.rig.fri_tap import ARRIVAL, CART, FRI_COLUMNS, RECV, SEND, FriTap
-from ballbal.rig.loop import RigLoop, journal_columns
-from ballbal.rig.pose_history import PoseHistory
-from ballbal.rig.run import drive
-from ballbal.rig.settings import RigSettings
+from ballbal.rig.runtime.journal import Journal, read_events, read_journal, EventLog
+from ballbal.rig.runtime.fri_tap import ARRIVAL, CART, FRI_COLUMNS, RECV, SEND, FriTap
+from ballbal.rig.runtime.loop import RigLoop, journal_columns
+from ballbal.rig.runtime.pose_history import PoseHistory
+from ballbal.rig.runtime.run import drive
+from ballbal.rig.runtime.settings import RigSettings
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_records import ClientConfig
 from ballbal.robot.krl_handshake import KrcFault
@@ -246,8 +246,8 @@ def test_fri_process_relays_targets_feedback_and_answers():
     import threading
     import time
 
-    from ballbal.rig.fri_process import FriProcess
-    from ballbal.rig.fri_tap import turnaround
+    from ballbal.rig.runtime.fri_process import FriProcess
+    from ballbal.rig.runtime.fri_tap import turnaround
     from ballbal.robot.krc_runner import run_krc
     from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
     from ballbal.robot.transport import UdpTransport
@@ -309,8 +309,8 @@ def test_fri_process_relays_targets_feedback_and_answers():
 def test_status_line_shows_state_ball_quality_latency_and_counters():
     import io
 
-    from ballbal.rig.status import StatusLine
-    from ballbal.rig.supervisor import State
+    from ballbal.rig.runtime.status import StatusLine
+    from ballbal.rig.runtime.supervisor import State
 
     now = [0.0]
     stream = io.StringIO()

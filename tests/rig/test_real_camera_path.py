@@ -1,7 +1,7 @@
 """The real rig's camera path: a recorded stereo sequence replayed at its capture times, paired
 by capture time, through ``ballbal run --rig real --shadow`` against the simulated KRC.
 
-The recording is the virtual rig's renderer (:class:`~ballbal.rig.virtual_camera.VirtualCamera`)
+The recording is the virtual rig's renderer (:class:`~ballbal.rig.virtual.render.VirtualCamera`)
 drawing a basketball that rolls a circle on the plate at home (0.26 m/s, 5 mm a frame), written
 as two folders of Bayer bitmaps with a ``timestamps.csv`` each. The left camera's reads are slowed
 by up to 30 ms at random; the journal's ball positions must still match the recording's truth.
@@ -30,14 +30,14 @@ from ballbal import cli_rig
 from ballbal.config import BALLS_DIR, load_experiment
 from ballbal.errors import UserError
 from ballbal.model.ball import ball_world_position
-from ballbal.rig.camera_pairs import StereoCameraReader
-from ballbal.rig.log import read_events, read_journal
-from ballbal.rig import run as rig_run
-from ballbal.rig.run import colour_model_file, execute_run
+from ballbal.rig.runtime.camera_pairs import StereoCameraReader
+from ballbal.rig.runtime.journal import read_events, read_journal
+from ballbal.rig.runtime import run as rig_run
+from ballbal.rig.runtime.run import colour_model_file, execute_run
 from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
-from ballbal.rig.virtual import home_pose
-from ballbal.rig.virtual_camera import VirtualCamera
-from ballbal.rig.virtual_cameras import surface_frame
+from ballbal.rig.virtual.rig import home_pose
+from ballbal.rig.virtual.render import VirtualCamera
+from ballbal.rig.virtual.cameras import surface_frame
 from ballbal.vision import sources
 from ballbal.vision.ball_model import load_colour_model
 from ballbal.vision.calib_file import load_stereo_rig

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from ballbal.rig.log import read_journal
+from ballbal.rig.runtime.journal import read_journal
 
 #: s the run may take to reach its loop (a cold compiled-code cache costs minutes on 2 cores).
 START_TIMEOUT = 300.0

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from ballbal.rig.quintic import quintic, quintic_duration
-from ballbal.rig.supervisor import Observation, State, Supervisor, SupervisorSettings
+from ballbal.rig.runtime.quintic import quintic, quintic_duration
+from ballbal.rig.runtime.supervisor import Observation, State, Supervisor, SupervisorSettings
 
 DT = 0.02  # one camera frame at 50 Hz
 HOME = np.array([0.5, 0.0, 0.8, 0.0, 0.0])

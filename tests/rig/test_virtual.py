@@ -17,13 +17,13 @@ import pytest
 
 from ballbal.config import default_experiment
 from ballbal.errors import ConfigError
-from ballbal.rig.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
-from ballbal.rig.virtual import VirtualRig, VirtualRigSettings, settings_from_mapping
-from ballbal.rig.virtual_ball import VirtualBall
-from ballbal.rig.virtual_cameras import CameraRig, CameraSnapshot
-from ballbal.rig.virtual_camera import VirtualCamera
+from ballbal.rig.virtual.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
+from ballbal.rig.virtual.rig import VirtualRig, VirtualRigSettings, settings_from_mapping
+from ballbal.rig.virtual.ball import VirtualBall
+from ballbal.rig.virtual.cameras import CameraRig, CameraSnapshot
+from ballbal.rig.virtual.render import VirtualCamera
 from ballbal.packaged import BALLS_DIR, VIRTUAL_RIG_CALIBRATION
-from ballbal.rig.virtual_process import start_virtual_rig
+from ballbal.rig.virtual.process import start_virtual_rig
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport
@@ -272,7 +272,7 @@ def test_rig_stops_after_its_duration():
 def test_rig_stops_when_its_parent_dies():
     parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
         import time
-        from ballbal.rig.virtual_process import start_virtual_rig
+        from ballbal.rig.virtual.process import start_virtual_rig
         handle = start_virtual_rig(duration=60.0, client_port=0, timeout=120.0)
         print(handle.pid, handle.camera_link_name, flush=True)
         time.sleep(60)

@@ -219,8 +219,8 @@ def test_the_fri_process_passes_the_refusal_and_its_count_through() -> None:
     drives are off: the reason comes back with the feedback (what ``ballbal run`` prints)."""
     import threading
 
-    from ballbal.rig.fri_process import FriProcess
-    from ballbal.rig.settings import RigSettings
+    from ballbal.rig.runtime.fri_process import FriProcess
+    from ballbal.rig.runtime.settings import RigSettings
     from ballbal.robot.krc_runner import run_krc
     from ballbal.robot.transport import UdpTransport
 

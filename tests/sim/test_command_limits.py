@@ -9,7 +9,7 @@ import pytest
 
 from ballbal.config import default_experiment, experiment_from_mapping
 from ballbal.errors import ConfigError
-from ballbal.rig.settings import RigLimits
+from ballbal.rig.runtime.settings import RigLimits
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import FriSession
 from ballbal.robot.fri_records import ClientConfig

@@ -30,13 +30,14 @@ binds its own, sends a subscribe datagram, and then ``read(timeout)`` blocks in 
 its socket instead of polling; the writer sends each subscriber the published count after every
 frame and forgets a subscriber whose socket is gone.
 
-Acknowledgement (what a lockstep rig waits for, :mod:`ballbal.rig.lockstep`): a reader writes how
-many publications it has taken when it attaches and at every :meth:`CameraLinkReader.read` (a
-new read means the caller is done with the frames read before: its step on them is over) and
-sends the writer's socket a datagram; :meth:`CameraLinkWriter.wait_acknowledged` waits for it.
-A real-time writer never waits, and the words cost the reader a store and a datagram per read.
-A slot flagged :attr:`FrameFlag.MISSING` carries no frame, only its time (a lockstep rig's
-frame that never came, so that the loop steps without one then); readers return None for it.
+Acknowledgement (what a lockstep rig waits for, :mod:`ballbal.rig.virtual.lockstep`): a reader
+writes how many publications it has taken when it attaches and at every
+:meth:`CameraLinkReader.read` (a new read means the caller is done with the frames read before: its
+step on them is over) and sends the writer's socket a datagram;
+:meth:`CameraLinkWriter.wait_acknowledged` waits for it. A real-time writer never waits, and the
+words cost the reader a store and a datagram per read. A slot flagged :attr:`FrameFlag.MISSING`
+carries no frame, only its time (a lockstep rig's frame that never came, so that the loop steps
+without one then); readers return None for it.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ class FrameFlag(IntFlag):
 @dataclass(frozen=True)
 class StereoFrame:
     """One stereo frame read from the link; compatible with :class:`vision.sources.StereoPair`.
-    The real rig's cameras hand the loop the same (:mod:`ballbal.rig.camera_pairs`: capture
+    The real rig's cameras hand the loop the same (:mod:`ballbal.rig.runtime.camera_pairs`: capture
     time from the cameras or the recording, no ground truth).
 
     Attributes

@@ -1,4 +1,4 @@
-"""The virtual rig's cameras: raw Bayer frames of the ball scene of ``vision/render.py``, fast.
+"""The virtual rig's renderer: raw Bayer frames of the ball scene of ``vision/render.py``, fast.
 
 :class:`~ballbal.vision.render.BallScene` is the reference renderer (numpy, ~10 ms per frame
 here). The virtual rig must render two frames every 20 ms on a machine that also runs the

@@ -1,5 +1,5 @@
 """A run's latencies and the host's stalls, from its journals (``journal.csv``, ``fri.csv``)
-and its end event; ``run`` below is a :class:`ballbal.rig.analyze.RunData`.
+and its end event; ``run`` below is a :class:`ballbal.rig.analysis.analyze.RunData`.
 
 Latencies (s, one clock):
 

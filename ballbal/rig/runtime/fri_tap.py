@@ -4,7 +4,7 @@ A tap wraps the FRI client's transport inside the FRI thread. Each answer become
 row of a ring: receive time, send time, the ``cartPos`` sent, arrival time (columns
 :data:`RECV`, :data:`SEND`, :data:`CART`, :data:`ARRIVAL`; named :data:`FRI_COLUMNS` in
 ``fri.csv``). ``ballbal run`` keeps the ring in memory shared with the loop
-(:mod:`ballbal.rig.fri_process`), which drains it into ``fri.csv`` every frame.
+(:mod:`ballbal.rig.runtime.fri_process`), which drains it into ``fri.csv`` every frame.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ class FriTap:
     on_packet : called (no arguments, in the FRI thread) when datagrams arrived, after their
         receive time is stamped and before the session answers them.
     on_sent : called (no arguments, in the FRI thread) after each answer is sent and stamped.
-    lockstep : for a lockstep rig (:mod:`ballbal.rig.lockstep`), which goes on once it has the
-        answer: the row is written and ``on_sent`` called *before* the answer leaves, so that
+    lockstep : for a lockstep rig (:mod:`ballbal.rig.virtual.lockstep`), which goes on once it
+        has the answer: the row is written and ``on_sent`` called *before* the answer leaves, so that
         both are in place when the rig goes on; no arrival time (NaN: the kernel's stamp is
         wall time, ``clock`` virtual).
     """

@@ -17,14 +17,14 @@ import pandas as pd
 import pytest
 
 from ballbal.errors import UserError
-from ballbal.rig.log import (
+from ballbal.rig.runtime.journal import (
     EventLog,
     Journal,
     RunDirectory,
     read_events,
     read_journal,
 )
-from ballbal.rig.supervisor import State, Transition
+from ballbal.rig.runtime.supervisor import State, Transition
 
 COLUMNS = ("t", "x_B", "y_B", "n_rejected", "state")
 
@@ -195,7 +195,7 @@ def test_appending_a_row_is_cheap(tmp_path):
 
 WRITER = textwrap.dedent("""
     import sys, time
-    from ballbal.rig.log import EventLog, Journal
+    from ballbal.rig.runtime.journal import EventLog, Journal
     journal = Journal(sys.argv[1] + "/journal.csv", ["seq", "t", "x_B", "y_B", "state"])
     events = EventLog(sys.argv[1] + "/events.jsonl")
     period = 0.005

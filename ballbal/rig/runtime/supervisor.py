@@ -46,7 +46,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ballbal.model.state import N_AXES
-from ballbal.rig.quintic import quintic, quintic_duration
+from ballbal.rig.runtime.quintic import quintic, quintic_duration
 
 #: FRI quality from which commanding is allowed (0 UNACCEPTABLE, 1 BAD, 2 OK, 3 PERFECT).
 FRI_QUALITY_OK = 2

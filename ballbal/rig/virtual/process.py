@@ -5,9 +5,9 @@ one ready line and runs until stopped::
 
     virtual rig ready fri_port=49939 client_port=49938 camera_link=ballbal-rig-812 control_port=40211 t0=5123.456789 pid=812
 
-In lockstep (:mod:`ballbal.rig.lockstep`) the cameras render in the rig's process, the rig runs on
-the :class:`~ballbal.rig.lockstep.LockstepClock` named by ``clock`` (or its own, then named in
-the ready line, ``clock=...``), and ``t0`` is 0.
+In lockstep (:mod:`ballbal.rig.virtual.lockstep`) the cameras render in the rig's process, the rig
+runs on the :class:`~ballbal.rig.virtual.lockstep.LockstepClock` named by ``clock`` (or its own,
+then named in the ready line, ``clock=...``), and ``t0`` is 0.
 
 :func:`start_virtual_rig` runs ``python -m ballbal virtual-rig`` as a child process, waits for
 that line and returns a :class:`VirtualRigHandle` (ports, link name, ``control(...)``,
@@ -37,7 +37,7 @@ from typing import Any
 from ballbal.config import Experiment
 from ballbal.errors import UserError
 from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
-from ballbal.rig.virtual import VirtualRig, VirtualRigSettings
+from ballbal.rig.virtual.rig import VirtualRig, VirtualRigSettings
 from ballbal.vision.calib_file import load_stereo_rig
 
 READY = "virtual rig ready"
@@ -65,7 +65,7 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
     Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.
     """
-    from ballbal.rig.camera_process import CameraProcess
+    from ballbal.rig.virtual.camera_process import CameraProcess
     from ballbal.robot.transport import UdpTransport
 
     if not duration > 0:
@@ -128,7 +128,7 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
 def _lockstep_clock(name: str | None) -> Any:
     """The lockstep clock named ``name`` (attached), or a new one (UserError if not there)."""
-    from ballbal.rig.lockstep import LockstepClock
+    from ballbal.rig.virtual.lockstep import LockstepClock
 
     try:
         return LockstepClock(name)
@@ -140,9 +140,9 @@ def _lockstep_cameras(settings: VirtualRigSettings, stereo: Any, params: Any, li
                       clock: Any, stop: threading.Event) -> Any:
     """The factory of a lockstep rig's cameras: a CameraRig in this process on the link
     ``link`` and the virtual ``clock``, ticked by the KRC thread."""
-    from ballbal.rig.camera_link import CameraLinkWriter
-    from ballbal.rig.lockstep import STEP_TIMEOUT
-    from ballbal.rig.virtual_cameras import CameraRig, CameraSettings, LockstepCameras
+    from ballbal.rig.virtual.camera_link import CameraLinkWriter
+    from ballbal.rig.virtual.lockstep import STEP_TIMEOUT
+    from ballbal.rig.virtual.cameras import CameraRig, CameraSettings, LockstepCameras
 
     def cameras(_block: str) -> LockstepCameras:
         try:
@@ -197,7 +197,7 @@ class VirtualRigHandle:
     ----------
     fri_port : UDP port of the simulated KRC on 127.0.0.1.
     client_port : the FRI client's port the KRC sends to.
-    camera_link_name : name for :class:`~ballbal.rig.camera_link.CameraLinkReader`.
+    camera_link_name : name for :class:`~ballbal.rig.virtual.camera_link.CameraLinkReader`.
     control_port : UDP port of the control socket.
     t0 : the rig's time zero (``time.monotonic()``; 0 in lockstep); scheduled faults count
         from it.
@@ -225,7 +225,7 @@ class VirtualRigHandle:
         return list(self._output)
 
     def control(self, message: dict[str, Any], timeout: float = 2.0) -> dict[str, Any]:
-        """Send one command (see :mod:`ballbal.rig.virtual`) and return the rig's answer."""
+        """Send one command (see :mod:`ballbal.rig.virtual.rig`) and return the rig's answer."""
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.settimeout(timeout)
             sock.sendto((json.dumps(message) + "\n").encode(), (LOOPBACK, self.control_port))
@@ -292,7 +292,7 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
     camera_link : the link's name; None picks a unique one.
     duration : s after which the rig stops by itself (virtual s in lockstep).
     timeout : s to wait for the ready line.
-    lockstep, clock : run in lockstep (:mod:`ballbal.rig.lockstep`) on the clock named
+    lockstep, clock : run in lockstep (:mod:`ballbal.rig.virtual.lockstep`) on the clock named
         ``clock`` (None: the rig's own, see ``handle.clock``).
     """
     tmp = tempfile.TemporaryDirectory(prefix="ballbal-rig-")

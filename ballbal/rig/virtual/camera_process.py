@@ -2,7 +2,7 @@
 
 :class:`CameraProcess` (in the rig's process) starts ``python -c`` :func:`camera_process_main`
 with a JSON config, waits for its ready line and sends it commands; the process runs a
-:class:`~ballbal.rig.virtual_cameras.CameraRig` on the shared snapshot block and the camera
+:class:`~ballbal.rig.virtual.cameras.CameraRig` on the shared snapshot block and the camera
 link and answers JSON commands over UDP 127.0.0.1 (:func:`_serve`) until ``stop``, SIGTERM
 or the death of its parent; it removes the camera link on each of these ways out. Ctrl-C is
 its parent's (the rig's), which stops it in order.
@@ -20,9 +20,9 @@ import threading
 from typing import Any
 
 from ballbal.errors import UserError
-from ballbal.rig import priority
-from ballbal.rig.camera_link import CameraLinkWriter
-from ballbal.rig.virtual_cameras import LOOPBACK, CameraRig, CameraSettings, SnapshotBlock
+from ballbal.rig.runtime import priority
+from ballbal.rig.virtual.camera_link import CameraLinkWriter
+from ballbal.rig.virtual.cameras import LOOPBACK, CameraRig, CameraSettings, SnapshotBlock
 from ballbal.robot.realtime import request_priority
 
 __all__ = ["CameraProcess", "camera_process_main"]
@@ -104,8 +104,9 @@ class CameraProcess:
     def __init__(self, config: dict[str, Any], timeout: float = 60.0) -> None:
         config = {**config, "parent_pid": os.getpid()}
         self.process = subprocess.Popen(
-            [sys.executable, "-c", "from ballbal.rig.camera_process import camera_process_main;"
-                                   " camera_process_main()", json.dumps(config)],
+            [sys.executable, "-c", "from ballbal.rig.virtual.camera_process import "
+                                   "camera_process_main; camera_process_main()",
+             json.dumps(config)],
             stdout=subprocess.PIPE, text=True)
         self._lock = threading.Lock()
         line: list[str] = []

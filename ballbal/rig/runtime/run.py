@@ -8,19 +8,19 @@
 2. create the run directory (``runs/<name>-<UTC>/``) with copies of the experiment, calibration
    and design; open the step journal, the FRI journal and the event log;
 3. bind the FRI client's UDP port; for the virtual rig start its process
-   (:func:`~ballbal.rig.virtual_process.start_virtual_rig`) sending to that port, and read its
+   (:func:`~ballbal.rig.virtual.process.start_virtual_rig`) sending to that port, and read its
    camera link; for the real rig, the KRC at ``krc_address`` and the two camera sources
-   (:mod:`~ballbal.rig.camera_pairs`, opened first: a bad source ends the run before anything
-   starts; a recording plays at its capture times, held while the loop is set up, and the run
-   ends with it);
-4. start the FRI thread (tapped, see :class:`~ballbal.rig.loop.FriTap`), wait for command mode,
-   run the loop (:func:`~ballbal.rig.loop.drive`) with the live status line; Ctrl-C (SIGINT) or
-   SIGTERM asks the supervisor to level the plate and stop;
+   (:mod:`~ballbal.rig.runtime.camera_pairs`, opened first: a bad source ends the run before
+   anything starts; a recording plays at its capture times, held while the loop is set up, and the
+   run ends with it);
+4. start the FRI thread (tapped, see :class:`~ballbal.rig.runtime.loop.FriTap`), wait for command
+   mode, run the loop (:func:`~ballbal.rig.runtime.loop.drive`) with the live status line; Ctrl-C
+   (SIGINT) or SIGTERM asks the supervisor to level the plate and stop;
 5. always, also after an error: back to monitor mode, FRI thread stopped, journals closed, the
-   virtual rig stopped; then the report (:func:`ballbal.rig.analyze.report_run`).
+   virtual rig stopped; then the report (:func:`ballbal.rig.analysis.analyze.report_run`).
 
 ``lockstep`` (``--lockstep``, virtual rig only): the rig keeps a virtual clock and waits for the
-loop (:mod:`ballbal.rig.lockstep`); the run creates that clock first and gives it to the FRI
+loop (:mod:`ballbal.rig.virtual.lockstep`); the run creates that clock first and gives it to the FRI
 client's process, the rig, the camera link reader, the loop, ``drive`` and the events, and its
 set-up waits count the rig's frames instead of wall time: a run is the same for a seed, on a
 quiet host or a loaded one.
@@ -47,10 +47,10 @@ import numpy as np
 
 from ballbal.errors import UserError
 from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
-from ballbal.rig import priority
+from ballbal.rig.runtime import priority
 from ballbal.robot.realtime import is_realtime, raised_priority
-from ballbal.rig.settings import check_krc_address
-from ballbal.rig.supervisor import State
+from ballbal.rig.runtime.settings import check_krc_address
+from ballbal.rig.runtime.supervisor import State
 
 RIGS = ("virtual", "real")
 
@@ -71,7 +71,7 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
           should_stop: Callable[[], bool] = lambda: False,
           on_step: Callable[[Any], None] | None = None, stop_timeout: float = 15.0,
           clock: Callable[[], float] = time.monotonic) -> DriveResult:
-    """Run ``loop`` (a :class:`~ballbal.rig.loop.RigLoop`) on ``reader``'s frames for
+    """Run ``loop`` (a :class:`~ballbal.rig.runtime.loop.RigLoop`) on ``reader``'s frames for
     ``duration`` s or until ``should_stop()``, then level the plate (supervisor stop) and
     return once it is STOPPED (or after ``stop_timeout``). If the KRC leaves command mode
     under the loop (its own safety stop: lost answers, a limit, an interpolation error), the
@@ -82,7 +82,7 @@ def drive(loop: Any, reader: Any, duration: float, *, tap: Any = None,
     already waiting at the start is dropped (it came while the loop was being set up, and its
     latency would be the set-up's), so the first step takes the next one; then
     appends the FRI answers of the tap (``rows(start) -> (end, rows)``, see
-    ``rig/fri_tap``) to ``fri_journal`` and refreshes ``status``.
+    ``rig/runtime/fri_tap``) to ``fri_journal`` and refreshes ``status``.
     """
     start = clock()
     timeout = loop.settings.frame_timeout
@@ -205,7 +205,7 @@ def _open_cameras(left: str, right: str, tolerance: float, period: float) -> Any
     """The real rig's two camera sources (a recording plays at one frame per controller step
     where it gives no capture times) as the loop's frame reader; it starts reading (a
     recording playing) when the loop first asks for a frame."""
-    from ballbal.rig.camera_pairs import StereoCameraReader
+    from ballbal.rig.runtime.camera_pairs import StereoCameraReader
     from ballbal.vision.sources import open_stereo_sources
 
     return StereoCameraReader(*open_stereo_sources(left, right, 1.0 / period), tolerance, period)
@@ -236,16 +236,16 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     ``on_rig_ready(handle)`` is called with the virtual rig's handle once it runs, and
     ``on_step(loop)`` after every step (tests inject faults with them). ``shadow``: never ask
     for command mode and never hand the FRI session a target (see
-    :class:`~ballbal.rig.loop.RigLoop`): the robot holds still, so the real rig needs no
+    :class:`~ballbal.rig.runtime.loop.RigLoop`): the robot holds still, so the real rig needs no
     ``confirm`` then.
     """
-    from ballbal.rig import analyze
-    from ballbal.rig.log import Journal, RunDirectory
-    from ballbal.rig.fri_process import FriProcess
-    from ballbal.rig.fri_tap import FRI_COLUMNS
-    from ballbal.rig.loop import RigLoop, journal_columns, warm_up
-    from ballbal.rig.vision_stage import Vision
-    from ballbal.rig.status import StatusLine
+    from ballbal.rig.analysis import analyze
+    from ballbal.rig.runtime.journal import Journal, RunDirectory
+    from ballbal.rig.runtime.fri_process import FriProcess
+    from ballbal.rig.runtime.fri_tap import FRI_COLUMNS
+    from ballbal.rig.runtime.loop import RigLoop, journal_columns, warm_up
+    from ballbal.rig.runtime.vision_stage import Vision
+    from ballbal.rig.runtime.status import StatusLine
 
     if lockstep and rig != "virtual":
         raise UserError("--lockstep: only with --rig virtual")
@@ -301,7 +301,7 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             stack.callback(reader.close)
         virtual_clock = None
         if lockstep:
-            from ballbal.rig.lockstep import LockstepClock
+            from ballbal.rig.virtual.lockstep import LockstepClock
 
             virtual_clock = stack.enter_context(LockstepClock())
         clock = time.monotonic if virtual_clock is None else virtual_clock.now
@@ -320,8 +320,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS,
                                                   clock=clock, **sync))
         if rig == "virtual":
-            from ballbal.rig.camera_link import CameraLinkReader
-            from ballbal.rig.virtual_process import start_virtual_rig
+            from ballbal.rig.virtual.camera_link import CameraLinkReader
+            from ballbal.rig.virtual.process import start_virtual_rig
 
             handle = start_virtual_rig(experiment, virtual_settings,
                                        client_port=client.port,
@@ -460,9 +460,9 @@ def _wait_for_feedback(client: Any, reader: Any, clock: Callable[[], float],
 
 
 def _raised_priority() -> Any:
-    """The loop thread's scheduling while the run lasts (:mod:`ballbal.rig.priority`): SCHED_FIFO
-    :data:`~ballbal.rig.priority.LOOP` when permitted, else nice -10 and one log line; a context
-    manager yielding what it got."""
+    """The loop thread's scheduling while the run lasts (:mod:`ballbal.rig.runtime.priority`):
+    SCHED_FIFO :data:`~ballbal.rig.runtime.priority.LOOP` when permitted, else nice -10 and one
+    log line; a context manager yielding what it got."""
     return raised_priority("ballbal run: the loop thread", realtime=priority.LOOP,
                                     nice=-10)
 
@@ -476,7 +476,7 @@ def _rig_status(handle: Any) -> dict[str, Any] | None:
 
 def _virtual_settings(experiment: Any) -> Any:
     """The experiment's ``rig.virtual`` section as the virtual rig's settings (ConfigError)."""
-    from ballbal.rig.virtual import settings_from_mapping
+    from ballbal.rig.virtual.rig import settings_from_mapping
 
     settings = settings_from_mapping(experiment.rig.virtual or None, experiment.source,
                                      "rig.virtual")

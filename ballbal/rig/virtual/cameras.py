@@ -3,14 +3,14 @@
 Rendering two frames every 20 ms is Python and compiled code; in the KRC's process it would
 share the interpreter lock with the FRI cycle, and a rendering thread preempted while holding
 the lock delays the KRC by milliseconds. So the rig's process starts this one
-(:class:`~ballbal.rig.camera_process.CameraProcess`) and the two meet in a small shared-memory block
-(:class:`SnapshotBlock`): the KRC thread writes the plate pose and the ball's position on the
-plate after every tick (seqlock, as the camera link), the camera process reads the newest at
-each capture and works out the ball's centre in W from them (the model's geometry, at 50 Hz
-instead of in every 2 ms KRC cycle).
+(:class:`~ballbal.rig.virtual.camera_process.CameraProcess`) and the two meet in a small
+shared-memory block (:class:`SnapshotBlock`): the KRC thread writes the plate pose and the ball's
+position on the plate after every tick (seqlock, as the camera link), the camera process reads the
+newest at each capture and works out the ball's centre in W from them (the model's geometry, at
+50 Hz instead of in every 2 ms KRC cycle).
 
 :class:`CameraRig` is the camera side proper, usable in-process for tests: at ``frame_rate_hz``
-it renders a snapshot into two Bayer frames (:class:`~ballbal.rig.virtual_camera.VirtualCamera`),
+it renders a snapshot into two Bayer frames (:class:`~ballbal.rig.virtual.render.VirtualCamera`),
 applies the camera faults (blackouts, dropouts, outliers, latency jitter) and a publishing
 thread puts each frame on the camera link at capture time + latency. The scene is taken at
 each trigger and drawn a little later (:func:`render_delay`), between the loop's steps.
@@ -18,7 +18,7 @@ Commands are JSON objects over UDP 127.0.0.1 (forwarded by the rig's control soc
 ``{"start": t0}``,
 ``{"fault": ...}``, ``{"status": true}``, ``{"stop": true}``.
 
-:class:`LockstepCameras` is the camera side of a lockstep rig (:mod:`ballbal.rig.lockstep`):
+:class:`LockstepCameras` is the camera side of a lockstep rig (:mod:`ballbal.rig.virtual.lockstep`):
 the same :class:`CameraRig` in the rig's own process, driven by the KRC's ticks on the virtual
 clock instead of threads on the wall clock: a frame taken at each trigger, published at its
 time, and the rig held until the loop has stepped on it. What a frame shows (faults, outliers,
@@ -44,10 +44,10 @@ from typing import Any
 import numpy as np
 
 from ballbal.robot.limits import frame_from_pose
-from ballbal.rig import priority
-from ballbal.rig.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
+from ballbal.rig.runtime import priority
+from ballbal.rig.virtual.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
 from ballbal.robot.realtime import request_priority
-from ballbal.rig.virtual_camera import VirtualCamera
+from ballbal.rig.virtual.render import VirtualCamera
 from ballbal.vision.geometry import transform_points
 from ballbal.vision.render import SceneLook, clutter_texture
 
@@ -67,7 +67,7 @@ def surface_frame(pose: np.ndarray, pivot_depth: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CameraSettings:
-    """The camera side of :class:`~ballbal.rig.virtual.VirtualRigSettings` (same fields, same
+    """The camera side of :class:`~ballbal.rig.virtual.rig.VirtualRigSettings` (same fields, same
     meaning), so that the camera process need not import the experiment machinery."""
 
     frame_rate_hz: float = 50.0
@@ -346,7 +346,7 @@ class CameraRig:
                                         self.settings.latency)
             return {"ok": True, "t": t}
         return {"ok": False, "error": f"unknown command {json.dumps(message)[:80]}; see "
-                                      "ballbal.rig.virtual for the commands"}
+                                      "ballbal.rig.virtual.rig for the commands"}
 
     def start(self, t0: float) -> list[threading.Thread]:
         """Start rendering and publishing on the grid t0 + k / frame_rate_hz."""
@@ -365,7 +365,7 @@ class LockstepCameras:
     planned (:meth:`CameraRig.plan_frame`, faults and all) and handed to the drawing worker
     (:meth:`CameraRig.draw`); at the first tick at or after
     its due time (capture + latency + jitter) the frame is published, or, when it never came
-    (a blackout, both images dropped), a :attr:`~ballbal.rig.camera_link.FrameFlag.MISSING`
+    (a blackout, both images dropped), a :attr:`~ballbal.rig.virtual.camera_link.FrameFlag.MISSING`
     slot with its capture time; then the tick waits until the reader is done with it (up to
     ``step_timeout`` s of wall time; counted in ``counts["step_timeouts"]``).
 

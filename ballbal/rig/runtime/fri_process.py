@@ -13,19 +13,19 @@ The two processes share one block of memory (:class:`_Block`, float64 words):
 
 - the target pose, written by the loop under a sequence word (odd while writing). The FRI
   thread itself takes it into the session when a KRC packet arrives, before it computes the
-  answer (:class:`~ballbal.rig.fri_tap.FriTap`'s ``on_packet``), so a new target rides on the very next answer: the
-  frame -> command latency gains nothing from the hand-over but the wait for that packet (at
-  most one FRI cycle), where a relay thread polling every ``relay_period`` added up to that
-  period and its scheduling delay on top. The FRI thread never waits for the loop: a target
-  caught mid-write is taken at the next packet;
+  answer (:class:`~ballbal.rig.runtime.fri_tap.FriTap`'s ``on_packet``), so a new target rides on
+  the very next answer: the frame -> command latency gains nothing from the hand-over but the wait
+  for that packet (at most one FRI cycle), where a relay thread polling every ``relay_period`` added
+  up to that period and its scheduling delay on top. The FRI thread never waits for the loop: a
+  target caught mid-write is taken at the next packet;
 - the latest feedback (time, state, quality, power, commanding, KRL slots, measured and sent
   frames), written by the relay under a sequence word, read by the loop without locks. The
   relay wakes when the FRI thread has sent an answer (an event set by ``FriTap``), so it
   runs in the gap before the next KRC packet, once per packet, instead of polling (a relay
   polling every 0.5 ms took a fifth of a core and could hold the lock when a packet came);
 - requests (command mode, monitor mode, stop) as counters;
-- the :class:`~ballbal.rig.fri_tap.FriTap` ring of every answer (receive time, send time, cartPos),
-  drained by the loop into ``fri.csv``.
+- the :class:`~ballbal.rig.runtime.fri_tap.FriTap` ring of every answer (receive time, send time,
+  cartPos), drained by the loop into ``fri.csv``.
 
 :class:`FriProcess` is the loop's side: ``set_target_pose``, ``feedback``, ``statistics``,
 ``request_command_mode``/``request_monitor_mode``, ``wait_for``, ``stop``, and ``tap`` (the
@@ -37,9 +37,9 @@ end of file on its pipe or a new parent pid, removes the block itself and exits 
 printing nothing (no traceback, no resource-tracker warning of a leaked segment). Ctrl-C is
 the loop's: the child ignores SIGINT and is stopped by the loop in order.
 
-Lockstep (``clock``: the name of a :class:`~ballbal.rig.lockstep.LockstepClock`): the child's
-clock is the rig's virtual one, and what the relay does at its own pace the FRI thread does at
-each packet instead (:class:`_Requests` when a packet arrives, the feedback published just before
+Lockstep (``clock``: the name of a :class:`~ballbal.rig.virtual.lockstep.LockstepClock`): the
+child's clock is the rig's virtual one, and what the relay does at its own pace the FRI thread does
+at each packet instead (:class:`_Requests` when a packet arrives, the feedback published just before
 the answer leaves, see ``FriTap(lockstep=True)``), so that the rig, going on once it has the
 answer, finds them done: the loop's step lands between two determined packets. The relay then
 only watches the parent and answers for the statistics. The child removes the clock with its
@@ -60,8 +60,8 @@ from typing import Any
 
 import numpy as np
 
-from ballbal.rig.fri_tap import ROW_WIDTH, FriTap
-from ballbal.rig.priority import RELAY
+from ballbal.rig.runtime.fri_tap import ROW_WIDTH, FriTap
+from ballbal.rig.runtime.priority import RELAY
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_records import Feedback, Statistics
 
@@ -165,7 +165,7 @@ def _serve(name: str, local: tuple[str, int], peer: tuple[str, int | None], limi
     c = block.control
     lockstep = None
     if clock_name is not None:
-        from ballbal.rig.lockstep import LockstepClock
+        from ballbal.rig.virtual.lockstep import LockstepClock
 
         lockstep = LockstepClock(clock_name, attach=shared_memory.SharedMemory)
     clock = time.monotonic if lockstep is None else lockstep.now
@@ -271,8 +271,8 @@ class FriProcess:
     relay_period : s between relays of requests and feedback when no KRC packet comes (with
         packets, the relay follows each answer; targets never wait for the relay).
     timeout : s to wait for the child to bind its port.
-    clock : the name of a :class:`~ballbal.rig.lockstep.LockstepClock`: run in lockstep on it
-        (the module docstring); None: real time.
+    clock : the name of a :class:`~ballbal.rig.virtual.lockstep.LockstepClock`: run in lockstep
+        on it (the module docstring); None: real time.
     """
 
     def __init__(self, local: tuple[str, int], peer: tuple[str, int | None], limits: Any,

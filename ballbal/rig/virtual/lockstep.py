@@ -7,10 +7,10 @@ host that stalled is a run judged on the host. In lockstep (``ballbal run --lock
 rig keeps a virtual time t_v = k * cycle (k: the KRC's tick) and the other two wait for it:
 
 * per tick the rig first publishes the camera slots due at t_v (a frame, or a slot flagged
-  :attr:`~ballbal.rig.camera_link.FrameFlag.MISSING` when the cameras delivered nothing:
+  :attr:`~ballbal.rig.virtual.camera_link.FrameFlag.MISSING` when the cameras delivered nothing:
   a blackout, both images dropped) and waits until the loop has *finished its step* on each
-  (the loop's next :meth:`~ballbal.rig.camera_link.CameraLinkReader.read` says so); then sends
-  the KRC's measurement packet k and waits for its answer (a packet the rig's own FRI loss
+  (the loop's next :meth:`~ballbal.rig.virtual.camera_link.CameraLinkReader.read` says so); then
+  sends the KRC's measurement packet k and waits for its answer (a packet the rig's own FRI loss
   drops is not waited for); then advances the ball by one cycle;
 * the waits are wall time with generous timeouts (counted: a run that needed one is no longer
   deterministic), nothing else in the rig sleeps: a 20 s run takes what its CPU takes;
@@ -62,7 +62,7 @@ class LockstepClock:
     ----------
     name : attach to this clock; None creates one (the creator removes it in :meth:`close`).
     attach : how to attach to ``name``; None (default): without registering it with this
-        process' resource tracker (:func:`~ballbal.rig.camera_link.attach_shared_memory`); a
+        process' resource tracker (:func:`~ballbal.rig.virtual.camera_link.attach_shared_memory`); a
         child sharing its creator's tracker (``multiprocessing`` spawn, the FRI client's
         process, which imports no vision for it) attaches plainly.
     """
@@ -74,7 +74,7 @@ class LockstepClock:
             self._shm = shared_memory.SharedMemory(name, create=True, size=8)
         else:
             if attach is None:
-                from ballbal.rig.camera_link import attach_shared_memory as attach
+                from ballbal.rig.virtual.camera_link import attach_shared_memory as attach
             self._shm = attach(name)
         self.name = name
         self._time = np.ndarray((1,), np.float64, self._shm.buf, 0)

@@ -1,7 +1,7 @@
 """The loop's vision stage: the ball found in both images of a stereo frame and triangulated.
 
 :class:`Vision` holds the calibrated pair, the ball's colour model and its radius; ``see`` is
-all :class:`~ballbal.rig.loop.RigLoop` asks of it (tests put a fake in its place).
+all :class:`~ballbal.rig.runtime.loop.RigLoop` asks of it (tests put a fake in its place).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from ballbal.vision.detect import find_ball
 from ballbal.vision.triangulate import triangulate
 
 if TYPE_CHECKING:
-    from ballbal.rig.loop import StereoFrameLike
+    from ballbal.rig.runtime.loop import StereoFrameLike
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from typing import Any
 
 from ballbal.config_schema import build
 from ballbal.errors import UserError
-from ballbal.rig.supervisor import SupervisorSettings
+from ballbal.rig.runtime.supervisor import SupervisorSettings
 from ballbal.robot.limits import CartesianLimits
 
 
@@ -129,7 +129,7 @@ class RigSettings:
     limits : bounds every FRI command passes (relative to the start pose).
     fri : the FRI link.
     cameras : the real rig's camera sources.
-    virtual : settings passed to the virtual rig (its own section; see ``rig/virtual.py``).
+    virtual : settings passed to the virtual rig (its own section; see ``rig/virtual/rig.py``).
     home_pose : (5,) level home pose of the plate in the robot base frame, [m, m, m, rad, rad];
         None: the measured pose at start with its tilts set to zero.
     frame_timeout : s without a camera frame after which the loop steps on a missing frame

@@ -3,8 +3,8 @@
 :class:`StereoCameraReader` reads each source in a thread of its own (a slow read of one camera
 never holds up the other), pairs their frames by capture time
 (:class:`~ballbal.vision.sources.StereoPairer`) and hands the loop
-:class:`~ballbal.rig.camera_link.StereoFrame` objects, as the virtual rig's camera link does:
-``read(timeout)`` the oldest pair not read yet, ``latest()`` the newest (skipping older ones).
+:class:`~ballbal.rig.virtual.camera_link.StereoFrame` objects, as the virtual rig's camera link
+does: ``read(timeout)`` the oldest pair not read yet, ``latest()`` the newest (skipping older ones).
 
 A pair's ``capture_time`` is the mean of its two frames' capture times (the sources' own: the
 camera's time stamp, or the recording's time on replay), its ``publish_time`` when it was paired,
@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from ballbal.rig import priority
-from ballbal.rig.camera_link import FrameFlag, StereoFrame
+from ballbal.rig.runtime import priority
+from ballbal.rig.virtual.camera_link import FrameFlag, StereoFrame
 from ballbal.robot.realtime import request_priority
 from ballbal.vision.sources import StereoPair, StereoPairer
 

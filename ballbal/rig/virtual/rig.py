@@ -1,20 +1,21 @@
 """The virtual rig: simulated KRC + ball physics + two virtual cameras, apart from the loop.
 
-What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_virtual_rig`):
+What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual.process.start_virtual_rig`):
 
 * **KRC** (thread ``krc``, SCHED_FIFO when permitted): :class:`~ballbal.robot.krc_sim.KrcSimulator`
   paced by :func:`~ballbal.robot.krc_runner.run_krc` on UDP 127.0.0.1, every FRI cycle. Its
   Cartesian pose q is the plate's pivot in W; at home the top surface's centre is at
   :data:`~ballbal.vision.render.PLATE_HOME_WORLD`, level.
-* **Ball** (:mod:`virtual_ball`, in the KRC thread, after every tick): the ``physical`` model
-  of the experiment's ball and plate, integrated by RK4 at ``physics_rate_hz`` (>= 1 kHz) from
+* **Ball** (:mod:`~ballbal.rig.virtual.ball`, in the KRC thread, after every tick): the ``physical``
+  model of the experiment's ball and plate, integrated by RK4 at ``physics_rate_hz`` (>= 1 kHz) from
   the plate's actual pose, rate and acceleration (linear between two ticks). The ball state is in the plate frame P,
   relative to the plate the KRC moves. Off the plate (|x_B| or |y_B| > half size) it is gone.
-* **Cameras** (:mod:`virtual_cameras`, a child process, so that rendering never holds the KRC's
-  interpreter lock): after every tick the KRC thread writes the plate pose and the ball's
+* **Cameras** (:mod:`~ballbal.rig.virtual.cameras`, a child process, so that rendering never holds
+  the KRC's interpreter lock): after every tick the KRC thread writes the plate pose and the ball's
   position on it into a shared snapshot block; at ``frame_rate_hz`` the camera process renders the newest into
-  two Bayer frames with the shipped virtual-rig calibration (:mod:`virtual_camera`) and puts
-  them on the camera link (:mod:`camera_link`) at capture time + ``latency`` (+ jitter).
+  two Bayer frames with the shipped virtual-rig calibration (:mod:`~ballbal.rig.virtual.render`) and
+  puts them on the camera link (:mod:`~ballbal.rig.virtual.camera_link`) at capture time +
+  ``latency`` (+ jitter).
 * **Faults**: scheduled in :class:`VirtualRigSettings` or sent at run time as JSON lines to the
   control socket (UDP 127.0.0.1), one object per datagram, each answered with a JSON object::
 
@@ -42,13 +43,14 @@ The ball and what happens to it come from the experiment, as in ``simulate``: th
 (``Experiment.plant_params``: the ball of ``disturbances.mismatch``, its added force, damping
 and rolling resistance; the KRC's inner loop has the true robot poles) and the events of
 ``disturbances`` (pushes; placements -- without one, the ball is put at rest at the centre at
-the start); the vision delay's mismatch lengthens the camera latency (``virtual_process``).
+the start); the vision delay's mismatch lengthens the camera latency
+(:mod:`~ballbal.rig.virtual.process`).
 
-**Lockstep** (``lockstep``, :mod:`ballbal.rig.lockstep`): the same rig on a virtual clock. The
-KRC thread runs :func:`~ballbal.robot.krc_runner.run_krc_lockstep` instead of ``run_krc``; before
-each tick the cameras (:class:`~ballbal.rig.virtual_cameras.LockstepCameras`, in this process)
-render and publish what is due and wait for the loop's step. Control messages act at the tick
-the rig is at (it waits for the loop, so a message the loop's side sends between two of its
+**Lockstep** (``lockstep``, :mod:`ballbal.rig.virtual.lockstep`): the same rig on a virtual clock.
+The KRC thread runs :func:`~ballbal.robot.krc_runner.run_krc_lockstep` instead of ``run_krc``;
+before each tick the cameras (:class:`~ballbal.rig.virtual.cameras.LockstepCameras`, in this
+process) render and publish what is due and wait for the loop's step. Control messages act at the
+tick the rig is at (it waits for the loop, so a message the loop's side sends between two of its
 steps acts at the frame it stepped on); the schedule's times are virtual.
 """
 
@@ -72,10 +74,10 @@ from ballbal.config_schema import build
 from ballbal.disturbances import Disturbances, Push
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
-from ballbal.rig import priority
-from ballbal.rig.virtual_ball import VirtualBall
+from ballbal.rig.runtime import priority
+from ballbal.rig.virtual.ball import VirtualBall
 from ballbal.robot.realtime import request_priority
-from ballbal.rig.virtual_cameras import CameraSnapshot, SnapshotBlock, percentiles
+from ballbal.rig.virtual.cameras import CameraSnapshot, SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.krc_runner import run_krc, run_krc_lockstep
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
@@ -214,7 +216,7 @@ class _LossyTransport:
 
 class VirtualRig:
     """The KRC, the ball and the control of the rig; the cameras run in
-    :class:`~ballbal.rig.camera_process.CameraProcess`.
+    :class:`~ballbal.rig.virtual.camera_process.CameraProcess`.
 
     ``run()`` blocks until stopped.
 
@@ -224,12 +226,12 @@ class VirtualRig:
     settings : rates, latency, faults.
     transport : the KRC's UDP transport (bound; peer = the FRI client's address).
     cameras : factory ``cameras(snapshot_block_name)`` of the camera side (a
-        :class:`~ballbal.rig.camera_process.CameraProcess`, or anything with
+        :class:`~ballbal.rig.virtual.camera_process.CameraProcess`, or anything with
         ``command(dict) -> dict`` and ``stop()``; in lockstep a
-        :class:`~ballbal.rig.virtual_cameras.LockstepCameras`).
+        :class:`~ballbal.rig.virtual.cameras.LockstepCameras`).
     clock : monotonic clock, s.
-    lockstep : the :class:`~ballbal.rig.lockstep.LockstepClock` to run on (then ``clock`` is
-        its time), or None: real time.
+    lockstep : the :class:`~ballbal.rig.virtual.lockstep.LockstepClock` to run on (then
+        ``clock`` is its time), or None: real time.
     stop_event : the Event that stops the rig (None: a new one; given, the lockstep cameras
         can share it).
     """
@@ -315,7 +317,7 @@ class VirtualRig:
 
     def _run_krc(self) -> None:
         if self.lockstep is not None:
-            from ballbal.rig.lockstep import ANSWER_TIMEOUT
+            from ballbal.rig.virtual.lockstep import ANSWER_TIMEOUT
 
             if self.cameras.wait_for_reader():
                 self.krc_counts = run_krc_lockstep(
@@ -423,7 +425,7 @@ class VirtualRig:
         (checked as a change of this process' parent); ``on_ready(rig)`` is called once the
         rig's clock starts (``t0``), before the threads do. Stops the cameras at the end."""
         sys.setswitchinterval(2e-4)  # the control thread must not hold up the KRC for 5 ms
-        # this thread shares the KRC thread's interpreter lock (rig/priority.py)
+        # this thread shares the KRC thread's interpreter lock (rig/runtime/priority.py)
         self.priority = request_priority("virtual rig", realtime=priority.RIG_SERVICE)
         self.t0 = self._clock()
         self.snapshot = Snapshot(self.t0, self.snapshot.pose, self.snapshot.rate, None)

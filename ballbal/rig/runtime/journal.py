@@ -72,8 +72,8 @@ class Journal:
     fsync_interval : sync the file to disk this often from a background thread, s (None: only
         on ``flush``/``close``).
     clock : monotonic clock in s, injected for tests.
-    sync_priority : SCHED_FIFO priority the sync thread asks for (:mod:`ballbal.rig.priority`;
-        a process with a real-time thread needs it), or None.
+    sync_priority : SCHED_FIFO priority the sync thread asks for
+        (:mod:`ballbal.rig.runtime.priority`; a process with a real-time thread needs it), or None.
     """
 
     def __init__(self, path: str | Path, columns: Sequence[str], *, flush_interval: float = 0.25,

@@ -32,8 +32,8 @@ One step, for a frame captured at ``t_c`` that arrives at ``t``:
    into the estimator model's parameters (the filter model is built once: an estimator restart
    keeps it, and the observer's a_hat, a property of the plate, stays), corrects the estimate's
    ball (its second stage) and adds its compensation tilt to the reference;
-5. the supervisor (:mod:`ballbal.rig.supervisor`), which may replace the command (it hears of
-   an FRI quality below OK once it has lasted ``rig.fri_quality_persistence``); the step is
+5. the supervisor (:mod:`ballbal.rig.runtime.supervisor`), which may replace the command (it hears
+   of an FRI quality below OK once it has lasted ``rig.fri_quality_persistence``); the step is
    checked against the Cartesian limits at the frame rate (violations go to the supervisor);
    the FRI session then shapes every 2 ms step with the same limits;
 6. one journal row.
@@ -66,16 +66,16 @@ from ballbal.control.design import Design, command
 from ballbal.control.mpc import SolveDeadline, mpc_command, mpc_for_design
 from ballbal.estimation.filter import BallPlateEstimator, initial_covariance, plant_model
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, state_names
-from ballbal.rig.pose_history import PoseHistory
-from ballbal.rig.settings import RigSettings
-from ballbal.rig.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
+from ballbal.rig.runtime.pose_history import PoseHistory
+from ballbal.rig.runtime.settings import RigSettings
+from ballbal.rig.runtime.supervisor import FRI_QUALITY_OK, Observation, State, Supervisor
 from ballbal.robot import limits as lim
 from ballbal.robot.krl_handshake import KrcFault
 from ballbal.sim.command_limits import FrameLimiter
 from ballbal.vision.triangulate import Quality, to_plate
 
 if TYPE_CHECKING:
-    from ballbal.rig.vision_stage import Vision
+    from ballbal.rig.runtime.vision_stage import Vision
 
 _MAX_CATCH_UP = 25  # frames the estimator predicts over at most (0.5 s)
 #: Share of the frame period an MPC solve may take (5 ms at 50 Hz) on the loop's clock; a solve
@@ -87,8 +87,9 @@ MPC_TOLERANCE = 1e-4
 
 
 class StereoFrameLike(Protocol):
-    """What the loop reads from a frame (``rig/camera_link.StereoFrame``): ``left``/``right``
-    are frames with an ``image`` ((h, w) raw Bayer) or None (that camera dropped the frame)."""
+    """What the loop reads from a frame (``rig/virtual/camera_link.StereoFrame``):
+    ``left``/``right`` are frames with an ``image`` ((h, w) raw Bayer) or None (that camera
+    dropped the frame)."""
 
     left: Any
     right: Any
@@ -97,7 +98,7 @@ class StereoFrameLike(Protocol):
 
 
 class FrameReader(Protocol):
-    """A source of stereo frames (``rig/camera_link.CameraLinkReader``)."""
+    """A source of stereo frames (``rig/virtual/camera_link.CameraLinkReader``)."""
 
     def read(self, timeout: float | None) -> StereoFrameLike | None: ...
 

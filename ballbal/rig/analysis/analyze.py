@@ -15,13 +15,13 @@ The true ball is the virtual rig's ground truth where the frames carry it (never
 loop); on the real rig the metrics use the EKF estimate instead, and say so (``ball_source``).
 
 Latencies and host stalls (frame -> FRI command, FRI answer, FRI wake-up): see
-:mod:`ballbal.rig.latency`.
+:mod:`ballbal.rig.analysis.latency`.
 
 :func:`analyze_run` (``ballbal analyze``) adds the vision delay (thesis 5.3.2; the method, for a
-ball fixed to the plate as in the thesis or balanced on it, in :mod:`ballbal.rig.delay`), or says
-why the run does not determine it (too little plate motion). Then the
-simulation overlay (thesis 5.4): the run's experiment simulated from the ball's state at the
-catch, over the same time, beside the run.
+ball fixed to the plate as in the thesis or balanced on it, in
+:mod:`ballbal.rig.analysis.delay_measurement`), or says why the run does not determine it (too
+little plate motion). Then the simulation overlay (thesis 5.4): the run's experiment simulated from
+the ball's state at the catch, over the same time, beside the run.
 """
 
 from __future__ import annotations
@@ -34,11 +34,11 @@ from typing import Any
 import numpy as np
 
 from ballbal.errors import UserError
-from ballbal.rig.latency import STALL_REACH, latencies, percentiles
+from ballbal.rig.analysis.latency import STALL_REACH, latencies, percentiles
 from ballbal.estimation.replay_kernel import STATUS_NAMES
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, RATE, ACCEL, state_names
-from ballbal.rig.log import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
-from ballbal.rig.disturbance_report import (compare_with_simulation, comparison_text,
+from ballbal.rig.runtime.journal import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
+from ballbal.rig.analysis.disturbance_report import (compare_with_simulation, comparison_text,
                                             rig_event_responses)
 from ballbal.sim.event_metrics import summarise
 from ballbal.sim.metrics import compute_metrics
@@ -261,9 +261,9 @@ def latency_text(doc: dict[str, Any]) -> str:
 
 def vision_delay(run: RunData, max_delay: float = 0.25, step: float = 0.0005) -> dict[str, Any]:
     """The vision delay (s) from the ball in W vs the plate's measured pose
-    (:func:`ballbal.rig.delay.estimate_delay` on the fused measurements while BALANCE), plus
-    the delay the frames' stamps say and the excitation (plate speed RMS, m/s)."""
-    from ballbal.rig.delay import estimate_delay
+    (:func:`ballbal.rig.analysis.delay_measurement.estimate_delay` on the fused measurements while
+    BALANCE), plus the delay the frames' stamps say and the excitation (plate speed RMS, m/s)."""
+    from ballbal.rig.analysis.delay_measurement import estimate_delay
 
     steps = run.steps
     t = steps["t"].to_numpy(float)

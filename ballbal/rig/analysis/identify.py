@@ -10,13 +10,13 @@ the recorded command and least squares on the measured pose (``scipy.optimize.le
 
 What a run records, and what is used
 ------------------------------------
-- ``fri.csv`` (:mod:`ballbal.rig.fri_tap`): one row per FRI answer, 2 ms apart, with the
+- ``fri.csv`` (:mod:`ballbal.rig.runtime.fri_tap`): one row per FRI answer, 2 ms apart, with the
   ``cartPos`` sent -- the command the KRC really received, after the FRI session's shaping by
   the Cartesian limits (which turns a step of the loop's target into an acceleration-limited
   ramp of tens of milliseconds), also in a ``--shadow`` run (where the session mirrors the
   KRC's own command). It holds no measured pose.
-- ``journal.csv`` (:mod:`ballbal.rig.log`): one row per control step, 20 ms apart, with the
-  measured pose ``msr_*`` of the newest FRI packet at the step's time ``t``, and the loop's
+- ``journal.csv`` (:mod:`ballbal.rig.runtime.journal`): one row per control step, 20 ms apart, with
+  the measured pose ``msr_*`` of the newest FRI packet at the step's time ``t``, and the loop's
   target ``cmd_*`` (handed to the session at ``t_command``).
 
 So the command comes from ``fri.csv`` (``source="fri"``, the default: the command the KRC
@@ -372,7 +372,7 @@ def read_run(directory: str | Path, source: str = "fri") -> PoseRecord:
     ------
     UserError : a missing directory or file, missing columns, a record too short.
     """
-    from ballbal.rig.log import JOURNAL_NAME, read_journal
+    from ballbal.rig.runtime.journal import JOURNAL_NAME, read_journal
 
     directory = Path(directory)
     if not directory.is_dir():

@@ -23,6 +23,9 @@ offset), so the delay needs plate motion: a set-point step, a circle. It is repo
 undetermined, with the reason, when the spread one frame off its minimum is less than
 :data:`MIN_CONTRAST` times the minimum, or the minimum lies within a frame of the searched
 range's ends.
+
+This module measures the delay after a run; the estimator compensates the configured one
+while it runs (:mod:`ballbal.estimation.delay`).
 """
 
 from __future__ import annotations
