@@ -9,7 +9,9 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
+from dataclasses import asdict
 
 import cv2
 import numpy as np
@@ -20,7 +22,7 @@ from ballbal.errors import ConfigError
 from ballbal.rig.virtual.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
 from ballbal.rig.virtual.rig import VirtualRig, VirtualRigSettings, settings_from_mapping
 from ballbal.rig.virtual.ball import VirtualBall
-from ballbal.rig.virtual.cameras import CameraRig, CameraSnapshot
+from ballbal.rig.virtual.cameras import CameraRig, CameraSettings, CameraSnapshot, LockstepCameras
 from ballbal.rig.virtual.render import VirtualCamera
 from ballbal.packaged import BALLS_DIR, VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.virtual.process import start_virtual_rig
@@ -101,12 +103,83 @@ def test_settings_from_mapping_validates_and_names_the_key():
         VirtualRigSettings(physics_rate_hz=500)
 
 
+def _timed(rate_hz, ball_frames, **disturbances):
+    return default_experiment(controller={"rate_hz": rate_hz}, delay={"ball_frames": ball_frames},
+                              disturbances=disturbances)
+
+
+def test_camera_timing_follows_the_experiment_unless_set_apart():
+    followed = VirtualRigSettings(latency_jitter=0.01).following(_timed(40, 3))
+    assert followed.frame_rate_hz == 40 and followed.latency == pytest.approx(0.075)
+    assert followed.following(_timed(50, 1)) == followed  # resolved once, then kept
+    # the true vision delay: the mismatch's frames more (or fewer, the jitter kept within it)
+    late = _timed(40, 3, mismatch={"ball_delay_frames": 1})
+    assert VirtualRigSettings().following(late).latency == pytest.approx(0.100)
+    early = VirtualRigSettings(latency_jitter=0.01).following(
+        _timed(50, 1, mismatch={"ball_delay_frames": -1}))
+    assert early.latency == 0.0 and early.latency_jitter == 0.0
+    # set apart: as given, the other one still derived (a latency set is the true one)
+    apart = VirtualRigSettings(frame_rate_hz=25.0).following(late)
+    assert apart.frame_rate_hz == 25.0 and apart.latency == pytest.approx(0.100)
+    apart = VirtualRigSettings(latency=0.05).following(late)
+    assert apart.frame_rate_hz == 40 and apart.latency == 0.05
+    with pytest.raises(ConfigError, match=r"rig\.virtual: latency: must be 0\.\.1 s.*set rig"):
+        VirtualRigSettings().following(_timed(5, 6))
+
+
+class _RecordingLink:
+    """A camera link that notes each publication's (index, capture time, publish time) on the
+    virtual clock, with a reader that is always done with it."""
+
+    def __init__(self, clock):
+        self.clock, self.frames, self.published = clock, [], 0
+
+    def publish(self, index, capture_time, *_):
+        self.frames.append((index, capture_time, self.clock()))
+        self.published += 1
+
+    def wait_acknowledged(self, count, timeout, stop=None):
+        return True
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("rate_hz, ball_frames", [(40, 3), (50, 2)])
+def test_rig_cameras_render_at_the_controller_rate_with_the_experiments_delay(rate_hz,
+                                                                               ball_frames):
+    """The cameras of a lockstep rig, as its process builds them from the experiment, ticked
+    every KRC cycle (2 ms) for 1 s of virtual time."""
+    settings = VirtualRigSettings().following(_timed(rate_hz, ball_frames))
+    now = [0.0]
+    link = _RecordingLink(lambda: now[0])
+    plate = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
+    rig = CameraRig(CameraSettings.from_mapping(asdict(settings)),
+                    load_stereo_rig(VIRTUAL_RIG_CALIBRATION), RADIUS, 0.0, link, lambda: None,
+                    clock=lambda: now[0])
+    cameras = LockstepCameras(rig, threading.Event(), step_timeout=1.0)
+    try:
+        for k in range(501):
+            now[0] = 0.002 * k
+            cameras.tick(now[0], lambda: CameraSnapshot(now[0], plate, plate[:3] + [0, 0, RADIUS]))
+    finally:
+        cameras.stop()
+    index, capture, publish = np.array(link.frames).T
+    period, latency = 1.0 / rate_hz, ball_frames / rate_hz
+    assert len(index) >= math.floor((1.0 - latency) / period)  # all but the last still due
+    np.testing.assert_array_equal(index, np.arange(len(index)))
+    # each frame captured at the first tick at or after its trigger, k / rate_hz ...
+    assert np.all((capture - index * period >= -1e-9) & (capture - index * period < 0.002))
+    # ... and published at the first tick at or after capture + latency
+    assert np.all((publish - capture >= latency - 1e-9) & (publish - capture < latency + 0.002))
+
+
 # --- faults, on rigs built in this process (no threads, no clock) ------------------------------
 
 @pytest.fixture(scope="module")
 def camera_rig():
     link = CameraLinkWriter(f"ballbal-test-local-{os.getpid()}")
-    settings = VirtualRigSettings(latency=0.06, blackouts=((1.0, 0.5),))
+    settings = VirtualRigSettings(blackouts=((1.0, 0.5),)).following(EXPERIMENT)  # 60 ms
     plate = np.array([0.6, 0.0, 0.5, 0.0, 0.0])
     snap = CameraSnapshot(0.0, plate, plate[:3] + [0.1, 0.05, RADIUS])
     rig = CameraRig(settings, load_stereo_rig(VIRTUAL_RIG_CALIBRATION), RADIUS, 0.0, link,

@@ -475,9 +475,10 @@ def _rig_status(handle: Any) -> dict[str, Any] | None:
 
 
 def _virtual_settings(experiment: Any) -> Any:
-    """The experiment's ``rig.virtual`` section as the virtual rig's settings (ConfigError)."""
+    """The experiment's ``rig.virtual`` section as the virtual rig's settings, its cameras'
+    rate and latency resolved against the experiment, as journaled (ConfigError)."""
     from ballbal.rig.virtual.rig import settings_from_mapping
 
     settings = settings_from_mapping(experiment.rig.virtual or None, experiment.source,
-                                     "rig.virtual")
+                                     "rig.virtual").following(experiment)
     return dataclasses.replace(settings, hold_scenario=True)  # started by the loop

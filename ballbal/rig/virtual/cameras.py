@@ -68,10 +68,12 @@ def surface_frame(pose: np.ndarray, pivot_depth: float) -> np.ndarray:
 @dataclass(frozen=True)
 class CameraSettings:
     """The camera side of :class:`~ballbal.rig.virtual.rig.VirtualRigSettings` (same fields, same
-    meaning), so that the camera process need not import the experiment machinery."""
+    meaning), so that the camera process need not import the experiment machinery. The rate
+    and the latency are the rig's, taken from the experiment already
+    (:meth:`~ballbal.rig.virtual.rig.VirtualRigSettings.following`): no defaults here."""
 
-    frame_rate_hz: float = 50.0
-    latency: float = 0.060
+    frame_rate_hz: float
+    latency: float
     latency_jitter: float = 0.0
     dropout_rate: float = 0.0
     outlier_rate: float = 0.0

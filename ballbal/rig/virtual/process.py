@@ -44,16 +44,6 @@ READY = "virtual rig ready"
 LOOPBACK = "127.0.0.1"
 
 
-def true_latency(settings: VirtualRigSettings, frames: int) -> VirtualRigSettings:
-    """The rig's settings with the camera latency ``frames`` camera periods longer (shorter
-    when negative, never below 0): the vision delay of ``disturbances.mismatch``."""
-    if frames == 0:
-        return settings
-    latency = max(0.0, settings.latency + frames / settings.frame_rate_hz)
-    return dataclasses.replace(settings, latency=latency,
-                               latency_jitter=min(settings.latency_jitter, latency))
-
-
 def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, fri_port: int = 49939,
                       client_port: int = 49938, camera_link: str | None = None,
                       control_port: int = 0, duration: float = 3600.0,
@@ -63,7 +53,8 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
     """Run the virtual rig in this process until stopped; returns the final status.
     ``lockstep``: on a virtual clock (the module docstring), the one named ``clock`` if given.
 
-    Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.
+    Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration,
+    :class:`ConfigError` for camera timing out of range (:meth:`VirtualRigSettings.following`).
     """
     from ballbal.rig.virtual.camera_process import CameraProcess
     from ballbal.robot.transport import UdpTransport
@@ -72,6 +63,7 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
         raise UserError(f"--duration: {duration} s; must be > 0")
     if clock is not None and not lockstep:
         raise UserError("--clock: only with --lockstep")
+    settings = settings.following(experiment)  # the cameras' rate and true latency
     name = camera_link or f"ballbal-rig-{os.getpid()}"
     try:
         transport = UdpTransport((LOOPBACK, fri_port), peer=(LOOPBACK, client_port),
@@ -87,7 +79,6 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
         raise UserError(f"--control-port: {error}") from None
     parent = os.getppid() if parent_pid is None else parent_pid
     params = experiment.plant_params  # the true ball (disturbances.mismatch)
-    settings = true_latency(settings, experiment.disturbances.mismatch.ball_delay_frames)
     cameras = {"settings": dataclasses.asdict(settings), "link": name,
                "calibration": str(calibration), "radius": params.ball.radius,
                "pivot_depth": params.plate.pivot_depth, "ball": dataclasses.asdict(params.ball),
@@ -286,7 +277,8 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
     ----------
     experiment : an experiment file, an :class:`Experiment` (its ball, plate and robot), or
         None for the default basketball experiment.
-    settings : rates, latency and the fault schedule.
+    settings : rates, latency and the fault schedule (a rate or latency left None follows
+        the experiment: :meth:`VirtualRigSettings.following`).
     fri_port : the KRC's UDP port (0: any free one, see ``handle.fri_port``).
     client_port : the UDP port the FRI client listens on (the KRC sends there).
     camera_link : the link's name; None picks a unique one.

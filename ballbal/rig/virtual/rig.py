@@ -43,8 +43,10 @@ The ball and what happens to it come from the experiment, as in ``simulate``: th
 (``Experiment.plant_params``: the ball of ``disturbances.mismatch``, its added force, damping
 and rolling resistance; the KRC's inner loop has the true robot poles) and the events of
 ``disturbances`` (pushes; placements -- without one, the ball is put at rest at the centre at
-the start); the vision delay's mismatch lengthens the camera latency
-(:mod:`~ballbal.rig.virtual.process`).
+the start). The cameras keep the experiment's time too, unless set apart
+(:meth:`VirtualRigSettings.following`): a frame every controller period (``controller.rate_hz``),
+delivered ``delay.ball_frames`` periods after its capture, and as many more as the vision delay's
+mismatch says (``disturbances.mismatch.ball_delay_frames``).
 
 **Lockstep** (``lockstep``, :mod:`ballbal.rig.virtual.lockstep`): the same rig on a virtual clock.
 The KRC thread runs :func:`~ballbal.robot.krc_runner.run_krc_lockstep` instead of ``run_krc``;
@@ -64,13 +66,14 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from ballbal.config import Experiment
 from ballbal.config_schema import build
+from ballbal.errors import ConfigError
 from ballbal.disturbances import Disturbances, Push
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
@@ -92,8 +95,10 @@ class VirtualRigSettings:
     ----------
     cycle_time : FRI cycle, s.
     physics_rate_hz : ball integration rate (>= 1000).
-    frame_rate_hz : camera rate.
-    latency : capture -> delivery on the camera link, s (thesis: 0.060).
+    frame_rate_hz : camera rate; None: the experiment's ``controller.rate_hz``.
+    latency : capture -> delivery on the camera link, s; None: the experiment's true vision
+        delay, ``delay.ball_frames`` + ``disturbances.mismatch.ball_delay_frames`` controller
+        periods (thesis: 3 frames, 0.060 s). A latency set apart is the true one.
     latency_jitter : half-width of a uniform jitter added to the latency, s.
     dropout_rate : probability that one camera's image of a frame is lost.
     outlier_rate : probability that a frame shows the ball 5-15 cm from where it is.
@@ -113,8 +118,8 @@ class VirtualRigSettings:
 
     cycle_time: float = 0.002
     physics_rate_hz: float = 2000.0
-    frame_rate_hz: float = 50.0
-    latency: float = 0.060
+    frame_rate_hz: float | None = None
+    latency: float | None = None
     latency_jitter: float = 0.0
     dropout_rate: float = 0.0
     outlier_rate: float = 0.0
@@ -130,11 +135,11 @@ class VirtualRigSettings:
             raise ValueError(f"cycle_time: must be 0.001..0.1 s, got {self.cycle_time!r}")
         if not self.physics_rate_hz >= 1000:
             raise ValueError(f"physics_rate_hz: must be >= 1000, got {self.physics_rate_hz!r}")
-        if not 1 <= self.frame_rate_hz <= 200:
+        if self.frame_rate_hz is not None and not 1 <= self.frame_rate_hz <= 200:
             raise ValueError(f"frame_rate_hz: must be 1..200, got {self.frame_rate_hz!r}")
-        if not 0 <= self.latency <= 1:
+        if self.latency is not None and not 0 <= self.latency <= 1:
             raise ValueError(f"latency: must be 0..1 s, got {self.latency!r}")
-        if not 0 <= self.latency_jitter <= self.latency:
+        if not 0 <= self.latency_jitter <= (1.0 if self.latency is None else self.latency):
             raise ValueError(f"latency_jitter: must be 0..latency, got {self.latency_jitter!r}")
         if not 0 <= self.ball_noise_std <= 0.1:
             raise ValueError(f"ball_noise_std: must be 0..0.1 m, got {self.ball_noise_std!r}")
@@ -147,6 +152,26 @@ class VirtualRigSettings:
         value = self.remove_ball_at
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"remove_ball_at: a time >= 0 s or null, got {value!r}")
+
+    def following(self, experiment: Experiment) -> VirtualRigSettings:
+        """These settings with the cameras' rate and latency the experiment's where they are
+        None (the attributes); the same settings when both are set. The one place the virtual
+        rig takes its camera timing from an experiment: ``ballbal run`` journals what it gives,
+        the rig's process runs on it. A derived timing out of range is a ``ConfigError``."""
+        rate_hz = experiment.controller.rate_hz
+        rate = rate_hz if self.frame_rate_hz is None else self.frame_rate_hz
+        latency, jitter = self.latency, self.latency_jitter
+        if latency is None:
+            frames = (experiment.delay.ball_frames  # (>= 0: the experiment checks it)
+                      + experiment.disturbances.mismatch.ball_delay_frames)
+            latency = frames / rate_hz
+            jitter = min(jitter, latency)
+        try:
+            return replace(self, frame_rate_hz=rate, latency=latency, latency_jitter=jitter)
+        except ValueError as error:
+            raise ConfigError(experiment.source, "rig.virtual",
+                              f"{error} (from controller.rate_hz and delay.ball_frames; set "
+                              "rig.virtual.frame_rate_hz and latency apart)") from None
 
 
 def settings_from_mapping(data: Any, file: str = "<defaults>",
