@@ -50,8 +50,8 @@ def register(app: typer.Typer) -> None:
         import dataclasses
 
         from ballbal.config import default_experiment, load_experiment, read_yaml
-        from ballbal.rig.virtual.rig import settings_from_mapping
         from ballbal.rig.virtual.process import serve_virtual_rig
+        from ballbal.rig.virtual.rig import settings_from_mapping
 
         loaded = load_experiment(experiment) if experiment else default_experiment()
         if settings_json is not None:

@@ -21,13 +21,13 @@ import numpy as np
 
 from ballbal.config import default_experiment
 from ballbal.model.ball import ball_derivative
-from ballbal.rig.virtual.camera_link import CameraLinkReader, CameraLinkWriter
-from ballbal.rig.virtual.ball import VirtualBall
-from ballbal.rig.virtual.rig import VirtualRigSettings
-from ballbal.rig.virtual.cameras import surface_frame
-from ballbal.rig.virtual.render import VirtualCamera
 from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.virtual.ball import VirtualBall
+from ballbal.rig.virtual.camera_link import CameraLinkReader, CameraLinkWriter
+from ballbal.rig.virtual.cameras import surface_frame
 from ballbal.rig.virtual.process import start_virtual_rig
+from ballbal.rig.virtual.render import VirtualCamera
+from ballbal.rig.virtual.rig import VirtualRigSettings
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport

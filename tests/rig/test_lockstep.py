@@ -25,10 +25,10 @@ import numpy as np
 import pytest
 
 from ballbal.rig.analysis.analyze import analyze_run
-from ballbal.rig.virtual.lockstep import TIMING_COLUMNS, LockstepClock
 from ballbal.rig.runtime.journal import read_events, read_journal
 from ballbal.rig.runtime.run import execute_run
 from ballbal.rig.runtime.supervisor import State
+from ballbal.rig.virtual.lockstep import TIMING_COLUMNS, LockstepClock
 
 from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,
                         faults_kept_the_ball, journal_once_it_spans)

@@ -13,8 +13,8 @@ import pytest
 from ballbal.config import default_experiment
 from ballbal.control.design import design_experiment
 from ballbal.model.state import BALL_POS
-from ballbal.rig.runtime.journal import Journal, read_events, read_journal, EventLog
 from ballbal.rig.runtime.fri_tap import ARRIVAL, CART, FRI_COLUMNS, RECV, SEND, FriTap
+from ballbal.rig.runtime.journal import Journal, read_events, read_journal, EventLog
 from ballbal.rig.runtime.loop import RigLoop, journal_columns
 from ballbal.rig.runtime.pose_history import PoseHistory
 from ballbal.rig.runtime.run import drive

@@ -30,14 +30,14 @@ from ballbal import cli_rig
 from ballbal.config import BALLS_DIR, load_experiment
 from ballbal.errors import UserError
 from ballbal.model.ball import ball_world_position
+from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.runtime import run as rig_run
 from ballbal.rig.runtime.camera_pairs import StereoCameraReader
 from ballbal.rig.runtime.journal import read_events, read_journal
-from ballbal.rig.runtime import run as rig_run
 from ballbal.rig.runtime.run import colour_model_file, execute_run
-from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
-from ballbal.rig.virtual.rig import home_pose
-from ballbal.rig.virtual.render import VirtualCamera
 from ballbal.rig.virtual.cameras import surface_frame
+from ballbal.rig.virtual.render import VirtualCamera
+from ballbal.rig.virtual.rig import home_pose
 from ballbal.vision import sources
 from ballbal.vision.ball_model import load_colour_model
 from ballbal.vision.calib_file import load_stereo_rig

@@ -33,9 +33,9 @@ from ballbal.errors import UserError
 from ballbal.rig.analysis.analyze import analyze_run, load_run
 from ballbal.rig.analysis.latency import HOST_STALL, host_stalls
 from ballbal.rig.runtime.journal import read_events, read_journal
-from ballbal.robot.realtime import compiles_at_realtime, realtime_permitted
 from ballbal.rig.runtime.run import execute_run
 from ballbal.rig.runtime.supervisor import State
+from ballbal.robot.realtime import compiles_at_realtime, realtime_permitted
 
 from host_timing import krc_held_up
 from run_checks import (assert_blackout_levels_the_plate, commands_beyond_the_limits,

@@ -19,13 +19,13 @@ import pytest
 
 from ballbal.config import default_experiment
 from ballbal.errors import ConfigError
-from ballbal.rig.virtual.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
-from ballbal.rig.virtual.rig import VirtualRig, VirtualRigSettings, settings_from_mapping
-from ballbal.rig.virtual.ball import VirtualBall
-from ballbal.rig.virtual.cameras import CameraRig, CameraSettings, CameraSnapshot, LockstepCameras
-from ballbal.rig.virtual.render import VirtualCamera
 from ballbal.packaged import BALLS_DIR, VIRTUAL_RIG_CALIBRATION
+from ballbal.rig.virtual.ball import VirtualBall
+from ballbal.rig.virtual.camera_link import CameraLinkReader, CameraLinkWriter, FrameFlag
+from ballbal.rig.virtual.cameras import CameraRig, CameraSettings, CameraSnapshot, LockstepCameras
 from ballbal.rig.virtual.process import start_virtual_rig
+from ballbal.rig.virtual.render import VirtualCamera
+from ballbal.rig.virtual.rig import VirtualRig, VirtualRigSettings, settings_from_mapping
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.fri_thread import FriClient
 from ballbal.robot.transport import UdpTransport

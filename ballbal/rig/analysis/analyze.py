@@ -34,12 +34,12 @@ from typing import Any
 import numpy as np
 
 from ballbal.errors import UserError
-from ballbal.rig.analysis.latency import STALL_REACH, latencies, percentiles
 from ballbal.estimation.replay_kernel import STATUS_NAMES
 from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, RATE, ACCEL, state_names
-from ballbal.rig.runtime.journal import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
 from ballbal.rig.analysis.disturbance_report import (compare_with_simulation, comparison_text,
-                                            rig_event_responses)
+                                                     rig_event_responses)
+from ballbal.rig.analysis.latency import STALL_REACH, latencies, percentiles
+from ballbal.rig.runtime.journal import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
 from ballbal.sim.event_metrics import summarise
 from ballbal.sim.metrics import compute_metrics
 

@@ -48,9 +48,9 @@ import numpy as np
 from ballbal.errors import UserError
 from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
 from ballbal.rig.runtime import priority
-from ballbal.robot.realtime import is_realtime, raised_priority
 from ballbal.rig.runtime.settings import check_krc_address
 from ballbal.rig.runtime.supervisor import State
+from ballbal.robot.realtime import is_realtime, raised_priority
 
 RIGS = ("virtual", "real")
 
@@ -240,12 +240,12 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
     ``confirm`` then.
     """
     from ballbal.rig.analysis import analyze
-    from ballbal.rig.runtime.journal import Journal, RunDirectory
     from ballbal.rig.runtime.fri_process import FriProcess
     from ballbal.rig.runtime.fri_tap import FRI_COLUMNS
+    from ballbal.rig.runtime.journal import Journal, RunDirectory
     from ballbal.rig.runtime.loop import RigLoop, journal_columns, warm_up
-    from ballbal.rig.runtime.vision_stage import Vision
     from ballbal.rig.runtime.status import StatusLine
+    from ballbal.rig.runtime.vision_stage import Vision
 
     if lockstep and rig != "virtual":
         raise UserError("--lockstep: only with --rig virtual")

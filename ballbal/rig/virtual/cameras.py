@@ -43,11 +43,11 @@ from typing import Any
 
 import numpy as np
 
-from ballbal.robot.limits import frame_from_pose
 from ballbal.rig.runtime import priority
 from ballbal.rig.virtual.camera_link import CameraLinkWriter, FrameFlag, attach_shared_memory
-from ballbal.robot.realtime import request_priority
 from ballbal.rig.virtual.render import VirtualCamera
+from ballbal.robot.limits import frame_from_pose
+from ballbal.robot.realtime import request_priority
 from ballbal.vision.geometry import transform_points
 from ballbal.vision.render import SceneLook, clutter_texture
 

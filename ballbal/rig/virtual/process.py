@@ -132,8 +132,8 @@ def _lockstep_cameras(settings: VirtualRigSettings, stereo: Any, params: Any, li
     """The factory of a lockstep rig's cameras: a CameraRig in this process on the link
     ``link`` and the virtual ``clock``, ticked by the KRC thread."""
     from ballbal.rig.virtual.camera_link import CameraLinkWriter
-    from ballbal.rig.virtual.lockstep import STEP_TIMEOUT
     from ballbal.rig.virtual.cameras import CameraRig, CameraSettings, LockstepCameras
+    from ballbal.rig.virtual.lockstep import STEP_TIMEOUT
 
     def cameras(_block: str) -> LockstepCameras:
         try:

@@ -73,17 +73,17 @@ import numpy as np
 
 from ballbal.config import Experiment
 from ballbal.config_schema import build
-from ballbal.errors import ConfigError
 from ballbal.disturbances import Disturbances, Push
+from ballbal.errors import ConfigError
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
 from ballbal.rig.runtime import priority
 from ballbal.rig.virtual.ball import VirtualBall
-from ballbal.robot.realtime import request_priority
 from ballbal.rig.virtual.cameras import CameraSnapshot, SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.krc_runner import run_krc, run_krc_lockstep
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+from ballbal.robot.realtime import request_priority
 from ballbal.vision.render import PLATE_HOME_WORLD
 
 
