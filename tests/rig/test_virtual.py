@@ -123,7 +123,8 @@ def test_camera_timing_follows_the_experiment_unless_set_apart():
     assert apart.frame_rate_hz == 25.0 and apart.latency == pytest.approx(0.100)
     apart = VirtualRigSettings(latency=0.05).following(late)
     assert apart.frame_rate_hz == 40 and apart.latency == 0.05
-    with pytest.raises(ConfigError, match=r"rig\.virtual: latency: must be 0\.\.1 s.*set rig"):
+    with pytest.raises(ConfigError,
+                       match=r"rig\.virtual: latency: must be 0\.\.1 s.*give rig\.virtual"):
         VirtualRigSettings().following(_timed(5, 6))
 
 

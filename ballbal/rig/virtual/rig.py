@@ -170,8 +170,8 @@ class VirtualRigSettings:
             return replace(self, frame_rate_hz=rate, latency=latency, latency_jitter=jitter)
         except ValueError as error:
             raise ConfigError(experiment.source, "rig.virtual",
-                              f"{error} (from controller.rate_hz and delay.ball_frames; set "
-                              "rig.virtual.frame_rate_hz and latency apart)") from None
+                              f"{error} (derived from controller.rate_hz and delay.ball_frames; "
+                              "give rig.virtual.frame_rate_hz or latency)") from None
 
 
 def settings_from_mapping(data: Any, file: str = "<defaults>",
