@@ -49,8 +49,8 @@ class FriTap:
         receive time is stamped and before the session answers them.
     on_sent : called (no arguments, in the FRI thread) after each answer is sent and stamped.
     lockstep : for a lockstep rig (:mod:`ballbal.rig.virtual.lockstep`), which goes on once it
-        has the answer: the row is written and ``on_sent`` called *before* the answer leaves, so that
-        both are in place when the rig goes on; no arrival time (NaN: the kernel's stamp is
+        has the answer: the row is written and ``on_sent`` called *before* the answer leaves, so
+        that both are in place when the rig goes on; no arrival time (NaN: the kernel's stamp is
         wall time, ``clock`` virtual).
     """
 
