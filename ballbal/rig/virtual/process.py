@@ -5,9 +5,9 @@ one ready line and runs until stopped::
 
     virtual rig ready fri_port=49939 client_port=49938 camera_link=ballbal-rig-812 control_port=40211 t0=5123.456789 pid=812
 
-In lockstep (:mod:`ballbal.rig.lockstep`) the cameras render in the rig's process, the rig runs on
-the :class:`~ballbal.rig.lockstep.LockstepClock` named by ``clock`` (or its own, then named in
-the ready line, ``clock=...``), and ``t0`` is 0.
+In lockstep (:mod:`ballbal.rig.virtual.lockstep`) the cameras render in the rig's process, the rig
+runs on the :class:`~ballbal.rig.virtual.lockstep.LockstepClock` named by ``clock`` (or its own,
+then named in the ready line, ``clock=...``), and ``t0`` is 0.
 
 :func:`start_virtual_rig` runs ``python -m ballbal virtual-rig`` as a child process, waits for
 that line and returns a :class:`VirtualRigHandle` (ports, link name, ``control(...)``,
@@ -37,21 +37,11 @@ from typing import Any
 from ballbal.config import Experiment
 from ballbal.errors import UserError
 from ballbal.packaged import VIRTUAL_RIG_CALIBRATION
-from ballbal.rig.virtual import VirtualRig, VirtualRigSettings
+from ballbal.rig.virtual.rig import VirtualRig, VirtualRigSettings
 from ballbal.vision.calib_file import load_stereo_rig
 
 READY = "virtual rig ready"
 LOOPBACK = "127.0.0.1"
-
-
-def true_latency(settings: VirtualRigSettings, frames: int) -> VirtualRigSettings:
-    """The rig's settings with the camera latency ``frames`` camera periods longer (shorter
-    when negative, never below 0): the vision delay of ``disturbances.mismatch``."""
-    if frames == 0:
-        return settings
-    latency = max(0.0, settings.latency + frames / settings.frame_rate_hz)
-    return dataclasses.replace(settings, latency=latency,
-                               latency_jitter=min(settings.latency_jitter, latency))
 
 
 def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, fri_port: int = 49939,
@@ -63,15 +53,17 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
     """Run the virtual rig in this process until stopped; returns the final status.
     ``lockstep``: on a virtual clock (the module docstring), the one named ``clock`` if given.
 
-    Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration.
+    Raises :class:`UserError` for a busy port, an existing camera link or a bad calibration,
+    :class:`ConfigError` for camera timing out of range (:meth:`VirtualRigSettings.following`).
     """
-    from ballbal.rig.camera_process import CameraProcess
+    from ballbal.rig.virtual.camera_process import CameraProcess
     from ballbal.robot.transport import UdpTransport
 
     if not duration > 0:
         raise UserError(f"--duration: {duration} s; must be > 0")
     if clock is not None and not lockstep:
         raise UserError("--clock: only with --lockstep")
+    settings = settings.following(experiment)  # the cameras' rate and true latency
     name = camera_link or f"ballbal-rig-{os.getpid()}"
     try:
         transport = UdpTransport((LOOPBACK, fri_port), peer=(LOOPBACK, client_port),
@@ -87,7 +79,6 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
         raise UserError(f"--control-port: {error}") from None
     parent = os.getppid() if parent_pid is None else parent_pid
     params = experiment.plant_params  # the true ball (disturbances.mismatch)
-    settings = true_latency(settings, experiment.disturbances.mismatch.ball_delay_frames)
     cameras = {"settings": dataclasses.asdict(settings), "link": name,
                "calibration": str(calibration), "radius": params.ball.radius,
                "pivot_depth": params.plate.pivot_depth, "ball": dataclasses.asdict(params.ball),
@@ -128,7 +119,7 @@ def serve_virtual_rig(experiment: Experiment, settings: VirtualRigSettings, *, f
 
 def _lockstep_clock(name: str | None) -> Any:
     """The lockstep clock named ``name`` (attached), or a new one (UserError if not there)."""
-    from ballbal.rig.lockstep import LockstepClock
+    from ballbal.rig.virtual.lockstep import LockstepClock
 
     try:
         return LockstepClock(name)
@@ -140,9 +131,9 @@ def _lockstep_cameras(settings: VirtualRigSettings, stereo: Any, params: Any, li
                       clock: Any, stop: threading.Event) -> Any:
     """The factory of a lockstep rig's cameras: a CameraRig in this process on the link
     ``link`` and the virtual ``clock``, ticked by the KRC thread."""
-    from ballbal.rig.camera_link import CameraLinkWriter
-    from ballbal.rig.lockstep import STEP_TIMEOUT
-    from ballbal.rig.virtual_cameras import CameraRig, CameraSettings, LockstepCameras
+    from ballbal.rig.virtual.camera_link import CameraLinkWriter
+    from ballbal.rig.virtual.cameras import CameraRig, CameraSettings, LockstepCameras
+    from ballbal.rig.virtual.lockstep import STEP_TIMEOUT
 
     def cameras(_block: str) -> LockstepCameras:
         try:
@@ -197,7 +188,7 @@ class VirtualRigHandle:
     ----------
     fri_port : UDP port of the simulated KRC on 127.0.0.1.
     client_port : the FRI client's port the KRC sends to.
-    camera_link_name : name for :class:`~ballbal.rig.camera_link.CameraLinkReader`.
+    camera_link_name : name for :class:`~ballbal.rig.virtual.camera_link.CameraLinkReader`.
     control_port : UDP port of the control socket.
     t0 : the rig's time zero (``time.monotonic()``; 0 in lockstep); scheduled faults count
         from it.
@@ -225,7 +216,7 @@ class VirtualRigHandle:
         return list(self._output)
 
     def control(self, message: dict[str, Any], timeout: float = 2.0) -> dict[str, Any]:
-        """Send one command (see :mod:`ballbal.rig.virtual`) and return the rig's answer."""
+        """Send one command (see :mod:`ballbal.rig.virtual.rig`) and return the rig's answer."""
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.settimeout(timeout)
             sock.sendto((json.dumps(message) + "\n").encode(), (LOOPBACK, self.control_port))
@@ -286,13 +277,14 @@ def start_virtual_rig(experiment: str | Path | Experiment | None = None,
     ----------
     experiment : an experiment file, an :class:`Experiment` (its ball, plate and robot), or
         None for the default basketball experiment.
-    settings : rates, latency and the fault schedule.
+    settings : rates, latency and the fault schedule (a rate or latency left None follows
+        the experiment: :meth:`VirtualRigSettings.following`).
     fri_port : the KRC's UDP port (0: any free one, see ``handle.fri_port``).
     client_port : the UDP port the FRI client listens on (the KRC sends there).
     camera_link : the link's name; None picks a unique one.
     duration : s after which the rig stops by itself (virtual s in lockstep).
     timeout : s to wait for the ready line.
-    lockstep, clock : run in lockstep (:mod:`ballbal.rig.lockstep`) on the clock named
+    lockstep, clock : run in lockstep (:mod:`ballbal.rig.virtual.lockstep`) on the clock named
         ``clock`` (None: the rig's own, see ``handle.clock``).
     """
     tmp = tempfile.TemporaryDirectory(prefix="ballbal-rig-")

@@ -1,20 +1,21 @@
 """The virtual rig: simulated KRC + ball physics + two virtual cameras, apart from the loop.
 
-What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual_process.start_virtual_rig`):
+What runs (``ballbal virtual-rig``, or :func:`ballbal.rig.virtual.process.start_virtual_rig`):
 
 * **KRC** (thread ``krc``, SCHED_FIFO when permitted): :class:`~ballbal.robot.krc_sim.KrcSimulator`
   paced by :func:`~ballbal.robot.krc_runner.run_krc` on UDP 127.0.0.1, every FRI cycle. Its
   Cartesian pose q is the plate's pivot in W; at home the top surface's centre is at
   :data:`~ballbal.vision.render.PLATE_HOME_WORLD`, level.
-* **Ball** (:mod:`virtual_ball`, in the KRC thread, after every tick): the ``physical`` model
-  of the experiment's ball and plate, integrated by RK4 at ``physics_rate_hz`` (>= 1 kHz) from
+* **Ball** (:mod:`~ballbal.rig.virtual.ball`, in the KRC thread, after every tick): the ``physical``
+  model of the experiment's ball and plate, integrated by RK4 at ``physics_rate_hz`` (>= 1 kHz) from
   the plate's actual pose, rate and acceleration (linear between two ticks). The ball state is in the plate frame P,
   relative to the plate the KRC moves. Off the plate (|x_B| or |y_B| > half size) it is gone.
-* **Cameras** (:mod:`virtual_cameras`, a child process, so that rendering never holds the KRC's
-  interpreter lock): after every tick the KRC thread writes the plate pose and the ball's
+* **Cameras** (:mod:`~ballbal.rig.virtual.cameras`, a child process, so that rendering never holds
+  the KRC's interpreter lock): after every tick the KRC thread writes the plate pose and the ball's
   position on it into a shared snapshot block; at ``frame_rate_hz`` the camera process renders the newest into
-  two Bayer frames with the shipped virtual-rig calibration (:mod:`virtual_camera`) and puts
-  them on the camera link (:mod:`camera_link`) at capture time + ``latency`` (+ jitter).
+  two Bayer frames with the shipped virtual-rig calibration (:mod:`~ballbal.rig.virtual.render`) and
+  puts them on the camera link (:mod:`~ballbal.rig.virtual.camera_link`) at capture time +
+  ``latency`` (+ jitter).
 * **Faults**: scheduled in :class:`VirtualRigSettings` or sent at run time as JSON lines to the
   control socket (UDP 127.0.0.1), one object per datagram, each answered with a JSON object::
 
@@ -42,13 +43,16 @@ The ball and what happens to it come from the experiment, as in ``simulate``: th
 (``Experiment.plant_params``: the ball of ``disturbances.mismatch``, its added force, damping
 and rolling resistance; the KRC's inner loop has the true robot poles) and the events of
 ``disturbances`` (pushes; placements -- without one, the ball is put at rest at the centre at
-the start); the vision delay's mismatch lengthens the camera latency (``virtual_process``).
+the start). The cameras keep the experiment's time too, unless set apart
+(:meth:`VirtualRigSettings.following`): a frame every controller period (``controller.rate_hz``),
+delivered ``delay.ball_frames`` periods after its capture, and as many more as the vision delay's
+mismatch says (``disturbances.mismatch.ball_delay_frames``).
 
-**Lockstep** (``lockstep``, :mod:`ballbal.rig.lockstep`): the same rig on a virtual clock. The
-KRC thread runs :func:`~ballbal.robot.krc_runner.run_krc_lockstep` instead of ``run_krc``; before
-each tick the cameras (:class:`~ballbal.rig.virtual_cameras.LockstepCameras`, in this process)
-render and publish what is due and wait for the loop's step. Control messages act at the tick
-the rig is at (it waits for the loop, so a message the loop's side sends between two of its
+**Lockstep** (``lockstep``, :mod:`ballbal.rig.virtual.lockstep`): the same rig on a virtual clock.
+The KRC thread runs :func:`~ballbal.robot.krc_runner.run_krc_lockstep` instead of ``run_krc``;
+before each tick the cameras (:class:`~ballbal.rig.virtual.cameras.LockstepCameras`, in this
+process) render and publish what is due and wait for the loop's step. Control messages act at the
+tick the rig is at (it waits for the loop, so a message the loop's side sends between two of its
 steps acts at the frame it stepped on); the schedule's times are virtual.
 """
 
@@ -62,7 +66,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -70,15 +74,16 @@ import numpy as np
 from ballbal.config import Experiment
 from ballbal.config_schema import build
 from ballbal.disturbances import Disturbances, Push
+from ballbal.errors import ConfigError
 from ballbal.model import ball as ball_model
 from ballbal.model.params import ModelParams
-from ballbal.rig import priority
-from ballbal.rig.virtual_ball import VirtualBall
-from ballbal.robot.realtime import request_priority
-from ballbal.rig.virtual_cameras import CameraSnapshot, SnapshotBlock, percentiles
+from ballbal.rig.runtime import priority
+from ballbal.rig.virtual.ball import VirtualBall
+from ballbal.rig.virtual.cameras import CameraSnapshot, SnapshotBlock, percentiles
 from ballbal.robot import fri_protocol as fp
 from ballbal.robot.krc_runner import run_krc, run_krc_lockstep
 from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+from ballbal.robot.realtime import request_priority
 from ballbal.vision.render import PLATE_HOME_WORLD
 
 
@@ -90,8 +95,10 @@ class VirtualRigSettings:
     ----------
     cycle_time : FRI cycle, s.
     physics_rate_hz : ball integration rate (>= 1000).
-    frame_rate_hz : camera rate.
-    latency : capture -> delivery on the camera link, s (thesis: 0.060).
+    frame_rate_hz : camera rate; None: the experiment's ``controller.rate_hz``.
+    latency : capture -> delivery on the camera link, s; None: the experiment's true vision
+        delay, ``delay.ball_frames`` + ``disturbances.mismatch.ball_delay_frames`` controller
+        periods (thesis: 3 frames, 0.060 s). A latency set apart is the true one.
     latency_jitter : half-width of a uniform jitter added to the latency, s.
     dropout_rate : probability that one camera's image of a frame is lost.
     outlier_rate : probability that a frame shows the ball 5-15 cm from where it is.
@@ -111,8 +118,8 @@ class VirtualRigSettings:
 
     cycle_time: float = 0.002
     physics_rate_hz: float = 2000.0
-    frame_rate_hz: float = 50.0
-    latency: float = 0.060
+    frame_rate_hz: float | None = None
+    latency: float | None = None
     latency_jitter: float = 0.0
     dropout_rate: float = 0.0
     outlier_rate: float = 0.0
@@ -128,11 +135,11 @@ class VirtualRigSettings:
             raise ValueError(f"cycle_time: must be 0.001..0.1 s, got {self.cycle_time!r}")
         if not self.physics_rate_hz >= 1000:
             raise ValueError(f"physics_rate_hz: must be >= 1000, got {self.physics_rate_hz!r}")
-        if not 1 <= self.frame_rate_hz <= 200:
+        if self.frame_rate_hz is not None and not 1 <= self.frame_rate_hz <= 200:
             raise ValueError(f"frame_rate_hz: must be 1..200, got {self.frame_rate_hz!r}")
-        if not 0 <= self.latency <= 1:
+        if self.latency is not None and not 0 <= self.latency <= 1:
             raise ValueError(f"latency: must be 0..1 s, got {self.latency!r}")
-        if not 0 <= self.latency_jitter <= self.latency:
+        if not 0 <= self.latency_jitter <= (1.0 if self.latency is None else self.latency):
             raise ValueError(f"latency_jitter: must be 0..latency, got {self.latency_jitter!r}")
         if not 0 <= self.ball_noise_std <= 0.1:
             raise ValueError(f"ball_noise_std: must be 0..0.1 m, got {self.ball_noise_std!r}")
@@ -145,6 +152,26 @@ class VirtualRigSettings:
         value = self.remove_ball_at
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"remove_ball_at: a time >= 0 s or null, got {value!r}")
+
+    def following(self, experiment: Experiment) -> VirtualRigSettings:
+        """These settings with the cameras' rate and latency the experiment's where they are
+        None (the attributes); the same settings when both are set. The one place the virtual
+        rig takes its camera timing from an experiment: ``ballbal run`` journals what it gives,
+        the rig's process runs on it. A derived timing out of range is a ``ConfigError``."""
+        rate_hz = experiment.controller.rate_hz
+        rate = rate_hz if self.frame_rate_hz is None else self.frame_rate_hz
+        latency, jitter = self.latency, self.latency_jitter
+        if latency is None:
+            frames = (experiment.delay.ball_frames  # (>= 0: the experiment checks it)
+                      + experiment.disturbances.mismatch.ball_delay_frames)
+            latency = frames / rate_hz
+            jitter = min(jitter, latency)
+        try:
+            return replace(self, frame_rate_hz=rate, latency=latency, latency_jitter=jitter)
+        except ValueError as error:
+            raise ConfigError(experiment.source, "rig.virtual",
+                              f"{error} (derived from controller.rate_hz and delay.ball_frames; "
+                              "give rig.virtual.frame_rate_hz or latency)") from None
 
 
 def settings_from_mapping(data: Any, file: str = "<defaults>",
@@ -214,7 +241,7 @@ class _LossyTransport:
 
 class VirtualRig:
     """The KRC, the ball and the control of the rig; the cameras run in
-    :class:`~ballbal.rig.camera_process.CameraProcess`.
+    :class:`~ballbal.rig.virtual.camera_process.CameraProcess`.
 
     ``run()`` blocks until stopped.
 
@@ -224,12 +251,12 @@ class VirtualRig:
     settings : rates, latency, faults.
     transport : the KRC's UDP transport (bound; peer = the FRI client's address).
     cameras : factory ``cameras(snapshot_block_name)`` of the camera side (a
-        :class:`~ballbal.rig.camera_process.CameraProcess`, or anything with
+        :class:`~ballbal.rig.virtual.camera_process.CameraProcess`, or anything with
         ``command(dict) -> dict`` and ``stop()``; in lockstep a
-        :class:`~ballbal.rig.virtual_cameras.LockstepCameras`).
+        :class:`~ballbal.rig.virtual.cameras.LockstepCameras`).
     clock : monotonic clock, s.
-    lockstep : the :class:`~ballbal.rig.lockstep.LockstepClock` to run on (then ``clock`` is
-        its time), or None: real time.
+    lockstep : the :class:`~ballbal.rig.virtual.lockstep.LockstepClock` to run on (then
+        ``clock`` is its time), or None: real time.
     stop_event : the Event that stops the rig (None: a new one; given, the lockstep cameras
         can share it).
     """
@@ -315,7 +342,7 @@ class VirtualRig:
 
     def _run_krc(self) -> None:
         if self.lockstep is not None:
-            from ballbal.rig.lockstep import ANSWER_TIMEOUT
+            from ballbal.rig.virtual.lockstep import ANSWER_TIMEOUT
 
             if self.cameras.wait_for_reader():
                 self.krc_counts = run_krc_lockstep(
@@ -423,7 +450,7 @@ class VirtualRig:
         (checked as a change of this process' parent); ``on_ready(rig)`` is called once the
         rig's clock starts (``t0``), before the threads do. Stops the cameras at the end."""
         sys.setswitchinterval(2e-4)  # the control thread must not hold up the KRC for 5 ms
-        # this thread shares the KRC thread's interpreter lock (rig/priority.py)
+        # this thread shares the KRC thread's interpreter lock (rig/runtime/priority.py)
         self.priority = request_priority("virtual rig", realtime=priority.RIG_SERVICE)
         self.t0 = self._clock()
         self.snapshot = Snapshot(self.t0, self.snapshot.pose, self.snapshot.rate, None)
