@@ -623,3 +623,20 @@ class CompiledReplay:
 
 _NO_INNOVATION = np.zeros(0)
 _NO_INNOVATION.flags.writeable = False
+
+
+def step_argument_types() -> tuple:
+    """The numba types of :func:`estimator_step`'s arguments as the compiled loops pass them
+    (an estimator of :func:`new_estimator`, C-contiguous float arrays, the transition's
+    arguments of ``transition.PlantTransition``, scalars as int64, float64 and booleans)."""
+    from ballbal.estimation.transition import PlantTransition
+    from ballbal.model.params import BallParams, ModelParams
+
+    params = ModelParams(ball=BallParams(name="sample", radius=0.1, mass=1.0, inertia=0.004))
+    n = state.n_states(True)
+    vector, matrix, square = np.zeros(5), np.zeros((n, 5)), np.zeros((n, n))
+    sample = (new_estimator(np.zeros(n), np.eye(n), 1), vector, vector, True, np.zeros(2), True,
+              1, 1, 1, False, square, matrix, PlantTransition(params, 0.02).kernel_args,
+              square, np.zeros((_M, n)), np.zeros((_M, _M)), np.zeros((2, 2)), 0.1, 1.0, 1)
+    return tuple(numba.typeof(value) for value in sample)
+

@@ -13,6 +13,15 @@ call, not the function's body, so the body is compiled once per machine. The cal
 ordinary (not inlined) function call, a few nanoseconds, and the arithmetic is the same, so
 the results are bit for bit those of the inlined code.
 
+:func:`by_name` does the same for a kernel that several compiled loops reach through other
+kernels: ``estimation.replay_kernel.estimator_step`` (the EKF with the delay replay, about half
+of the closed loop's machine code) is compiled once for the argument types the loops pass and
+registered under a fixed name; ``sim.loop_kernel`` calls it by that name instead of linking a
+copy that numba would optimise again in every kernel above it. Measured with
+``benchmarks/bench_compile.py``: the first ``simulate`` compiles in 50 CPU s instead of 57.
+Such a kernel is compiled (or loaded from the cache) when the module binding it is imported, so
+the name is known before any caller is loaded from the cache.
+
 The generated functions take five float64 arrays (``b, pl, prm, a, out``, see
 ``_generated.py``); the intrinsic passes their data pointers. An array not known to be
 contiguous (a strided view, numba's layout ``A``) goes through a copy on the stack (at most
@@ -21,6 +30,8 @@ contiguous (a strided view, numba's layout ``A``) goes through a copy on the sta
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 from collections.abc import Callable
 
 from ballbal._numba import numba  # (first: it names the compiled-code cache)
@@ -92,3 +103,53 @@ def _copy(context, builder, array_type, array, buffer, back):
         slot = builder.gep(buffer, [loop.index])
         source, target = (slot, element) if back else (element, slot)
         builder.store(builder.load(source), target)
+
+
+def by_name(dispatcher, argument_types: tuple) -> Callable:
+    """An intrinsic that calls ``dispatcher`` (a ``numba.njit(cache=True)`` kernel) compiled
+    once for ``argument_types``, by a fixed symbol name, so that a kernel calling it holds a
+    call and not a copy of its body (see the module docstring; the same for kernels as
+    :func:`shared` for the generated model).
+
+    The kernel is compiled (or loaded from the cache) here, at import, so the symbol exists
+    before any caller is loaded from the cache. Scalars are converted to the compiled types;
+    every other argument must have the compiled type exactly (a typing error names it)."""
+    argument_types = tuple(argument_types)
+    dispatcher.compile(argument_types)
+    result = dispatcher.overloads[argument_types]
+    key = hashlib.sha1(str(argument_types).encode()).hexdigest()[:12]
+    symbol = f"ballbal_{dispatcher.py_func.__module__.rsplit('.', 1)[-1]}_" \
+             f"{dispatcher.py_func.__name__}_{key}"
+    llvm.add_symbol(symbol, result.library.get_pointer_to_function(result.fndesc.llvm_func_name))
+    return_type = result.signature.return_type
+    names = tuple(inspect.signature(dispatcher.py_func).parameters)
+
+    def check(given: tuple):
+        for name, have, want in zip(names, given, argument_types):
+            have = types.unliteral(have)
+            if have == want:
+                continue
+            if isinstance(want, types.Number | types.Boolean) and isinstance(
+                    have, types.Number | types.Boolean):
+                continue
+            raise numba.core.errors.TypingError(
+                f"{dispatcher.py_func.__name__}: argument {name!r} is {have}; compiled for {want}")
+        return return_type(*given), _codegen
+
+    def _codegen(context, builder, signature, args):
+        args = [context.cast(builder, v, have, want)
+                for v, have, want in zip(args, signature.args, argument_types)]
+        fnty = context.call_conv.get_function_type(return_type, argument_types)
+        fn = cgutils.get_or_insert_function(builder.module, fnty, symbol)
+        status, value = context.call_conv.call_function(builder, fn, return_type,
+                                                        argument_types, args)
+        with cgutils.if_unlikely(builder, status.is_error):
+            context.call_conv.return_status_propagate(builder, status)
+        return value
+
+    parameters = ", ".join(names)
+    namespace = {"check": check}
+    exec(f"def typer(typingctx, {parameters}):\n    return check(({parameters},))", namespace)
+    typer = namespace["typer"]
+    typer.__name__ = dispatcher.py_func.__name__
+    return intrinsic(typer)

@@ -38,12 +38,17 @@ import numpy as np
 
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
 from ballbal.estimation.replay_kernel import (FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step,
-                                             run_time)
+                                             run_time, step_argument_types)
+from ballbal.model.native import by_name
 from ballbal.model.plant import affine_into, rhs, rk4_inplace
 from ballbal.sim.command_limits import SHAPING_BITS, shape_frame
 from ballbal.sim.integrator import dopri5_hold
 
 _jit = numba.njit(cache=True)
+
+#: ``estimator_step`` compiled once (here, at import, or loaded from the cache) and called by
+#: name, so ``run_loop`` holds a call to it, not a second copy to optimise (``model.native``).
+_estimator_step = by_name(estimator_step, step_argument_types())
 
 
 #: ``integrator`` codes of ``run_loop``: the nonlinear plant by RK4 or Dormand-Prince, or the
@@ -123,7 +128,7 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
             zr[:] = meas[kr, :5]
         if has_b:
             zb[:] = meas[kb, 5:7]
-        xh, _, st = estimator_step(est, held[k - 1], zr, has_r, zb, has_b, k, comp_robot,
+        xh, _, st = _estimator_step(est, held[k - 1], zr, has_r, zb, has_b, k, comp_robot,
                                    comp_ball, run_time(False), empty, empty_b, targs, Q, H, R,
                                    R_ball, d_max, nis_max, max_consecutive)
         status[k] = st
@@ -139,7 +144,7 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
             if has_b:
                 for i in range(2):
                     zb[i] = xls[kb * samples_per_frame, 15 + i] + ball_noise[kb, i]
-            xh_l, _, _ = estimator_step(est_lin, us_lin[k - 1], zr, has_r, zb, has_b, k,
+            xh_l, _, _ = _estimator_step(est_lin, us_lin[k - 1], zr, has_r, zb, has_b, k,
                                         comp_robot, comp_ball, run_time(True), ad_frame, bd_frame,
                                         targs, Q, H, R, R_ball, d_max, nis_max,
                                         max_consecutive)

@@ -282,3 +282,16 @@ def test_skipping_the_present_covariance_leaves_the_estimates_unchanged(params):
         np.testing.assert_array_equal(states[0][1], states[1][1])  # the anchor's covariance
         if k > 3:
             assert not np.array_equal(steps[0][1], steps[1][1])
+
+
+def test_the_python_side_calls_the_estimator_the_compiled_loops_call(params):
+    """``BallPlateEstimator`` passes the kernel the argument types ``sim.loop_kernel`` binds it
+    for by name (``replay_kernel.step_argument_types``): one compiled estimator, not two."""
+    from ballbal.estimation import replay_kernel
+
+    settings = EstimatorSettings()
+    estimator = BallPlateEstimator(plant_model(params, settings, DT), settings,
+                                   np.zeros(params.n_states),
+                                   initial_covariance(settings, params.has_spin))
+    estimator.step(np.zeros(5), np.zeros(5), np.zeros(2))
+    assert replay_kernel.estimator_step.signatures == [replay_kernel.step_argument_types()]

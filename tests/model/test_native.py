@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ballbal.model import _generated as gen
-from ballbal.model import ball
+from ballbal.model import ball, native
 
 NAMES = [f"{v}_{s}" for v in ("physical", "thesis") for s in ("flat", "rounded")]
 
@@ -45,3 +45,54 @@ def test_strided_arrays_give_the_numbers_of_contiguous_ones():
     _call_shared(1, b[:, 1].copy(), pl[:, 0].copy(), prm, a, contiguous)
     np.testing.assert_array_equal(strided_out[:, 0], contiguous)
     assert np.all(np.isnan(strided_out[:, 1]))  # nothing written beside the view
+
+
+# --- kernels called by name (native.by_name) ---------------------------------------------
+
+@numba.njit
+def _weighted(x, weight, count):
+    if count < 0:
+        raise ValueError("count must be >= 0")
+    out = np.empty_like(x)
+    for i in range(x.shape[0]):
+        out[i] = weight * x[i] * count
+    return out, count + 1
+
+
+_WEIGHTED = native.by_name(_weighted, (numba.float64[::1], numba.float64, numba.int64))
+
+
+@numba.njit
+def _through_the_name(x, weight, count):
+    return _WEIGHTED(x, weight, count)
+
+
+def test_a_kernel_called_by_name_returns_what_the_kernel_returns():
+    x = np.arange(4.0)
+    out, next_count = _through_the_name(x, 2, 3)  # an int weight: converted to float64
+    expected, expected_count = _weighted(x, 2.0, 3)
+    np.testing.assert_array_equal(out, expected)
+    assert next_count == expected_count == 4
+
+
+def test_an_exception_in_the_kernel_called_by_name_reaches_the_caller():
+    with pytest.raises(ValueError, match="count must be >= 0"):
+        _through_the_name(np.ones(2), 1.0, -1)
+
+
+def test_the_caller_holds_a_call_not_a_copy_of_the_kernel():
+    _through_the_name(np.ones(2), 1.0, 1)
+    ir = next(iter(_through_the_name.inspect_llvm().values()))
+    lines = [line for line in ir.splitlines() if "@ballbal_test_native__weighted" in line]
+    assert any(line.startswith("declare") for line in lines)
+    assert not any(line.startswith("define") for line in lines)
+    assert "count must be >= 0" not in ir  # the kernel's body (its error message) is not there
+
+
+def test_an_argument_of_another_type_is_a_typing_error_naming_it():
+    @numba.njit
+    def two_dimensional(x):
+        return _WEIGHTED(x, 1.0, 1)
+
+    with pytest.raises(numba.core.errors.TypingError, match="argument 'x' is array"):
+        two_dimensional(np.ones((2, 2)))
