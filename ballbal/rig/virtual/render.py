@@ -142,6 +142,40 @@ def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p
             out[i, j] = _expose(value, noise[dy + i, dx + j])
 
 
+@_jit
+def _box(cam_from_points, points, kmat, dist, width, height, reach):
+    """(4,) int64 rows r0, r1, cols c0, c1 of the pixels holding ``points`` (n, 3) +- ``reach``
+    (m), the points given in a frame that ``cam_from_points`` (4, 4) maps into the camera's;
+    all zero when empty or when a point is within ``reach`` of the camera's plane. The
+    reference renderer's region of interest (``BallScene._roi``) in float64, without its numpy
+    calls' overhead. ``kmat`` (3, 3) the intrinsics, ``dist`` (5,) OpenCV's k1, k2, p1, p2, k3."""
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    u0, u1, v0, v1 = np.inf, -np.inf, np.inf, -np.inf
+    for n in range(points.shape[0]):
+        m, q = cam_from_points, points[n]
+        px = m[0, 0] * q[0] + m[0, 1] * q[1] + m[0, 2] * q[2] + m[0, 3]
+        py = m[1, 0] * q[0] + m[1, 1] * q[1] + m[1, 2] * q[2] + m[1, 3]
+        pz = m[2, 0] * q[0] + m[2, 1] * q[1] + m[2, 2] * q[2] + m[2, 3]
+        if pz <= reach:
+            return np.zeros(4, np.int64)
+        x, y = px / pz, py / pz
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        u = kmat[0, 0] * xd + kmat[0, 1] * yd + kmat[0, 2]
+        v = kmat[1, 1] * yd + kmat[1, 2]
+        grow = kmat[0, 0] * reach * 1.3 / pz + 3.0
+        u0, u1 = min(u0, u - grow), max(u1, u + grow)
+        v0, v1 = min(v0, v - grow), max(v1, v + grow)
+    box = np.zeros(4, np.int64)
+    c0, c1 = int(max(np.floor(u0), 0.0)), int(min(np.ceil(u1) + 1.0, width))
+    r0, r1 = int(max(np.floor(v0), 0.0)), int(min(np.ceil(v1) + 1.0, height))
+    if c0 < c1 and r0 < r1:
+        box[0], box[1], box[2], box[3] = r0, r1, c0, c1
+    return box
+
+
 def _union(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(4,) bounding box (r0, r1, c0, c1) of two boxes, either possibly empty."""
     boxes = [x for x in (a, b) if x[1] > x[0]]
@@ -181,20 +215,19 @@ class VirtualCamera:
             np.clip(raw * 255.0 + self._noise[dy:dy + height, dx:dx + width] + 0.5, 0, 255)
             .astype(np.uint8) for dy, dx in NOISE_SHIFTS]
         self._light = camera.cam_from_world[:3, :3] @ look.light_unit_world
-        self._half = np.array(look.plate_size_m, float) / 2
+        self._half = hx, hy = np.array(look.plate_size_m, float) / 2
+        self._corners = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]])
         self._size = (width, height)
         self._buffers = tuple(np.zeros((height + 2, width + 2), np.float32) for _ in range(4))
         b, g, r = look.ball_bgr
         self._ball_k = np.array([look.ambient, look.diffuse, *self._light, r, g, b], np.float32)
 
-    def _roi(self, p_world: np.ndarray, reach_m: float) -> np.ndarray:
+    def _roi(self, cam_from_points: np.ndarray, points: np.ndarray, reach_m: float) -> np.ndarray:
         """(4,) int rows r0, r1, cols c0, c1 of the pixels holding points (n, 3) +- ``reach_m``
-        (the reference renderer's region of interest)."""
-        roi = self.scene._roi(p_world, reach_m)
-        if roi is None:
-            return _NO_ROI
-        rows, cols = roi
-        return np.array([rows.start, rows.stop, cols.start, cols.stop], np.int64)
+        (the reference renderer's region of interest, :func:`_box`)."""
+        camera = self.camera
+        return _box(cam_from_points, points, camera.camera_matrix, camera.dist_coeffs,
+                    *self._size, reach_m)
 
     def render(self, ball_world: np.ndarray | None, world_from_plate: np.ndarray,
                radius_m: float, out: np.ndarray | None = None) -> np.ndarray:
@@ -206,17 +239,17 @@ class VirtualCamera:
         else:
             out[:] = self._floor_frames[shift]
         hx, hy = self._half
-        corners = transform_points(world_from_plate, np.array(
-            [[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]]))
-        plate_box = self._roi(corners, 0.0)
+        cam_from_world = self.camera.cam_from_world
+        cam_from_plate = cam_from_world @ world_from_plate
+        plate_box = self._roi(cam_from_plate, self._corners, 0.0)
         ball_box = _NO_ROI
         if ball_world is not None:
-            ball_box = self._roi(np.asarray(ball_world, float)[None], radius_m)
+            ball_world = np.asarray(ball_world, float)
+            ball_box = self._roi(cam_from_world, ball_world[None], radius_m)
         box = _union(plate_box, ball_box)
         if box[1] <= box[0]:
             return out
         look = self.look
-        cam_from_plate = self.camera.cam_from_world @ world_from_plate
         rot = cam_from_plate[:3, :3]
         o = cam_from_plate[:3, 3] @ rot  # the camera centre's plate coordinates, negated
         shade = look.plate_gray * (look.ambient + look.diffuse * abs(float(rot[:, 2] @ self._light)))
@@ -228,8 +261,8 @@ class VirtualCamera:
         if plate_box[1] > plate_box[0]:
             _plate_composite(floor, noise, dy, dx, plate_box, p_signed, p_colour, out)
         if ball_box[1] > ball_box[0]:
-            centre = transform_points(self.camera.cam_from_world, np.asarray(ball_world)[None])[0]
-            centre = np.array([*centre, radius_m], np.float32)
+            centre = np.append(cam_from_world[:3, :3] @ ball_world + cam_from_world[:3, 3],
+                               radius_m).astype(np.float32)
             _ball_pass(*self._rays, ball_box, centre, b_signed)
             _ball_composite(*self._rays, floor, noise, dy, dx, ball_box, p_signed, p_colour,
                             p_depth, b_signed, centre, self._ball_k, out)
