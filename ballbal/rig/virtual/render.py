@@ -39,10 +39,10 @@ _NO_ROI = np.zeros(4, np.int64)
 
 
 @_jit
-def _plate_pass(rx, ry, rz, box, k, signed, colour, depth):
+def _plate_pass(rx, ry, rz, box, k, signed, colour):
     """Into the padded (h + 2, w + 2) buffers, for the image pixels of ``box`` (r0, r1, c0, c1)
     grown by one: the plate's signed rectangle function max(|x| - hx, |y| - hy) (m; 1e3 where
-    the plate's plane is behind the camera), its shaded checker value and the hit's depth (m).
+    the plate's plane is behind the camera) and its shaded checker value.
 
     ``k`` (17,) float32: cam_from_plate rotation (column-major), the camera centre's plate
     coordinates negated (3), half sizes (2), 1 / checker size, the two checker values.
@@ -62,7 +62,6 @@ def _plate_pass(rx, ry, rz, box, k, signed, colour, depth):
             # floor(y / t) have the same parity
             n = np.floor(tk * x) + np.floor(tk * y)
             colour[i, j] = odd if n - _F(2.0) * np.floor(_F(0.5) * n) > _F(0.5) else even
-            depth[i, j] = d if d > _F(0.0) else _F(np.inf)
 
 
 @_jit
@@ -100,21 +99,26 @@ def _expose(value, noise):
 
 @_jit
 def _plate_composite(floor, noise, dy, dx, box, signed, colour, out):
-    """The plate over the floor (``floor`` (h, w) float32 in [0, 1]) in ``box`` of ``out``."""
+    """The plate over the floor (``floor`` (h, w) float32 in [0, 1]) in ``box`` of ``out``,
+    which holds the floor frame: the pixels the plate does not touch keep their value."""
     for i in range(box[0], box[1]):
         for j in range(box[2], box[3]):
+            if signed[i + 1, j + 1] > _EDGE_BAND:
+                continue
             base = floor[i, j]
             value = base + _coverage(signed, i, j) * (colour[i + 1, j + 1] - base)
             out[i, j] = _expose(value, noise[dy + i, dx + j])
 
 
 @_jit
-def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p_depth,
+def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, plate_k,
                     b_signed, centre, k, out):
     """The ball over or under the plate in ``box`` of ``out`` (pixels it does not cover keep
     their value). ``k`` (8,) float32: ambient, diffuse, the light direction in the camera
-    frame (3), the ball's albedo in R, G, B. ``centre`` as in :func:`_ball_pass`."""
+    frame (3), the ball's albedo in R, G, B. ``centre`` as in :func:`_ball_pass`, ``plate_k``
+    as in :func:`_plate_pass` (the plate's depth is computed here, where the ball is)."""
     cx, cy, cz, radius = centre
+    r02, r12, r22, o2 = plate_k[6], plate_k[7], plate_k[8], plate_k[11]
     ambient, diffuse, lx, ly, lz = k[0], k[1], k[2], k[3], k[4]
     c2 = cx * cx + cy * cy + cz * cz
     for i in range(box[0], box[1]):
@@ -124,7 +128,6 @@ def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p
             b_cov = _coverage(b_signed, i, j)
             if b_cov == _F(0.0):  # not the ball's: the pixel keeps its value
                 continue
-            p_cov = _coverage(p_signed, i, j)
             x_, y_, z_ = rx[i + 1, j + 1], ry[i + 1, j + 1], rz[i + 1, j + 1]
             proj = x_ * cx + y_ * cy + z_ * cz
             perp2 = max(c2 - proj * proj, _F(0.0))
@@ -134,11 +137,18 @@ def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p
                                                       _F(1e-9))
             albedo = a_even if j % 2 == 0 else a_odd
             b_col = b_cov * (ambient + diffuse * max(lam, _F(0.0))) * albedo
-            base, p_col = floor[i, j], p_colour[i + 1, j + 1]
-            ball_first = b_col + (_F(1.0) - b_cov) * (base + p_cov * (p_col - base))
-            under_ball = b_col + (_F(1.0) - b_cov) * base
-            plate_first = under_ball + p_cov * (p_col - under_ball)
-            value = ball_first if b_depth < p_depth[i + 1, j + 1] else plate_first
+            p_depth = o2 / (x_ * r02 + y_ * r12 + z_ * r22)
+            in_front = b_depth < p_depth or p_depth <= _F(0.0)  # (or behind the camera)
+            if b_cov == _F(1.0) and in_front:  # the ball alone: no plate nor floor
+                value = b_col
+            else:
+                p_cov = _coverage(p_signed, i, j)
+                base, p_col = floor[i, j], p_colour[i + 1, j + 1]
+                if in_front:
+                    value = b_col + (_F(1.0) - b_cov) * (base + p_cov * (p_col - base))
+                else:
+                    under_ball = b_col + (_F(1.0) - b_cov) * base
+                    value = under_ball + p_cov * (p_col - under_ball)
             out[i, j] = _expose(value, noise[dy + i, dx + j])
 
 
@@ -218,7 +228,7 @@ class VirtualCamera:
         self._half = hx, hy = np.array(look.plate_size_m, float) / 2
         self._corners = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]])
         self._size = (width, height)
-        self._buffers = tuple(np.zeros((height + 2, width + 2), np.float32) for _ in range(4))
+        self._buffers = tuple(np.zeros((height + 2, width + 2), np.float32) for _ in range(3))
         b, g, r = look.ball_bgr
         self._ball_k = np.array([look.ambient, look.diffuse, *self._light, r, g, b], np.float32)
 
@@ -255,9 +265,9 @@ class VirtualCamera:
         shade = look.plate_gray * (look.ambient + look.diffuse * abs(float(rot[:, 2] @ self._light)))
         plate_k = np.array([*rot.ravel(order="F"), *o, hx, hy, 1.0 / look.plate_texture_m,
                             1.06 * shade, 0.94 * shade], np.float32)
-        p_signed, p_colour, p_depth, b_signed = self._buffers
+        p_signed, p_colour, b_signed = self._buffers
         floor, noise = self._floor, self._noise
-        _plate_pass(*self._rays, box, plate_k, p_signed, p_colour, p_depth)
+        _plate_pass(*self._rays, box, plate_k, p_signed, p_colour)
         if plate_box[1] > plate_box[0]:
             _plate_composite(floor, noise, dy, dx, plate_box, p_signed, p_colour, out)
         if ball_box[1] > ball_box[0]:
@@ -265,5 +275,5 @@ class VirtualCamera:
                                radius_m).astype(np.float32)
             _ball_pass(*self._rays, ball_box, centre, b_signed)
             _ball_composite(*self._rays, floor, noise, dy, dx, ball_box, p_signed, p_colour,
-                            p_depth, b_signed, centre, self._ball_k, out)
+                            plate_k, b_signed, centre, self._ball_k, out)
         return out
