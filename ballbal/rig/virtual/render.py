@@ -36,6 +36,9 @@ _EDGE_BAND = _F(0.01)
 #: Placements (row, col offsets) of the sensor noise field, one cached floor frame each.
 NOISE_SHIFTS = tuple((5 * (k // 4), 5 * (k % 4)) for k in range(16))
 _NO_ROI = np.zeros(4, np.int64)
+# unsigned column offsets: with signed ones numba wraps negative indices around, and the
+# branches that takes keep LLVM from vectorising the loops over a row (3x slower)
+_U1, _U2 = np.uint64(1), np.uint64(2)
 
 
 @_jit
@@ -49,19 +52,20 @@ def _plate_pass(rx, ry, rz, box, k, signed, colour):
     """
     r00, r10, r20, r01, r11, r21, r02, r12, r22, o0, o1, o2, hx, hy, tk, even, odd = k
     for i in range(box[0], box[1] + 2):
-        for j in range(box[2], box[3] + 2):
-            x_, y_, z_ = rx[i, j], ry[i, j], rz[i, j]
+        x_row, y_row, z_row, s_row, c_row = rx[i], ry[i], rz[i], signed[i], colour[i]
+        for j in range(np.uint64(box[2]), np.uint64(box[3]) + _U2):
+            x_, y_, z_ = x_row[j], y_row[j], z_row[j]
             ax = x_ * r00 + y_ * r10 + z_ * r20
             ay = x_ * r01 + y_ * r11 + z_ * r21
             az = x_ * r02 + y_ * r12 + z_ * r22
             d = o2 / az
             x, y = d * ax - o0, d * ay - o1
             s = max(abs(x) - hx, abs(y) - hy)
-            signed[i, j] = s if d > _F(0.0) else _F(1e3)
+            s_row[j] = s if d > _F(0.0) else _F(1e3)
             # the reference's sign(sin(pi x / t) sin(pi y / t)): + where floor(x / t) and
             # floor(y / t) have the same parity
             n = np.floor(tk * x) + np.floor(tk * y)
-            colour[i, j] = odd if n - _F(2.0) * np.floor(_F(0.5) * n) > _F(0.5) else even
+            c_row[j] = odd if n - _F(2.0) * np.floor(_F(0.5) * n) > _F(0.5) else even
 
 
 @_jit
@@ -72,23 +76,23 @@ def _ball_pass(rx, ry, rz, box, centre, signed):
     cx, cy, cz, radius = centre
     c2 = cx * cx + cy * cy + cz * cz
     for i in range(box[0], box[1] + 2):
-        for j in range(box[2], box[3] + 2):
-            proj = rx[i, j] * cx + ry[i, j] * cy + rz[i, j] * cz
-            signed[i, j] = np.sqrt(max(c2 - proj * proj, _F(0.0))) - radius
+        x_row, y_row, z_row, s_row = rx[i], ry[i], rz[i], signed[i]
+        for j in range(np.uint64(box[2]), np.uint64(box[3]) + _U2):
+            proj = x_row[j] * cx + y_row[j] * cy + z_row[j] * cz
+            s_row[j] = np.sqrt(max(c2 - proj * proj, _F(0.0))) - radius
 
 
 @_jit
-def _coverage(s, i, j):
-    """Area fraction inside an edge at image pixel (i, j) of the padded signed buffer ``s``:
-    1 or 0 away from the edge, else 0.5 - s / |central gradient|, clipped."""
-    v = s[i + 1, j + 1]
-    if v < -_EDGE_BAND:
-        return _F(1.0)
-    if v > _EDGE_BAND:
-        return _F(0.0)
-    gx = _F(0.5) * (s[i + 1, j + 2] - s[i + 1, j])
-    gy = _F(0.5) * (s[i + 2, j + 1] - s[i, j + 1])
-    return min(max(_F(0.5) - v / max(np.sqrt(gx * gx + gy * gy), _F(1e-12)), _F(0.0)), _F(1.0))
+def _coverage(north, row, south, j):
+    """Area fraction inside an edge at image column ``j`` of a row of a padded signed buffer
+    (``row``, the rows above and below it ``north`` and ``south``): 1 or 0 beyond
+    ``_EDGE_BAND`` of the edge, else 0.5 - s / |central gradient|, clipped. Computed
+    everywhere and selected (no branch: the loops that call it are vectorised)."""
+    v = row[j + _U1]
+    gx = _F(0.5) * (row[j + _U2] - row[j])
+    gy = _F(0.5) * (south[j + _U1] - north[j + _U1])
+    edge = min(max(_F(0.5) - v / max(np.sqrt(gx * gx + gy * gy), _F(1e-12)), _F(0.0)), _F(1.0))
+    return _F(1.0) if v < -_EDGE_BAND else (_F(0.0) if v > _EDGE_BAND else edge)
 
 
 @_jit
@@ -99,15 +103,14 @@ def _expose(value, noise):
 
 @_jit
 def _plate_composite(floor, noise, dy, dx, box, signed, colour, out):
-    """The plate over the floor (``floor`` (h, w) float32 in [0, 1]) in ``box`` of ``out``,
-    which holds the floor frame: the pixels the plate does not touch keep their value."""
+    """The plate over the floor (``floor`` (h, w) float32 in [0, 1]) in ``box`` of ``out``."""
     for i in range(box[0], box[1]):
-        for j in range(box[2], box[3]):
-            if signed[i + 1, j + 1] > _EDGE_BAND:
-                continue
-            base = floor[i, j]
-            value = base + _coverage(signed, i, j) * (colour[i + 1, j + 1] - base)
-            out[i, j] = _expose(value, noise[dy + i, dx + j])
+        north, row, south, c_row = signed[i], signed[i + 1], signed[i + 2], colour[i + 1]
+        f_row, n_row, o_row = floor[i], noise[dy + i, dx:], out[i]
+        for j in range(np.uint64(box[2]), np.uint64(box[3])):
+            base = f_row[j]
+            value = base + _coverage(north, row, south, j) * (c_row[j + _U1] - base)
+            o_row[j] = _expose(value, n_row[j])
 
 
 @_jit
@@ -124,32 +127,30 @@ def _ball_composite(rx, ry, rz, floor, noise, dy, dx, box, p_signed, p_colour, p
     for i in range(box[0], box[1]):
         # RGGB: R at (even, even), B at (odd, odd), G elsewhere
         a_even, a_odd = (k[5], k[6]) if i % 2 == 0 else (k[6], k[7])
-        for j in range(box[2], box[3]):
-            b_cov = _coverage(b_signed, i, j)
-            if b_cov == _F(0.0):  # not the ball's: the pixel keeps its value
-                continue
-            x_, y_, z_ = rx[i + 1, j + 1], ry[i + 1, j + 1], rz[i + 1, j + 1]
+        x_row, y_row, z_row = rx[i + 1], ry[i + 1], rz[i + 1]
+        b_north, b_row, b_south = b_signed[i], b_signed[i + 1], b_signed[i + 2]
+        p_north, p_row, p_south = p_signed[i], p_signed[i + 1], p_signed[i + 2]
+        c_row, f_row, n_row, o_row = p_colour[i + 1], floor[i], noise[dy + i, dx:], out[i]
+        for j in range(np.uint64(box[2]), np.uint64(box[3])):  # branch-free: vectorised
+            b_cov = _coverage(b_north, b_row, b_south, j)
+            p_cov = _coverage(p_north, p_row, p_south, j)
+            x_, y_, z_ = x_row[j + _U1], y_row[j + _U1], z_row[j + _U1]
             proj = x_ * cx + y_ * cy + z_ * cz
             perp2 = max(c2 - proj * proj, _F(0.0))
             b_depth = proj - np.sqrt(max(radius * radius - perp2, _F(0.0)))
             nx, ny, nz = b_depth * x_ - cx, b_depth * y_ - cy, b_depth * z_ - cz
             lam = (nx * lx + ny * ly + nz * lz) / max(np.sqrt(nx * nx + ny * ny + nz * nz),
                                                       _F(1e-9))
-            albedo = a_even if j % 2 == 0 else a_odd
+            albedo = a_even if j % _U2 == 0 else a_odd
             b_col = b_cov * (ambient + diffuse * max(lam, _F(0.0))) * albedo
-            p_depth = o2 / (x_ * r02 + y_ * r12 + z_ * r22)
-            in_front = b_depth < p_depth or p_depth <= _F(0.0)  # (or behind the camera)
-            if b_cov == _F(1.0) and in_front:  # the ball alone: no plate nor floor
-                value = b_col
-            else:
-                p_cov = _coverage(p_signed, i, j)
-                base, p_col = floor[i, j], p_colour[i + 1, j + 1]
-                if in_front:
-                    value = b_col + (_F(1.0) - b_cov) * (base + p_cov * (p_col - base))
-                else:
-                    under_ball = b_col + (_F(1.0) - b_cov) * base
-                    value = under_ball + p_cov * (p_col - under_ball)
-            out[i, j] = _expose(value, noise[dy + i, dx + j])
+            base, p_col = f_row[j], c_row[j + _U1]
+            ball_first = b_col + (_F(1.0) - b_cov) * (base + p_cov * (p_col - base))
+            under_ball = b_col + (_F(1.0) - b_cov) * base
+            plate_first = under_ball + p_cov * (p_col - under_ball)
+            p_depth = o2 / (x_ * r02 + y_ * r12 + z_ * r22)  # (<= 0: behind the camera)
+            value = ball_first if b_depth < p_depth or p_depth <= _F(0.0) else plate_first
+            exposed = _expose(value, n_row[j])
+            o_row[j] = o_row[j] if b_cov == _F(0.0) else exposed  # not the ball's: kept
 
 
 @_jit
