@@ -126,7 +126,9 @@ def main() -> None:
             p, dt = _timed(fn, *args)
             rows[name].append((dt, None if p is None else np.linalg.norm(p - ball)))
 
-    print(f"{n_pairs} rendered 659x493 Bayer stereo pairs, ball at ~1.5 m, one core (CPU {cpu})")
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"{n_pairs} rendered 659x493 Bayer stereo pairs, ball at ~1.5 m, one core (CPU {cpu}), "
+          f"load average {load}")
     print(f"render, per camera frame: the reference (numpy) median {1e3 * np.median(render_s):.2f}"
           f" ms; the virtual rig's cameras median {1e3 * np.median(virtual_s):.2f} ms, p99 "
           f"{1e3 * np.percentile(virtual_s, 99):.2f} ms (target 2 ms)")

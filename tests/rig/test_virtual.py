@@ -33,6 +33,7 @@ from ballbal.vision.ball_model import load_colour_model
 from ballbal.vision.calib_file import load_stereo_rig
 from ballbal.vision.detect import find_ball
 from ballbal.vision.render import BallScene, SceneLook, clutter_texture, world_from_plate_home
+from ballbal.vision.scene_samples import random_placement
 from ballbal.vision.triangulate import Quality, triangulate
 
 from host_timing import krc_held_up
@@ -56,8 +57,10 @@ def test_fast_camera_matches_the_reference_renderer():
     plate[:3, :3] = np.array([[c[1], 0, s[1]], [0, 1, 0], [-s[1], 0, c[1]]]) @ np.array(
         [[1, 0, 0], [0, c[0], -s[0]], [0, s[0], c[0]]])
     ball = plate[:3, :3] @ np.array([0.1, -0.05, RADIUS]) + plate[:3, 3]
+    # and a ball falling past the plate's far edge, partly behind it
+    falling, falling_plate = random_placement(np.random.default_rng(3), RADIUS, occluded=True)
     model = load_colour_model(COLOUR_MODEL)
-    for shown in (ball, None):
+    for shown, plate in ((ball, plate), (None, plate), (falling, falling_plate)):
         ours = fast.render(shown, plate, RADIUS)
         theirs = reference.render(shown, plate, RADIUS).image
         diff = np.abs(ours.astype(int) - theirs)
@@ -71,6 +74,24 @@ def test_fast_camera_matches_the_reference_renderer():
             assert views == [None, None]
         else:
             assert np.linalg.norm(views[0].centre_px - views[1].centre_px) < 0.02
+
+
+def test_fast_camera_regions_of_interest_are_the_references():
+    left, _ = load_stereo_rig(VIRTUAL_RIG_CALIBRATION)
+    look = SceneLook()
+    fast = VirtualCamera(left, look, clutter_texture(look, np.random.default_rng(1)),
+                         np.random.default_rng(2))
+    rng = np.random.default_rng(3)
+    empty = 0
+    for _ in range(300):  # points near the plate, off the image, behind the camera
+        points = rng.normal([0.6, 0.0, 0.5], 0.8, (int(rng.integers(1, 5)), 3))
+        reach = float(rng.choice([0.0, RADIUS]))
+        roi = fast.scene._roi(points, reach)
+        expected = [0] * 4 if roi is None else [roi[0].start, roi[0].stop, roi[1].start,
+                                                 roi[1].stop]
+        empty += roi is None
+        assert list(fast._roi(left.cam_from_world, points, reach)) == expected
+    assert 0 < empty < 300
 
 
 def test_ball_on_a_tilted_plate_rolls_with_zeta_g_sin_alpha():

@@ -13,12 +13,14 @@ only where something moves:
   the ball (Lambert-shaded sphere, in depth order with the plate) in its own; both get their
   edge coverage from the signed distance divided by its central-difference gradient, as
   ``BallScene.render`` does without motion blur;
-* the passes are float32 loops over planar (structure-of-arrays) rays padded by one pixel; the
-  edge coverage (a square root and a division) is computed only within ``_EDGE_BAND`` of an
-  edge, and the ball's pass skips the pixels of its box the ball does not cover: 2.5-3.6 ms
-  per camera frame here, measured on a loaded machine (``benchmarks/bench_vision.py`` prints
-  it), against 4.5 ms with the coverage computed everywhere and ~10 ms for the reference.
-  ``tests/rig/test_virtual.py`` checks that the two renderers agree to a digital number or two.
+* the passes are float32 loops over planar (structure-of-arrays) rays padded by one pixel, one
+  row at a time with unsigned column offsets and without branches, so that LLVM vectorises
+  them (numba's wrap-around of negative indices, and ``if``s on the pixel, left the loops
+  scalar and 3x slower): the edge coverage is computed everywhere and selected; the plate's
+  depth is computed only where the ball is. 0.6 ms per camera frame here (a ball on the
+  plate; ``benchmarks/bench_vision.py`` prints it), against 1.7 ms for the scalar passes and
+  ~10 ms for the reference. ``tests/rig/test_virtual.py`` checks that the two renderers agree
+  to a digital number or two.
 """
 
 from __future__ import annotations
@@ -263,7 +265,8 @@ class VirtualCamera:
         look = self.look
         rot = cam_from_plate[:3, :3]
         o = cam_from_plate[:3, 3] @ rot  # the camera centre's plate coordinates, negated
-        shade = look.plate_gray * (look.ambient + look.diffuse * abs(float(rot[:, 2] @ self._light)))
+        shade = look.plate_gray * (look.ambient
+                                   + look.diffuse * abs(float(rot[:, 2] @ self._light)))
         plate_k = np.array([*rot.ravel(order="F"), *o, hx, hy, 1.0 / look.plate_texture_m,
                             1.06 * shade, 0.94 * shade], np.float32)
         p_signed, p_colour, b_signed = self._buffers
