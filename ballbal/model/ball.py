@@ -28,19 +28,29 @@ from ballbal._numba import numba
 import numpy as np
 
 from ballbal.model import _generated as gen
-from ballbal.model.native import shared
+from ballbal.model.native import SharedTable
 from ballbal.model.params import ModelParams
 from ballbal.model.stack import stack_buffer
 
 _jit = numba.njit(cache=True, error_model="numpy")
 
-# compiled once and called by name (``native``): the kernels below link no copy of them
-_SYSTEMS = tuple(shared(getattr(gen, f"{v}_{s}_system"))
-                 for v in ("physical", "thesis") for s in ("flat", "rounded"))
-_JACOBIANS = tuple(shared(getattr(gen, f"{v}_{s}_jac"))
-                   for v in ("physical", "thesis") for s in ("flat", "rounded"))
-_system0, _system1, _system2, _system3 = _SYSTEMS
-_jac0, _jac1, _jac2, _jac3 = _JACOBIANS
+#: The generated functions by ``ModelParams.model_code`` (physical, thesis x flat, rounded),
+#: compiled when a variant is first used (``ensure_variant``) and called through a table
+#: (``native``): the kernels below link no copy of them.
+_NAMES = tuple(f"{v}_{s}" for v in ("physical", "thesis") for s in ("flat", "rounded"))
+_SYSTEMS = SharedTable("ball_system", tuple(getattr(gen, f"{n}_system") for n in _NAMES))
+_JACOBIANS = SharedTable("ball_jac", tuple(getattr(gen, f"{n}_jac") for n in _NAMES))
+_system_at, _jacobian_at = _SYSTEMS.call, _JACOBIANS.call
+
+
+def ensure_variant(params: ModelParams) -> int:
+    """``params.model_code``, with the generated functions of that variant compiled (or loaded
+    from the cache): every code handed to the kernels comes from here."""
+    code = params.model_code
+    _SYSTEMS.ensure(code)
+    _JACOBIANS.ensure(code)
+    return code
+
 
 #: Arguments of the generated Jacobians, as indices into the combined state (spin: 19).
 JACOBIAN_STATE_INDEX = np.array([15, 16, 17, 18, 19, 3, 4, 8, 9, 13, 14, 5, 6, 7, 10, 11, 12])
@@ -54,26 +64,12 @@ ROLLING_SPEED_SCALE = 1e-3
 
 @_jit
 def _system(code, b, pl, prm, a, out):
-    if code == 0:
-        _system0(b, pl, prm, a, out)
-    elif code == 1:
-        _system1(b, pl, prm, a, out)
-    elif code == 2:
-        _system2(b, pl, prm, a, out)
-    else:
-        _system3(b, pl, prm, a, out)
+    _system_at(code, b, pl, prm, a, out)
 
 
 @_jit
 def _residual_jacobian(code, b, pl, prm, a, out):
-    if code == 0:
-        _jac0(b, pl, prm, a, out)
-    elif code == 1:
-        _jac1(b, pl, prm, a, out)
-    elif code == 2:
-        _jac2(b, pl, prm, a, out)
-    else:
-        _jac3(b, pl, prm, a, out)
+    _jacobian_at(code, b, pl, prm, a, out)
 
 
 @_jit
@@ -197,7 +193,7 @@ def ball_derivative(ball_state: np.ndarray, plate_state: np.ndarray, params: Mod
     """
     ball_state = np.asarray(ball_state, dtype=float)
     acc = np.empty(3)
-    accelerations(params.model_code, _ball5(ball_state), np.asarray(plate_state, dtype=float),
+    accelerations(ensure_variant(params), _ball5(ball_state), np.asarray(plate_state, dtype=float),
                   params.vector, acc)
     out = np.array([ball_state[2], ball_state[3], acc[0], acc[1], acc[2]])
     return out[: len(ball_state)]

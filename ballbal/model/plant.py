@@ -21,7 +21,8 @@ import numpy as np
 import scipy.linalg
 
 from ballbal.model import robot
-from ballbal.model.ball import JACOBIAN_STATE_INDEX, _accelerations, acceleration_jacobian
+from ballbal.model.ball import (JACOBIAN_STATE_INDEX, _accelerations, acceleration_jacobian,
+                                ensure_variant)
 from ballbal.model.params import ModelParams
 from ballbal.model.stack import stack_buffer
 from ballbal.model.state import ACCEL, BALL_POS, N_INPUTS, N_OUTPUTS, OUT_BALL, OUT_POSE, POSE
@@ -158,8 +159,8 @@ class CompiledModel:
 
     @property
     def code(self) -> int:
-        """Model variant and plate shape as an integer."""
-        return self.params.model_code
+        """Model variant and plate shape as an integer (its generated code compiled)."""
+        return ensure_variant(self.params)
 
     @property
     def n_states(self) -> int:

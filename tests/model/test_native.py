@@ -1,4 +1,6 @@
-"""The generated model compiled once and called by name: the numbers of the generated Python,\nstrided arrays too."""
+"""Code compiled once and called by name (``model.native``): the generated model through its
+tables (the numbers of the generated Python, strided arrays too, a variant compiled only when
+asked for) and a kernel called by name."""
 
 from __future__ import annotations
 
@@ -12,6 +14,12 @@ from ballbal.model import ball, native
 NAMES = [f"{v}_{s}" for v in ("physical", "thesis") for s in ("flat", "rounded")]
 
 
+def _ensure_all():
+    for code in range(4):
+        ball._SYSTEMS.ensure(code)
+        ball._JACOBIANS.ensure(code)
+
+
 @numba.njit
 def _call_shared(code, b, pl, prm, a, out):
     ball._system(code, b, pl, prm, a, out)
@@ -20,6 +28,7 @@ def _call_shared(code, b, pl, prm, a, out):
 
 @pytest.mark.parametrize("code", range(4), ids=NAMES)
 def test_the_shared_code_computes_what_the_generated_python_computes(code):
+    _ensure_all()
     rng = np.random.default_rng(code)
     b = rng.normal(0.0, 0.05, 5)
     pl = rng.normal(0.0, 0.05, 15)
@@ -36,6 +45,7 @@ def test_the_shared_code_computes_what_the_generated_python_computes(code):
 
 
 def test_strided_arrays_give_the_numbers_of_contiguous_ones():
+    _ensure_all()
     rng = np.random.default_rng(7)
     b, pl, a = rng.normal(0.0, 0.05, (5, 2)), rng.normal(0.0, 0.05, (15, 2)), rng.normal(size=3)
     prm = np.array([0.122, 0.94, 0.0093, 9.81, 0.02, 0.4])
@@ -45,6 +55,41 @@ def test_strided_arrays_give_the_numbers_of_contiguous_ones():
     _call_shared(1, b[:, 1].copy(), pl[:, 0].copy(), prm, a, contiguous)
     np.testing.assert_array_equal(strided_out[:, 0], contiguous)
     assert np.all(np.isnan(strided_out[:, 1]))  # nothing written beside the view
+
+
+_TABLE = native.SharedTable("test_native", (gen.physical_flat_system, gen.thesis_flat_system))
+_table_call = _TABLE.call
+
+
+@numba.njit
+def _through_the_table(code, b, pl, prm, a, out):
+    _table_call(code, b, pl, prm, a, out)
+
+
+def test_a_table_compiles_only_the_functions_asked_for_and_refuses_the_others():
+    rng = np.random.default_rng(3)
+    b, pl, a = rng.normal(0.0, 0.05, 5), rng.normal(0.0, 0.05, 15), rng.normal(size=3)
+    prm = np.array([0.122, 0.94, 0.0093, 9.81, 0.02, 0.4])
+    out = np.full(12, np.nan)
+    with pytest.raises(RuntimeError, match="not compiled"):
+        _through_the_table(1, b, pl, prm, a, out)
+    _TABLE.ensure(1)
+    _through_the_table(1, b, pl, prm, a, out)
+    python = np.full(12, np.nan)
+    gen.thesis_flat_system(b, pl, prm, a, python)
+    np.testing.assert_allclose(out, python, rtol=1e-13, atol=1e-15)
+    assert _TABLE._compiled[0] is None  # the other function was never compiled
+
+
+def test_a_simulated_variant_compiles_its_own_functions_only():
+    """``plant.compiled`` (what every run hands the kernels) ensures the variant it uses."""
+    from ballbal.model import plant
+    from ballbal.model.params import BallParams, ModelParams
+
+    params = ModelParams(ball=BallParams(name="b", radius=0.1, mass=1.0, inertia=0.004))
+    code = plant.compiled(params).code
+    assert ball._SYSTEMS._compiled[code] is not None
+    assert ball._JACOBIANS._compiled[code] is not None
 
 
 # --- kernels called by name (native.by_name) ---------------------------------------------

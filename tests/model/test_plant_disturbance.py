@@ -107,7 +107,7 @@ def test_the_force_response_is_newton_euler_and_lagrange_on_the_flat_plate(varia
         b = np.zeros(5)
         b[: params.n_states - 15] = x[15:]
         system = np.zeros(12)
-        ball._system(params.model_code, b, x[:15], params.vector, system, system)
+        ball._system(ball.ensure_variant(params), b, x[:15], params.vector, system, system)
         v = x[BALL_VEL]
         k = ALL_TERMS.rolling_resistance * BASKETBALL.mass * G
         force = (np.array(ALL_TERMS.force) - ALL_TERMS.viscous_damping * v
@@ -262,7 +262,7 @@ def test_no_disturbance_is_bit_for_bit_the_generated_model(variant, shape):
         b = np.zeros(5)
         b[: plain.n_states - 15] = x[15:]
         system = np.empty(12)
-        ball._system(plain.model_code, b, x[:15], plain.vector, system, system)
+        ball._system(ball.ensure_variant(plain), b, x[:15], plain.vector, system, system)
         reference = ball._solve3(system, -system[9], -system[10], -system[11])
         assert np.array_equal(dx[17:], np.array(reference)[: plain.n_states - 17])
         for mine, theirs in zip(plant.jacobians(x, u, explicit), plant.jacobians(x, u, plain)):

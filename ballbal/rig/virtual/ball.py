@@ -53,7 +53,7 @@ class VirtualBall:
         self.params = ModelParams(ball=params.ball, plate=params.plate, variant="physical",
                                   robot_poles=params.robot_poles, gravity=params.gravity,
                                   disturbance=params.disturbance)
-        self._code, self._prm = self.params.model_code, self.params.vector
+        self._code, self._prm = ball_model.ensure_variant(self.params), self.params.vector
         self.substeps = substeps
         self.state: np.ndarray | None = None  # (5,) [x_B, y_B, dx_B, dy_B, sigma]
         self.gone_reason = "not placed"
