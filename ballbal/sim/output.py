@@ -25,6 +25,10 @@ Files:
   ``disturbance_events`` each push or placement's response (``sim.event_metrics``: peak
   excursion, recovery into ``metrics.event_band_m``, ball lost) and under
   ``disturbance_summary`` the worst of them.
+
+The trajectory is written by :func:`write_csv`, not pandas: the bytes are those of
+``pandas.DataFrame.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)`` (a test compares them),
+in a hundredth of the time and without pandas' import (a third of a second of ``simulate``).
 """
 
 from __future__ import annotations
@@ -34,7 +38,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from ballbal.config import dump_experiment
 from ballbal.designs import save_design
@@ -47,8 +50,8 @@ from ballbal.estimation.replay_kernel import STATUS_NAMES
 CSV_FLOAT_FORMAT = "%.9g"
 
 
-def trajectory_frame(result: SimulationResult) -> pd.DataFrame:
-    """The trajectory table (S rows), columns as in the module docstring."""
+def trajectory_columns(result: SimulationResult) -> dict[str, np.ndarray]:
+    """The trajectory table by column (S rows each), columns as in the module docstring."""
     names = result.names
     columns: dict[str, np.ndarray] = {"t": result.t}
     columns.update({name: result.states[:, i] for i, name in enumerate(names)})
@@ -68,7 +71,48 @@ def trajectory_frame(result: SimulationResult) -> pd.DataFrame:
     frame = result.held(np.arange(len(result.frame_t)))
     columns["frame"] = frame
     columns["ball_status"] = np.asarray(STATUS_NAMES, dtype=object)[result.status[frame]]
-    return pd.DataFrame(columns)
+    return columns
+
+
+def write_csv(columns: dict[str, np.ndarray], path: Path,
+              float_format: str = CSV_FLOAT_FORMAT) -> None:
+    """Write equally long columns as CSV: a header of the names, then one line per row; floats
+    as ``float_format``, NaN as an empty field, integers and strings as they are.
+
+    Names and strings are written unquoted: they must hold no comma, quote or line break."""
+    names = list(columns)
+    if any(set(str(name)) & set(',"\r\n') for name in names):
+        raise ValueError(f"a CSV column name needs quoting: {names}")
+    cells, formats = [], []
+    missing = np.zeros(len(columns[names[0]]) if names else 0, dtype=bool)  # rows with a NaN
+    for name in names:
+        column = np.asarray(columns[name])
+        kind = column.dtype.kind
+        if kind == "f":
+            cells.append(column.astype(float))
+            formats.append(float_format)
+            missing |= np.isnan(cells[-1])
+        elif kind in "iu":
+            cells.append(column.astype(np.int64))
+            formats.append("%d")
+        else:
+            cells.append(column.astype(str))
+            if any(set(value) & set(',"\r\n') for value in set(cells[-1].tolist())):
+                raise ValueError(f"{name}: a CSV field needs quoting")
+            formats.append("%s")
+    row_format = ",".join(formats)
+    floats = [i for i, f in enumerate(formats) if f == float_format]
+    lines = [",".join(names)]
+    for row, gap in zip(zip(*(c.tolist() for c in cells)), missing.tolist()):
+        line = row_format % row
+        if gap:  # NaN: an empty field, as pandas writes it
+            fields = line.split(",")
+            for i in floats:
+                if row[i] != row[i]:
+                    fields[i] = ""
+            line = ",".join(fields)
+        lines.append(line)
+    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def ball_estimation_rms(result: SimulationResult) -> float:
@@ -129,8 +173,7 @@ def write_run(result: SimulationResult, out: Path, figures: bool = True) -> Path
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "experiment.yaml").write_text(dump_experiment(result.experiment))
     save_design(result.design, directory / "design.json")
-    trajectory_frame(result).to_csv(directory / "trajectory.csv", index=False,
-                                    float_format=CSV_FLOAT_FORMAT)
+    write_csv(trajectory_columns(result), directory / "trajectory.csv")
     (directory / "metrics.json").write_text(json.dumps(metrics_document(result), indent=2) + "\n")
     if figures:
         from ballbal.report.sim_plots import plot_run

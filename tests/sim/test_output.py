@@ -14,7 +14,7 @@ from ballbal.config import default_experiment
 from ballbal.model.ball import ball_derivative
 from ballbal.model.state import INPUT_NAMES, OUTPUT_NAMES, state_names
 from ballbal.sim.closed_loop import simulate
-from ballbal.sim.output import write_run
+from ballbal.sim.output import CSV_FLOAT_FORMAT, trajectory_columns, write_csv, write_run
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +61,28 @@ def test_csv_columns_follow_the_state_names(run_dir):
         result.errors.dropout[-1])
     assert set(table["ball_status"]) <= {"absent", "fused", "too_old", "jump", "innovation"}
 
+
+def _pandas_csv(columns, path):
+    pd.DataFrame(columns).to_csv(path, index=False, float_format=CSV_FLOAT_FORMAT)
+    return path.read_bytes()
+
+
+def test_the_trajectory_is_written_byte_for_byte_as_pandas_writes_it(run_dir, tmp_path):
+    _, result = run_dir
+    columns = trajectory_columns(result)
+    assert np.isnan(columns["meas_x_B"]).any()  # dropped frames: empty fields
+    write_csv(columns, tmp_path / "ours.csv")
+    assert (tmp_path / "ours.csv").read_bytes() == _pandas_csv(columns, tmp_path / "pandas.csv")
+
+
+def test_the_csv_writer_matches_pandas_on_awkward_values(tmp_path):
+    columns = {"x": np.array([-0.0, np.inf, -np.inf, np.nan, 1e-300, 123456789.123, 0.1, 1e22]),
+               "y": np.arange(8, dtype=np.int64) - 3, "f32": np.linspace(0, 1, 8, dtype=np.float32),
+               "s": np.array(["fused", "absent", "", "jump", "a b", "x", "y", "z"], dtype=object)}
+    write_csv(columns, tmp_path / "ours.csv")
+    assert (tmp_path / "ours.csv").read_bytes() == _pandas_csv(columns, tmp_path / "pandas.csv")
+    with pytest.raises(ValueError, match="quoting"):
+        write_csv({"s": np.array(["a,b"], dtype=object)}, tmp_path / "bad.csv")
 
 def _hermite5(t0, t1, y0, y1, t):
     """Quintic Hermite through (q, dq, ddq) at t0 and t1, evaluated with its two derivatives."""
