@@ -91,21 +91,27 @@ def summary(result: Any, directory: Path) -> str:
 
 def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
                  design_path: Path | None, progress: bool = True) -> Path:
-    """Simulate an experiment, write its run directory and print the summary."""
-    check_out_directory(out)
-    experiment = load_experiment_or_default(experiment_path, ball, demo=True)
-    check_out_directory(out / experiment.name)
-    design = _design(experiment, design_path)
-    from ballbal.sim.closed_loop import simulate
-    from ballbal.sim.output import write_run
+    """Simulate an experiment, write its run directory and print the summary.
 
-    if progress:
-        bar, callback = progress_bar(f"simulating {experiment.name}")
-        with bar:
-            result = simulate(experiment, design, progress=callback)
-    else:
-        result = simulate(experiment, design)
-    directory = write_run(result, out)
+    The figures are drawn by a worker forked first (``report.figure_worker``): it imports
+    matplotlib while this process loads the experiment, designs and simulates."""
+    check_out_directory(out)
+    from ballbal.report.figure_worker import start_worker
+
+    with start_worker("ballbal.report.sim_plots") as figures:
+        experiment = load_experiment_or_default(experiment_path, ball, demo=True)
+        check_out_directory(out / experiment.name)
+        design = _design(experiment, design_path)
+        from ballbal.sim.closed_loop import simulate
+        from ballbal.sim.output import write_run
+
+        if progress:
+            bar, callback = progress_bar(f"simulating {experiment.name}")
+            with bar:
+                result = simulate(experiment, design, progress=callback)
+        else:
+            result = simulate(experiment, design)
+        directory = write_run(result, out, worker=figures)
     print(summary(result, directory))
     return directory
 

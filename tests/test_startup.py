@@ -35,3 +35,17 @@ def test_reading_an_experiment_loads_no_kernel_and_designing_no_python_control()
         "from ballbal.config import default_experiment\n"
         "from ballbal.control.design import design_experiment\n"
         "design_experiment(default_experiment())")
+
+
+def test_simulate_draws_its_figures_in_a_worker_and_imports_neither_matplotlib_nor_pandas(
+        tmp_path):
+    experiment = tmp_path / "short.yaml"
+    experiment.write_text("name: short\nsimulation: {duration: 1.0}\ninitial: {x_B: 0.05}\n")
+    loaded = _modules_loaded_by(
+        "from pathlib import Path\nfrom ballbal.cli_sim import run_simulate\n"
+        f"run_simulate(Path({str(experiment)!r}), None, Path({str(tmp_path)!r}), None, "
+        "progress=False)")
+    assert "numba" in loaded  # the check sees the simulation's imports
+    assert not {"matplotlib", "pandas", "control", "cv2", "sympy", "dask"} & loaded
+    for name in ("ball.png", "plate.png", "estimate.png", "path.png", "trajectory.csv"):
+        assert (tmp_path / "short" / name).stat().st_size > 0, name

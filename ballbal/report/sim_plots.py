@@ -1,18 +1,21 @@
 """Figures of a simulated run, in the thesis' style: blue = linearised model, red dashed = nonlinear.
 
-``plot_run(result, directory)`` writes
+``plot_run(result, directory)`` writes (``draw_figures(data, directory, names)`` any of them,
+from the run's :class:`~ballbal.report.figure_data.RunFigures`)
 
 - ``ball.png``: ball position and velocity in P over time, with the reference;
 - ``plate.png``: plate pose over time with the commands r (thin) and the reference (dotted);
 - ``estimate.png``: camera measurements (accepted dots, rejected crosses) vs the EKF estimate and
   the truth;
 - ``path.png``: the ball's path in the plate's x-y plane vs its reference, with the plate edge.
+
+``ballbal simulate`` has them drawn by ``report.figure_worker`` while it writes its other files.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import matplotlib
 
@@ -21,27 +24,27 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ballbal.model.state import INPUT_NAMES, POSE_NAMES, unit  # noqa: E402
-from ballbal.estimation.replay_kernel import FUSED, JUMP, INNOVATION  # noqa: E402
+from ballbal.report.figure_data import FIGURE_NAMES, RunFigures, run_figures  # noqa: E402
 
 LINEAR = dict(color="tab:blue", lw=1.2, label="linearised")
 NONLINEAR = dict(color="tab:red", lw=1.2, ls="--", label="nonlinear")
 REFERENCE = dict(color="k", lw=0.8, ls=":", label="reference")
 
 
-def _time_plot(result: Any, names: tuple[str, ...], path: Path, title: str,
+def _time_plot(data: RunFigures, names: tuple[str, ...], path: Path, title: str,
                commands: bool = False) -> Path:
-    index = {name: i for i, name in enumerate(result.names)}
+    index = {name: i for i, name in enumerate(data.names)}
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.9 * len(names) + 0.6), sharex=True)
     axes = np.atleast_1d(axes)
-    held_u = result.held(result.commands) if commands else None
+    held_u = data.commands if commands else None
     for ax, name in zip(axes, names):
         i = index[name]
-        if result.linear_states is not None:
-            ax.plot(result.t, result.linear_states[:, i], **LINEAR)
-        ax.plot(result.t, result.states[:, i], **NONLINEAR)
-        ax.plot(result.t, result.reference[:, i], **REFERENCE)
+        if data.linear_states is not None:
+            ax.plot(data.t, data.linear_states[:, i], **LINEAR)
+        ax.plot(data.t, data.states[:, i], **NONLINEAR)
+        ax.plot(data.t, data.reference[:, i], **REFERENCE)
         if held_u is not None and name in POSE_NAMES:
-            ax.plot(result.t, held_u[:, POSE_NAMES.index(name)], color="0.45", lw=0.6,
+            ax.plot(data.t, held_u[:, POSE_NAMES.index(name)], color="0.45", lw=0.6,
                     label=f"command {INPUT_NAMES[POSE_NAMES.index(name)]}")
         ax.set_ylabel(f"{name} [{unit(name)}]")
         ax.grid(True, lw=0.3)
@@ -58,32 +61,25 @@ def _time_plot(result: Any, names: tuple[str, ...], path: Path, title: str,
     return path
 
 
-def _estimate_plot(result: Any, path: Path, title: str) -> Path:
+def _estimate_plot(data: RunFigures, path: Path, title: str) -> Path:
     fig, axes = plt.subplots(2, 1, figsize=(8, 4.8), sharex=True)
-    status = result.status
-    arrival = {int(k) for k in np.flatnonzero(np.isin(status, (JUMP, INNOVATION)))}
-    delay = result.experiment.delay.ball_frames
-    rejected = np.zeros(len(result.frame_t), dtype=bool)
-    for k in arrival:
-        if k - delay >= 0:
-            rejected[k - delay] = True
-    for ax, j, name in zip(axes, (5, 6), ("x_B", "y_B")):
-        column = result.names.index(name)
-        meas = result.measurements[:, j]
-        ax.plot(result.frame_t[~rejected], meas[~rejected], ".", color="tab:green", ms=2.5,
+    rejected = data.rejected
+    for ax, j, name in zip(axes, (0, 1), ("x_B", "y_B")):
+        column = data.names.index(name)
+        meas = data.ball_measurements[:, j]
+        ax.plot(data.frame_t[~rejected], meas[~rejected], ".", color="tab:green", ms=2.5,
                 label="camera (accepted)")
         if rejected.any():
-            ax.plot(result.frame_t[rejected], meas[rejected], "x", color="tab:orange", ms=4,
+            ax.plot(data.frame_t[rejected], meas[rejected], "x", color="tab:orange", ms=4,
                     label="camera (rejected)")
-        ax.plot(result.t, result.states[:, column], **NONLINEAR | {"label": "true (nonlinear)"})
-        ax.step(result.frame_t, result.estimates[:, column], where="post", color="k", lw=1.0,
+        ax.plot(data.t, data.states[:, column], **NONLINEAR | {"label": "true (nonlinear)"})
+        ax.step(data.frame_t, data.ball_estimates[:, j], where="post", color="k", lw=1.0,
                 label="EKF estimate")
         ax.set_ylabel(f"{name} [m]")
         ax.grid(True, lw=0.3)
     axes[0].legend(loc="upper right", fontsize=7, ncol=4)
     axes[-1].set_xlabel("t [s]")
-    fused = int(np.sum(status == FUSED))
-    fig.suptitle(f"{title}: measurement vs estimate ({fused} fused, "
+    fig.suptitle(f"{title}: measurement vs estimate ({data.fused} fused, "
                  f"{int(rejected.sum())} rejected)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -91,19 +87,19 @@ def _estimate_plot(result: Any, path: Path, title: str) -> Path:
     return path
 
 
-def _path_plot(result: Any, path: Path, title: str) -> Path:
+def _path_plot(data: RunFigures, path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(5.6, 5.6))
-    half = result.experiment.plate.half_size
+    half = data.plate_half_size
     ax.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], color="0.5",
             lw=0.8, label="plate edge")
-    if result.linear_states is not None:
-        ax.plot(result.linear_states[:, 15], result.linear_states[:, 16], **LINEAR)
-    ax.plot(result.states[:, 15], result.states[:, 16], **NONLINEAR)
-    ax.plot(result.reference[:, 15], result.reference[:, 16], **REFERENCE)
-    ax.plot(result.states[0, 15], result.states[0, 16], "o", color="tab:red", ms=4, label="start")
+    if data.linear_states is not None:
+        ax.plot(data.linear_states[:, 15], data.linear_states[:, 16], **LINEAR)
+    ax.plot(data.states[:, 15], data.states[:, 16], **NONLINEAR)
+    ax.plot(data.reference[:, 15], data.reference[:, 16], **REFERENCE)
+    ax.plot(data.states[0, 15], data.states[0, 16], "o", color="tab:red", ms=4, label="start")
     ax.set_aspect("equal")
     extent = max(0.05, 1.15 * float(np.nanmax(np.abs(np.concatenate(
-        [result.states[:, 15:17].ravel(), result.reference[:, 15:17].ravel()])))))
+        [data.states[:, 15:17].ravel(), data.reference[:, 15:17].ravel()])))))
     ax.set_xlim(-extent, extent)
     ax.set_ylim(-extent, extent)
     ax.set_xlabel("x_B [m]")
@@ -117,16 +113,26 @@ def _path_plot(result: Any, path: Path, title: str) -> Path:
     return path
 
 
-def plot_run(result: Any, directory: Path) -> list[Path]:
-    """Write the run's figures into ``directory``; returns their paths."""
+_FIGURES: dict[str, Callable[[RunFigures, Path], Path]] = {
+    "ball.png": lambda data, path: _time_plot(
+        data, ("x_B", "y_B", "dx_B", "dy_B"), path,
+        f"{data.title}: ball in P (blue linearised, red dashed nonlinear)"),
+    "plate.png": lambda data, path: _time_plot(
+        data, POSE_NAMES, path, f"{data.title}: plate pose, command and reference", commands=True),
+    "estimate.png": lambda data, path: _estimate_plot(data, path, data.title),
+    "path.png": lambda data, path: _path_plot(data, path, data.title),
+}
+
+
+def draw_figures(data: RunFigures, directory: Path,
+                 names: tuple[str, ...] = FIGURE_NAMES) -> list[Path]:
+    """Write the figures ``names`` (of :data:`~ballbal.report.figure_data.FIGURE_NAMES`) of a
+    run into ``directory``; returns their paths."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    title = result.experiment.name
-    return [
-        _time_plot(result, ("x_B", "y_B", "dx_B", "dy_B"), directory / "ball.png",
-                   f"{title}: ball in P (blue linearised, red dashed nonlinear)"),
-        _time_plot(result, POSE_NAMES, directory / "plate.png",
-                   f"{title}: plate pose, command and reference", commands=True),
-        _estimate_plot(result, directory / "estimate.png", title),
-        _path_plot(result, directory / "path.png", title),
-    ]
+    return [_FIGURES[name](data, directory / name) for name in names]
+
+
+def plot_run(result: Any, directory: Path) -> list[Path]:
+    """Write the run's figures into ``directory``; returns their paths."""
+    return draw_figures(run_figures(result), directory)

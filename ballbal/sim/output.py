@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -46,6 +46,9 @@ from ballbal.sim.closed_loop import SimulationResult
 from ballbal.sim.contact import FRICTION_COEFFICIENT
 from ballbal.sim.event_metrics import EventResponse, event_responses, summarise
 from ballbal.estimation.replay_kernel import STATUS_NAMES
+
+if TYPE_CHECKING:
+    from ballbal.report.figure_worker import FigureWorker
 
 CSV_FLOAT_FORMAT = "%.9g"
 
@@ -167,15 +170,27 @@ def event_responses_of(result: SimulationResult) -> tuple[EventResponse, ...]:
                            events, spec.event_band_m, spec.plate_half_size)
 
 
-def write_run(result: SimulationResult, out: Path, figures: bool = True) -> Path:
-    """Write the run's files into ``out/<experiment name>/``; returns that directory."""
+def write_run(result: SimulationResult, out: Path, figures: bool = True,
+              worker: FigureWorker | None = None) -> Path:
+    """Write the run's files into ``out/<experiment name>/``; returns that directory.
+
+    With a ``worker`` (``report.figure_worker``, started on ``report.sim_plots``) the figures
+    are drawn there, two processes side by side, while the other files are written; without
+    one, here, last."""
     directory = Path(out) / result.experiment.name
     directory.mkdir(parents=True, exist_ok=True)
+    if figures and worker is not None:
+        from ballbal.report.figure_data import FIGURE_GROUPS, run_figures
+
+        data = run_figures(result)
+        worker.submit("draw_figures", [(data, directory, group) for group in FIGURE_GROUPS])
     (directory / "experiment.yaml").write_text(dump_experiment(result.experiment))
     save_design(result.design, directory / "design.json")
     write_csv(trajectory_columns(result), directory / "trajectory.csv")
     (directory / "metrics.json").write_text(json.dumps(metrics_document(result), indent=2) + "\n")
-    if figures:
+    if figures and worker is not None:
+        worker.wait()
+    elif figures:
         from ballbal.report.sim_plots import plot_run
 
         plot_run(result, directory)
