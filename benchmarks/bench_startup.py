@@ -6,9 +6,11 @@ Targets: ``ballbal --help`` <= 0.3 s; ``ballbal design --ball basketball`` <= 1.
 ``python -c "import control"`` (the library the design needs); ``ballbal simulate`` of the
 embedded default (10 s simulated) <= 2 s with the compiled kernels cached. Peers, measured in the
 same run: ``python -c "import control"`` and ``python -c "import numpy"``; every command is
-printed as a ratio to both. One untimed run of each first (it fills the kernel cache and the
-file cache), then the commands in turn, ``--runs`` times, so a load on the host falls on all of
-them alike; min and median in seconds, and the load average.
+printed as a ratio to both. One untimed run of each first (it fills the kernel cache, Python's
+bytecode cache and the file cache), then the commands in turn, ``--runs`` times, so a load on the
+host falls on all of them alike; min and median in seconds, and the load average before and after.
+The commands run without ``PYTHONDONTWRITEBYTECODE``: an install has its bytecode, and without
+it every start compiles ballbal's sources again (0.2-0.3 s of ``simulate``).
 """
 
 from __future__ import annotations
@@ -45,10 +47,16 @@ TARGETS = {"ballbal --help": ("s", 0.3), "ballbal design --ball basketball": ("x
            "ballbal simulate (10 s)": ("s", 2.0)}
 
 
+#: The commands' environment: this one, with Python's bytecode cache written and read.
+ENVIRONMENT = {key: value for key, value in os.environ.items()
+               if key != "PYTHONDONTWRITEBYTECODE"}
+
+
 def wall_time(argv: list[str]) -> float:
     """Seconds from starting ``argv`` to its exit (a failure is an error, not a number)."""
     start = time.perf_counter()
-    subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=True)
+    subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=True,
+                   env=ENVIRONMENT)
     return time.perf_counter() - start
 
 
@@ -78,11 +86,13 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5, help="timed runs of each command")
     args = parser.parse_args()
     env_note = os.environ.get("NUMBA_CACHE_DIR", "the default kernel cache")
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as out:
         times = measure(commands(Path(out)), args.runs)
     medians = {name: statistics.median(values) for name, values in times.items()}
     control, numpy = medians["python -c 'import control'"], medians["python -c 'import numpy'"]
-    print(f"{args.runs} runs each, load average {os.getloadavg()[0]:.2f}, kernels from {env_note}")
+    print(f"{args.runs} runs each, load average {load_before:.2f} before, "
+          f"{os.getloadavg()[0]:.2f} after, kernels from {env_note}")
     print(f"{'command':34} {'min s':>6} {'median s':>8} {'/control':>8} {'/numpy':>7}  target")
     for name, values in times.items():
         median = medians[name]

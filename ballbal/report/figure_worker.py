@@ -12,9 +12,10 @@ them); only where they are drawn changes.
 
 Where a fork is not safe or possible (no ``os.fork``; other threads running, whose locks a fork
 would copy held) :func:`start_worker` returns a worker that runs the calls in-process, one after
-the other, in :meth:`FigureWorker.submit`. The worker ignores Ctrl-C (the command's to handle)
-and stops when the command closes it unsent; it never writes to the terminal and leaves with
-``os._exit``, so the command's buffers and exit handlers run once, in the command.
+the other, in :meth:`FigureWorker.submit`. The worker ignores Ctrl-C (the command's to handle:
+closing a worker that still runs stops it and its forks, a process group of their own); it never
+writes to the terminal and leaves with ``os._exit``, so the command's buffers and exit handlers
+run once, in the command.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ class FigureError(RuntimeError):
 class FigureWorker:
     """Calls of one module's functions in forked processes (or in-process: ``pid`` None).
 
-    Use as a context manager, or call :meth:`close` when done: a worker never sent work is
-    stopped there, one that was is waited for."""
+    Use as a context manager, or call :meth:`close` when done: a worker still running there
+    (never sent work, or the caller failed before :meth:`wait`) is stopped."""
 
     def __init__(self, module: str, pid: int | None = None, requests: int | None = None,
                  status: int | None = None) -> None:
@@ -73,23 +74,29 @@ class FigureWorker:
             return
         if self._sender is not None:
             self._sender.join()
-        failures = _read_all(self._status).decode(errors="replace")
+        status, self._status = self._status, None
+        failures = _read_all(status).decode(errors="replace")
         code = os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
         self.pid = None
         if failures or code != 0:
             raise FigureError(failures.strip() or f"the figure worker ended with status {code}")
 
     def close(self) -> None:
-        """Stop a worker never sent work (or wait for one that was, ignoring its failures)."""
+        """Stop the worker and its processes if they still run (never sent work, or the caller
+        failed or was interrupted before :meth:`wait` returned)."""
         if self.pid is None:
             return
-        if not self._sent:
-            os.kill(self.pid, signal.SIGTERM)
-            os.close(self._requests)
         try:
-            self.wait()
-        except FigureError:
-            pass
+            os.killpg(self.pid, signal.SIGTERM)  # the worker leads a process group of its own
+        except ProcessLookupError:
+            pass  # ended already
+        if not self._sent:
+            os.close(self._requests)
+        if self._status is not None:
+            os.close(self._status)
+            self._status = None
+        os.waitpid(self.pid, 0)
+        self.pid = None
 
     def __enter__(self) -> FigureWorker:
         return self
@@ -112,11 +119,16 @@ def start_worker(module: str) -> FigureWorker:
     if pid == 0:  # the worker
         code = 1
         try:
+            os.setpgid(0, 0)
             os.close(request_write)
             os.close(status_read)
             code = _serve(module, request_read, status_write)
         finally:
             os._exit(code)
+    try:  # a group of its own, so that one signal stops the worker and its forks (both
+        os.setpgid(pid, pid)  # sides set it: either may run first)
+    except OSError:
+        pass  # the worker set it, or ended already
     os.close(request_read)
     os.close(status_write)
     return FigureWorker(module, pid, request_write, status_read)
@@ -125,7 +137,6 @@ def start_worker(module: str) -> FigureWorker:
 def _serve(module: str, requests: int, status: int) -> int:
     """The worker: import ``module``, read one submission, run its calls in parallel."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         target = importlib.import_module(module)
         payload = _read_all(requests)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import threading
+import time
 
 import pytest
 
@@ -56,6 +57,22 @@ def test_a_worker_closed_unsent_stops():
     worker.close()
     with pytest.raises(ChildProcessError):  # reaped: no process left behind
         os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_worker_left_while_it_draws_stops_with_its_forks():
+    with pytest.raises(KeyboardInterrupt):
+        with start_worker("time") as worker:
+            pid = worker.pid
+            worker.submit("sleep", [(60,), (60,)])  # two processes that would draw for a minute
+            raise KeyboardInterrupt  # Ctrl-C in the command
+    for _ in range(500):  # the fork ends a moment after its signal, with no one to wait for it
+        try:
+            os.killpg(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.01)
+    else:
+        pytest.fail("the worker's process group still runs")
 
 
 def test_with_another_thread_running_the_calls_run_in_process():
