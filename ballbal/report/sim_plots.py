@@ -29,6 +29,9 @@ from ballbal.report.figure_data import FIGURE_NAMES, RunFigures, run_figures  # 
 LINEAR = dict(color="tab:blue", lw=1.2, label="linearised")
 NONLINEAR = dict(color="tab:red", lw=1.2, ls="--", label="nonlinear")
 REFERENCE = dict(color="k", lw=0.8, ls=":", label="reference")
+#: PNG at zlib level 1, not 6: the same pixels in 10 % larger files, encoded in 50 ms instead of
+#: 80 (a figure of ``simulate``; drawing it takes 0.2-0.3 s)
+SAVE = dict(dpi=110, pil_kwargs={"compress_level": 1})
 
 
 def _time_plot(data: RunFigures, names: tuple[str, ...], path: Path, title: str,
@@ -56,7 +59,7 @@ def _time_plot(data: RunFigures, names: tuple[str, ...], path: Path, title: str,
     fig.subplots_adjust(left=1.15 / width, right=1 - 0.15 / width, bottom=0.5 / height,
                         top=1 - 0.4 / height, hspace=0.12)
     fig.align_ylabels(axes)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, **SAVE)
     plt.close(fig)
     return path
 
@@ -82,7 +85,7 @@ def _estimate_plot(data: RunFigures, path: Path, title: str) -> Path:
     fig.suptitle(f"{title}: measurement vs estimate ({data.fused} fused, "
                  f"{int(rejected.sum())} rejected)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, **SAVE)
     plt.close(fig)
     return path
 
@@ -108,7 +111,7 @@ def _path_plot(data: RunFigures, path: Path, title: str) -> Path:
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(f"{title}: ball path in P", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, **SAVE)
     plt.close(fig)
     return path
 
