@@ -1,3 +1,3 @@
-from ballbal.cli import app
+from ballbal.cli import main
 
-app()
+main()

@@ -6,6 +6,7 @@ only assembles them.
 
 from __future__ import annotations
 
+import gc
 import importlib
 
 import typer
@@ -48,5 +49,11 @@ for _name in _COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point (and ``python -m ballbal``)."""
+    try:
+        app()
+    finally:
+        # At exit the interpreter runs the cycle collector over every object left, the kernels',
+        # scipy's and matplotlib's too: 0.15-0.25 s of a warm `simulate`. Frozen, they are
+        # freed by the OS; the exit still runs exit handlers, flushes and closes the streams.
+        gc.freeze()

@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 #: Libraries that take tenths of a second to seconds to import.
 HEAVY = ("numba", "scipy", "cv2", "matplotlib", "control", "pandas", "sympy", "dask",
          "distributed", "pyarrow")
@@ -49,3 +51,21 @@ def test_simulate_draws_its_figures_in_a_worker_and_imports_neither_matplotlib_n
     assert not {"matplotlib", "pandas", "control", "cv2", "sympy", "dask"} & loaded
     for name in ("ball.png", "plate.png", "estimate.png", "path.png", "trajectory.csv"):
         assert (tmp_path / "short" / name).stat().st_size > 0, name
+
+
+def test_the_entry_point_leaves_the_objects_to_the_os_and_keeps_the_exit_code(monkeypatch, tmp_path):
+    import gc
+
+    from ballbal.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["ballbal", "version"])
+    try:
+        with pytest.raises(SystemExit) as done:
+            main()
+        assert done.value.code in (0, None) and gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
+    bad = subprocess.run([sys.executable, "-m", "ballbal", "design", str(tmp_path / "nope.yaml")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: EXPERIMENT: file ")
+    assert len(bad.stderr.splitlines()) == 1  # flushed, once
