@@ -1,7 +1,7 @@
 """Figures drawn in other processes while the command goes on: :class:`FigureWorker`.
 
-Of a warm ``ballbal simulate`` (about 3 s), importing matplotlib and drawing the four figures
-took half, one after the other on one core while the other core idled. A worker is forked when
+Of a warm ``ballbal simulate`` (3.5 s on 2 cores), importing matplotlib and drawing the four
+figures took 1.4 s, one after the other on one core while the other idled. A worker is forked when
 the command starts, before the kernels load or any thread runs: it imports the plotting module
 there while the command reads the experiment, designs and simulates, then waits. Sent the
 figures' data (:meth:`FigureWorker.submit`: a function of that module and one argument tuple per

@@ -28,7 +28,8 @@ Files:
 
 The trajectory is written by :func:`write_csv`, not pandas: the bytes are those of
 ``pandas.DataFrame.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)`` (a test compares them),
-in a hundredth of the time and without pandas' import (a third of a second of ``simulate``).
+in a quarter of the time (0.03 s for the embedded default) and without pandas' import (a quarter
+of a second of ``simulate``).
 """
 
 from __future__ import annotations
