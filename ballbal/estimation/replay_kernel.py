@@ -625,10 +625,11 @@ _NO_INNOVATION = np.zeros(0)
 _NO_INNOVATION.flags.writeable = False
 
 
-def step_argument_types() -> tuple:
-    """The numba types of :func:`estimator_step`'s arguments as the compiled loops pass them
+def step_types() -> tuple:
+    """(argument types, return type) of :func:`estimator_step` as the compiled loops call it
     (an estimator of :func:`new_estimator`, C-contiguous float arrays, the transition's
-    arguments of ``transition.PlantTransition``, scalars as int64, float64 and booleans)."""
+    arguments of ``transition.PlantTransition``, scalars as int64, float64 and booleans; it
+    returns x (n,), P (n, n) and the ball status), for ``model.native.KernelByName``."""
     from ballbal.estimation.transition import PlantTransition
     from ballbal.model.params import BallParams, ModelParams
 
@@ -638,5 +639,5 @@ def step_argument_types() -> tuple:
     sample = (new_estimator(np.zeros(n), np.eye(n), 1), vector, vector, True, np.zeros(2), True,
               1, 1, 1, False, square, matrix, PlantTransition(params, 0.02).kernel_args,
               square, np.zeros((_M, n)), np.zeros((_M, _M)), np.zeros((2, 2)), 0.1, 1.0, 1)
-    return tuple(numba.typeof(value) for value in sample)
-
+    returns = types.Tuple((types.float64[::1], types.float64[:, ::1], types.int64))
+    return tuple(numba.typeof(value) for value in sample), returns

@@ -17,24 +17,30 @@ a, out``, see ``_generated.py``); the call passes their data pointers. An array 
 contiguous (a strided view, numba's layout ``A``) goes through a copy on the stack (at most
 ``MAX_LENGTH`` entries), copied back after the call.
 
-:func:`by_name` does the same for a kernel that several compiled loops reach through other
+:class:`KernelByName` does the same for a kernel that compiled loops reach through other
 kernels: ``estimation.replay_kernel.estimator_step`` (the EKF with the delay replay, about half
-of the closed loop's machine code) is compiled once for the argument types the loops pass and
-registered under a fixed name; ``sim.loop_kernel`` calls it by that name instead of linking a
-copy that numba would optimise again in every kernel above it. Such a kernel is compiled (or
-loaded from the cache) when the module binding it is imported, so the name is known before any
-caller is loaded from the cache.
+of the closed loop's compile time) is compiled once for the argument types the loops pass and
+called through a one-entry table; ``sim.loop_kernel`` holds that call instead of linking a copy
+that numba would optimise again in every kernel above it. As its callers need only its
+signature, a child process compiles it (when it is not in the cache) while this one compiles
+the loop: on two cores the first run takes about the longer of the two, not their sum.
 
 Measured with ``benchmarks/bench_compile.py`` (the first ``simulate`` on an empty cache, CPU
-s): 57 with the whole model compiled at import and the estimator linked into the loop; 50 with
-the estimator called by name; with the variants compiled as needed, see the README.
+s of this process): 57 with the whole model compiled at import and the estimator linked into
+the loop; 50 with the estimator called by name; 41 with the variants compiled as needed; wall
+times with the child in the README.
 """
 from __future__ import annotations
 
 import ctypes
 import hashlib
 import inspect
+import os
+import subprocess
+import sys
+import threading
 from collections.abc import Callable
+from pathlib import Path
 
 from ballbal._numba import numba  # (first: it names the compiled-code cache)
 import llvmlite.binding as llvm
@@ -44,6 +50,9 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ballbal.compile_notice import announce_compiling
+
+#: The directory holding the ``ballbal`` package (what a child process imports it from).
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 #: Arguments of a generated function: five float64 arrays (b, pl, prm, a, out), as pointers.
 N_ARGUMENTS = 5
@@ -86,54 +95,162 @@ def _copy(context, builder, array_type, array, buffer, back):
         builder.store(builder.load(source), target)
 
 
-def by_name(dispatcher, argument_types: tuple) -> Callable:
-    """An intrinsic that calls ``dispatcher`` (a ``numba.njit(cache=True)`` kernel) compiled
-    once for ``argument_types``, by a fixed symbol name, so that a kernel calling it holds a
-    call and not a copy of its body (see the module docstring; the same for kernels as
-    :func:`shared` for the generated model).
+class KernelByName:
+    """A ``numba.njit(cache=True)`` kernel compiled for one signature and called by name from
+    other kernels: ``call`` is an intrinsic that loads the kernel's address from a one-entry
+    table known to the JIT linker under a fixed name and calls it, so a kernel calling it holds
+    a call, not a copy of its body (see the module docstring).
 
-    The kernel is compiled (or loaded from the cache) here, at import, so the symbol exists
-    before any caller is loaded from the cache. Scalars are converted to the compiled types;
-    every other argument must have the compiled type exactly (a typing error names it)."""
-    argument_types = tuple(argument_types)
-    dispatcher.compile(argument_types)
-    result = dispatcher.overloads[argument_types]
-    key = hashlib.sha1(str(argument_types).encode()).hexdigest()[:12]
-    symbol = f"ballbal_{dispatcher.py_func.__module__.rsplit('.', 1)[-1]}_" \
-             f"{dispatcher.py_func.__name__}_{key}"
-    llvm.add_symbol(symbol, result.library.get_pointer_to_function(result.fndesc.llvm_func_name))
-    return_type = result.signature.return_type
-    names = tuple(inspect.signature(dispatcher.py_func).parameters)
+    The callers need only the signature (``argument_types`` and ``return_type``, checked when
+    the kernel is ready), not the kernel itself: when the kernel is not in the compiled-code
+    cache, a child process compiles it into the cache (``background``) while this process
+    compiles its callers; :meth:`ensure` (before the first call of a caller) waits for the
+    child and loads the kernel, or compiles it here if the child failed. Several processes on
+    one cache (test workers) share one compilation (a lock file beside the cache).
 
-    def check(given: tuple):
-        for name, have, want in zip(names, given, argument_types):
-            have = types.unliteral(have)
-            if have == want:
-                continue
-            if isinstance(want, types.Number | types.Boolean) and isinstance(
-                    have, types.Number | types.Boolean):
-                continue
-            raise numba.core.errors.TypingError(
-                f"{dispatcher.py_func.__name__}: argument {name!r} is {have}; compiled for {want}")
-        return return_type(*given), _codegen
+    In a caller, scalars are converted to the compiled types; every other argument must have
+    the compiled type exactly (a typing error names it). A caller run before :meth:`ensure`
+    raises ``RuntimeError``.
 
-    def _codegen(context, builder, signature, args):
-        args = [context.cast(builder, v, have, want)
-                for v, have, want in zip(args, signature.args, argument_types)]
-        fnty = context.call_conv.get_function_type(return_type, argument_types)
-        fn = cgutils.get_or_insert_function(builder.module, fnty, symbol)
-        status, value = context.call_conv.call_function(builder, fn, return_type,
-                                                        argument_types, args)
-        with cgutils.if_unlikely(builder, status.is_error):
-            context.call_conv.return_status_propagate(builder, status)
-        return value
+    ``types_function`` is a module-level function of no arguments giving (argument types,
+    return type): the child process imports its module and calls it.
+    """
 
-    parameters = ", ".join(names)
-    namespace = {"check": check}
-    exec(f"def typer(typingctx, {parameters}):\n    return check(({parameters},))", namespace)
-    typer = namespace["typer"]
-    typer.__name__ = dispatcher.py_func.__name__
-    return intrinsic(typer)
+    def __init__(self, dispatcher, types_function: Callable[[], tuple],
+                 background: bool = True) -> None:
+        self.dispatcher = dispatcher
+        self.types_function = types_function
+        self.argument_types, self.return_type = types_function()
+        self.argument_types = tuple(self.argument_types)
+        self.name = dispatcher.py_func.__name__
+        key = hashlib.sha1(str((self.argument_types, self.return_type)).encode()).hexdigest()[:12]
+        self.symbol = f"ballbal_{dispatcher.py_func.__module__.rsplit('.', 1)[-1]}_{self.name}_{key}"
+        self._address = ctypes.c_void_p(0)
+        llvm.add_symbol(self.symbol, ctypes.addressof(self._address))
+        self._lock = threading.Lock()
+        self._child: subprocess.Popen | None = None
+        if _in_cache(dispatcher, self.argument_types):
+            self.ensure()
+        elif background and os.environ.get(_CHILD_FLAG) != "1":
+            self._child = _compile_in_child(types_function, dispatcher)
+        self.call = self._intrinsic()
+
+    @property
+    def ready(self) -> bool:
+        """True once the kernel's address is in the table."""
+        return bool(self._address.value)
+
+    def ensure(self) -> None:
+        """Make the kernel ready: wait for the child compiling it (if any), then load it from
+        the cache, or compile it (when the child did not leave it there)."""
+        with self._lock:
+            if self.ready:
+                return
+            if self._child is not None:
+                self._child.wait()
+                self._child = None
+            self.dispatcher.compile(self.argument_types)
+            result = self.dispatcher.overloads[self.argument_types]
+            if result.signature.return_type != self.return_type:
+                raise TypeError(f"{self.name} returns {result.signature.return_type}, its callers "
+                                f"were compiled for {self.return_type}")
+            self._address.value = result.library.get_pointer_to_function(
+                result.fndesc.llvm_func_name)
+
+    def _intrinsic(self) -> Callable:
+        argument_types, return_type, symbol, name = (self.argument_types, self.return_type,
+                                                     self.symbol, self.name)
+        names = tuple(inspect.signature(self.dispatcher.py_func).parameters)
+        message = f"{name}: called before it was made ready (KernelByName.ensure)"
+
+        def check(given: tuple):
+            for parameter, have, want in zip(names, given, argument_types):
+                have = types.unliteral(have)
+                if have == want:
+                    continue
+                if isinstance(want, types.Number | types.Boolean) and isinstance(
+                        have, types.Number | types.Boolean):
+                    continue
+                raise numba.core.errors.TypingError(
+                    f"{name}: argument {parameter!r} is {have}; compiled for {want}")
+            return return_type(*given), codegen
+
+        def codegen(context, builder, signature, args):
+            args = [context.cast(builder, v, have, want)
+                    for v, have, want in zip(args, signature.args, argument_types)]
+            function_type = context.call_conv.get_function_type(return_type, argument_types)
+            entry = builder.load(_global(builder.module, symbol, function_type.as_pointer()))
+            with builder.if_then(cgutils.is_null(builder, entry), likely=False):
+                context.call_conv.return_user_exc(builder, RuntimeError, (message,))
+            status, value = context.call_conv.call_function(builder, entry, return_type,
+                                                            argument_types, args)
+            with cgutils.if_unlikely(builder, status.is_error):
+                context.call_conv.return_status_propagate(builder, status)
+            return value
+
+        parameters = ", ".join(names)
+        namespace = {"check": check}
+        exec(f"def typer(typingctx, {parameters}):\n    return check(({parameters},))", namespace)
+        typer = namespace["typer"]
+        typer.__name__ = name
+        return intrinsic(typer)
+
+
+#: Set in a child process compiling a kernel for its parent (it starts no child of its own).
+_CHILD_FLAG = "BALLBAL_COMPILING_FOR_PARENT"
+#: Runs in the child: the kernel compiled into the cache, one process at a time per cache.
+_CHILD = """
+import importlib, os, sys
+module = importlib.import_module(sys.argv[1])
+try:
+    import fcntl
+    lock = open(os.path.join(os.environ["NUMBA_CACHE_DIR"], sys.argv[2] + ".lock"), "w")
+    fcntl.flock(lock, fcntl.LOCK_EX)
+except (ImportError, OSError):
+    pass
+argument_types, _ = getattr(module, sys.argv[3])()
+getattr(module, sys.argv[2]).compile(tuple(argument_types))
+"""
+
+
+def _compile_in_child(types_function: Callable, dispatcher) -> subprocess.Popen | None:
+    """A child process compiling ``dispatcher`` (a module-level kernel of the module of
+    ``types_function``) into the cache; None if it cannot be started."""
+    package_root = str(PACKAGE_ROOT)
+    path = os.environ.get("PYTHONPATH")
+    env = dict(os.environ, **{_CHILD_FLAG: "1", "PYTHONPATH": package_root + (
+        os.pathsep + path if path else "")})
+    os.makedirs(env["NUMBA_CACHE_DIR"], exist_ok=True)
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-c", _CHILD, types_function.__module__,
+             dispatcher.py_func.__name__, types_function.__name__],
+            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+
+
+def _in_cache(dispatcher, argument_types: tuple) -> bool:
+    """True when the compiled-code cache holds ``dispatcher`` for ``argument_types`` (read
+    from numba's cache index without loading the machine code)."""
+    if argument_types in dispatcher.overloads:
+        return True
+    try:
+        cache = dispatcher._cache
+        key = cache._index_key(argument_types, dispatcher.targetctx.codegen())
+        return cache._cache_file.load(key) is not None
+    except (AttributeError, OSError, TypeError):
+        return False
+
+
+def _global(module, name: str, value_type):
+    """The external global ``name`` (of ``value_type``) in ``module``, declared once."""
+    variable = module.globals.get(name)
+    if variable is None:
+        variable = ir.GlobalVariable(module, value_type, name=name)
+        variable.linkage = "external"
+    return variable
 
 
 class SharedTable:
@@ -182,10 +299,7 @@ class SharedTable:
             function_type = ir.FunctionType(ir.VoidType(), [pointer] * N_ARGUMENTS)
             entry_type = function_type.as_pointer()
             table_type = ir.ArrayType(entry_type, size)
-            table = builder.module.globals.get(table_name)
-            if table is None:
-                table = ir.GlobalVariable(builder.module, table_type, name=table_name)
-                table.linkage = "external"
+            table = _global(builder.module, table_name, table_type)
             index = context.cast(builder, args[0], signature.args[0], types.intp)
             entry = builder.load(builder.gep(table, [ir.Constant(ir.IntType(32), 0), index]))
             with builder.if_then(cgutils.is_null(builder, entry), likely=False):

@@ -423,7 +423,7 @@ def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
                out: dict[str, Any], k_start: int, k_stop: int, estimate_only: bool = False,
                command_given: bool = False) -> int:
     a = setup.arrays
-    return loop_kernel.run_loop(
+    return loop_kernel.run(
         k_start, k_stop, setup.n_frames, setup.period, setup.samples_per_frame,
         setup.substeps_per_sample, setup.integrator, setup.tolerance, state.step_size,
         state.steps, a["gains"], a["code"], a["prm"], a["K"], a["Ki"], a["x_ref"], a["r_ref"],

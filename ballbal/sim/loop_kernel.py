@@ -38,17 +38,19 @@ import numpy as np
 
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
 from ballbal.estimation.replay_kernel import (FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step,
-                                             run_time, step_argument_types)
-from ballbal.model.native import by_name
+                                             run_time, step_types)
+from ballbal.model.native import KernelByName
 from ballbal.model.plant import affine_into, rhs, rk4_inplace
 from ballbal.sim.command_limits import SHAPING_BITS, shape_frame
 from ballbal.sim.integrator import dopri5_hold
 
 _jit = numba.njit(cache=True)
 
-#: ``estimator_step`` compiled once (here, at import, or loaded from the cache) and called by
-#: name, so ``run_loop`` holds a call to it, not a second copy to optimise (``model.native``).
-_estimator_step = by_name(estimator_step, step_argument_types())
+#: ``estimator_step`` compiled once and called by name, so ``run_loop`` holds a call to it, not
+#: a second copy to optimise (``model.native``); when it is not in the cache, a child process
+#: compiles it while this one compiles ``run_loop`` (:func:`run` waits for it).
+ESTIMATOR = KernelByName(estimator_step, step_types)
+_estimator_step = ESTIMATOR.call
 
 
 #: ``integrator`` codes of ``run_loop``: the nonlinear plant by RK4 or Dormand-Prince, or the
@@ -270,4 +272,14 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
             if not _plate_kept(x, stop_bound):
                 return k + 1
     return -1
+
+
+def run(*arguments):
+    """``run_loop(*arguments)``; the first time, ``run_loop`` is compiled for the arguments'
+    types (or loaded from the cache) while the estimator may still be compiling in the
+    background, and the estimator is made ready before the loop runs."""
+    if not ESTIMATOR.ready:
+        run_loop.compile(tuple(numba.typeof(value) for value in arguments))
+        ESTIMATOR.ensure()
+    return run_loop(*arguments)
 

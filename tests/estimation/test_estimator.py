@@ -286,7 +286,7 @@ def test_skipping_the_present_covariance_leaves_the_estimates_unchanged(params):
 
 def test_the_python_side_calls_the_estimator_the_compiled_loops_call(params):
     """``BallPlateEstimator`` passes the kernel the argument types ``sim.loop_kernel`` binds it
-    for by name (``replay_kernel.step_argument_types``): one compiled estimator, not two."""
+    for by name (``replay_kernel.step_types``): one compiled estimator, not two."""
     from ballbal.estimation import replay_kernel
 
     settings = EstimatorSettings()
@@ -294,4 +294,4 @@ def test_the_python_side_calls_the_estimator_the_compiled_loops_call(params):
                                    np.zeros(params.n_states),
                                    initial_covariance(settings, params.has_spin))
     estimator.step(np.zeros(5), np.zeros(5), np.zeros(2))
-    assert replay_kernel.estimator_step.signatures == [replay_kernel.step_argument_types()]
+    assert replay_kernel.estimator_step.signatures == [replay_kernel.step_types()[0]]

@@ -92,7 +92,7 @@ def test_a_simulated_variant_compiles_its_own_functions_only():
     assert ball._JACOBIANS._compiled[code] is not None
 
 
-# --- kernels called by name (native.by_name) ---------------------------------------------
+# --- kernels called by name (native.KernelByName) ------------------------------------------
 
 @numba.njit
 def _weighted(x, weight, count):
@@ -104,7 +104,13 @@ def _weighted(x, weight, count):
     return out, count + 1
 
 
-_WEIGHTED = native.by_name(_weighted, (numba.float64[::1], numba.float64, numba.int64))
+def weighted_types():
+    return ((numba.float64[::1], numba.float64, numba.int64),
+            numba.types.Tuple((numba.float64[::1], numba.int64)))
+
+
+_BY_NAME = native.KernelByName(_weighted, weighted_types, background=False)
+_WEIGHTED = _BY_NAME.call
 
 
 @numba.njit
@@ -112,7 +118,17 @@ def _through_the_name(x, weight, count):
     return _WEIGHTED(x, weight, count)
 
 
+def test_a_kernel_called_by_name_before_it_is_ready_raises_then_runs_once_ensured():
+    assert not _BY_NAME.ready  # not cached (cache=False): compiled by ensure
+    with pytest.raises(RuntimeError, match="before it was made ready"):
+        _through_the_name(np.ones(2), 1.0, 1)
+    _BY_NAME.ensure()
+    assert _BY_NAME.ready
+    np.testing.assert_array_equal(_through_the_name(np.ones(2), 1.0, 1)[0], [1.0, 1.0])
+
+
 def test_a_kernel_called_by_name_returns_what_the_kernel_returns():
+    _BY_NAME.ensure()
     x = np.arange(4.0)
     out, next_count = _through_the_name(x, 2, 3)  # an int weight: converted to float64
     expected, expected_count = _weighted(x, 2.0, 3)
@@ -121,16 +137,18 @@ def test_a_kernel_called_by_name_returns_what_the_kernel_returns():
 
 
 def test_an_exception_in_the_kernel_called_by_name_reaches_the_caller():
+    _BY_NAME.ensure()
     with pytest.raises(ValueError, match="count must be >= 0"):
         _through_the_name(np.ones(2), 1.0, -1)
 
 
 def test_the_caller_holds_a_call_not_a_copy_of_the_kernel():
+    _BY_NAME.ensure()
     _through_the_name(np.ones(2), 1.0, 1)
     ir = next(iter(_through_the_name.inspect_llvm().values()))
     lines = [line for line in ir.splitlines() if "@ballbal_test_native__weighted" in line]
-    assert any(line.startswith("declare") for line in lines)
-    assert not any(line.startswith("define") for line in lines)
+    assert any(line.startswith("@") and "external" in line and "global" in line
+               for line in lines)  # the table entry: a load and a call, no body
     assert "count must be >= 0" not in ir  # the kernel's body (its error message) is not there
 
 
@@ -141,3 +159,54 @@ def test_an_argument_of_another_type_is_a_typing_error_naming_it():
 
     with pytest.raises(numba.core.errors.TypingError, match="argument 'x' is array"):
         two_dimensional(np.ones((2, 2)))
+
+
+_CHILD_MODULE = """
+import numba, numpy as np
+from ballbal.model import native
+
+@numba.njit(cache=True)
+def twice(x):
+    return 2.0 * x
+
+def twice_types():
+    return (numba.float64[::1],), numba.float64[::1]
+
+TWICE = native.KernelByName(twice, twice_types)
+_twice = TWICE.call
+
+@numba.njit(cache=True)
+def caller(x):
+    return _twice(x) + 1.0
+"""
+
+_PARENT = """
+import sys, numpy as np
+import kernels
+started = kernels.TWICE._child is not None
+if not kernels.TWICE.ready:
+    kernels.caller.compile((kernels.numba.float64[::1],))  # while the child compiles twice
+    kernels.TWICE.ensure()
+print(started, kernels.TWICE.ready, kernels.caller(np.arange(3.0)).tolist())
+"""
+
+
+def test_a_kernel_not_in_the_cache_is_compiled_by_a_child_while_its_caller_compiles(tmp_path):
+    """First process: a child compiles the kernel into the (empty) cache while the parent
+    compiles the caller; the parent then loads it. Second process: both load from the cache,
+    and no child is started."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "kernels.py").write_text(_CHILD_MODULE)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+               PYTHONPATH=os.pathsep.join([str(tmp_path), str(native.PACKAGE_ROOT)]))
+    env.pop(native._CHILD_FLAG, None)
+    runs = [subprocess.run([sys.executable, "-c", _PARENT], env=env, cwd=tmp_path,
+                           capture_output=True, text=True, timeout=300) for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr
+    assert runs[0].stdout.split() == ["True", "True", "[1.0,", "3.0,", "5.0]"]
+    assert runs[1].stdout.split() == ["False", "True", "[1.0,", "3.0,", "5.0]"]
+
