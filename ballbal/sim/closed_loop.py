@@ -44,7 +44,6 @@ ball's centre passes the plate's edge (``plate.half_size``) or the state stops b
 from __future__ import annotations
 
 import functools
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -65,7 +64,8 @@ from ballbal.sim import command_limits, loop_kernel
 from ballbal.sim.contact import ContactCheck, contact_check
 from ballbal.sim.measurements import MeasurementErrors, draw_errors
 from ballbal.sim.metrics import Metrics, compute_metrics
-from ballbal.sim.scenario import ScheduledEvent, apply_event, estimator_start, schedule
+from ballbal.sim.scenario import (ScheduledEvent, apply_event, estimator_start,  # noqa: F401
+                                  initial_state, sample_grid, schedule)
 
 SUPPORTED_DELAY_MODES = ("replay", "none")
 #: RK4 steps per frame of the EKF's prediction (as ``estimation.filter.plant_model``'s default).
@@ -169,15 +169,6 @@ class LoopSetup:
                                self.arrays["ball_delay"], self.period)
 
 
-def initial_state(experiment: Any) -> np.ndarray:
-    """(n,) the experiment's initial state (``initial:`` by state name, zero elsewhere)."""
-    names = state_names(experiment.model_params.has_spin)
-    x0 = np.zeros(len(names))
-    for name, value in experiment.initial.items():
-        x0[names.index(name)] = value
-    return x0
-
-
 def loop_setup(experiment: Any, design: Design) -> LoopSetup:
     """Matrices, timing and reference arrays of the loop (independent of the seed)."""
     if experiment.estimator.delay_compensation not in SUPPORTED_DELAY_MODES:
@@ -191,8 +182,7 @@ def loop_setup(experiment: Any, design: Design) -> LoopSetup:
     settings, sim = experiment.estimator, experiment.simulation
     period = design.sample_time
     n_frames = int(round(sim.duration / period))
-    spf = max(1, math.ceil(sim.sample_rate_hz * period - 1e-9))
-    sub = max(1, math.ceil(period / spf / sim.dt - 1e-9))
+    spf, sub = sample_grid(sim, period)
     spin = params.has_spin
     transition = est_filter.PlantTransition(params, period, EKF_SUBSTEPS)
     frame_t = np.arange(n_frames + 1) * period

@@ -1,5 +1,10 @@
-"""A simulated run's scenario: the disturbance events at the control instants, and where the
-estimator starts.
+"""A simulated run's scenario: where the plant starts, the grid it is integrated on, the
+disturbance events at the control instants, and where the estimator starts.
+
+The plant starts at the experiment's ``initial:`` state (:func:`initial_state`). Between two
+control instants it is integrated in ``samples_per_frame`` output samples (at least
+``simulation.sample_rate_hz``), each in ``substeps_per_sample`` RK4 steps of at most
+``simulation.dt`` (:func:`sample_grid`; ``dopri5`` chooses its own steps inside a sample).
 
 Events (``disturbances.pushes``, ``disturbances.placements``) act at the first control instant
 at or after their time (frame ``ceil(t / T)``), on the plant's state before that frame's
@@ -24,12 +29,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ballbal.disturbances import Disturbances, Placement, Push
 from ballbal.model import ball as ball_model
-from ballbal.model.state import BALL_POS, BALL_VEL, POSE, SPIN
+from ballbal.model.state import BALL_POS, BALL_VEL, POSE, SPIN, state_names
+
+
+def initial_state(experiment: Any) -> np.ndarray:
+    """(n,) the experiment's initial state (``initial:`` by state name, zero elsewhere)."""
+    names = state_names(experiment.model_params.has_spin)
+    x0 = np.zeros(len(names))
+    for name, value in experiment.initial.items():
+        x0[names.index(name)] = value
+    return x0
+
+
+def sample_grid(simulation: Any, period: float) -> tuple[int, int]:
+    """(samples_per_frame, substeps_per_sample) of a control period ``period`` (s) for the
+    ``simulation`` settings (see the module docstring)."""
+    spf = max(1, math.ceil(simulation.sample_rate_hz * period - 1e-9))
+    return spf, max(1, math.ceil(period / spf / simulation.dt - 1e-9))
+
 
 @dataclass(frozen=True)
 class ScheduledEvent:
