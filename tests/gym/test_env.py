@@ -181,6 +181,27 @@ def test_lqr_through_the_environment_is_the_independent_closed_loop(sections):
     assert np.abs(reference[-1, 15:17]).max() < 0.01  # the LQR balanced the ball
 
 
+def test_tilt_actions_leave_the_position_to_the_reference_plate_pose():
+    experiment = default_experiment(trajectory={"plate": [{"kind": "step", "coordinate": "y_P",
+                                                           "steps": [[0.0, 0.05]]}]})
+    env = bgym.BallPlateEnv(experiment, action="tilt", observation="state")
+    env.reset(seed=0)
+    for _ in range(50):
+        obs = env.step(np.array([0.01, 0.0]))[0]
+    assert obs[1] == pytest.approx(0.05, abs=1e-3)  # y_P followed the reference
+    assert obs[3] == pytest.approx(0.01, abs=1e-3)  # alpha_x the agent's
+    assert obs[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_ball_spread_draws_the_start_about_the_experiments():
+    env = bgym.BallPlateEnv(default_experiment(initial={"x_B": 0.1}), observation="state",
+                            ball_spread=0.05)
+    starts = np.array([env.reset(seed=s)[0][15:17] for s in range(20)])
+    assert np.all(np.abs(starts - [0.1, 0.0]) <= 0.05)
+    assert starts.std(axis=0).min() > 0.01
+    np.testing.assert_array_equal(env.reset(seed=3)[0][15:17], starts[3])
+
+
 def test_bad_options_are_one_line_errors():
     with pytest.raises(UserError, match="action: must be pose or tilt"):
         bgym.BallPlateEnv(action="force")
