@@ -189,7 +189,11 @@ class Batch:
             if self.ball_spread > 0:
                 x0[:, BALL_POS] += rng.uniform(-self.ball_spread, self.ball_spread, (m, 2))
         else:
-            x0 = np.array(np.broadcast_to(np.asarray(states, dtype=float), (m, self.n_states)))
+            states = np.asarray(states, dtype=float)
+            if states.shape not in ((self.n_states,), (1, self.n_states), (m, self.n_states)):
+                raise UserError(f"reset option state: expected ({self.n_states},) or "
+                                f"({m}, {self.n_states}) values, got shape {states.shape}")
+            x0 = np.array(np.broadcast_to(states, (m, self.n_states)))
         for scheduled in self.events:
             if scheduled.frame == 0:
                 for x in x0:

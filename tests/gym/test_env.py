@@ -209,6 +209,8 @@ def test_bad_options_are_one_line_errors():
         bgym.BallPlateEnv(ball_spread=1.0)
     with pytest.raises(UserError, match="reward weight tilt"):
         bgym.RewardWeights(tilt=-1.0)
+    with pytest.raises(UserError, match=r"reset option state: expected \(20,\)"):
+        bgym.BallPlateEnv().reset(options={"state": np.zeros(19)})
 
 
 def test_ballbal_imports_no_gymnasium_and_its_absence_is_one_line():
