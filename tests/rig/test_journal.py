@@ -1,5 +1,6 @@
 """The run journal: round trip through pandas, the flush rule, torn lines, events, the run
-directory, and a writer killed with SIGKILL that loses at most its last second."""
+directory, and a writer killed with SIGKILL that loses at most its last second; the same for the
+Parquet journal (typed columns, part files, the merge) and the ``journal_format`` setting."""
 
 from __future__ import annotations
 
@@ -16,14 +17,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ballbal.errors import UserError
+from ballbal.errors import ConfigError, UserError
 from ballbal.rig.runtime.journal import (
     EventLog,
     Journal,
+    Journals,
     RunDirectory,
+    find_journal,
     read_events,
     read_journal,
 )
+from ballbal.rig.runtime.journal_parquet import ParquetJournal, read_parquet_journal
+from ballbal.rig.runtime.settings import rig_settings_from_mapping
 from ballbal.rig.runtime.supervisor import State, Transition
 
 COLUMNS = ("t", "x_B", "y_B", "n_rejected", "state")
@@ -196,7 +201,9 @@ def test_appending_a_row_is_cheap(tmp_path):
 WRITER = textwrap.dedent("""
     import sys, time
     from ballbal.rig.runtime.journal import EventLog, Journal
-    journal = Journal(sys.argv[1] + "/journal.csv", ["seq", "t", "x_B", "y_B", "state"])
+    from ballbal.rig.runtime.journal_parquet import ParquetJournal
+    kind = Journal if sys.argv[2] == "csv" else ParquetJournal
+    journal = kind(sys.argv[1] + "/journal." + sys.argv[2], ["seq", "t", "x_B", "y_B", "state"])
     events = EventLog(sys.argv[1] + "/events.jsonl")
     period = 0.005
     seq = 0
@@ -214,8 +221,9 @@ WRITER = textwrap.dedent("""
 """)
 
 
-def test_a_killed_writer_loses_at_most_its_last_second(tmp_path):
-    child = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)],
+@pytest.mark.parametrize("suffix", ["csv", "parquet"])
+def test_a_killed_writer_loses_at_most_its_last_second(tmp_path, suffix):
+    child = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path), suffix],
                              stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout.readline() == "ready\n"
@@ -227,7 +235,7 @@ def test_a_killed_writer_loses_at_most_its_last_second(tmp_path):
         if child.poll() is None:
             child.kill()
             child.wait()
-    frame = read_journal(tmp_path / "journal.csv")
+    frame = read_journal(tmp_path / f"journal.{suffix}")
     assert frame.attrs["dropped_lines"] in (0, 1)
     # complete: every row from the first one on, none missing, in order
     np.testing.assert_array_equal(frame["seq"], np.arange(len(frame)))
@@ -241,3 +249,164 @@ def test_a_killed_writer_loses_at_most_its_last_second(tmp_path):
     ticks = read_events(tmp_path / "events.jsonl")
     assert [e["seq"] for e in ticks] == list(range(0, 100 * len(ticks), 100))
     assert ticks[-1]["seq"] <= frame["seq"].iloc[-1] + 100
+
+
+# --- the Parquet journal ----------------------------------------------------------------------
+
+TYPED = ("t", "x_B", "n_rejected", "seen", "state")
+FLAGS = {"seen": "bool"}
+
+
+def _typed_row(k: int) -> list:
+    return [0.02 * k, 1e-3 * k - 0.0123456789012345, k % 3, k % 2, "BALANCE" if k % 2 else "WAIT"]
+
+
+def test_parquet_columns_are_typed_and_values_exact(tmp_path):
+    path = tmp_path / "journal.parquet"
+    with ParquetJournal(path, TYPED, types=FLAGS, fsync=False) as journal:
+        for k in range(30):
+            journal.append(_typed_row(k))
+        journal.append([np.float64(1.5), np.float32(0.5), np.int64(7), np.bool_(True), "LEVEL"])
+        journal.append([2, math.nan, 0, False, "FAULT"])  # an int in a float column is a float
+    assert path.is_file()  # merged into one file at close
+    frame = read_journal(path)
+    assert frame.attrs["dropped_lines"] == 0 and len(frame) == 32
+    assert tuple(frame.columns) == TYPED
+    assert [str(d) for d in frame.dtypes[:4]] == ["float64", "float64", "int64", "bool"]
+    assert pd.api.types.is_string_dtype(frame["state"])
+    np.testing.assert_array_equal(frame["x_B"][:30], [_typed_row(k)[1] for k in range(30)])
+    assert list(frame["seen"][:3]) == [False, True, False]
+    assert list(frame.iloc[30]) == [1.5, 0.5, 7, True, "LEVEL"]
+    assert frame["t"].iloc[31] == 2.0 and math.isnan(frame["x_B"].iloc[31])
+    pd.testing.assert_frame_equal(frame, pd.read_parquet(path))  # pandas reads it as it is
+
+
+def test_parquet_rows_reach_a_part_by_the_first_append_after_the_interval(tmp_path):
+    clock = FakeClock()
+    path = tmp_path / "journal.parquet"
+    journal = ParquetJournal(path, TYPED, types=FLAGS, flush_interval=0.4, clock=clock,
+                             fsync=False)
+    for k in range(20):  # 0 .. 0.38 s: held by the caller
+        clock.now = 0.02 * k
+        journal.append(_typed_row(k))
+    journal.wait_for_writer()
+    assert read_parquet_journal(path).empty
+    clock.now = 0.4
+    journal.append(_typed_row(20))  # hands 21 rows to the writer: one part
+    journal.wait_for_writer()
+    assert sorted(p.name for p in path.iterdir()) == ["part-000000.parquet"]
+    assert list(read_parquet_journal(path)["t"]) == [0.02 * k for k in range(21)]
+    assert list(pd.read_parquet(path)["t"]) == [0.02 * k for k in range(21)]  # as a dataset
+    journal.close()
+    journal.close()  # twice is fine
+    assert journal.rows_written == 21 and len(read_journal(path)) == 21
+
+
+def test_parquet_merge_cut_short_is_still_read(tmp_path):
+    """A kill between the merge's renames: the parts moved aside (``journal.parquet.parts``)
+    and the merged file not yet in place; ``find_journal`` and the reader take the parts."""
+    path = tmp_path / "journal.parquet"
+    journal = ParquetJournal(path, TYPED, types=FLAGS, clock=FakeClock(), fsync=False)
+    for k in range(5):
+        journal.append(_typed_row(k))
+    journal.flush()
+    path.rename(tmp_path / "journal.parquet.parts")
+    (tmp_path / "journal.parquet.tmp").write_bytes(b"PAR1 half")
+    assert find_journal(tmp_path) == path
+    assert len(read_journal(path)) == 5
+
+
+@pytest.mark.parametrize("row, match", [
+    ([0.0, "FAULT", 0, 0, "WAIT"], "journal column x_B holds float64 values, got 'FAULT'"),
+    ([0.0, 0.0, 2.5, 0, "WAIT"], "journal column n_rejected holds int64 values, got 2.5"),
+    ([0.0, 0.0, 0, 2, "WAIT"], "journal column seen holds bool values, got 2"),
+    ([0.0, 0.0, 0, 0, 3], "journal column state holds string values, got 3"),
+])
+def test_parquet_values_of_the_wrong_type_are_refused(tmp_path, row, match):
+    clock = FakeClock()
+    journal = ParquetJournal(tmp_path / "journal.parquet", TYPED, types=FLAGS, clock=clock,
+                             fsync=False)
+    journal.append(_typed_row(1))
+    journal.flush()
+    journal.append(row)
+    with pytest.raises(ValueError, match=match):
+        journal.close()  # found by the writer thread, raised on the caller's
+    assert len(read_journal(tmp_path / "journal.parquet")) == 1  # the good part is kept
+
+
+def test_parquet_bad_rows_and_types_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="types for columns the journal does not have: z"):
+        ParquetJournal(tmp_path / "a.parquet", TYPED, types={"z": "bool"})
+    with pytest.raises(ValueError, match="allowed: float64, int64, bool, string"):
+        ParquetJournal(tmp_path / "b.parquet", TYPED, types={"seen": "flag"})
+    with ParquetJournal(tmp_path / "c.parquet", TYPED, fsync=False) as journal:
+        with pytest.raises(ValueError, match="a row needs 5 values, got 2"):
+            journal.append([0.0, 1.0])
+        with pytest.raises(ValueError, match="journal column x_B: a value must be"):
+            journal.append([0.0, np.zeros(2), 0, 0, "WAIT"])
+    with pytest.raises(FileExistsError):
+        ParquetJournal(tmp_path / "c.parquet", TYPED)
+
+
+PARQUET_WRITER = textwrap.dedent("""
+    import sys, time
+    from ballbal.rig.runtime.journal_parquet import ParquetJournal
+    clock = [0.0]  # the run's clock, injected: 20 ms a step
+    journal = ParquetJournal(sys.argv[1], ["seq", "t", "x_B", "state"], clock=lambda: clock[0])
+    for seq in range(151):
+        clock[0] = 0.02 * seq
+        journal.append([seq, clock[0], 1e-3 * seq, "BALANCE"])
+    journal.wait_for_writer()
+    print(seq, flush=True)
+    time.sleep(60)
+""")
+
+
+def test_a_killed_parquet_writer_keeps_all_but_its_last_interval_of_run_time(tmp_path):
+    """kill -9 after 3 s of (injected) run time: the parts hold every row up to the last
+    hand-over, 0.4 s or less before the last row; nothing torn is read."""
+    path = tmp_path / "journal.parquet"
+    child = subprocess.Popen([sys.executable, "-c", PARQUET_WRITER, str(path)],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        last = int(child.stdout.readline())
+        os.kill(child.pid, signal.SIGKILL)
+        assert child.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert path.is_dir()  # never merged: the parts as the kill left them
+    frame = read_journal(path)
+    np.testing.assert_array_equal(frame["seq"], np.arange(len(frame)))
+    np.testing.assert_array_equal(frame["t"], 0.02 * frame["seq"])
+    assert frame["seq"].dtype == np.int64 and frame["t"].dtype == np.float64
+    assert 0.02 * last - 0.4 - 0.02 <= frame["t"].iloc[-1] < 0.02 * last
+
+
+def test_run_directory_opens_the_journal_format_asked_for(tmp_path):
+    run = RunDirectory(tmp_path, "r")
+    with run.open_journal(TYPED, journal_format="both", types=FLAGS) as journal:
+        assert isinstance(journal, Journals)
+        for k in range(10):
+            journal.append(_typed_row(k))
+    assert find_journal(run.path) == run.path / "journal.parquet"  # Parquet first
+    csv, parquet = read_journal(run.journal_path), read_journal(run.path / "journal.parquet")
+    pd.testing.assert_frame_equal(parquet, csv.astype({"seen": bool}))
+    only = RunDirectory(tmp_path, "s")
+    with only.open_journal(TYPED, journal_format="parquet") as journal:
+        journal.append(_typed_row(0))
+    assert not only.journal_path.exists() and find_journal(only.path).suffix == ".parquet"
+    with pytest.raises(ValueError, match="journal_format 'xml': allowed: csv, parquet, both"):
+        run.open_journal(TYPED, journal_format="xml")
+
+
+@pytest.mark.parametrize("value", ["xml", "CSV", 1, None])
+def test_the_journal_format_setting_refuses_other_values(value):
+    with pytest.raises(ConfigError) as error:
+        rig_settings_from_mapping({"journal_format": value}, "e.yaml")
+    assert str(error.value) == (f"e.yaml: rig.journal_format: {value!r} is not one of csv, "
+                                f"parquet, both")
+    assert "\n" not in str(error.value)
+    assert rig_settings_from_mapping(None).journal_format == "both"
+    assert rig_settings_from_mapping({"journal_format": "csv"}).journal_format == "csv"

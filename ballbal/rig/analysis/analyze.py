@@ -1,6 +1,7 @@
 """After a run: metrics, latencies, the vision delay and the simulation overlay, from the journal.
 
-:func:`report_run` (the end of every ``ballbal run``) reads ``journal.csv``, ``fri.csv`` and
+:func:`report_run` (the end of every ``ballbal run``) reads the step journal (``journal.parquet``
+where there is one, else ``journal.csv``: the same rows, the same results), ``fri.csv`` and
 ``events.jsonl`` of a run directory and writes
 
 - ``metrics.json``: the metrics of ``simulate`` (:mod:`ballbal.sim.metrics`) over the first
@@ -39,7 +40,9 @@ from ballbal.model.state import BALL_POS, POSE, POSE_NAMES, RATE, ACCEL, state_n
 from ballbal.rig.analysis.disturbance_report import (compare_with_simulation, comparison_text,
                                                      rig_event_responses)
 from ballbal.rig.analysis.latency import STALL_REACH, latencies, percentiles
-from ballbal.rig.runtime.journal import EVENTS_NAME, JOURNAL_NAME, read_events, read_journal
+from ballbal.rig.runtime.journal import (EVENTS_NAME, JOURNAL_NAME, find_journal, read_events,
+                                         read_journal)
+from ballbal.rig.runtime.journal_parquet import PARQUET_NAME
 from ballbal.sim.event_metrics import summarise
 from ballbal.sim.metrics import compute_metrics
 
@@ -58,15 +61,17 @@ class RunData:
 
 
 def load_run(directory: Path) -> RunData:
-    """Read a run directory (a missing or empty journal is a UserError)."""
+    """Read a run directory, its step journal from Parquet where there is one (a missing or
+    empty journal is a UserError)."""
     import pandas
 
     from ballbal.config import load_experiment
 
     directory = Path(directory)
-    journal = directory / JOURNAL_NAME
-    if not journal.is_file():
-        raise UserError(f"{directory}: not a run directory (no {JOURNAL_NAME})")
+    journal = find_journal(directory)
+    if journal is None:
+        raise UserError(f"{directory}: not a run directory (no {PARQUET_NAME} or "
+                        f"{JOURNAL_NAME})")
     names = [p for p in ("experiment.yaml", "experiment.yml") if (directory / p).is_file()]
     if not names:
         raise UserError(f"{directory}: no experiment.yaml in the run directory")

@@ -5,6 +5,10 @@ A run directory ``runs/<name>-<UTC timestamp>/`` (:class:`RunDirectory`) holds
 - ``journal.csv``: a header line with the column names given at open time, then one row per
   control step, appended (:class:`Journal`). Plain CSV, so ``pandas.read_csv`` reads it;
   :func:`read_journal` also drops a torn last line.
+- ``journal.parquet``: the same rows with typed columns
+  (:class:`~ballbal.rig.runtime.journal_parquet.ParquetJournal`), beside or instead of the CSV
+  (:meth:`RunDirectory.open_journal`'s ``journal_format``); :func:`read_journal` reads it too, and
+  :func:`find_journal` picks a run's journal (Parquet first).
 - ``events.jsonl``: one JSON object per line: supervisor transitions, faults, notes
   (:class:`EventLog`, :func:`read_events`).
 - copies of the experiment, calibration and design files the run used.
@@ -57,6 +61,8 @@ if TYPE_CHECKING:
 
 JOURNAL_NAME = "journal.csv"
 EVENTS_NAME = "events.jsonl"
+#: ``journal_format`` values: which step journals a run writes.
+JOURNAL_FORMATS = ("csv", "parquet", "both")
 _BUFFER_BYTES = 1 << 20
 _FORBIDDEN_IN_ROW = ('"', "\r", "[")  # quotes, carriage returns, array reprs
 
@@ -202,7 +208,9 @@ def _complete_bytes(path: Path) -> tuple[bytes, int]:
 
 
 def read_journal(path: str | Path) -> pandas.DataFrame:
-    """Read a journal into a DataFrame, dropping a torn (unterminated) last line.
+    """Read a journal into a DataFrame, dropping a torn (unterminated) last line; a path ending
+    in ``.parquet`` is read as a Parquet journal
+    (:func:`~ballbal.rig.runtime.journal_parquet.read_parquet_journal`).
 
     Returns
     -------
@@ -212,10 +220,60 @@ def read_journal(path: str | Path) -> pandas.DataFrame:
     """
     import pandas  # only readers need it; the writing process stays light
 
+    if Path(path).suffix == ".parquet":
+        from ballbal.rig.runtime.journal_parquet import read_parquet_journal
+
+        return read_parquet_journal(path)
+
     data, cut = _complete_bytes(Path(path))
     frame = pandas.read_csv(io.BytesIO(data)) if data else pandas.DataFrame()
     frame.attrs["dropped_lines"] = 1 if cut else 0
     return frame
+
+
+def find_journal(directory: str | Path) -> Path | None:
+    """The step journal of a run directory: ``journal.parquet`` if there is one (merged, or the
+    parts of a killed run), else ``journal.csv``, else None."""
+    from ballbal.rig.runtime.journal_parquet import PARQUET_NAME, parquet_journal_exists
+
+    directory = Path(directory)
+    if parquet_journal_exists(directory / PARQUET_NAME):
+        return directory / PARQUET_NAME
+    return directory / JOURNAL_NAME if (directory / JOURNAL_NAME).is_file() else None
+
+
+class Journals:
+    """Several journals of the same rows as one: each row goes to each (``journal_format:
+    both``); ``close`` closes them all."""
+
+    def __init__(self, *journals: Any) -> None:
+        self.journals = journals
+        self.columns = journals[0].columns
+
+    @property
+    def rows_written(self) -> int:
+        return self.journals[0].rows_written
+
+    def append(self, row: Sequence[Any]) -> None:
+        for journal in self.journals:
+            journal.append(row)
+
+    def close(self) -> None:
+        """Close every journal, then raise the first one's error, if any."""
+        errors = []
+        for journal in self.journals:
+            try:
+                journal.close()
+            except Exception as error:  # noqa: BLE001 -- the others are closed all the same
+                errors.append(error)
+        if errors:
+            raise errors[0]
+
+    def __enter__(self) -> Journals:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class EventLog:
@@ -325,9 +383,31 @@ class RunDirectory:
         """Where the event log (JSON lines) goes."""
         return self.path / EVENTS_NAME
 
-    def open_journal(self, columns: Sequence[str], **options: Any) -> Journal:
-        """Create the run's journal (options as for :class:`Journal`)."""
-        return Journal(self.journal_path, columns, **options)
+    def open_journal(self, columns: Sequence[str], *, journal_format: str = "csv",
+                     types: Mapping[str, str] | None = None, clock: Callable[[], float]
+                     = time.monotonic, sync_priority: int | None = None) -> Any:
+        """Create the run's step journal: ``journal.csv`` (:class:`Journal`), ``journal.parquet``
+        (:class:`~ballbal.rig.runtime.journal_parquet.ParquetJournal`, with the column
+        ``types``) or both (:class:`Journals`), by ``journal_format`` (:data:`JOURNAL_FORMATS`);
+        ``clock`` and ``sync_priority`` as for both writers."""
+        if journal_format not in JOURNAL_FORMATS:
+            raise ValueError(f"journal_format {journal_format!r}: allowed: "
+                             f"{', '.join(JOURNAL_FORMATS)}")
+        opened = []
+        if journal_format in ("csv", "both"):
+            opened.append(Journal(self.journal_path, columns, clock=clock,
+                                  sync_priority=sync_priority))
+        if journal_format in ("parquet", "both"):
+            from ballbal.rig.runtime.journal_parquet import PARQUET_NAME, ParquetJournal
+
+            try:
+                opened.append(ParquetJournal(self.path / PARQUET_NAME, columns, types=types,
+                                             clock=clock, sync_priority=sync_priority))
+            except BaseException:
+                for journal in opened:
+                    journal.close()
+                raise
+        return opened[0] if len(opened) == 1 else Journals(*opened)
 
     def open_events(self, **options: Any) -> EventLog:
         """Create the run's event log (options as for :class:`EventLog`)."""

@@ -6,7 +6,8 @@
    or design it now, the stereo calibration (located in the robot's frame), the ball's colour
    model (:func:`colour_model_file`);
 2. create the run directory (``runs/<name>-<UTC>/``) with copies of the experiment, calibration
-   and design; open the step journal, the FRI journal and the event log;
+   and design; open the step journal (``journal.csv``, ``journal.parquet`` or both, by
+   ``rig.journal_format``), the FRI journal and the event log;
 3. bind the FRI client's UDP port; for the virtual rig start its process
    (:func:`~ballbal.rig.virtual.process.start_virtual_rig`) sending to that port, and read its
    camera link; for the real rig, the KRC at ``krc_address`` and the two camera sources
@@ -53,6 +54,10 @@ from ballbal.rig.runtime.supervisor import State
 from ballbal.robot.realtime import is_realtime, raised_priority
 
 RIGS = ("virtual", "real")
+#: The step journal's columns whose Parquet type is not their first value's: the loop journals
+#: its flags as 0/1 (the CSV's form), Parquet keeps them as bools.
+STEP_JOURNAL_TYPES = {name: "bool" for name in ("frame_ok", "seen_left", "seen_right",
+                                                 "commanding")}
 
 
 @dataclasses.dataclass
@@ -315,8 +320,10 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         sync = {"sync_priority": priority.SYNC}  # beside the real-time loop thread
         events = stack.enter_context(run_dir.open_events(**sync))
         # flushed on the run's clock: a killed lockstep run loses its last virtual second at most
-        journal = stack.enter_context(run_dir.open_journal(journal_columns(
-            experiment.model_params.has_spin), clock=clock, **sync))
+        journal = stack.enter_context(run_dir.open_journal(
+            journal_columns(experiment.model_params.has_spin),
+            journal_format=settings.journal_format, types=STEP_JOURNAL_TYPES, clock=clock,
+            **sync))
         fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS,
                                                   clock=clock, **sync))
         if rig == "virtual":

@@ -10,10 +10,17 @@ unknown keys and bad values are one-line ``ConfigError``\\ s naming the key path
       fri: {client_port: 49938, krc_port: 49939}
       cameras: {left: "0", right: "1"}          # the real rig only
       frame_timeout: 0.03
+      journal_format: both                      # csv | parquet | both
 
 The Cartesian workspace default is +-0.3 m in x and y about the start pose (the set-point step
 y_P 0 -> 0.2 m needs more than the FRI client's default of 0.15 m); the other limits are the FRI
 client's defaults.
+
+``journal_format`` defaults to ``both``: ``journal.parquet`` (typed columns, a third of the CSV's
+bytes) for the data tools, and ``journal.csv`` beside it, which every reader of a run directory
+already takes (``identify``, scripts, a text editor) and which loses less of a killed run
+(0.25 s against 0.8 s); keeping the row for both costs the loop about 1 us more per step than
+the CSV alone (``benchmarks/bench_journal.py``).
 """
 
 from __future__ import annotations
@@ -21,10 +28,11 @@ from __future__ import annotations
 import ipaddress
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from ballbal.config_schema import build
 from ballbal.errors import UserError
+from ballbal.rig.runtime.journal import JOURNAL_FORMATS
 from ballbal.rig.runtime.supervisor import SupervisorSettings
 from ballbal.robot.limits import CartesianLimits
 
@@ -141,6 +149,8 @@ class RigSettings:
         window) grades BAD for up to that window and then passes. Longer than the window, the
         supervisor faults only when answers keep getting lost; the KRC itself still leaves
         command mode after 10 answers missed in a row.
+    journal_format : which step journals the run writes: ``csv`` (``journal.csv``), ``parquet``
+        (``journal.parquet``) or ``both`` (see the module docstring).
     """
 
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
@@ -152,8 +162,12 @@ class RigSettings:
     frame_timeout: float = 0.03
     status_rate_hz: float = 5.0
     fri_quality_persistence: float = 0.25
+    journal_format: Literal["csv", "parquet", "both"] = "both"
 
     def __post_init__(self) -> None:
+        if self.journal_format not in JOURNAL_FORMATS:
+            raise ValueError(f"journal_format: {self.journal_format!r} is not one of "
+                             f"{', '.join(JOURNAL_FORMATS)}")
         _positive("frame_timeout", self.frame_timeout)
         _positive("status_rate_hz", self.status_rate_hz)
         if not (math.isfinite(self.fri_quality_persistence)
