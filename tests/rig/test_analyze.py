@@ -140,6 +140,42 @@ def test_not_a_run_directory_is_one_clear_error(tmp_path):
         load_run(tmp_path)
 
 
+def test_csv_and_parquet_journals_of_one_run_give_the_same_results(tmp_path):
+    """One run's rows through the run's own writers: ``journal.csv`` alone in one directory,
+    both journals in the other (read from Parquet, flags as bools): the same metrics and
+    analysis."""
+    import shutil
+
+    from ballbal.rig.runtime.journal import RunDirectory
+    from ballbal.rig.runtime.run import STEP_JOURNAL_TYPES
+
+    source = tmp_path / "source"
+    source.mkdir()
+    write_run(source, n=300)
+    frame = pd.read_csv(source / "journal.csv")
+    frame[["seen_left", "seen_right", "commanding", "limit_violations"]] = 1, 1, 1, 0
+    frame.loc[::7, ["frame_ok", "seen_right"]] = 0  # flags that change
+    frame.loc[::5, "ball_status"] = "jump"
+    rows = [[v.item() if hasattr(v, "item") else v for v in row]
+            for row in frame.astype(object).itertuples(index=False)]
+    docs = {}
+    for journal_format in ("csv", "both"):
+        run = RunDirectory(tmp_path, journal_format)
+        for name in ("experiment.yaml", "fri.csv", "events.jsonl"):
+            shutil.copy(source / name, run.path / name)
+        with run.open_journal(frame.columns, journal_format=journal_format,
+                              types=STEP_JOURNAL_TYPES) as journal:
+            for row in rows:
+                journal.append(row)
+        steps = load_run(run.path).steps
+        assert (steps["frame_ok"].dtype == bool) == (journal_format == "both")
+        docs[journal_format] = (report_run(run.path, figures=False, echo=False),
+                                analyze_run(run.path, figures=False))
+    assert docs["csv"][0]["run"]["ball_status"]["jump"] == 60
+    assert docs["csv"][0]["run"]["latency"]["frame_to_fri_command"]["n"] < 300  # frames only
+    assert docs["csv"] == docs["both"]
+
+
 def test_vision_delay_of_a_ball_rolling_on_a_moving_plate():
     """A ball balanced, not fixed: it rolls on the plate (the virtual rig's physics) while the
     plate moves and tilts; the camera sees it 60 ms late. The rolling model finds the delay."""
