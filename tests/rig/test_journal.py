@@ -294,12 +294,33 @@ def test_parquet_rows_reach_a_part_by_the_first_append_after_the_interval(tmp_pa
     clock.now = 0.4
     journal.append(_typed_row(20))  # hands 21 rows to the writer: one part
     journal.wait_for_writer()
-    assert sorted(p.name for p in path.iterdir()) == ["part-000000.parquet"]
+    assert sorted(p.name for p in path.iterdir()) == ["part-000000-000000.parquet"]
     assert list(read_parquet_journal(path)["t"]) == [0.02 * k for k in range(21)]
     assert list(pd.read_parquet(path)["t"]) == [0.02 * k for k in range(21)]  # as a dataset
     journal.close()
     journal.close()  # twice is fine
     assert journal.rows_written == 21 and len(read_journal(path)) == 21
+
+
+def test_a_minute_of_parquet_parts_becomes_one_and_each_row_is_read_once(tmp_path):
+    clock = FakeClock()
+    path = tmp_path / "journal.parquet"
+    journal = ParquetJournal(path, TYPED, types=FLAGS, flush_interval=0.4, clock=clock,
+                             fsync=False)
+    for k in range(3100):  # 62 s at 50 Hz: 155 hand-overs
+        clock.now = 0.02 * k
+        journal.append(_typed_row(k))
+    journal.wait_for_writer()
+    names = sorted(p.name for p in path.iterdir())
+    assert names[0] == "part-000000-000149.parquet" and len(names) > 1
+    assert names[1:] == [f"part-{k:06d}-{k:06d}.parquet" for k in range(150, 149 + len(names))]
+    expected = [0.02 * k for k in range(len(read_parquet_journal(path)))]
+    assert len(expected) >= 3100 - 21
+    (path / "part-000149-000149.parquet").write_bytes(  # left by a kill during the removals
+        (path / "part-000150-000150.parquet").read_bytes())
+    assert list(read_parquet_journal(path)["t"]) == expected
+    journal.close()
+    assert list(read_journal(path)["t"]) == [0.02 * k for k in range(3100)]
 
 
 def test_parquet_merge_cut_short_is_still_read(tmp_path):

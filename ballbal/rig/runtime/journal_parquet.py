@@ -10,13 +10,17 @@ Why parts, and what a crash loses
 ---------------------------------
 A Parquet file is readable only once its footer is written, at the end, so a single file written
 as the run goes would be lost whole by a ``kill -9``. While the run lasts, ``journal.parquet/`` is
-a directory of part files, ``part-000000.parquet``, ``part-000001.parquet``, ...: one row group
-each, written as ``.part-*.parquet.tmp``, synced and renamed into place (atomic), so every part
-in the directory is complete, and readers that skip dot files (``pandas.read_parquet`` of the
-directory, :func:`read_parquet_journal`) never see a half-written one. At :meth:`close` the parts
-are merged into one file, ``journal.parquet`` again (``journal.parquet.tmp`` written and synced,
-the directory renamed to ``journal.parquet.parts``, the file renamed into place, the parts
-removed; a kill between two steps leaves a state :func:`read_parquet_journal` reads).
+a directory of part files: each hand-over of rows (below) is one, ``part-000007-000007.parquet``
+(one row group, written as a dot file, synced and renamed into place: atomic), so every part in
+the directory is complete and readers that skip dot files never see a half-written one. Each
+part costs a footer for all the columns, so every 150 parts (a minute) the writer writes them
+again as one compressed part, ``part-000000-000149.parquet``, and removes them: a long run's
+directory keeps a file per minute, and the merge at the end reads those. (A kill between that
+part's rename and the removals leaves both; :func:`read_parquet_journal` reads each row once,
+``pandas.read_parquet`` of the directory would read that minute twice.) At :meth:`close` the
+parts are merged into one file, ``journal.parquet`` again (``journal.parquet.tmp`` written and
+synced, the directory renamed to ``journal.parquet.parts``, the file renamed into place, the
+parts removed; a kill between two steps leaves a state :func:`read_parquet_journal` reads).
 
 The caller's thread (the loop's) only keeps each row (a tuple) and, by the first ``append`` after
 ``flush_interval`` (0.4 s of the injected clock) has passed, hands the rows over to a writer
@@ -56,7 +60,14 @@ PARQUET_NAME = "journal.parquet"
 KINDS = ("float64", "int64", "bool", "string")
 #: Rows per row group of the merged file (about 22 minutes at 50 Hz).
 _MERGED_ROW_GROUP = 1 << 16
-_PART_GLOB = "part-*.parquet"
+_PART_GLOB = "part-*-*.parquet"
+#: A part of the hand-overs ``first`` to ``last``.
+_PART_NAME = "part-{first:06d}-{last:06d}.parquet"
+#: Hand-overs merged into one part (a minute at 0.4 s): a long run's directory stays small.
+_PARTS_PER_CHUNK = 150
+#: How a hand-over's part is written: the cheapest (no compression, statistics or dictionaries;
+#: the chunks and the merged file have them).
+_PART_OPTIONS = {"compression": "none", "write_statistics": False, "use_dictionary": False}
 #: The writer thread converts this many columns holding the interpreter lock, then sleeps
 #: ``_LOCK_GAP`` s: CPython hands the lock to a waiting thread only when its holder blocks or
 #: after the 5 ms switch interval, and the loop must not wait for a whole part's conversion.
@@ -110,6 +121,7 @@ class ParquetJournal:
         self._rows: list[tuple] = []
         self._next_flush = clock() + self.flush_interval
         self._parts = 0
+        self._recent: list[Any] = []  # the tables of the parts since the last chunk
         self._error: ValueError | None = None
         self._closed = False
         self._queue: queue.Queue[list[tuple] | None] = queue.Queue()
@@ -196,15 +208,29 @@ class ParquetJournal:
             self._error = error
             return
         table = pa.Table.from_arrays(arrays, schema=self._schema())
-        name = f"part-{self._parts:06d}.parquet"
+        index = self._parts
+        self._write_file(table, _part_name(index, index), **_PART_OPTIONS)
+        self._parts += 1
+        self._recent.append(table)
+        if len(self._recent) == _PARTS_PER_CHUNK:  # a minute of parts as one: see the docstring
+            first = index + 1 - len(self._recent)
+            self._write_file(pa.concat_tables(self._recent), _part_name(first, index),
+                             compression=self.compression)
+            self._recent = []
+            for k in range(first, index + 1):
+                (self.path / _part_name(k, k)).unlink()
+
+    def _write_file(self, table: Any, name: str, **options: Any) -> None:
+        """``table`` as the part ``name``: written beside it under a dot name, synced, renamed."""
+        import pyarrow.parquet as pq
+
         temporary = self.path / f".{name}.tmp"
-        pq.write_table(table, temporary, compression=self.compression)
+        pq.write_table(table, temporary, **options)
         if self._fsync:
             _sync(temporary)
         os.replace(temporary, self.path / name)
         if self._fsync:
             _sync(self.path)
-        self._parts += 1
 
     def __enter__(self) -> ParquetJournal:
         return self
@@ -289,6 +315,25 @@ def _fits(kind: str, value: Any) -> bool:
     return isinstance(value, str)
 
 
+def _part_name(first: int, last: int) -> str:
+    return _PART_NAME.format(first=first, last=last)
+
+
+def _live_parts(folder: Path) -> list[Path]:
+    """The parts of ``folder`` that hold each hand-over once, in order: a chunk, and not the
+    hand-overs' own parts that a kill left beside it before they were removed."""
+    found = []
+    for part in folder.glob(_PART_GLOB):
+        first, last = (int(k) for k in part.stem.split("-")[1:3])
+        found.append((first, -last, part))
+    parts, covered = [], -1
+    for first, minus_last, part in sorted(found):
+        if first > covered:
+            parts.append(part)
+            covered = -minus_last
+    return parts
+
+
 def _sync(path: Path) -> None:
     """fsync a file or a directory (the rename of a part into it)."""
     fd = os.open(path, os.O_RDONLY)
@@ -311,7 +356,7 @@ def _merge(path: Path, schema: Any, compression: str) -> None:
     with pq.ParquetWriter(merged, schema, compression=compression) as writer:
         pending: list[Any] = []
         rows = 0
-        for part in sorted(path.glob(_PART_GLOB)):
+        for part in _live_parts(path):
             pending.append(pq.read_table(part, schema=schema))
             rows += pending[-1].num_rows
             if rows >= _MERGED_ROW_GROUP:
@@ -349,7 +394,7 @@ def read_parquet_journal(path: str | Path) -> pandas.DataFrame:
         folder = path if path.is_dir() else _parts_of(path)
         if not folder.is_dir():
             raise FileNotFoundError(f"{path}: no Parquet journal")
-        parts = [pq.read_table(part) for part in sorted(folder.glob(_PART_GLOB))]
+        parts = [pq.read_table(part) for part in _live_parts(folder)]
         table = pa.concat_tables(parts) if parts else None
     frame = table.to_pandas() if table is not None else pandas.DataFrame()
     frame.attrs["dropped_lines"] = 0
