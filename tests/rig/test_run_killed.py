@@ -1,12 +1,15 @@
 """``ballbal run`` killed outright (``kill -9``): its children end quietly and remove what they
-shared.
+shared, and both step journals keep all but the run's last second.
 
 The run's process group -- the run, its FRI child, the virtual rig and its cameras, and their
 resource trackers -- is watched from outside: after the kill no process of the group may be
 left, the group's stderr (the run's, which its FRI child and its resource tracker share) shows
 no traceback and no warning of leaked shared memory, and none of the /dev/shm segments the
 group had mapped remains; in real time and in lockstep (whose clock the run creates and its
-FRI child removes when orphaned).
+FRI child removes when orphaned). The run writes both journals (``rig.journal_format: both``):
+the Parquet journal's parts, as the kill left them, hold the CSV's rows up to within a second
+of the CSV's last one (the run's clock: a lockstep run's is virtual), and the CSV's last row is
+within a second of the kill (real time).
 """
 
 from __future__ import annotations
@@ -20,7 +23,10 @@ from pathlib import Path
 
 import pytest
 
+import numpy as np
+
 from ballbal.rig.runtime.journal import read_journal
+from ballbal.rig.runtime.run import STEP_JOURNAL_TYPES
 
 #: s the run may take to reach its loop (a cold compiled-code cache costs minutes on 2 cores).
 START_TIMEOUT = 300.0
@@ -70,16 +76,17 @@ def _wait_until(condition, timeout: float, poll: float = 0.1) -> bool:
 
 
 def _looping(root: Path) -> bool:
-    """The run's loop has journaled a few steps."""
+    """The run's loop has journaled 2 s of steps (the Parquet journal a few parts)."""
     found = sorted((root / "runs").glob("killed-*/journal.csv"))
-    return bool(found) and len(read_journal(found[0])) > 10
+    rows = read_journal(found[0]) if found else None
+    return rows is not None and len(rows) > 10 and rows["t"].iloc[-1] - rows["t"].iloc[0] > 2.0
 
 
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux's /proc")
 @pytest.mark.parametrize("lockstep", [False, True], ids=["realtime", "lockstep"])
 def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_path, lockstep):
     experiment = tmp_path / "killed.yaml"
-    experiment.write_text("name: killed\nball: basketball\n")
+    experiment.write_text("name: killed\nball: basketball\nrig: {journal_format: both}\n")
     stderr_path = tmp_path / "stderr.txt"
     with open(stderr_path, "w") as stderr:
         run = subprocess.Popen([sys.executable, "-m", "ballbal", "run", str(experiment),
@@ -100,6 +107,7 @@ def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_pa
         segments = _segments([run.pid, *children])
         # the FRI block, the virtual rig's snapshot block, the camera link (and the clock)
         assert len(segments) >= 3 + lockstep, segments
+        kill_time = time.monotonic()
         os.kill(run.pid, signal.SIGKILL)
         run.wait(10.0)
         killed = time.monotonic()
@@ -113,3 +121,21 @@ def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_pa
     said = stderr_path.read_text()
     assert "Traceback" not in said and "leaked" not in said, said
     assert [segment for segment in segments if os.path.exists(segment)] == []
+    _assert_journals_survived(next((tmp_path / "runs").glob("killed-*")), kill_time, lockstep)
+
+
+def _assert_journals_survived(directory: Path, killed: float, lockstep: bool) -> None:
+    """The Parquet parts a prefix of the CSV, to within 1 s of its end; the CSV's end within
+    1 s of the kill (``killed``, CLOCK_MONOTONIC: the real-time run's clock)."""
+    csv = read_journal(directory / "journal.csv")
+    assert (directory / "journal.parquet").is_dir()  # never merged: the parts of the kill
+    parquet = read_journal(directory / "journal.parquet")
+    assert csv.attrs["dropped_lines"] <= 1 and len(parquet) > 10
+    assert [str(parquet[c].dtype) for c in STEP_JOURNAL_TYPES] == ["bool"] * 4
+    assert len(parquet) <= len(csv)
+    head = csv.iloc[:len(parquet)].astype({c: bool for c in STEP_JOURNAL_TYPES})
+    np.testing.assert_array_equal(parquet["t"], head["t"])
+    assert parquet.equals(head)
+    assert parquet["t"].iloc[-1] >= csv["t"].iloc[-1] - 1.0
+    if not lockstep:
+        assert killed - 1.0 <= csv["t"].iloc[-1] < killed

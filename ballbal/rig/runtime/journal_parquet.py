@@ -168,7 +168,8 @@ class ParquetJournal:
         self._hand_over()
         self._queue.put(None)
         self._thread.join()
-        _merge(self.path, self._schema(), self.compression)
+        _merge(self.path, self._schema(), self.compression,
+               self._recent, self._parts - len(self._recent))
         self._raise_error()
 
     def _raise_error(self) -> None:
@@ -319,12 +320,22 @@ def _part_name(first: int, last: int) -> str:
     return _PART_NAME.format(first=first, last=last)
 
 
+def _hand_overs(part: Path) -> tuple[int, int]:
+    """The first and the last hand-over of a part, from its name."""
+    first, last = part.stem.split("-")[1:3]
+    return int(first), int(last)
+
+
+def _first_hand_over(part: Path) -> int:
+    return _hand_overs(part)[0]
+
+
 def _live_parts(folder: Path) -> list[Path]:
     """The parts of ``folder`` that hold each hand-over once, in order: a chunk, and not the
     hand-overs' own parts that a kill left beside it before they were removed."""
     found = []
     for part in folder.glob(_PART_GLOB):
-        first, last = (int(k) for k in part.stem.split("-")[1:3])
+        first, last = _hand_overs(part)
         found.append((first, -last, part))
     parts, covered = [], -1
     for first, minus_last, part in sorted(found):
@@ -347,18 +358,22 @@ def _parts_of(path: Path) -> Path:
     return path.with_name(path.name + ".parts")
 
 
-def _merge(path: Path, schema: Any, compression: str) -> None:
-    """The parts of the directory ``path`` as one file ``path`` (see the module docstring)."""
+def _merge(path: Path, schema: Any, compression: str, recent: list[Any], recent_from: int
+           ) -> None:
+    """The parts of the directory ``path`` as one file ``path`` (see the module docstring);
+    the parts from the hand-over ``recent_from`` on are taken from their tables, ``recent``,
+    not read again."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     merged = path.with_name(path.name + ".tmp")
+    on_disk = [part for part in _live_parts(path) if _first_hand_over(part) < recent_from]
     with pq.ParquetWriter(merged, schema, compression=compression) as writer:
         pending: list[Any] = []
         rows = 0
-        for part in _live_parts(path):
-            pending.append(pq.read_table(part, schema=schema))
-            rows += pending[-1].num_rows
+        for table in [*(pq.read_table(part, schema=schema) for part in on_disk), *recent]:
+            pending.append(table)
+            rows += table.num_rows
             if rows >= _MERGED_ROW_GROUP:
                 writer.write_table(pa.concat_tables(pending), row_group_size=_MERGED_ROW_GROUP)
                 pending, rows = [], 0
