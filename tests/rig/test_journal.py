@@ -221,6 +221,13 @@ WRITER = textwrap.dedent("""
 """)
 
 
+def _kill(child: subprocess.Popen) -> None:
+    """SIGKILL a writer child (kill -9) and reap it."""
+    if child.poll() is None:
+        os.kill(child.pid, signal.SIGKILL)
+    assert child.wait(timeout=10) == -signal.SIGKILL
+
+
 @pytest.mark.parametrize("suffix", ["csv", "parquet"])
 def test_a_killed_writer_loses_at_most_its_last_second(tmp_path, suffix):
     child = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path), suffix],
@@ -229,12 +236,8 @@ def test_a_killed_writer_loses_at_most_its_last_second(tmp_path, suffix):
         assert child.stdout.readline() == "ready\n"
         time.sleep(1.6)
         t_kill = time.monotonic()  # CLOCK_MONOTONIC: the same clock as the child's
-        os.kill(child.pid, signal.SIGKILL)
-        assert child.wait(timeout=10) == -signal.SIGKILL
     finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
+        _kill(child)
     frame = read_journal(tmp_path / f"journal.{suffix}")
     assert frame.attrs["dropped_lines"] in (0, 1)
     # complete: every row from the first one on, none missing, in order
@@ -391,12 +394,8 @@ def test_a_killed_parquet_writer_keeps_all_but_its_last_interval_of_run_time(tmp
                              stdout=subprocess.PIPE, text=True)
     try:
         last = int(child.stdout.readline())
-        os.kill(child.pid, signal.SIGKILL)
-        assert child.wait(timeout=10) == -signal.SIGKILL
     finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
+        _kill(child)
     assert path.is_dir()  # never merged: the parts as the kill left them
     frame = read_journal(path)
     np.testing.assert_array_equal(frame["seq"], np.arange(len(frame)))

@@ -31,10 +31,13 @@ the run, plus the few milliseconds a part takes to write. A value of the wrong t
 a float column) is found by the writer thread and raised as a ValueError by the next ``append``
 or by ``close``; that part is not written.
 
-The writer thread's conversion holds the interpreter lock (about 0.2 ms for a part of 20 rows
-of 80 columns; pyarrow releases it while it encodes and writes), and runs at the journal
-syncers' priority (:mod:`ballbal.rig.runtime.priority`) so that the loop never waits for a
-preempted holder of the lock; ``benchmarks/bench_journal.py`` measures both journals.
+A thread is fine here where the CSV journal has none (its formatting stays on the caller's
+thread): the FRI thread runs in its own process (:mod:`ballbal.rig.runtime.fri_process`), so in
+the loop's process only the loop waits for the lock, and the writer holds it briefly: about
+0.6 ms for a part of 20 rows of 73 columns, 16 columns at a time with a 50 us gap (pyarrow
+releases it while it encodes and writes). The writer runs at the journal syncers' priority
+(:mod:`ballbal.rig.runtime.priority`), so the loop never waits for a preempted holder of the
+lock; ``benchmarks/bench_journal.py`` measures both journals.
 """
 
 from __future__ import annotations

@@ -19,8 +19,9 @@ client's defaults.
 ``journal_format`` defaults to ``both``: ``journal.parquet`` (typed columns, a third of the CSV's
 bytes) for the data tools, and ``journal.csv`` beside it, which every reader of a run directory
 already takes (``identify``, scripts, a text editor) and which loses less of a killed run
-(0.25 s against 0.8 s); keeping the row for both costs the loop about 1 us more per step than
-the CSV alone (``benchmarks/bench_journal.py``).
+(0.25 s against 0.8 s). The Parquet journal costs the loop's thread 2-9 us a row beside the
+CSV's 50-80 us (its writer thread ~0.2 ms of CPU a row, off the loop's path;
+``benchmarks/bench_journal.py``).
 """
 
 from __future__ import annotations
