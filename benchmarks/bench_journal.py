@@ -190,7 +190,7 @@ def main() -> None:
     if args.loop_seconds > 0:
         print(f"\na 50 Hz loop thread (~2 ms of Python a step) beside the journal, "
               f"{args.loop_seconds:g} s each; step time in ms:")
-        for kind in (None, "csv", "parquet"):
+        for kind in (None, "csv", "parquet", "both"):
             steps = 1e3 * loop_beside(kind, rows, args.loop_seconds)
             print(f"  {kind or 'no journal':10s} p50 {np.percentile(steps, 50):6.3f}  "
                   f"p99 {np.percentile(steps, 99):6.3f}  max {steps.max():6.3f}  "
