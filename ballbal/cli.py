@@ -42,6 +42,7 @@ _COMMAND_MODULES = [
     "ballbal.cli_rig",
     "ballbal.cli_identify",
     "ballbal.cli_doctor",
+    "ballbal.cli_view",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -10,7 +10,7 @@ import pytest
 
 #: Libraries that take tenths of a second to seconds to import.
 HEAVY = ("numba", "scipy", "cv2", "matplotlib", "control", "pandas", "sympy", "dask",
-         "distributed", "pyarrow")
+         "distributed", "pyarrow", "rerun")
 
 
 def _modules_loaded_by(code: str) -> set[str]:

@@ -1,0 +1,184 @@
+"""`ballbal view`: a run directory replayed into a Rerun recording, written headless and read
+back (entity paths, rows per entity against the run's own files); the one-line refusals."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import pandas
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from ballbal import cli_view
+from ballbal.config import default_experiment, dump_experiment, load_experiment
+from ballbal.model.state import POSE_NAMES
+from ballbal.report import view_frames
+from ballbal.rig.runtime.journal import Journal
+from ballbal.rig.runtime.loop import journal_columns
+
+pytest.importorskip("rerun")
+from ballbal.report.rerun_view import recorded_rows, view_directory  # noqa: E402
+
+runner = CliRunner()
+
+
+@pytest.fixture()
+def app():
+    app = typer.Typer(pretty_exceptions_enable=False)
+    cli_view.register(app)
+
+    @app.command()
+    def _noop() -> None:  # a second command keeps typer from flattening the app
+        pass
+
+    return app
+
+
+def one_line_error(result, *fragments):
+    assert result.exit_code == 1, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    """A short `simulate` run directory (figures left out)."""
+    from ballbal.control.design import design_experiment
+    from ballbal.sim.closed_loop import simulate
+    from ballbal.sim.output import write_run
+
+    root = tmp_path_factory.mktemp("sim")
+    path = root / "short.yaml"
+    path.write_text("name: short\nsimulation: {duration: 1.0}\ninitial: {x_B: 0.05}\n"
+                    "noise: {dropout_rate: 0.2}\n")
+    experiment = load_experiment(path)
+    return write_run(simulate(experiment, design_experiment(experiment)), root, figures=False)
+
+
+N_STEPS = 40
+HOME = np.array([0.5, 0.1, 0.8, 0.0, 0.0])
+
+
+@pytest.fixture()
+def journaled(tmp_path):
+    """A rig run directory with a made-up journal: WAIT, BALANCE, FAULT; the ball unseen in
+    rows 3-4 (both cameras) and 10 (the right camera only)."""
+    directory = tmp_path / "rig-run"
+    directory.mkdir()
+    (directory / "experiment.yaml").write_text(dump_experiment(default_experiment()))
+    columns = journal_columns(spin=False)
+    with Journal(directory / "journal.csv", columns, fsync_interval=None,
+                 clock=lambda: 0.0) as journal:
+        for i in range(N_STEPS):
+            row = dict.fromkeys(columns, 0.0)
+            row.update(ball_status="fused", quality="ok", t=100.0 + 0.02 * i,
+                       state="WAIT" if i < 10 else "BALANCE" if i < 35 else "FAULT",
+                       true_x_B=math.nan, true_y_B=math.nan)  # a real rig: no truth
+            row.update({f"msr_{n}": HOME[k] for k, n in enumerate(POSE_NAMES)})
+            row.update({f"cmd_{n}": HOME[k] for k, n in enumerate(POSE_NAMES)})
+            row.update(u_left_px=300.0 + i, v_left_px=200.0, u_right_px=320.0, v_right_px=210.0,
+                       p_world_x=0.5 + 0.001 * i, p_world_y=0.1, p_world_z=0.922)
+            if i in (3, 4):
+                row.update(u_left_px=math.nan, v_left_px=math.nan, p_world_x=math.nan,
+                           p_world_y=math.nan, p_world_z=math.nan, meas_x_B=math.nan,
+                           meas_y_B=math.nan)
+            if i in (3, 4, 10):
+                row.update(u_right_px=math.nan, v_right_px=math.nan)
+            journal.append([row[c] for c in columns])
+    return directory
+
+
+def test_a_simulated_run_records_every_sample_and_every_control_instant(simulated, tmp_path):
+    record = tmp_path / "sim.rrd"
+    assert view_directory(simulated, record, spawn=False) == "simulation"
+    rows = recorded_rows(record)
+    table = pandas.read_csv(simulated / "trajectory.csv")
+    instants = table.drop_duplicates("frame")
+    measured = int(instants["meas_x_B"].notna().sum())
+    assert 0 < measured < len(instants) < len(table)  # the dropouts leave gaps
+    assert rows["world/plate"] == rows["world/ball"] == rows["world/ball/path"] == len(table)
+    assert rows["plots/ball/x_B/true"] == rows["plots/plate/alpha_y/true"] == len(table)
+    assert rows["plots/ball/x_B/reference"] == len(table)
+    assert rows["plots/ball/x_B/measured"] == rows["plots/ball/y_B/measured"] == measured
+    assert rows["plots/ball/x_B/estimated"] == len(instants)
+    assert {rows[f"plots/command/{n}"] for n in POSE_NAMES} == {len(instants)}
+    assert not any(path.startswith(("supervisor", "cameras")) for path in rows)
+
+
+def test_a_rig_run_records_its_steps_states_and_sightings(journaled, tmp_path, app):
+    record = tmp_path / "rig.rrd"
+    result = runner.invoke(app, ["view", str(journaled), "--record", str(record)])
+    assert result.exit_code == 0, result.output
+    assert "rig run" in result.output
+    rows = recorded_rows(record)
+    assert rows["world/plate"] == rows["plots/plate/x_P/measured"] == N_STEPS
+    assert rows["world/ball"] == rows["world/ball/path"] == N_STEPS - 2
+    assert rows["plots/ball/x_B/measured"] == N_STEPS - 2
+    assert rows["plots/command/alpha_x"] == N_STEPS
+    assert rows["supervisor/state"] == 3  # WAIT, BALANCE, FAULT: at the changes only
+    assert rows["cameras/left/ball"] == N_STEPS - 2
+    assert rows["cameras/right/ball"] == N_STEPS - 3
+    assert "plots/ball/x_B/true" not in rows  # no truth journaled: NaN rows are no samples
+
+
+def test_the_journal_mapping_puts_the_home_at_the_origin(journaled):
+    steps = pandas.read_csv(journaled / "journal.csv")
+    frames = view_frames.from_journal({c: steps[c].to_numpy() for c in steps.columns},
+                                      default_experiment().model_params, HOME)
+    assert frames.plate.time[0] == 0.0 and frames.plate.time[-1] == pytest.approx(0.78)
+    assert np.allclose(frames.plate.values[:, :3], 0.0)
+    assert np.allclose(frames.plate.values[:, 3:], np.eye(3).ravel())
+    assert frames.ball.values[0] == pytest.approx([0.0, 0.0, 0.122])
+    assert frames.texts["supervisor/state"][1] == ["WAIT", "BALANCE", "FAULT"]
+    later = view_frames.from_journal({c: steps[c].to_numpy()[20:] for c in steps.columns},
+                                     default_experiment().model_params, HOME,
+                                     t0=100.0, last_state="BALANCE")
+    assert later.texts["supervisor/state"][1] == ["FAULT"]
+
+
+def test_the_ball_sits_on_the_plate_and_rolls_where_the_plate_tilts():
+    params = default_experiment().model_params
+    r_b = params.ball.radius
+    level = view_frames.ball_in_world(np.array([[0.1, 0.0]]), np.zeros((1, 5)), params)
+    assert level[0] == pytest.approx([0.1, 0.0, r_b + params.plate.pivot_depth])
+    tilted = view_frames.ball_in_world(np.array([[0.1, 0.0]]),
+                                       np.array([[0.0, 0.0, 0.0, 0.0, 0.1]]), params)
+    assert tilted[0, 2] < r_b  # alpha_y > 0 lowers the +x edge
+
+
+def test_the_recent_path_spans_the_last_second_only():
+    t = np.arange(30) * 0.125  # exact in binary: the window's edge is a sample
+    points = np.stack([t, t, t], axis=1)
+    paths = view_frames.recent_paths(t, points, seconds=1.0)
+    assert len(paths) == len(t) and len(paths[0]) == 1
+    assert paths[-1][0, 0] == pytest.approx(t[-1] - 1.0) and paths[-1][-1, 0] == t[-1]
+    tail = view_frames.recent_paths(t[20:], points[20:], 1.0, tail=(t[:20], points[:20]))
+    assert all(np.array_equal(a, b) for a, b in zip(tail, paths[20:]))
+
+
+def test_without_rerun_the_view_says_how_to_install_it(journaled, tmp_path, app, monkeypatch):
+    monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` raises ImportError
+    result = runner.invoke(app, ["view", str(journaled), "--record", str(tmp_path / "a.rrd")])
+    one_line_error(result, "pip install 'ballbal[view]'")
+    assert not (tmp_path / "a.rrd").exists()
+
+
+@pytest.mark.parametrize("case", ["missing", "empty", "file"])
+def test_a_bad_run_directory_is_one_line(case, tmp_path, app):
+    target = {"missing": tmp_path / "nowhere", "empty": tmp_path,
+              "file": tmp_path / "trajectory.csv"}[case]
+    if case == "file":
+        target.write_text("t\n")
+    result = runner.invoke(app, ["view", str(target), "--record", str(tmp_path / "a.rrd")])
+    one_line_error(result, str(target), "run directory")
+
+
+def test_no_display_and_no_record_is_one_line(journaled, app, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    one_line_error(runner.invoke(app, ["view", str(journaled)]), "--record")
