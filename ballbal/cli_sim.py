@@ -11,6 +11,7 @@ import typer
 from ballbal.cli_common import (BallOption, ExperimentArgument, check_out_directory,
                                 experiment_argument, progress_bar, report_user_errors)
 from ballbal.cli_core import load_experiment_or_default
+from ballbal.cli_view import RecordOption, ViewOption
 
 
 def _design(experiment: Any, design_path: Path | None):
@@ -90,12 +91,18 @@ def summary(result: Any, directory: Path) -> str:
 
 
 def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
-                 design_path: Path | None, progress: bool = True) -> Path:
-    """Simulate an experiment, write its run directory and print the summary.
+                 design_path: Path | None, progress: bool = True, record: Path | None = None,
+                 view: bool = False) -> Path:
+    """Simulate an experiment, write its run directory and print the summary; with ``record``
+    (a ``.rrd`` file) or ``view`` also show the run in Rerun (``report.rerun_view``), after it.
 
     The figures are drawn by a worker forked first (``report.figure_worker``): it imports
     matplotlib while this process loads the experiment, designs and simulates."""
     check_out_directory(out)
+    if record is not None or view:
+        from ballbal.report.rerun_view import check_view
+
+        check_view(record, view)  # before the run, not after it
     from ballbal.report.figure_worker import start_worker
 
     with start_worker("ballbal.report.sim_plots") as figures:
@@ -113,6 +120,12 @@ def run_simulate(experiment_path: Path | None, ball: str | None, out: Path,
             result = simulate(experiment, design)
         directory = write_run(result, out, worker=figures)
     print(summary(result, directory))
+    if record is not None or view:
+        from ballbal.report.rerun_view import show_simulation
+
+        show_simulation(result, record, view)
+        if record is not None:
+            print(f"  wrote {record} (open it with `rerun {record}`)")
     return directory
 
 
@@ -209,9 +222,12 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="Where to write the run.")] = Path("runs"),
         design: Annotated[Optional[Path], typer.Option(
             exists=True, dir_okay=False, help="Design file from `ballbal design` (default: design now).")] = None,
+        record: RecordOption = None,
+        view: ViewOption = False,
     ) -> None:
         """Simulate the closed loop of an experiment; write plots, metrics and the trajectory."""
-        run_simulate(experiment, ball, out, design, progress=sys.stderr.isatty())
+        run_simulate(experiment, ball, out, design, progress=sys.stderr.isatty(),
+                     record=record, view=view)
 
     @app.command()
     @report_user_errors

@@ -45,10 +45,11 @@ def _has_display() -> bool:
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def open_recording(name: str, record: Path | None = None, spawn: bool = False) -> Any:
-    """A recording stream for run ``name``: saved to ``record`` (``.rrd``) and/or sent to a
-    spawned viewer. Neither is a UserError; so is a viewer wanted where no display is."""
-    rr = require_rerun()
+def check_view(record: Path | None, spawn: bool) -> None:
+    """Refuse, before a run starts, what :func:`open_recording` would refuse after it (a
+    UserError): no rerun-sdk, a recording not named ``.rrd`` or in no directory, a viewer wanted
+    where no display is, neither."""
+    require_rerun()
     if record is None and not spawn:
         raise UserError("a view needs --record FILE.rrd or a viewer (--view)")
     if record is not None:
@@ -60,6 +61,14 @@ def open_recording(name: str, record: Path | None = None, spawn: bool = False) -
     if spawn and not _has_display():
         raise UserError("no display to show a viewer on: record instead (--record FILE.rrd) "
                         "and open it where there is one (rerun FILE.rrd)")
+
+
+def open_recording(name: str, record: Path | None = None, spawn: bool = False) -> Any:
+    """A recording stream for run ``name``: saved to ``record`` (``.rrd``) and/or sent to a
+    spawned viewer (:func:`check_view` first)."""
+    check_view(record, spawn)
+    import rerun as rr
+
     recording = rr.RecordingStream(APPLICATION_ID, recording_id=name)
     rr.set_log_time_enabled(False, recording=recording)
     rr.set_log_tick_enabled(False, recording=recording)

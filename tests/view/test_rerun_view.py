@@ -182,3 +182,35 @@ def test_no_display_and_no_record_is_one_line(journaled, app, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     one_line_error(runner.invoke(app, ["view", str(journaled)]), "--record")
+
+
+@pytest.fixture()
+def sim_app():
+    from ballbal import cli_sim
+
+    app = typer.Typer(pretty_exceptions_enable=False)
+    cli_sim.register(app)
+    return app
+
+
+def test_simulate_records_the_run_it_wrote(sim_app, tmp_path):
+    experiment = tmp_path / "short.yaml"
+    experiment.write_text("name: short\nsimulation: {duration: 0.5}\ninitial: {x_B: 0.05}\n")
+    record = tmp_path / "short.rrd"
+    result = runner.invoke(sim_app, ["simulate", str(experiment), "--out", str(tmp_path / "runs"),
+                                     "--record", str(record)])
+    assert result.exit_code == 0, result.output
+    assert f"wrote {record}" in result.output
+    table = pandas.read_csv(tmp_path / "runs" / "short" / "trajectory.csv")
+    rows = recorded_rows(record)
+    assert rows["world/plate"] == rows["plots/ball/x_B/true"] == len(table)
+    assert rows["plots/command/alpha_y"] == table["frame"].nunique()
+
+
+@pytest.mark.parametrize("record, message", [("out.csv", "ends in .rrd"),
+                                             ("nowhere/out.rrd", "no such directory")])
+def test_simulate_refuses_a_bad_recording_before_it_runs(sim_app, tmp_path, record, message):
+    result = runner.invoke(sim_app, ["simulate", "--out", str(tmp_path / "runs"),
+                                     "--record", str(tmp_path / record)])
+    one_line_error(result, "--record", message)
+    assert not (tmp_path / "runs").exists()
