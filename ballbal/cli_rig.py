@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from ballbal.cli_common import check_out_directory, experiment_argument, report_user_errors
+from ballbal.cli_view import RecordOption, ViewOption
 
 
 def register(app: typer.Typer) -> None:
@@ -51,10 +52,17 @@ def register(app: typer.Typer) -> None:
                                "rig only).")] = False,
         status: Annotated[bool, typer.Option(help="Live status line on stderr.")] = True,
         figures: Annotated[bool, typer.Option(help="Write the figures at the end.")] = True,
+        record: RecordOption = None,
+        view: ViewOption = False,
     ) -> None:
         """Balance the ball: camera -> EKF -> LQR -> supervisor -> FRI, journaled; Ctrl-C levels
         the plate and stops. Prints the latencies and writes metrics and figures at the end."""
         check_out_directory(out)
+        viewer = None
+        if record is not None or view:  # logged off the loop's thread (rig.runtime.live_view)
+            from ballbal.rig.runtime.live_view import LiveView
+
+            viewer = LiveView(record, view)
         from ballbal.rig.runtime.run import execute_run
 
         try:
@@ -63,12 +71,17 @@ def register(app: typer.Typer) -> None:
                                   krc_address=krc_address, camera_left=camera_left,
                                   camera_right=camera_right, colour_model=colour_model,
                                   confirm=i_understand_the_robot_moves, shadow=shadow,
-                                  status=status, figures=figures, lockstep=lockstep)
+                                  status=status, figures=figures, lockstep=lockstep,
+                                  viewer=viewer)
         except KeyboardInterrupt:  # before the loop ran: nothing was commanded yet
             print("error: interrupted while starting the run", file=sys.stderr)
             raise typer.Exit(code=130) from None
         ending = "plate levelled" if outcome.stopped_cleanly else "plate NOT levelled"
         print(f"run ended ({outcome.reason}; {ending}); wrote {outcome.directory}")
+        if viewer is not None:
+            c = viewer.counts
+            print(f"view: {c['logged']} of {c['offered']} steps logged ({c['dropped']} dropped), "
+                  f"{c['images']} images" + (f"; wrote {record}" if record else ""))
         if not outcome.stopped_cleanly:
             raise typer.Exit(code=1)
 

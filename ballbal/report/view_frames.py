@@ -30,6 +30,8 @@ Entities (paths as Rerun shows them):
 ``plots/command/<pose>``       the controller's command (simulation) / the pose sent (rig)
 ``supervisor/state``           the supervisor's state at each change (rig)
 ``cameras/<left|right>/ball``  the found ball's centre in pixels (rig)
+``cameras/<left|right>/image`` the camera image, downsampled (live rig view only, not mapped
+                               here: a journal holds no images)
 =============================  ===========================================================
 """
 
@@ -162,13 +164,14 @@ def from_trajectory(columns: Mapping[str, np.ndarray], params: ModelParams,
 def from_journal(columns: Mapping[str, np.ndarray], params: ModelParams, home: np.ndarray,
                  t0: float | None = None, path_seconds: float = PATH_SECONDS,
                  tail: tuple[np.ndarray, np.ndarray] | None = None,
-                 last_state: str | None = None) -> ViewFrames:
+                 last_state: str | None = None, pixel_scale: float = 1.0) -> ViewFrames:
     """The entities of rig journal columns (``loop.journal_columns`` names); rows in time order.
 
     ``home`` (5,): the robot's home pose (subtracted from robot-base poses); ``t0``: the run's
     first ``t`` (default: the first row's). A live view maps batch after batch: ``tail`` is
     the earlier ``world/ball`` samples (times, points) for the path, ``last_state`` the last
-    supervisor state logged (a state is shown at its changes only)."""
+    supervisor state logged (a state is shown at its changes only). ``pixel_scale``: the
+    found ball's pixels are scaled by it (to lie on images shown downsampled)."""
     raw_t = np.asarray(columns["t"], dtype=float)
     t = raw_t - (raw_t[0] if t0 is None else t0)
     home = np.asarray(home, dtype=float)
@@ -196,8 +199,8 @@ def from_journal(columns: Mapping[str, np.ndarray], params: ModelParams, home: n
     states = [str(s) for s in columns["state"]]
     changes = [i for i, s in enumerate(states) if s != (states[i - 1] if i else last_state)]
     texts = {"supervisor/state": (t[changes], [states[i] for i in changes])} if changes else {}
-    pixels = {f"cameras/{c}/ball": Series.where_finite(t, stack((f"u_{c}_px", f"v_{c}_px")))
-              for c in CAMERAS}
+    pixels = {f"cameras/{c}/ball": Series.where_finite(
+        t, pixel_scale * stack((f"u_{c}_px", f"v_{c}_px"))) for c in CAMERAS}
     return ViewFrames(plate_series(t, poses), ball,
                       recent_paths(ball.time, ball.values, path_seconds, tail), scalars, texts,
                       pixels)

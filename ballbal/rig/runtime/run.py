@@ -230,14 +230,15 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
                 shadow: bool = False, status: bool = True, figures: bool = True,
                 on_step: Callable[[Any], None] | None = None,
                 on_rig_ready: Callable[[Any], None] | None = None,
-                lockstep: bool = False) -> RunOutcome:
+                lockstep: bool = False, viewer: Any = None) -> RunOutcome:
     """Run the loop on a rig and write the run directory; see the module docstring.
 
     ``on_rig_ready(handle)`` is called with the virtual rig's handle once it runs, and
     ``on_step(loop)`` after every step (tests inject faults with them). ``shadow``: never ask
     for command mode and never hand the FRI session a target (see
     :class:`~ballbal.rig.runtime.loop.RigLoop`): the robot holds still, so the real rig needs no
-    ``confirm`` then.
+    ``confirm`` then. ``viewer``: a :class:`~ballbal.rig.runtime.live_view.LiveView` fed the
+    journal's rows and the frames (``run --view/--record``), or None.
     """
     from ballbal.rig.analysis import analyze
     from ballbal.rig.runtime.fri_process import FriProcess
@@ -317,6 +318,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
         # flushed on the run's clock: a killed lockstep run loses its last virtual second at most
         journal = stack.enter_context(run_dir.open_journal(journal_columns(
             experiment.model_params.has_spin), clock=clock, **sync))
+        if viewer is not None:  # its rows offered to the view too, never waiting for it
+            journal = viewer.tee(journal)
         fri_journal = stack.enter_context(Journal(run_dir.path / "fri.csv", FRI_COLUMNS,
                                                   clock=clock, **sync))
         if rig == "virtual":
@@ -358,6 +361,9 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             vision.see(first, seen)                     # interest (None: the whole again)
         loop = RigLoop(experiment, inputs.design, vision, client, settings, journal,
                        events, clock=clock, shadow=shadow)
+        if viewer is not None:  # its thread started here: at the loop's normal priority
+            stack.enter_context(viewer.running(experiment, loop.home, run_dir.path.name, note=(
+                lambda **counts: events.note(clock(), "view", **counts))))
         if shadow:
             events.note(clock(), "shadow: the KRC stays in monitor mode, nothing is "
                         "commanded")
@@ -392,7 +398,8 @@ def execute_run(experiment_path: Path | None = None, *, rig: str = "virtual",
             recording_ended = lambda: getattr(reader, "ended", False)  # noqa: E731
             if rig == "real":
                 reader.resume()
-            result = drive(loop, reader, duration, tap=client.tap, fri_journal=fri_journal,
+            result = drive(loop, reader if viewer is None else viewer.tap(reader), duration,
+                           tap=client.tap, fri_journal=fri_journal,
                            status=line, on_step=on_step, clock=clock,
                            should_stop=lambda: stop_requested.is_set() or recording_ended())
             if result.reason == "stop requested" and not stop_requested.is_set():
