@@ -3,7 +3,6 @@ back (entity paths, rows per entity against the run's own files); the one-line r
 
 from __future__ import annotations
 
-import math
 import sys
 
 import numpy as np
@@ -13,14 +12,14 @@ import typer
 from typer.testing import CliRunner
 
 from ballbal import cli_view
-from ballbal.config import default_experiment, dump_experiment, load_experiment
+from ballbal.config import default_experiment, load_experiment
 from ballbal.model.state import POSE_NAMES
 from ballbal.report import view_frames
-from ballbal.rig.runtime.journal import Journal
-from ballbal.rig.runtime.loop import journal_columns
 
 pytest.importorskip("rerun")
 from ballbal.report.rerun_view import recorded_rows, view_directory  # noqa: E402
+
+from journal_rows import HOME, N_STEPS  # noqa: E402
 
 runner = CliRunner()
 
@@ -58,39 +57,6 @@ def simulated(tmp_path_factory):
                     "noise: {dropout_rate: 0.2}\n")
     experiment = load_experiment(path)
     return write_run(simulate(experiment, design_experiment(experiment)), root, figures=False)
-
-
-N_STEPS = 40
-HOME = np.array([0.5, 0.1, 0.8, 0.0, 0.0])
-
-
-@pytest.fixture()
-def journaled(tmp_path):
-    """A rig run directory with a made-up journal: WAIT, BALANCE, FAULT; the ball unseen in
-    rows 3-4 (both cameras) and 10 (the right camera only)."""
-    directory = tmp_path / "rig-run"
-    directory.mkdir()
-    (directory / "experiment.yaml").write_text(dump_experiment(default_experiment()))
-    columns = journal_columns(spin=False)
-    with Journal(directory / "journal.csv", columns, fsync_interval=None,
-                 clock=lambda: 0.0) as journal:
-        for i in range(N_STEPS):
-            row = dict.fromkeys(columns, 0.0)
-            row.update(ball_status="fused", quality="ok", t=100.0 + 0.02 * i,
-                       state="WAIT" if i < 10 else "BALANCE" if i < 35 else "FAULT",
-                       true_x_B=math.nan, true_y_B=math.nan)  # a real rig: no truth
-            row.update({f"msr_{n}": HOME[k] for k, n in enumerate(POSE_NAMES)})
-            row.update({f"cmd_{n}": HOME[k] for k, n in enumerate(POSE_NAMES)})
-            row.update(u_left_px=300.0 + i, v_left_px=200.0, u_right_px=320.0, v_right_px=210.0,
-                       p_world_x=0.5 + 0.001 * i, p_world_y=0.1, p_world_z=0.922)
-            if i in (3, 4):
-                row.update(u_left_px=math.nan, v_left_px=math.nan, p_world_x=math.nan,
-                           p_world_y=math.nan, p_world_z=math.nan, meas_x_B=math.nan,
-                           meas_y_B=math.nan)
-            if i in (3, 4, 10):
-                row.update(u_right_px=math.nan, v_right_px=math.nan)
-            journal.append([row[c] for c in columns])
-    return directory
 
 
 def test_a_simulated_run_records_every_sample_and_every_control_instant(simulated, tmp_path):
