@@ -77,20 +77,44 @@ def test_a_full_queue_drops_rows_and_never_blocks(tmp_path):
     assert view.counts["offered"] == 12 and view.counts["dropped"] == 7
 
 
-def test_a_failing_view_stops_logging_not_the_run(tmp_path, monkeypatch):
+def test_a_view_that_dies_stops_logging_not_the_run(tmp_path):
+    view = LiveView(tmp_path / "x.rrd", batch_seconds=0.01)
+    inner = ListJournal()
+    journal = view.tee(inner)
+    notes = {}
+    with view.running(default_experiment(), HOME, "live", note=notes.update):
+        view._process.kill()
+        view._process.join()
+        for row in journal_rows():
+            journal.append(row)
+    assert len(inner.rows) == N_STEPS and notes["offered"] == N_STEPS
+    assert "ended" in notes["error"]
+
+
+def test_a_failing_view_reports_and_goes_on_taking_rows(tmp_path, monkeypatch):
+    import multiprocessing
+    import threading
+
     from ballbal.report import rerun_view
+    from ballbal.rig.runtime.live_view import serve
 
     def broken(recording, frames):
         raise RuntimeError("viewer gone")
 
     monkeypatch.setattr(rerun_view, "send_frames", broken)
-    view = LiveView(tmp_path / "x.rrd", batch_seconds=0.01)
-    journal = view.tee(ListJournal())
-    notes = {}
-    with view.running(default_experiment(), HOME, "live", note=notes.update):
-        for row in journal_rows():
-            journal.append(row)
-    assert "viewer gone" in notes["error"] and notes["logged"] == 0
+    ours, theirs = multiprocessing.Pipe()
+    settings = {"columns": COLUMNS, "home": HOME, "image_scale": 1}
+    thread = threading.Thread(target=serve, args=(theirs, "x", tmp_path / "x.rrd", False,
+                                                  default_experiment(), settings))
+    thread.start()
+    assert ours.recv() is None  # the recording is open
+    rows = journal_rows()
+    for start in range(0, N_STEPS, 10):
+        ours.send([(row, None) for row in rows[start:start + 10]])
+    ours.send(None)
+    done = ours.recv()
+    thread.join()
+    assert done["logged"] == 0 and "viewer gone" in done["error"]
 
 
 @pytest.mark.slow
