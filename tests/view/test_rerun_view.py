@@ -26,22 +26,19 @@ runner = CliRunner()
 
 @pytest.fixture()
 def app():
+    """``view`` and ``simulate`` on one app (two commands: typer keeps their names)."""
+    from ballbal import cli_sim
+
     app = typer.Typer(pretty_exceptions_enable=False)
     cli_view.register(app)
-
-    @app.command()
-    def _noop() -> None:  # a second command keeps typer from flattening the app
-        pass
-
+    cli_sim.register(app)
     return app
 
 
 def one_line_error(result, *fragments):
-    assert result.exit_code == 1, result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1, result.output
+    assert lines[0].startswith("error: ") and all(f in lines[0] for f in fragments), lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -127,11 +124,14 @@ def test_the_recent_path_spans_the_last_second_only():
     assert all(np.array_equal(a, b) for a, b in zip(tail, paths[20:]))
 
 
-def test_without_rerun_the_view_says_how_to_install_it(journaled, tmp_path, app, monkeypatch):
+@pytest.mark.parametrize("command", ["view", "simulate"])
+def test_without_rerun_the_view_says_how_to_install_it(command, journaled, tmp_path, app,
+                                                       monkeypatch):
     monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` raises ImportError
-    result = runner.invoke(app, ["view", str(journaled), "--record", str(tmp_path / "a.rrd")])
+    where = [str(journaled)] if command == "view" else ["--out", str(tmp_path / "runs")]
+    result = runner.invoke(app, [command, *where, "--record", str(tmp_path / "a.rrd")])
     one_line_error(result, "pip install 'ballbal[view]'")
-    assert not (tmp_path / "a.rrd").exists()
+    assert not (tmp_path / "a.rrd").exists() and not (tmp_path / "runs").exists()
 
 
 @pytest.mark.parametrize("case", ["missing", "empty", "file"])
@@ -150,20 +150,11 @@ def test_no_display_and_no_record_is_one_line(journaled, app, monkeypatch):
     one_line_error(runner.invoke(app, ["view", str(journaled)]), "--record")
 
 
-@pytest.fixture()
-def sim_app():
-    from ballbal import cli_sim
-
-    app = typer.Typer(pretty_exceptions_enable=False)
-    cli_sim.register(app)
-    return app
-
-
-def test_simulate_records_the_run_it_wrote(sim_app, tmp_path):
+def test_simulate_records_the_run_it_wrote(app, tmp_path):
     experiment = tmp_path / "short.yaml"
     experiment.write_text("name: short\nsimulation: {duration: 0.5}\ninitial: {x_B: 0.05}\n")
     record = tmp_path / "short.rrd"
-    result = runner.invoke(sim_app, ["simulate", str(experiment), "--out", str(tmp_path / "runs"),
+    result = runner.invoke(app, ["simulate", str(experiment), "--out", str(tmp_path / "runs"),
                                      "--record", str(record)])
     assert result.exit_code == 0, result.output
     assert f"wrote {record}" in result.output
@@ -175,8 +166,8 @@ def test_simulate_records_the_run_it_wrote(sim_app, tmp_path):
 
 @pytest.mark.parametrize("record, message", [("out.csv", "ends in .rrd"),
                                              ("nowhere/out.rrd", "no such directory")])
-def test_simulate_refuses_a_bad_recording_before_it_runs(sim_app, tmp_path, record, message):
-    result = runner.invoke(sim_app, ["simulate", "--out", str(tmp_path / "runs"),
+def test_simulate_refuses_a_bad_recording_before_it_runs(app, tmp_path, record, message):
+    result = runner.invoke(app, ["simulate", "--out", str(tmp_path / "runs"),
                                      "--record", str(tmp_path / record)])
     one_line_error(result, "--record", message)
     assert not (tmp_path / "runs").exists()
