@@ -90,16 +90,6 @@ class ViewFrames:
     texts: dict[str, tuple[np.ndarray, list[str]]]
     pixels: dict[str, Series]
 
-    @property
-    def entity_rows(self) -> dict[str, int]:
-        """Entity path -> number of timed rows it gets (what a recording must hold)."""
-        rows = {"world/plate": len(self.plate.time), "world/ball": len(self.ball.time),
-                "world/ball/path": len(self.path)}
-        rows.update({path: len(s.time) for path, s in self.scalars.items()})
-        rows.update({path: len(t) for path, (t, _) in self.texts.items()})
-        rows.update({path: len(s.time) for path, s in self.pixels.items()})
-        return {path: n for path, n in rows.items() if n}
-
 
 def plate_series(time: np.ndarray, poses: np.ndarray) -> Series:
     """``world/plate`` of plate poses (n, 5) at times (n,): values (n, 12)."""
