@@ -11,8 +11,9 @@ import numba. The user's own ``NUMBA_CACHE_DIR`` is left alone; old directories 
 The kernels are optimised at LLVM level 1 (:data:`OPTIMISATION_LEVEL`), not numba's default 3,
 unless the user sets ``NUMBA_OPT``: measured on the embedded default (``benchmarks/bench_compile.py``
 and a 60 s ``simulate`` of ``push.yaml``), level 1 compiles the first run in 71 CPU s instead
-of 107 and runs the closed loop as fast (0.22 vs 0.28 CPU s); the renderer's vectorised passes
-are about 10 % slower (8.9 vs 8.0 ms per stereo pair); level 0 runs the loop 14x slower.
+of 107 and runs the closed loop as fast (0.22 vs 0.28 CPU s); the virtual camera renders a frame
+in 0.94 ms median at level 1 and 0.91 ms at level 3 (``bench_vision``); level 0 runs the loop
+14x slower.
 The level is part of the cache directory's name: numba's own cache index does not record it.
 """
 
