@@ -125,17 +125,18 @@ def test_a_killed_run_leaves_no_process_no_traceback_and_no_shared_memory(tmp_pa
 
 
 def _assert_journals_survived(directory: Path, killed: float, lockstep: bool) -> None:
-    """The Parquet parts a prefix of the CSV, to within 1 s of its end; the CSV's end within
-    1 s of the kill (``killed``, CLOCK_MONOTONIC: the real-time run's clock)."""
+    """Both journals the same rows as far as both go, their ends within 1 s of each other (each
+    writer hands its rows over on its own schedule: either may hold the later rows); the CSV's
+    end within 1 s of the kill (``killed``, CLOCK_MONOTONIC: the real-time run's clock)."""
     csv = read_journal(directory / "journal.csv")
     assert (directory / "journal.parquet").is_dir()  # never merged: the parts of the kill
     parquet = read_journal(directory / "journal.parquet")
     assert csv.attrs["dropped_lines"] <= 1 and len(parquet) > 10
     assert [str(parquet[c].dtype) for c in STEP_JOURNAL_TYPES] == ["bool"] * 4
-    assert len(parquet) <= len(csv)
-    head = csv.iloc[:len(parquet)].astype({c: bool for c in STEP_JOURNAL_TYPES})
-    np.testing.assert_array_equal(parquet["t"], head["t"])
-    assert parquet.equals(head)
-    assert parquet["t"].iloc[-1] >= csv["t"].iloc[-1] - 1.0
+    common = min(len(parquet), len(csv))
+    head = csv.iloc[:common].astype({c: bool for c in STEP_JOURNAL_TYPES})
+    np.testing.assert_array_equal(parquet["t"].iloc[:common], head["t"])
+    assert parquet.iloc[:common].equals(head)
+    assert abs(parquet["t"].iloc[-1] - csv["t"].iloc[-1]) <= 1.0
     if not lockstep:
         assert killed - 1.0 <= csv["t"].iloc[-1] < killed
