@@ -17,8 +17,8 @@ from ballbal._numba import numba  # noqa: F401  (the compiled-code cache first)
 from numba.core import event
 
 #: What the user reads before the first compilation of a process.
-MESSAGE = ("compiling ballbal's kernels for this machine, once: a minute or two of CPU time, "
-           "then they load from {cache}")
+MESSAGE = ("compiling ballbal's kernels for this machine, once: about half a minute for a "
+           "simulation, longer for the rig; then they load from {cache}")
 
 
 class _FirstCompile(event.Listener):

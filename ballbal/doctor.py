@@ -11,7 +11,7 @@ What is checked, in order:
 * the host: the Python version and ballbal's dependencies against the installed distribution's
   minimums; real-time scheduling (``SCHED_FIFO`` for the priorities of
   :mod:`ballbal.rig.runtime.priority`) and memory locking; the CPU frequency governor; the
-  compiled-code cache (a cold one costs the first ``simulate`` a minute or two of compiling);
+  compiled-code cache (a cold one costs the first ``simulate`` about half a minute of compiling on 2 cores);
 * the FRI link: the client's UDP port free, the route to the KRC (which address of this host
   the KRC must send to), one measurement packet from the KRC within ``krc_timeout`` s, decoded
   with :mod:`ballbal.robot.fri_protocol`: its source, version fields, cycle, state, quality
@@ -302,7 +302,7 @@ def compiled_cache_check(cache_dir: Path, package: Path, python_tag: str,
     if not fresh:
         none = f"{stale} stale kernels only" if stale else "no kernels"
         return Check("compiled cache", WARN, f"cold: {none} for this version in {where}",
-                     "the first simulate or run compiles for a minute or two: run `ballbal "
+                     "the first simulate compiles for about half a minute, a run longer: run `ballbal "
                      "simulate` once before the session")
     if stale:
         return Check("compiled cache", WARN, f"{fresh} kernels cached, {stale} stale, in {where}",
