@@ -49,6 +49,8 @@ START_TIMEOUT = 60.0
 END_TIMEOUT = 30.0
 #: The view's niceness (its process and the feeder thread): the loop comes first.
 NICE = 10
+#: JPEG quality of the camera images in a recording (they are for a person to look at).
+IMAGE_JPEG_QUALITY = 85
 
 
 class LiveView:
@@ -261,7 +263,9 @@ class BatchSender:
                 image = cv2.cvtColor(image, cv2.COLOR_BayerRGGB2RGB)
             scale = 1.0 / self.image_scale
             small = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            self.recording.log(f"cameras/{camera}/image", rr.Image(small))
+            # JPEG: 20 s of run record in 4.9 MB instead of 19.4 MB (400 images)
+            self.recording.log(f"cameras/{camera}/image",
+                               rr.Image(small).compress(jpeg_quality=IMAGE_JPEG_QUALITY))
             self.images += 1
 
 
