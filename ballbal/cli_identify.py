@@ -155,7 +155,8 @@ def register(app: typer.Typer) -> None:
     @report_user_errors
     def identify(
         run_dir: Annotated[Path, typer.Argument(
-            help="A run directory written by `ballbal run` (fri.csv and journal.csv).")],
+            help="A run directory written by `ballbal run` (fri.csv, and journal.parquet or "
+                 "journal.csv).")],
         write: Annotated[Optional[Path], typer.Option(
             "--write", dir_okay=False,
             help="Experiment YAML to write the identified axes' poles into "

@@ -22,7 +22,7 @@ from ballbal.model.robot import gains, inner_loop_matrices
 from ballbal.model.state import N_AXES, POSE, POSE_NAMES
 from ballbal.rig.analysis import identify as ident
 from ballbal.rig.runtime.fri_tap import FRI_COLUMNS, FriTap
-from ballbal.rig.runtime.journal import Journal
+from ballbal.rig.runtime.journal import Journal, read_journal
 from ballbal.rig.runtime.loop import journal_columns
 from ballbal.robot import limits as lim
 from ballbal.robot.fri_client import FriSession
@@ -300,6 +300,13 @@ def test_identify_recovers_the_simulated_krcs_poles(tmp_path):
     np.testing.assert_array_equal(journal.sample_index, record.sample_index)
     shaped = np.abs(journal.command - record.command)[:, [0, 1, 3, 4]].max(axis=0)
     assert np.all(shaped > 0.01)
+    # a run that journaled in Parquet alone (``rig.journal_format: parquet``): the same record
+    steps = read_journal(tmp_path / "journal.csv")
+    steps.to_parquet(tmp_path / "journal.parquet", index=False)
+    (tmp_path / "journal.csv").unlink()
+    from_parquet = ident.read_run(tmp_path, "journal")
+    np.testing.assert_array_equal(from_parquet.command, journal.command)
+    np.testing.assert_array_equal(from_parquet.sample_index, journal.sample_index)
 
 
 # -- (3) the command line --------------------------------------------------------------------

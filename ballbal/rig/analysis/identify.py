@@ -15,9 +15,10 @@ What a run records, and what is used
   the Cartesian limits (which turns a step of the loop's target into an acceleration-limited
   ramp of tens of milliseconds), also in a ``--shadow`` run (where the session mirrors the
   KRC's own command). It holds no measured pose.
-- ``journal.csv`` (:mod:`ballbal.rig.runtime.journal`): one row per control step, 20 ms apart, with
-  the measured pose ``msr_*`` of the newest FRI packet at the step's time ``t``, and the loop's
-  target ``cmd_*`` (handed to the session at ``t_command``).
+- the step journal, ``journal.parquet`` or ``journal.csv`` (:mod:`ballbal.rig.runtime.journal`):
+  one row per control step, 20 ms apart, with the measured pose ``msr_*`` of the newest FRI
+  packet at the step's time ``t``, and the loop's target ``cmd_*`` (handed to the session at
+  ``t_command``).
 
 So the command comes from ``fri.csv`` (``source="fri"``, the default: the command the KRC
 followed, the best excitation and the KRC's own time base), and the measured pose from the
@@ -366,24 +367,26 @@ def pose_record(t_recv: np.ndarray, t_send: np.ndarray, cart: np.ndarray, t_step
 
 
 def read_run(directory: str | Path, source: str = "fri") -> PoseRecord:
-    """Read ``fri.csv`` and ``journal.csv`` of a run directory into a :class:`PoseRecord`.
+    """Read ``fri.csv`` and the step journal (``journal.parquet`` if the run wrote one, else
+    ``journal.csv``: ``journal.find_journal``) of a run directory into a :class:`PoseRecord`.
 
     Raises
     ------
     UserError : a missing directory or file, missing columns, a record too short.
     """
-    from ballbal.rig.runtime.journal import JOURNAL_NAME, read_journal
+    from ballbal.rig.runtime.journal import JOURNAL_NAME, find_journal, read_journal
 
     directory = Path(directory)
     if not directory.is_dir():
         raise UserError(f"{directory}: no such run directory")
+    fri_path = directory / FRI_NAME
+    journal_path = find_journal(directory) or directory / JOURNAL_NAME
     frames = {}
-    for name, columns in ((FRI_NAME, ("t_recv", "t_send") + _CART_COLUMNS),
-                          (JOURNAL_NAME, ("t", "t_command", "commanding")
-                           + tuple(f"{kind}_{n}" for kind in ("cmd", "msr")
-                                   for n in POSE_NAMES))):
-        path = directory / name
-        if not path.is_file():
+    for name, path, columns in ((FRI_NAME, fri_path, ("t_recv", "t_send") + _CART_COLUMNS),
+                                (JOURNAL_NAME, journal_path, ("t", "t_command", "commanding")
+                                 + tuple(f"{kind}_{n}" for kind in ("cmd", "msr")
+                                         for n in POSE_NAMES))):
+        if not path.exists():
             raise UserError(f"{path}: no such file (identify needs {FRI_NAME} and "
                             f"{JOURNAL_NAME} of `ballbal run`)")
         try:
@@ -403,7 +406,6 @@ def read_run(directory: str | Path, source: str = "fri") -> PoseRecord:
         except (TypeError, ValueError):
             raise UserError(f"{path}: non-numeric values in {', '.join(columns)}") from None
 
-    fri_path, journal_path = directory / FRI_NAME, directory / JOURNAL_NAME
     times = numbers(fri, ("t_recv", "t_send"), fri_path)
     try:
         return pose_record(
