@@ -18,13 +18,12 @@ allocated per environment and frame (scratch on the stack, ``model.stack``).
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
 
 from ballbal._numba import numba
-from ballbal.model.plant import rhs, rk4_inplace
+from ballbal.model.plant import ball_on_plate, rhs, rk4_inplace
 from ballbal.model.stack import stack_buffer
 from ballbal.sim.command_limits import shape_frame
 from ballbal.sim.integrator import dopri5_hold
@@ -107,16 +106,6 @@ class Runs(NamedTuple):
 
 
 @_jit
-def _on_plate(x, bound):
-    """True while x is finite and the ball's centre lies within +-bound (m) in x_B and y_B
-    (the stop of ``simulate``)."""
-    for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            return False
-    return abs(x[15]) <= bound and abs(x[16]) <= bound
-
-
-@_jit
 def _advance_one(i, u, lp, runs):
     """Environment i over one frame with the command u (5,)."""
     held = runs.held[i]
@@ -143,7 +132,7 @@ def _advance_one(i, u, lp, runs):
         else:
             rk4_inplace(x, held, h_sample / lp.substeps_per_sample, lp.substeps_per_sample,
                         lp.gains, lp.code, lp.prm)
-        if not _on_plate(x, lp.stop_bound):
+        if not ball_on_plate(x, lp.stop_bound):
             runs.on_plate[i] = False
             break
     runs.frame[i] += 1

@@ -13,6 +13,7 @@ Shapes: x (n,) with n = params.n_states (19 or 20, see ``state.py``); u (5,); y 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -132,6 +133,16 @@ def affine_into(a, x, b, u, out):
         for j in range(u.shape[0]):
             acc += b[i, j] * u[j]
         out[i] = acc
+
+
+@_jit
+def ball_on_plate(x, bound):
+    """True while the state x (n,) is finite and the ball's centre lies within +-bound (m) in
+    x_B and y_B: the stop of ``simulate``'s loop and of ``ballbal.gym``."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return abs(x[15]) <= bound and abs(x[16]) <= bound  # x_B, y_B (``state.BALL_POS``)
 
 
 @numba.njit(cache=True, parallel=True)

@@ -31,8 +31,6 @@ fixed linear model.
 
 from __future__ import annotations
 
-import math
-
 from ballbal._numba import numba
 import numpy as np
 
@@ -40,7 +38,7 @@ from ballbal.control.disturbance_observer import compensate_into, corrected_into
 from ballbal.estimation.replay_kernel import (FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step,
                                              run_time, step_types)
 from ballbal.model.native import KernelByName
-from ballbal.model.plant import affine_into, rhs, rk4_inplace
+from ballbal.model.plant import affine_into, ball_on_plate, rhs, rk4_inplace
 from ballbal.sim.command_limits import SHAPING_BITS, shape_frame
 from ballbal.sim.integrator import dopri5_hold
 
@@ -90,15 +88,6 @@ def _hold_command(u, limit_cycles, limit_dt, limits, limiter, origin, shaping, t
         for j in range(_BITS.shape[0]):
             if bits & _BITS[j]:
                 shaping[1 + j] += 1
-
-
-@_jit
-def _plate_kept(x, bound):
-    """True while x is finite and the ball's centre lies within +-bound (m) in x_B and y_B."""
-    for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            return False
-    return abs(x[15]) <= bound and abs(x[16]) <= bound
 
 
 @_jit
@@ -269,7 +258,7 @@ def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_
             xs[i] = x
             if linear_twin:
                 affine_into(ad_sample, xls[i - 1], bd_sample, us_lin[k], xls[i])
-            if not _plate_kept(x, stop_bound):
+            if not ball_on_plate(x, stop_bound):
                 return k + 1
     return -1
 
