@@ -119,7 +119,6 @@ class KernelByName:
     def __init__(self, dispatcher, types_function: Callable[[], tuple],
                  background: bool = True) -> None:
         self.dispatcher = dispatcher
-        self.types_function = types_function
         self.argument_types, self.return_type = types_function()
         self.argument_types = tuple(self.argument_types)
         self.name = dispatcher.py_func.__name__

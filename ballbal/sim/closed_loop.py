@@ -64,7 +64,7 @@ from ballbal.sim import command_limits, loop_kernel
 from ballbal.sim.contact import ContactCheck, contact_check
 from ballbal.sim.measurements import MeasurementErrors, draw_errors
 from ballbal.sim.metrics import Metrics, compute_metrics
-from ballbal.sim.scenario import (ScheduledEvent, apply_event, estimator_start,  # noqa: F401
+from ballbal.sim.scenario import (ScheduledEvent, apply_event, estimator_start,
                                   initial_state, sample_grid, schedule)
 
 SUPPORTED_DELAY_MODES = ("replay", "none")
