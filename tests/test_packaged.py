@@ -79,6 +79,7 @@ def wheel(tmp_path_factory):
     return built
 
 
+@pytest.mark.packaging
 def test_a_wheel_carries_the_shipped_files(wheel):
     """The wheel a user installs holds every shipped file."""
     root = BALLS_DIR.parents[2]
@@ -89,7 +90,7 @@ def test_a_wheel_carries_the_shipped_files(wheel):
     assert shipped and shipped <= names, sorted(shipped - names)
 
 
-@pytest.mark.slow
+@pytest.mark.packaging
 def test_the_installed_wheel_runs_the_main_job_from_an_empty_directory(wheel, tmp_path):
     """The README's main job (``ballbal simulate``, the embedded default) from the installed
     wheel, in an empty directory, with an empty compiled-code cache: the dependencies are this

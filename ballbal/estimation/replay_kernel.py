@@ -69,6 +69,7 @@ from ballbal.estimation.row_update import (ball_nis, constant_gain_update, propa
 from ballbal.estimation.steady_state import steady_state_filter
 from ballbal.estimation.transition import plant_step_into, transition_scratch
 from ballbal.model import plant, state
+from ballbal.model.native import KernelByName
 from ballbal.model.sparse_step import sparse_affine, sparse_affine_step
 from ballbal.model.stack import stack_buffer
 
@@ -600,11 +601,14 @@ class CompiledReplay:
                        math.inf if nis_max is None else float(nis_max), int(max_consecutive))
         self._none_robot, self._none_ball = np.zeros(5), np.zeros(2)
         self.frame = 0
+        ESTIMATOR.start()
 
     def step(self, u: np.ndarray, z_robot: np.ndarray | None, z_ball: np.ndarray | None
              ) -> tuple[np.ndarray, np.ndarray, str, np.ndarray, float]:
         """One frame: (x (n,), P (n, n), ball status name, ball innovation (2,) or (0,), NIS)."""
         self.frame += 1
+        if not ESTIMATOR.ready:
+            ESTIMATOR.ensure()  # compiled by a neighbour or here, once (the same signature)
         has_robot, has_ball = z_robot is not None, z_ball is not None
         zr = np.ascontiguousarray(z_robot, dtype=float) if has_robot else self._none_robot
         zb = np.ascontiguousarray(z_ball, dtype=float) if has_ball else self._none_ball
@@ -641,3 +645,9 @@ def step_types() -> tuple:
               square, np.zeros((_M, n)), np.zeros((_M, _M)), np.zeros((2, 2)), 0.1, 1.0, 1)
     returns = types.Tuple((types.float64[::1], types.float64[:, ::1], types.int64))
     return tuple(numba.typeof(value) for value in sample), returns
+
+
+#: :func:`estimator_step` compiled once for :func:`step_types` and called by name from the
+#: compiled loops (``model.native.KernelByName``); :class:`CompiledReplay` waits for the same
+#: compilation, so a process and its neighbours on one cache compile the estimator once.
+ESTIMATOR = KernelByName(estimator_step, step_types)

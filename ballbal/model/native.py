@@ -32,6 +32,7 @@ times with the child in the README.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import inspect
@@ -103,10 +104,12 @@ class KernelByName:
 
     The callers need only the signature (``argument_types`` and ``return_type``, checked when
     the kernel is ready), not the kernel itself: when the kernel is not in the compiled-code
-    cache, a child process compiles it into the cache (``background``) while this process
-    compiles its callers; :meth:`ensure` (before the first call of a caller) waits for the
-    child and loads the kernel, or compiles it here if the child failed. Several processes on
-    one cache (test workers) share one compilation (a lock file beside the cache).
+    cache, :meth:`start` has a child process compile it into the cache (``background``) while
+    this process compiles its callers; :meth:`ensure` (before the first call of a caller, or
+    of the kernel itself from Python) waits for the child and loads the kernel, or compiles it
+    here if the child failed. Several processes on one cache (test workers, a command and its
+    rig) compile it once: whoever compiles holds a lock file beside the cache, and the others
+    wait for it and load what it left there.
 
     In a caller, scalars are converted to the compiled types; every other argument must have
     the compiled type exactly (a typing error names it). A caller run before :meth:`ensure`
@@ -127,12 +130,22 @@ class KernelByName:
         self._address = ctypes.c_void_p(0)
         llvm.add_symbol(self.symbol, ctypes.addressof(self._address))
         self._lock = threading.Lock()
+        self._types_function = types_function
+        self._background = background and os.environ.get(_CHILD_FLAG) != "1"
         self._child: subprocess.Popen | None = None
-        if _in_cache(dispatcher, self.argument_types):
-            self.ensure()
-        elif background and os.environ.get(_CHILD_FLAG) != "1":
-            self._child = _compile_in_child(types_function, dispatcher)
         self.call = self._intrinsic()
+
+    def start(self) -> None:
+        """Load the kernel if it is in the cache; else (``background``) start the child
+        compiling it, once. Call it as early as the kernel is known to be needed."""
+        with self._lock:
+            if self.ready or self._child is not None:
+                return
+            if not _in_cache(self.dispatcher, self.argument_types):
+                if self._background:
+                    self._child = _compile_in_child(self._types_function, self.dispatcher)
+                return
+        self.ensure()
 
     @property
     def ready(self) -> bool:
@@ -148,7 +161,8 @@ class KernelByName:
             if self._child is not None:
                 self._child.wait()
                 self._child = None
-            self.dispatcher.compile(self.argument_types)
+            with compile_lock(self.name):  # loads what another process compiled meanwhile
+                self.dispatcher.compile(self.argument_types)
             result = self.dispatcher.overloads[self.argument_types]
             if result.signature.return_type != self.return_type:
                 raise TypeError(f"{self.name} returns {result.signature.return_type}, its callers "
@@ -199,17 +213,34 @@ class KernelByName:
 _CHILD_FLAG = "BALLBAL_COMPILING_FOR_PARENT"
 #: Runs in the child: the kernel compiled into the cache, one process at a time per cache.
 _CHILD = """
-import importlib, os, sys
+import importlib, sys
+from ballbal.model.native import compile_lock
 module = importlib.import_module(sys.argv[1])
-try:
-    import fcntl
-    lock = open(os.path.join(os.environ["NUMBA_CACHE_DIR"], sys.argv[2] + ".lock"), "w")
-    fcntl.flock(lock, fcntl.LOCK_EX)
-except (ImportError, OSError):
-    pass
 argument_types, _ = getattr(module, sys.argv[3])()
-getattr(module, sys.argv[2]).compile(tuple(argument_types))
+with compile_lock(sys.argv[2]):
+    getattr(module, sys.argv[2]).compile(tuple(argument_types))
 """
+
+
+@contextlib.contextmanager
+def compile_lock(name: str):
+    """Held while ``name`` is compiled into the cache (``NUMBA_CACHE_DIR``), by whichever
+    process does it: a second process waits here, then finds the kernel in the cache. Where
+    file locks are not available, nothing is held (each process compiles its own)."""
+    try:
+        import fcntl
+
+        os.makedirs(os.environ["NUMBA_CACHE_DIR"], exist_ok=True)
+        lock = open(os.path.join(os.environ["NUMBA_CACHE_DIR"], name + ".lock"), "w")
+    except (ImportError, OSError, KeyError):
+        yield
+        return
+    with lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield
 
 
 def _compile_in_child(types_function: Callable, dispatcher) -> subprocess.Popen | None:

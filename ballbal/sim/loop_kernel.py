@@ -35,19 +35,18 @@ from ballbal._numba import numba
 import numpy as np
 
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
-from ballbal.estimation.replay_kernel import (FUSED, MANEUVER_COUNT, MANEUVER_INTS, estimator_step,
-                                             run_time, step_types)
-from ballbal.model.native import KernelByName
+from ballbal.estimation.replay_kernel import (ESTIMATOR, FUSED, MANEUVER_COUNT, MANEUVER_INTS,
+                                             run_time)
 from ballbal.model.plant import affine_into, ball_on_plate, rhs, rk4_inplace
 from ballbal.sim.command_limits import SHAPING_BITS, shape_frame
 from ballbal.sim.integrator import dopri5_hold
 
 _jit = numba.njit(cache=True)
 
-#: ``estimator_step`` compiled once and called by name, so ``run_loop`` holds a call to it, not
-#: a second copy to optimise (``model.native``); when it is not in the cache, a child process
-#: compiles it while this one compiles ``run_loop`` (:func:`run` waits for it).
-ESTIMATOR = KernelByName(estimator_step, step_types)
+#: ``estimator_step`` called by name (``replay_kernel.ESTIMATOR``), so ``run_loop`` holds a call
+#: to it, not a second copy to optimise; when it is not in the cache, a child process compiles
+#: it from now on while this one compiles ``run_loop`` (:func:`run` waits for it).
+ESTIMATOR.start()
 _estimator_step = ESTIMATOR.call
 
 

@@ -173,6 +173,7 @@ def twice_types():
     return (numba.float64[::1],), numba.float64[::1]
 
 TWICE = native.KernelByName(twice, twice_types)
+TWICE.start()
 _twice = TWICE.call
 
 @numba.njit(cache=True)
@@ -210,3 +211,50 @@ def test_a_kernel_not_in_the_cache_is_compiled_by_a_child_while_its_caller_compi
     assert runs[0].stdout.split() == ["True", "True", "[1.0,", "3.0,", "5.0]"]
     assert runs[1].stdout.split() == ["False", "True", "[1.0,", "3.0,", "5.0]"]
 
+
+
+_WAITING = """
+import numpy as np
+import kernels
+assert not kernels.TWICE.ready
+print("not cached", flush=True)
+kernels.TWICE.ensure()
+print(sum(kernels.twice.stats.cache_hits.values()), sum(kernels.twice.stats.cache_misses.values()),
+      kernels.caller(np.arange(3.0)).tolist())
+"""
+
+_COMPILING = """
+import kernels
+kernels.twice.compile((kernels.numba.float64[::1],))
+"""
+
+
+def test_a_process_waits_for_the_neighbour_compiling_a_kernel_and_loads_it(tmp_path):
+    """One cache, two processes: while one holds the kernel's compile lock, the other waits
+    at ``ensure`` and then loads what the first left in the cache instead of compiling it."""
+    import fcntl
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "kernels.py").write_text(_CHILD_MODULE.replace("TWICE.start()\n", ""))
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), **{native._CHILD_FLAG: "1"},
+               PYTHONPATH=os.pathsep.join([str(tmp_path), str(native.PACKAGE_ROOT)]))
+    with open(cache / "twice.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a neighbour compiling it
+        waiting = subprocess.Popen([sys.executable, "-c", _WAITING], env=env, cwd=tmp_path,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert waiting.stdout.readline().strip() == "not cached"
+            subprocess.run([sys.executable, "-c", _COMPILING], env=env, cwd=tmp_path,
+                           check=True, timeout=300)
+            assert waiting.poll() is None  # still waiting for the lock
+        except BaseException:
+            waiting.kill()
+            raise
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    out, err = waiting.communicate(timeout=300)
+    assert waiting.returncode == 0, err
+    assert out.split() == ["1", "0", "[1.0,", "3.0,", "5.0]"]  # a cache hit, no compilation
