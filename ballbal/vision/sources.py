@@ -13,6 +13,9 @@ own time stamp where the camera gives one, mapped onto the monotonic clock
   fixed frame rate);
 - :class:`GenICamSource`: GenICam cameras (the rig's Prosilica GC655C) through ``harvesters``, an
   optional extra (``pip install 'ballbal[genicam]'``), imported only when used;
+- ``aravis://<device id>``: GigE Vision / USB3 Vision cameras through Aravis
+  (:mod:`ballbal.vision.aravis_source`), an optional extra (``pip install 'ballbal[aravis]'``),
+  imported only when used;
 - :class:`QueueSource`: fed by a producer through :meth:`QueueSource.push` (a callback), e.g. the
   virtual rig's cameras.
 
@@ -512,9 +515,15 @@ def stereo_pairs(left: FrameSource, right: FrameSource, pairer: StereoPairer) ->
 
 def open_source(spec: str, rate_hz: float = FRAME_RATE_HZ, playback: Playback | None = None,
                 clock: Clock = time.monotonic, sleep: Sleep = time.sleep) -> FrameSource:
-    """The source ``spec`` names: a folder of images (:class:`ImageFolderSource`), else an
-    OpenCV device index, video file or pipeline (:class:`VideoCaptureSource`). Recordings play
-    on ``playback`` (a new one when None)."""
+    """The source ``spec`` names: ``aravis://<device id>`` a GigE Vision camera
+    (:class:`~ballbal.vision.aravis_source.AravisSource`, at ``rate_hz`` unless the string sets
+    one), a folder of images (:class:`ImageFolderSource`), else an OpenCV device index, video
+    file or pipeline (:class:`VideoCaptureSource`). Recordings play on ``playback`` (a new one
+    when None)."""
+    if spec.startswith("aravis://"):
+        from ballbal.vision.aravis_source import AravisSource
+
+        return AravisSource(spec, rate_hz=rate_hz, clock=clock)
     playback = playback or Playback(clock, sleep)
     if Path(spec).is_dir():
         return ImageFolderSource(spec, rate_hz=rate_hz, playback=playback, clock=clock)
