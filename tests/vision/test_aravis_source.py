@@ -49,7 +49,7 @@ def test_frames_are_bayer_rg8_at_659x493_with_the_cameras_time_in_seconds(camera
     assert [f.index for f in frames] == list(range(30))
     periods = np.diff([f.timestamp for f in frames])
     assert periods.min() > 0  # increasing, and seconds: 20 ms apart, not 2e7 ns
-    assert np.median(periods) == pytest.approx(0.02, rel=0.05)
+    assert np.median(periods) == pytest.approx(0.02, rel=0.1)  # (the fake keeps host time)
     assert len({f.image.tobytes() for f in frames}) > 1  # a moving pattern, not one frame
     assert source.incomplete == 0
 
@@ -60,8 +60,9 @@ def test_settings_reach_the_camera_and_are_read_back(camera):
     with arv.AravisSource(spec) as source:
         assert source.settings == {"pixel_format": "BayerRG8", "width_px": 659,
                                    "height_px": 493, "rate_hz": 40.0, "exposure_us": 3500.0}
-        frames = _read(source, 12)
-    assert np.median(np.diff([f.timestamp for f in frames])) == pytest.approx(0.025, rel=0.05)
+        frames = _read(source, 25)
+    periods = np.diff([f.timestamp for f in frames])
+    assert np.median(periods) == pytest.approx(0.025, rel=0.15)  # 40 Hz, not 50
     Aravis, _ = arv.import_aravis()
     other = Aravis.Camera.new(camera["id"])  # a second connection reads the camera's registers
     assert other.get_exposure_time() == 3500.0 and other.get_frame_rate() == 40.0

@@ -1,0 +1,76 @@
+"""A shadow run of the real rig on two fake GigE Vision cameras, for ``test_aravis_run``.
+
+Run inside a network namespace of its own (:func:`fake_gige.in_network_namespace`: two
+cameras need two addresses, GigE Vision's control port being fixed): starts Aravis' fake
+cameras on 127.0.0.1 (left) and 127.0.0.2 (right) and the simulated KRC, then
+``execute_run(rig="real", shadow=True)`` on ``aravis://`` sources; the right camera is killed
+after ``KILL_AT_STEP`` loop steps. Prints one JSON line: the run's directory, how it ended, the
+loop step at which the camera died.
+
+    python aravis_rig.py ROOT      (ROOT holds experiment.yaml, calibration.yaml; runs/ goes there)
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import fake_gige
+
+#: Loop steps (one per frame, 50 Hz) before the right camera is killed, and the run's length.
+KILL_AT_STEP = 100
+DURATION_S = 4.0
+#: s without a frame after which a camera counts as stopped.
+CAMERA_TIMEOUT_S = 0.5
+
+_KRC = """
+import sys
+import numpy as np
+from ballbal.robot.krc_runner import run_krc
+from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+from ballbal.robot.transport import UdpTransport
+home = tuple(float(v) for v in sys.argv[1].split(","))
+transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", int(sys.argv[2])),
+                         reply_to_sender=False)
+run_krc(KrcSimulator(KrcConfig(home_pose=home), np.random.default_rng(0)), transport,
+        float(sys.argv[3]))
+"""
+
+
+def main(root: Path) -> None:
+    from ballbal.config import load_experiment
+    from ballbal.rig.runtime.run import execute_run
+    from ballbal.rig.virtual.rig import home_pose
+
+    experiment = load_experiment(root / "experiment.yaml")
+    cameras = [fake_gige.start("GV01", "127.0.0.1"), fake_gige.start("GV02", "127.0.0.2")]
+    krc = subprocess.Popen([sys.executable, "-c", _KRC,
+                            ",".join(map(str, home_pose(experiment.model_params))),
+                            str(experiment.rig.fri.client_port), "60"])
+    killed: dict[str, float] = {}
+
+    def kill_right(loop) -> None:
+        if loop.steps == KILL_AT_STEP and not killed:
+            cameras[1].kill()
+            killed.update(step=loop.steps, t=loop.last["t"])
+
+    spec = "aravis://{}?timeout_s=" + f"{CAMERA_TIMEOUT_S:g}"
+    try:
+        outcome = execute_run(root / "experiment.yaml", rig="real", shadow=True,
+                              krc_address="127.0.0.1", duration=DURATION_S,
+                              camera_left=spec.format(fake_gige.device_id("GV01")),
+                              camera_right=spec.format(fake_gige.device_id("GV02")),
+                              calibration_path=root / "calibration.yaml", out=root / "runs",
+                              status=False, figures=False, on_step=kill_right)
+    finally:
+        krc.kill()
+        for camera in cameras:
+            fake_gige.stop(camera)
+    print(json.dumps({"directory": str(outcome.directory), "reason": outcome.reason,
+                      "stopped_cleanly": outcome.stopped_cleanly, "killed": killed}))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
