@@ -567,7 +567,8 @@ def camera_checks(left: str, right: str, expected_rate_hz: float, duration: floa
         sources = open_stereo_sources(left, right, expected_rate_hz)
     except UserError as error:
         return [Check("cameras", FAIL, str(error), "give --camera-left and --camera-right that "
-                      "open (a device index, a video file, a folder of images)")], None
+                      "open (a device index, a video file, a folder of images, "
+                      "aravis://<device id> for a GigE Vision camera)")], None
     readings = []
     for name, spec, source in zip(("left", "right"), (left, right), sources):
         try:
