@@ -140,8 +140,8 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     settings. Not with ``steady_state`` (P is constant there).
 
     After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
-    A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
-    form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
+    A (max(n, 14), n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its
+    whitened form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
     of each output; the scratch of ``transition.plant_step_into``; the steady-state gains
     (3, n, 7) and linear model (``model.sparse_step.sparse_affine``; zero for the EKF); last the
     cached prior x (n,), P (n, n) of the frame after the anchor (see ``estimator_step``); then the
@@ -184,7 +184,8 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
                       int(jump_from_prediction)]),
             np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
-            np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
+            np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((max(n, 2 * _M), n)),
+            np.zeros((_M, n)),
             np.zeros((_M, _M)), np.zeros((2, _M)), _integer_scratch(),
             transition_scratch(n), np.ascontiguousarray(gains, dtype=float),
             *sparse_affine(ad, bd), np.zeros(n), np.zeros((n, n)),
@@ -233,6 +234,15 @@ def run_time(typingctx, value):
     def codegen(context, builder, signature, args):
         return context.cast(builder, args[0], signature.args[0], signature.return_type)
     return types.unliteral(value)(value), codegen
+
+
+@_jit
+def _any_finite(z):
+    """Whether any entry of z is finite (``np.isfinite`` would allocate an array)."""
+    for v in z:
+        if np.isfinite(v):
+            return True
+    return False
 
 
 @_jit
@@ -468,7 +478,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         s = time % nb
         z = bz[s]
         if (time == now and time > complete and ints[4] == 0 and not steady and not bunj[s]
-                and not np.any(np.isfinite(z))):
+                and not _any_finite(z)):
             _state_only(x, bu[s], linear, ad, bd, targs)
             break
         if steady:
@@ -478,7 +488,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             P[:, :] = cached_P
         else:
             _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
-            propagate(F, P, Q)
+            propagate(F, P, Q, A, Kt[0])
             if anchored:
                 cached_x[:] = x
                 cached_P[:, :] = P

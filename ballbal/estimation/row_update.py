@@ -12,17 +12,45 @@ from ballbal._numba import numba
 import numpy as np
 
 from ballbal.estimation.ekf import _backward_transposed, _forward
+from ballbal.model.stack import stack_buffer
 
 _jit = numba.njit(cache=True)
 #: Outputs of the filter: the plate pose (5) and the ball position (2).
 _M = 7
+#: Entries of the innovation covariance of all outputs (a literal for ``stack_buffer``).
+_M2 = _M * _M
 
 
 @_jit
-def propagate(F, P, Q):
-    """P <- F P F^T + Q (n, n) in place, symmetrised."""
-    P[:, :] = F @ P @ F.T + Q
+def propagate(F, P, Q, W, row):
+    """P <- F P F^T + Q (n, n) in place, symmetrised; W (>= n, n) and row (n,) are scratch.
+
+    Both products are sums of rows scaled by the entries of F and skip its zero entries: the
+    plant's F has three per robot row (its axis' pose, rate and acceleration) and 8-14 per ball
+    row, about a quarter of the dense products. W takes the rows of F P as its columns, W =
+    (F P)^T, then P gets the rows of F W = (F P F^T)^T, which the symmetrisation makes P.
+    """
     n = P.shape[0]
+    for i in range(n):
+        for j in range(n):
+            row[j] = 0.0
+        for c in range(n):
+            s = F[i, c]
+            if s != 0.0:
+                for j in range(n):
+                    row[j] += s * P[c, j]
+        for j in range(n):
+            W[j, i] = row[j]
+    for i in range(n):
+        for j in range(n):
+            row[j] = Q[i, j]
+        for c in range(n):
+            s = F[i, c]
+            if s != 0.0:
+                for j in range(n):
+                    row[j] += s * W[c, j]
+        for j in range(n):
+            P[i, j] = row[j]
     for i in range(n):
         for c in range(i):
             v = 0.5 * (P[i, c] + P[c, i])
@@ -56,7 +84,8 @@ def selection_update(x, P, z, rows, k, R, scratch):
 
     z (m,) holds the measurements of all outputs, indexed through ``out`` in ``scratch``; R (m, m)
     their noise covariance. Returns (nis, applied); x (n,) and P (n, n) are left unchanged when S
-    is not positive definite. ``scratch`` = (A (n, n), K^T (m, n), L (m, m),
+    is not positive definite. P must be symmetric (as ``propagate`` leaves it). ``scratch`` =
+    (A (>= 2 k, n), K^T (m, n), L (m, m),
     innovation and its whitened form (2, m), output indices (m,)) with the output index of each
     used row in its last array.
     """
@@ -89,25 +118,34 @@ def selection_update(x, P, z, rows, k, R, scratch):
             v += Kt[a, c] * y[a]
         x[c] += v
     # Joseph form (I - K H) P (I - K H)^T + K R K^T. With A = (I - K H) P = P - K (H P) it is
-    # A + D K^T, D = K R - A H^T (n, k): two rank-k products, then symmetrised.
-    K = np.ascontiguousarray(Kt[:k].T)
-    HP = np.empty((k, n))
-    R_used = np.empty((k, k))
+    # P - K (H P) + D K^T, D = K R - A H^T = K (R + H P H^T) - P H^T (n, k), two rank-k
+    # corrections of P. P is symmetric (P H^T = (H P)^T): the rows H P (kept in A[:k] before P
+    # changes) give D^T (in A[k:2k]) as sums of the rows of K^T, and the corrections are
+    # applied to the lower triangle, then mirrored.
+    HP, Dt = A[:k], A[k:2 * k]
+    S = stack_buffer(_M2)
     for a in range(k):
-        HP[a] = P[rows[a]]
+        for c in range(n):
+            HP[a, c] = P[rows[a], c]
+    for b in range(k):
+        for a in range(k):
+            S[b * _M + a] = R[out[b], out[a]] + HP[b, rows[a]]
+    for a in range(k):
+        d = Dt[a]
+        for c in range(n):
+            d[c] = -HP[a, c]
         for b in range(k):
-            R_used[a, b] = R[out[a], out[b]]
-    A[:, :] = P - K @ HP
-    D = K @ R_used
+            s = S[b * _M + a]
+            for c in range(n):
+                d[c] += s * Kt[b, c]
     for i in range(n):
         for a in range(k):
-            D[i, a] -= A[i, rows[a]]
-    P[:, :] = A + D @ Kt[:k]
+            g, e = Dt[a, i], Kt[a, i]
+            for c in range(i + 1):
+                P[i, c] += g * Kt[a, c] - e * HP[a, c]
     for i in range(n):
         for c in range(i):
-            v = 0.5 * (P[i, c] + P[c, i])
-            P[i, c] = v
-            P[c, i] = v
+            P[c, i] = P[i, c]
     return nis, True
 
 
