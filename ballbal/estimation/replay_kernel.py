@@ -115,8 +115,9 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n).
 
     ``present_covariance=False`` lets a step skip the covariance (and the Jacobian) of the present
-    frame when nothing is fused in it: the step then returns the covariance of the frame before.
-    The estimates are the same; a closed loop that only feeds back x uses it.
+    frame when nothing is fused in it, and then the update of the covariance of the frame before
+    unless that is the new anchor (no frame after it needs it): the step returns the covariance
+    of the frame before (predicted, or the anchor's posterior). The estimates are the same; a closed loop that only feeds back x uses it.
 
     ``steady_state = (A_d (n, n), B_d (n, 5), P, gains)``, the linear model over a frame and
     :func:`ballbal.estimation.steady_state.steady_state_filter` of it, makes it the constant-gain
@@ -237,12 +238,16 @@ def run_time(typingctx, value):
 
 
 @_jit
-def _any_finite(z):
-    """Whether any entry of z is finite (``np.isfinite`` would allocate an array)."""
-    for v in z:
+def _state_only_frame(frame, now, complete, ints, steady, unjudged, z):
+    """Whether ``frame`` is predicted without its covariance: the present frame, nothing fused
+    in it (no measurement z (7,) finite, no ball measurement to judge: ``unjudged``) and the
+    present covariance not wanted (``ints[4]``)."""
+    if frame != now or frame <= complete or ints[4] != 0 or steady or unjudged:
+        return False
+    for v in z:  # (np.isfinite(z) would allocate an array)
         if np.isfinite(v):
-            return True
-    return False
+            return False
+    return True
 
 
 @_jit
@@ -477,8 +482,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     while time <= now:
         s = time % nb
         z = bz[s]
-        if (time == now and time > complete and ints[4] == 0 and not steady and not bunj[s]
-                and not _any_finite(z)):
+        if _state_only_frame(time, now, complete, ints, steady, bunj[s], z):
             _state_only(x, bu[s], linear, ad, bd, targs)
             break
         if steady:
@@ -555,7 +559,12 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         if steady:
             constant_gain_update(x, z, state_row, gains, yw[0])
         elif k > 0:
-            selection_update(x, P, z, rows, run_time(k), R, scratch)
+            # the posterior covariance is not needed when the frame is not a new anchor and the
+            # next one is predicted without it
+            following = (time + 1) % nb
+            wanted = time <= complete or not _state_only_frame(
+                time + 1, now, complete, ints, steady, bunj[following], bz[following])
+            selection_update(x, P, z, rows, run_time(k), R, scratch, wanted)
         if time <= complete:
             ax[:] = x
             if not steady:

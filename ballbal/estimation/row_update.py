@@ -79,8 +79,9 @@ def cholesky_inplace(L, k):
 
 
 @_jit
-def selection_update(x, P, z, rows, k, R, scratch):
-    """Joseph-form update in place with the outputs ``rows[:k]`` (state rows, H = I[rows]).
+def selection_update(x, P, z, rows, k, R, scratch, covariance=True):
+    """Joseph-form update in place with the outputs ``rows[:k]`` (state rows, H = I[rows]);
+    ``covariance=False`` updates x alone (P is left as it was).
 
     z (m,) holds the measurements of all outputs, indexed through ``out`` in ``scratch``; R (m, m)
     their noise covariance. Returns (nis, applied); x (n,) and P (n, n) are left unchanged when S
@@ -117,6 +118,8 @@ def selection_update(x, P, z, rows, k, R, scratch):
         for a in range(k):
             v += Kt[a, c] * y[a]
         x[c] += v
+    if not covariance:
+        return nis, True
     # Joseph form (I - K H) P (I - K H)^T + K R K^T. With A = (I - K H) P = P - K (H P) it is
     # P - K (H P) + D K^T, D = K R - A H^T = K (R + H P H^T) - P H^T (n, k), two rank-k
     # corrections of P. P is symmetric (P H^T = (H P)^T): the rows H P (kept in A[:k] before P
