@@ -4,6 +4,12 @@ The plant's filter measures the plate pose and the ball position: H = I[rows], s
 of P and the innovation covariance a sub-block of P plus R. These are the compiled replay's
 steps (``replay_kernel``): the covariance prediction, the Joseph-form update with the gain from
 a Cholesky solve, the steady-state filter's constant-gain update and the ball's NIS.
+
+They allocate nothing and call no BLAS: at n = 20 the dense products ``F @ P @ F.T`` and the
+temporaries of the Joseph form cost more in calls and allocations than in arithmetic. Measured
+(CPU per call, a numba driver looping 20,000 times, basketball run): the prediction 2.9 -> 1.8
+us (F has 98 of 400 entries non-zero), the update of 7 outputs 4.7 -> 2.3 us and of 5 outputs
+4.2 -> 1.7 us; the estimator step of ``simulate`` 26 -> 16 us per frame.
 """
 
 from __future__ import annotations
