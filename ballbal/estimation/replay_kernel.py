@@ -116,8 +116,9 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     """Fresh estimator state for initial estimate x0 (n,) and covariance P0 (n, n).
 
     ``present_covariance=False`` lets a step skip the covariance (and the Jacobian) of the present
-    frame when nothing is fused in it: the step then returns the covariance of the frame before.
-    The estimates are the same; a closed loop that only feeds back x uses it.
+    frame when nothing is fused in it, and then the update of the covariance of the frame before
+    unless that is the new anchor (no frame after it needs it): the step returns the covariance
+    of the frame before (predicted, or the anchor's posterior). The estimates are the same; a closed loop that only feeds back x uses it.
 
     ``steady_state = (A_d (n, n), B_d (n, 5), P, gains)``, the linear model over a frame and
     :func:`ballbal.estimation.steady_state.steady_state_filter` of it, makes it the constant-gain
@@ -141,8 +142,8 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
     settings. Not with ``steady_state`` (P is constant there).
 
     After the documented entries come the scratch arrays of one frame: x (n,), P (n, n), F (n, n),
-    A (n, n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its whitened
-    form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
+    A (max(n, 14), n), the gain K^T (7, n), the Cholesky factor (7, 7), the innovation and its
+    whitened form (2, 7), and (3, 7) integers: the state rows and the outputs present, and the state row
     of each output; the scratch of ``transition.plant_step_into``; the steady-state gains
     (3, n, 7) and linear model (``model.sparse_step.sparse_affine``; zero for the EKF); last the
     cached prior x (n,), P (n, n) of the frame after the anchor (see ``estimator_step``); then the
@@ -185,7 +186,8 @@ def new_estimator(x0: np.ndarray, P0: np.ndarray, max_delay: int,
                       int(jump_from_prediction)]),
             np.zeros(2),
             np.zeros(N_COUNTERS, dtype=np.int64), np.full(3, np.nan),
-            np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((_M, n)),
+            np.zeros(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros((max(n, 2 * _M), n)),
+            np.zeros((_M, n)),
             np.zeros((_M, _M)), np.zeros((2, _M)), _integer_scratch(),
             transition_scratch(n), np.ascontiguousarray(gains, dtype=float),
             *sparse_affine(ad, bd), np.zeros(n), np.zeros((n, n)),
@@ -234,6 +236,19 @@ def run_time(typingctx, value):
     def codegen(context, builder, signature, args):
         return context.cast(builder, args[0], signature.args[0], signature.return_type)
     return types.unliteral(value)(value), codegen
+
+
+@_jit
+def _state_only_frame(frame, now, complete, ints, steady, unjudged, z):
+    """Whether ``frame`` is predicted without its covariance: the present frame, nothing fused
+    in it (no measurement z (7,) finite, no ball measurement to judge: ``unjudged``) and the
+    present covariance not wanted (``ints[4]``)."""
+    if frame != now or frame <= complete or ints[4] != 0 or steady or unjudged:
+        return False
+    for v in z:  # (np.isfinite(z) would allocate an array)
+        if np.isfinite(v):
+            return False
+    return True
 
 
 @_jit
@@ -468,8 +483,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
     while time <= now:
         s = time % nb
         z = bz[s]
-        if (time == now and time > complete and ints[4] == 0 and not steady and not bunj[s]
-                and not np.any(np.isfinite(z))):
+        if _state_only_frame(time, now, complete, ints, steady, bunj[s], z):
             _state_only(x, bu[s], linear, ad, bd, targs)
             break
         if steady:
@@ -479,7 +493,7 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
             P[:, :] = cached_P
         else:
             _transition_into(x, bu[s], linear, ad, bd, targs, F, tscratch)
-            propagate(F, P, Q)
+            propagate(F, P, Q, A, Kt[0])
             if anchored:
                 cached_x[:] = x
                 cached_P[:, :] = P
@@ -546,7 +560,12 @@ def estimator_step(est, u, z_robot, has_robot, z_ball, has_ball, now, robot_dela
         if steady:
             constant_gain_update(x, z, state_row, gains, yw[0])
         elif k > 0:
-            selection_update(x, P, z, rows, run_time(k), R, scratch)
+            # the posterior covariance is not needed when the frame is not a new anchor and the
+            # next one is predicted without it
+            following = (time + 1) % nb
+            wanted = time <= complete or not _state_only_frame(
+                time + 1, now, complete, ints, steady, bunj[following], bz[following])
+            selection_update(x, P, z, rows, run_time(k), R, scratch, wanted)
         if time <= complete:
             ax[:] = x
             if not steady:
