@@ -61,6 +61,8 @@ from ballbal.model import plant
 from ballbal.model.params import PlantDisturbance
 from ballbal.model.state import ACCEL, BALL_POS, POSE, state_names
 from ballbal.sim import command_limits, loop_kernel
+from ballbal.sim.loop_kernel import (LoopCarry, LoopControl, LoopErrors, LoopFilter, LoopOutputs,
+                                     LoopPlant)
 from ballbal.sim.contact import ContactCheck, contact_check
 from ballbal.sim.measurements import MeasurementErrors, draw_errors
 from ballbal.sim.metrics import Metrics, compute_metrics
@@ -160,6 +162,22 @@ class LoopSetup:
     mpc: Callable[[], Any] | None = None  # makes the model predictive controller of a run
     events: tuple[ScheduledEvent, ...] = ()  # disturbance events at their frames
     truth_start: bool = False  # the estimator starts at the true state (else as on the rig)
+
+    @functools.cached_property
+    def records(self) -> tuple[LoopPlant, LoopControl, LoopFilter]:
+        """The fixed arguments of the compiled loop (``loop_kernel``), typed as it is compiled:
+        an int, float or bool setting is one whatever number the file gave."""
+        a = self.arrays
+        return (LoopPlant(int(self.n_frames), float(self.period), int(self.samples_per_frame),
+                          int(self.substeps_per_sample), int(self.integrator),
+                          float(self.tolerance), a["gains"], int(a["code"]), a["prm"],
+                          float(a["stop_bound"]), bool(a["linear_twin"]), a["ad_sample"],
+                          a["bd_sample"], a["ad_frame"], a["bd_frame"]),
+                LoopControl(a["K"], a["Ki"], a["x_ref"], a["r_ref"], a["observer"],
+                            int(a["limit_cycles"]), float(a["limit_dt"]), a["limits"]),
+                LoopFilter(int(a["robot_delay"]), int(a["ball_delay"]), int(a["comp_robot"]),
+                           int(a["comp_ball"]), a["Q"], a["H"], a["R"], a["R_ball"],
+                           float(a["d_max"]), float(a["nis_max"]), int(a["max_consecutive"])))
 
     def estimator_start(self, x0: np.ndarray, errors: MeasurementErrors) -> np.ndarray:
         """(n,) the estimator's initial estimate for a run from the true state x0 (n,)."""
@@ -273,15 +291,12 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     # the loop feeds back x only: the present frame's covariance is not needed
     jump = setup.arrays["jump_from_prediction"]
     maneuver = setup.arrays["maneuver"]
-    state = _LoopState(replay_kernel.new_estimator(xhat0, setup.P0, delay,
-                                                   present_covariance=False,
-                                                   steady_state=setup.arrays.get("steady_state"),
-                                                   jump_from_prediction=jump, maneuver=maneuver),
-                       replay_kernel.new_estimator(xhat0, setup.P0, delay,
-                                                   jump_from_prediction=jump, maneuver=maneuver),
-                       np.zeros(4),
-                       np.array([setup.period / setup.samples_per_frame]),
-                       np.zeros(2, dtype=np.int64), *_run_own(setup), *_limiter(x0))
+    state = _carry(setup, x0,
+                   replay_kernel.new_estimator(xhat0, setup.P0, delay, present_covariance=False,
+                                               steady_state=setup.arrays.get("steady_state"),
+                                               jump_from_prediction=jump, maneuver=maneuver),
+                   replay_kernel.new_estimator(xhat0, setup.P0, delay,
+                                               jump_from_prediction=jump, maneuver=maneuver))
     total = setup.n_frames + 1
     if setup.mpc is not None:
         stopped, out["mpc_fallbacks"] = _run_mpc_frames(setup, errors, state, out, progress,
@@ -314,23 +329,24 @@ def run_frames(setup: LoopSetup, errors: MeasurementErrors, x0: np.ndarray | Non
     return out
 
 
-def _limiter(x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The command limiter of a run from the plate pose x0[:5]: its state (2, 5) (at rest at
-    the start pose), the origin of its coordinates (the start position, level) and its
-    counts."""
+def _carry(setup: LoopSetup, x0: np.ndarray, est: tuple, est_lin: tuple) -> LoopCarry:
+    """A run's own state for the compiled loop from the plate pose x0[:5] and its estimators:
+    the EKF transition's arguments with a copy of its parameter vector (the disturbance
+    observer writes the estimated force into it; the threads of a batch share ``setup``), a
+    fresh observer, and the command limiter at rest at the start pose, its coordinates'
+    origin the start position, level."""
+    targs = setup.arrays["targs"]
     origin = np.zeros(5)
     origin[:3] = x0[:3]
     limiter = np.zeros((2, 5))
     limiter[0] = x0[:5] - origin
-    return limiter, origin, np.zeros(1 + len(command_limits.SHAPING_BITS), dtype=np.int64)
-
-
-def _run_own(setup: LoopSetup) -> tuple[tuple, np.ndarray]:
-    """A run's own mutable arrays: the EKF transition's arguments with a copy of its parameter
-    vector (the disturbance observer writes the estimated force into it; the threads of a batch
-    share ``setup``), and a fresh observer state."""
-    targs = setup.arrays["targs"]
-    return (*targs[:4], targs[4].copy(), *targs[5:]), dob.new_state(setup.arrays["observer"])
+    return LoopCarry(est=est, est_lin=est_lin, targs=(*targs[:4], targs[4].copy(), *targs[5:]),
+                     integ=np.zeros(4),
+                     step_size=np.array([setup.period / setup.samples_per_frame]),
+                     steps=np.zeros(2, dtype=np.int64),
+                     obs=dob.new_state(setup.arrays["observer"]), limiter=limiter,
+                     origin=origin,
+                     shaping=np.zeros(1 + len(command_limits.SHAPING_BITS), dtype=np.int64))
 
 
 def _apply_events(setup: LoopSetup, out: dict[str, Any], k: int) -> None:
@@ -343,23 +359,7 @@ def _apply_events(setup: LoopSetup, out: dict[str, Any], k: int) -> None:
                 apply_event(out["xls"][i], scheduled.event)
 
 
-@dataclass(frozen=True)
-class _LoopState:
-    """What carries over from one call of the compiled loop to the next."""
-
-    est: tuple
-    est_lin: tuple
-    integ: np.ndarray
-    step_size: np.ndarray
-    steps: np.ndarray
-    targs: tuple  # the EKF transition's arguments, this run's (``_run_own``)
-    observer: np.ndarray  # the disturbance observer's state
-    limiter: np.ndarray  # the command limiter's state (2, 5) (``_limiter``)
-    origin: np.ndarray  # the start position its coordinates are relative to (5,)
-    shaping: np.ndarray  # frames it shaped (``command_limits.shaping_counts``)
-
-
-def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
+def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: LoopCarry,
                     out: dict[str, Any], progress: Callable[[float], None] | None,
                     chunk: int) -> tuple[int, int]:
     """The loop frame by frame with the model predictive controller between the compiled
@@ -376,7 +376,7 @@ def _run_mpc_frames(setup: LoopSetup, errors: MeasurementErrors, state: _LoopSta
         x_ref, r_ref = a["x_ref"][k], a["r_ref"][k]
         if a["observer"][dob.P_ON]:  # the compensation tilt, as the compiled loop's
             x_ref, r_ref = np.empty_like(x_ref), np.empty_like(r_ref)
-            dob.compensate_into(state.observer, a["observer"], a["x_ref"][k], a["r_ref"][k],
+            dob.compensate_into(state.obs, a["observer"], a["x_ref"][k], a["r_ref"][k],
                                 x_ref, r_ref)
         out["us"][k] = mpc_command(mpc, out["xhat"][k], x_ref, r_ref)
         stopped = _call_loop(setup, errors, state, out, k, k + 1, command_given=True)
@@ -404,28 +404,17 @@ def warm_up(setup: LoopSetup) -> None:
     errors = MeasurementErrors(np.zeros((1, 2)), np.zeros(1, dtype=bool), np.zeros(1, dtype=bool),
                                np.zeros((1, 5)))
     est = replay_kernel.new_estimator(setup.x0, setup.P0, 0)
-    state = _LoopState(est, est, np.zeros(4), np.zeros(1), np.zeros(2, dtype=np.int64),
-                       *_run_own(setup), *_limiter(setup.x0))
-    _call_loop(setup, errors, state, _outputs(1, 1, n, True), 0, 0)
+    _call_loop(setup, errors, _carry(setup, setup.x0, est, est), _outputs(1, 1, n, True), 0, 0)
 
 
-def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: _LoopState,
+def _call_loop(setup: LoopSetup, errors: MeasurementErrors, state: LoopCarry,
                out: dict[str, Any], k_start: int, k_stop: int, estimate_only: bool = False,
                command_given: bool = False) -> int:
-    a = setup.arrays
+    plant_, control, filt = setup.records
     return loop_kernel.run(
-        k_start, k_stop, setup.n_frames, setup.period, setup.samples_per_frame,
-        setup.substeps_per_sample, setup.integrator, setup.tolerance, state.step_size,
-        state.steps, a["gains"], a["code"], a["prm"], a["K"], a["Ki"], a["x_ref"], a["r_ref"],
-        errors.ball, ~errors.dropout, errors.robot,
-        a["robot_delay"], a["ball_delay"], state.est, a["comp_robot"], a["comp_ball"], state.targs,
-        a["Q"], a["H"], a["R"], a["R_ball"], a["d_max"], a["nis_max"],
-        a["max_consecutive"], a["linear_twin"], a["ad_sample"], a["bd_sample"], a["ad_frame"],
-        a["bd_frame"], state.est_lin, a["stop_bound"], state.integ, estimate_only,
-        command_given, a["observer"], state.observer, a["limit_cycles"], a["limit_dt"],
-        a["limits"], state.limiter, state.origin, state.shaping, out["xs"], out["xls"],
-        out["meas"], out["xhat"], out["xhat_lin"], out["us"], out["held"], out["us_lin"],
-        out["status"], out["ahat"])
+        k_start, k_stop, estimate_only, command_given, plant_, control, filt,
+        LoopErrors(errors.ball, ~errors.dropout, errors.robot), state,
+        LoopOutputs(*(out[name] for name in LoopOutputs._fields)))
 
 
 def simulate(experiment: Any, design: Design | None = None, seed: int | None = None,

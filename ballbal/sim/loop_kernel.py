@@ -31,6 +31,8 @@ fixed linear model.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from ballbal._numba import numba
 import numpy as np
 
@@ -54,6 +56,128 @@ _estimator_step = ESTIMATOR.call
 #: linearised plant stepped exactly over each sample (``simulation.plant: linear``).
 INTEGRATORS = {"rk4": 0, "dopri5": 1, "linear": 2}
 _BITS = np.array([bit for _, bit in SHAPING_BITS], dtype=np.int64)
+
+
+class LoopPlant(NamedTuple):
+    """The plant and its integration, fixed for a run (N = ``n_frames``, n states).
+
+    period : T (s). samples_per_frame : output samples per period. substeps_per_sample : RK4
+    steps between samples (``integrator`` 0, ``INTEGRATORS``); ``tol`` : the tolerance of
+    ``dopri5`` (1). gains, code, prm : the compiled plant. stop_bound : stop when |x_B| or
+    |y_B| exceeds it (m) or the state is not finite. linear_twin : run the linearised loop too.
+    ad_sample, bd_sample : the linearised plant's ZOH model over one sample interval (the
+    twin's plant, and the plant for ``integrator`` 2); ad_frame, bd_frame : over one period
+    (the twin's Kalman filter).
+    """
+
+    n_frames: int
+    period: float
+    samples_per_frame: int
+    substeps_per_sample: int
+    integrator: int
+    tol: float
+    gains: np.ndarray
+    code: int
+    prm: np.ndarray
+    stop_bound: float
+    linear_twin: bool
+    ad_sample: np.ndarray
+    bd_sample: np.ndarray
+    ad_frame: np.ndarray
+    bd_frame: np.ndarray
+
+
+class LoopControl(NamedTuple):
+    """The controller, fixed for a run. K : (5, n) LQR gain. Ki : (5, 2) integral gain (zeros
+    without integral action). x_ref : (N + 1, n) reference state at each frame. r_ref : (N + 1,
+    5) plate pose command. obs_prm : the disturbance observer's parameters
+    (``control.disturbance_observer.observer_parameters``; all zero: off). limit_cycles,
+    limit_dt, limits : the command limits (``_hold_command``): FRI cycles per frame (0: none)
+    of limit_dt (s), and the bounds (``command_limits.arrays``)."""
+
+    K: np.ndarray
+    Ki: np.ndarray
+    x_ref: np.ndarray
+    r_ref: np.ndarray
+    obs_prm: np.ndarray
+    limit_cycles: int
+    limit_dt: float
+    limits: tuple
+
+
+class LoopFilter(NamedTuple):
+    """The estimator's settings, fixed for a run. robot_delay, ball_delay : frames from taking a
+    measurement to its arrival. comp_robot, comp_ball : the delays the estimator compensates (0
+    for ``'none'``). Q (n, n), H (7, n), R (7, 7), R_ball (2, 2) : filter matrices. d_max (m,
+    <= 0 disables), nis_max (inf disables), max_consecutive : the ball gate."""
+
+    robot_delay: int
+    ball_delay: int
+    comp_robot: int
+    comp_ball: int
+    Q: np.ndarray
+    H: np.ndarray
+    R: np.ndarray
+    R_ball: np.ndarray
+    d_max: float
+    nis_max: float
+    max_consecutive: int
+
+
+class LoopErrors(NamedTuple):
+    """A run's measurement errors: ball_noise (N + 1, 2) the camera error at each frame (noise
+    and outliers), ball_present (N + 1,) False for a dropped frame, robot_noise (N + 1, 5) the
+    robot pose error."""
+
+    ball_noise: np.ndarray
+    ball_present: np.ndarray
+    robot_noise: np.ndarray
+
+
+class LoopCarry(NamedTuple):
+    """What a run carries from one call of :func:`run_loop` to the next (each run its own).
+
+    est, est_lin : estimator states (``new_estimator``) of the nonlinear loop and the twin.
+    targs : the arguments of the EKF transition (``estimation.transition.PlantTransition
+    .kernel_args``; the disturbance observer writes the estimated force into ``targs[4]``).
+    integ : (4,) integrated ball position errors of the loop and the twin. step_size : (1,)
+    the next ``dopri5`` step (s); steps : int64 (2,) its accepted and rejected steps. obs : the
+    disturbance observer's state (``new_state``). limiter : the command limiter's state (2, 5);
+    origin : the start pose (5,) its coordinates are relative to; shaping : int64 (6,) the
+    frames it shaped.
+    """
+
+    est: tuple
+    est_lin: tuple
+    targs: tuple
+    integ: np.ndarray
+    step_size: np.ndarray
+    steps: np.ndarray
+    obs: np.ndarray
+    limiter: np.ndarray
+    origin: np.ndarray
+    shaping: np.ndarray
+
+
+class LoopOutputs(NamedTuple):
+    """What :func:`run_loop` writes (S = N * samples_per_frame + 1 samples): xs, xls (S, n) true
+    states of the nonlinear plant and the twin; meas (N + 1, 7) measurements taken at each
+    frame (NaN when dropped); xhat, xhat_lin (N + 1, n) estimates; us, us_lin (N + 1, 5)
+    commands (the controllers' targets); held (N + 1, 5) the command held over each frame (the
+    robot's; written before the plant's period); status (N + 1,) ball measurement status; ahat
+    (N + 1, 2) the observer's a_hat (m/s^2) after each frame's estimate (written only when it
+    is on)."""
+
+    xs: np.ndarray
+    xls: np.ndarray
+    meas: np.ndarray
+    xhat: np.ndarray
+    xhat_lin: np.ndarray
+    us: np.ndarray
+    held: np.ndarray
+    us_lin: np.ndarray
+    status: np.ndarray
+    ahat: np.ndarray
 
 
 @_jit
@@ -90,18 +214,26 @@ def _hold_command(u, limit_cycles, limit_dt, limits, limiter, origin, shaping, t
 
 
 @_jit
-def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_present,
-                          robot_noise, robot_delay, ball_delay, est, comp_robot, comp_ball, targs,
-                          Q, H, R, R_ball, d_max, nis_max, max_consecutive, linear_twin,
-                          ad_frame, bd_frame, est_lin, integ, estimate_only, xls, meas, xhat,
-                          xhat_lin, us, held, us_lin, status, samples_per_frame, zr, zb, empty,
-                          empty_b, obs_prm, obs, x_ref_c, r_c, x_c, ahat):
+def _estimate_and_command(k, x, estimate_only, plant, control, filt, errors, carry, out,
+                          scratch):
     """Frame k of ``run_loop`` up to the command: the measurements taken at the plant state x
     (n,), those arriving, the estimates, the disturbance observer's step, and (unless
     ``estimate_only``, then True is returned) the commands u_k of the loop and the twin; the
-    estimator predicts with the command held over the last frame (``held``). zr
-    (5,), zb (2,), empty (n, n), empty_b (n, 5), x_ref_c (n,), r_c (5,), x_c (n,) are
-    scratch."""
+    estimator predicts with the command held over the last frame (``out.held``). ``scratch``:
+    zr (5,), zb (2,), empty (n, n), empty_b (n, 5), x_ref_c (n,), r_c (5,), x_c (n,)."""
+    period, samples_per_frame, linear_twin = (plant.period, plant.samples_per_frame,
+                                              plant.linear_twin)
+    ad_frame, bd_frame = plant.ad_frame, plant.bd_frame
+    K, Ki, x_ref, r_ref, obs_prm = control.K, control.Ki, control.x_ref, control.r_ref, control.obs_prm
+    robot_delay, ball_delay, comp_robot, comp_ball = (filt.robot_delay, filt.ball_delay,
+                                                      filt.comp_robot, filt.comp_ball)
+    Q, H, R, R_ball = filt.Q, filt.H, filt.R, filt.R_ball
+    d_max, nis_max, max_consecutive = filt.d_max, filt.nis_max, filt.max_consecutive
+    ball_noise, ball_present, robot_noise = errors.ball_noise, errors.ball_present, errors.robot_noise
+    est, est_lin, targs, integ, obs = carry.est, carry.est_lin, carry.targs, carry.integ, carry.obs
+    xls, meas, xhat, xhat_lin, us = out.xls, out.meas, out.xhat, out.xhat_lin, out.us
+    held, us_lin, status, ahat = out.held, out.us_lin, out.status, out.ahat
+    zr, zb, empty, empty_b, x_ref_c, r_c, x_c = scratch
     # measurements taken now, and those that arrive now
     for i in range(5):
         meas[k, i] = x[i] + robot_noise[k, i]
@@ -157,82 +289,44 @@ def _estimate_and_command(k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_pr
 
 
 @numba.njit(cache=True, nogil=True)
-def run_loop(k_start, k_stop, n_frames, period, samples_per_frame, substeps_per_sample,
-             integrator, tol, step_size, steps, gains, code, prm, K, Ki, x_ref, r_ref,
-             ball_noise, ball_present, robot_noise,
-             robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
-             d_max, nis_max, max_consecutive,
-             linear_twin, ad_sample, bd_sample, ad_frame, bd_frame, est_lin,
-             stop_bound, integ, estimate_only, command_given, obs_prm, obs,
-             limit_cycles, limit_dt, limits, limiter, origin, shaping,
-             xs, xls, meas, xhat, xhat_lin, us, held, us_lin, status, ahat):
-    """Simulate frames ``k_start <= k < k_stop`` of ``n_frames`` periods, writing in place.
+def run_loop(k_start, k_stop, estimate_only, command_given, plant, control, filt, errors, carry,
+             out):
+    """Simulate frames ``k_start <= k < k_stop`` of ``plant.n_frames`` periods, writing ``out``
+    (:class:`LoopOutputs`) in place.
 
-    Resumable: the plant state at frame k is ``xs[k * samples_per_frame]`` (set ``xs[0]`` and
-    ``xls[0]`` to the initial state before frame 0); the integrators live in ``integ`` (4,), the
-    estimators in ``est``/``est_lin``. Frame ``n_frames`` (the last) only estimates and commands.
+    Resumable: the plant state at frame k is ``out.xs[k * samples_per_frame]`` (set ``xs[0]``
+    and ``xls[0]`` to the initial state before frame 0); what carries over from call to call
+    is in ``carry`` (:class:`LoopCarry`). Frame ``n_frames`` (the last) only estimates and
+    commands. ``plant``, ``control``, ``filt``, ``errors``: :class:`LoopPlant`,
+    :class:`LoopControl`, :class:`LoopFilter`, :class:`LoopErrors`.
 
-    Parameters (shapes; N = n_frames, S = N * samples_per_frame + 1 samples, n states)
-    ----------
-    period : T (s). samples_per_frame : output samples per period.
-    substeps_per_sample : RK4 steps between samples (``integrator`` 0, ``INTEGRATORS``), or
-    for ``dopri5`` (1) its tolerance ``tol``, its next step size ``step_size`` (1,) (s) and
-    ``steps`` (int64 (2,)) counting accepted and rejected steps.
-    gains, code, prm : the compiled plant.
-    K : (5, n) LQR gain. Ki : (5, 2) integral gain (zeros without integral action).
-    x_ref : (N + 1, n) reference state at each frame. r_ref : (N + 1, 5) plate pose command.
-    ball_noise : (N + 1, 2) camera error at each frame (noise + outliers). ball_present :
-    (N + 1,) False for a dropped frame. robot_noise : (N + 1, 5) robot pose error.
-    robot_delay, ball_delay : frames from taking a measurement to its arrival.
-    est, est_lin : estimator states (``new_estimator``) of the nonlinear loop and the twin.
-    comp_robot, comp_ball : the delays the estimator compensates (0 for ``'none'``).
-    targs : the arguments of the EKF transition ``estimation.transition.plant_step_kernel`` after (x, u).
-    Q (n, n), H (7, n), R (7, 7), R_ball (2, 2) : filter matrices. d_max (m, <= 0 disables),
-    nis_max (inf disables), max_consecutive : the ball gate.
-    linear_twin : run the linearised loop too. ad_sample, bd_sample : the linearised plant's ZOH
-    model over one sample interval (the twin's plant, and the plant for ``integrator`` 2); ad_frame, bd_frame : over one period (the twin's Kalman filter).
-    stop_bound : stop when |x_B| or |y_B| exceeds it (m) or the state is not finite.
-    integ : (4,) integrated ball position errors of the loop and the twin.
-    estimate_only : stop after frame ``k_start``'s estimate (return -2): the caller computes the
-    command (a model predictive controller) into ``us[k_start]`` and resumes with
+    ``estimate_only`` : stop after frame ``k_start``'s estimate (return -2): the caller computes
+    the command (a model predictive controller) into ``out.us[k_start]`` and resumes with
     ``command_given``, which skips the measurements, the estimate and the command of frame
-    ``k_start`` and holds ``us[k_start]`` over its period.
-    obs_prm, obs : the disturbance observer's parameters and state
-    (``control.disturbance_observer.observer_parameters``, ``new_state``; all-zero parameters:
-    off). With it on, the observer writes the estimated force into ``targs[4]`` (the EKF
-    transition's parameters): give each run its own copy.
-    limit_cycles, limit_dt, limits, limiter, origin, shaping : the command limits
-    (``_hold_command``): FRI cycles per frame (0: none) of limit_dt (s), the bounds, the limiter
-    state (2, 5) (carried over calls), the start pose (5,) the coordinates are relative to, and
-    the counts (int64 (6,)) of frames shaped.
-
-    Outputs: xs, xls (S, n) true states of the nonlinear plant and the twin; meas (N + 1, 7)
-    measurements taken at each frame (NaN when dropped); xhat, xhat_lin (N + 1, n) estimates;
-    us, us_lin (N + 1, 5) commands (the controllers' targets); held (N + 1, 5) the command held
-    over each frame (the robot's; written before the plant's period); status (N + 1,) ball measurement status; ahat (N + 1, 2)
-    the observer's a_hat (m/s^2) after each frame's estimate (written only when it is on).
+    ``k_start`` and holds ``us[k_start]`` over its period. With the disturbance observer on
+    (``control.obs_prm``), the observer writes the estimated force into ``carry.targs[4]``.
 
     Returns -1, or the number of periods completed when the run stopped (ball off the plate).
     Releases the GIL: runs in Python threads (a batch) run in parallel.
     """
+    n_frames, period, samples_per_frame = plant.n_frames, plant.period, plant.samples_per_frame
+    substeps_per_sample, integrator, tol = plant.substeps_per_sample, plant.integrator, plant.tol
+    gains, code, prm, stop_bound = plant.gains, plant.code, plant.prm, plant.stop_bound
+    linear_twin, ad_sample, bd_sample = plant.linear_twin, plant.ad_sample, plant.bd_sample
+    limit_cycles, limit_dt, limits = control.limit_cycles, control.limit_dt, control.limits
+    step_size, steps, limiter = carry.step_size, carry.steps, carry.limiter
+    origin, shaping = carry.origin, carry.shaping
+    xs, xls, us, held, us_lin = out.xs, out.xls, out.us, out.held, out.us_lin
     n = xs.shape[1]
     h_sample = period / samples_per_frame
-    zr = np.zeros(5)
-    zb = np.zeros(2)
-    empty = np.zeros((n, n))
-    empty_b = np.zeros((n, 5))
-    x_ref_c, r_c, x_c, target = np.empty(n), np.empty(5), np.empty(n), np.empty(5)
-    x, k1 = np.empty(n), np.empty(n)
+    scratch = (np.zeros(5), np.zeros(2), np.zeros((n, n)), np.zeros((n, 5)), np.empty(n),
+               np.empty(5), np.empty(n))
+    target, x, k1 = np.empty(5), np.empty(n), np.empty(n)
     for k in range(k_start, min(k_stop, n_frames + 1)):
         x[:] = xs[k * samples_per_frame]
         if not (command_given and k == k_start):
-            stopped = _estimate_and_command(
-                k, x, period, K, Ki, x_ref, r_ref, ball_noise, ball_present, robot_noise,
-                robot_delay, ball_delay, est, comp_robot, comp_ball, targs, Q, H, R, R_ball,
-                d_max, nis_max, max_consecutive, linear_twin, ad_frame, bd_frame, est_lin,
-                integ, estimate_only, xls, meas, xhat, xhat_lin, us, held, us_lin, status,
-                samples_per_frame, zr, zb, empty, empty_b, obs_prm, obs, x_ref_c, r_c, x_c,
-                ahat)
+            stopped = _estimate_and_command(k, x, estimate_only, plant, control, filt, errors,
+                                            carry, out, scratch)
             if stopped:
                 return -2
         _hold_command(us[k], limit_cycles, limit_dt, limits, limiter, origin, shaping, target,
