@@ -70,3 +70,49 @@ def test_kernels_are_optimised_at_level_1_unless_the_user_says_otherwise(tmp_pat
     level, own_dir = level_and_directory(NUMBA_OPT="3")
     assert level == "3" and own_dir.endswith("-o3")
     assert own_dir.rsplit("-", 1)[0] == default_dir.rsplit("-", 1)[0]  # same sources
+
+
+#: Calls a small ballbal kernel (compiling it, or loading it from the cache) and prints whether
+#: it was loaded (cache hits) or compiled (misses). With "bypass", compiles without waiting for
+#: the kernel's lock (as the neighbour holding it would).
+_CALL_KERNEL = """
+import sys
+import numpy as np
+import ballbal._numba as nb
+from ballbal.vision.silhouette import _find_root
+if sys.argv[1:] == ["bypass"]:
+    nb._HELD.add("ballbal.vision.silhouette._find_root")
+print("calling", flush=True)
+assert _find_root(np.arange(4), 3) == 3
+print(sum(_find_root.stats.cache_hits.values()), sum(_find_root.stats.cache_misses.values()))
+"""
+
+
+def test_a_kernel_compiled_by_a_neighbour_is_waited_for_and_loaded_not_compiled_again(tmp_path):
+    """Two processes on one empty cache: while the kernel's compile lock is held (by a
+    neighbour compiling it), a process calling the kernel waits, then loads what the neighbour
+    left in the cache (a cache hit, no compilation of its own)."""
+    import fcntl
+
+    cache = tmp_path / "cache"
+    (cache / "locks").mkdir(parents=True)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.update(NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(PACKAGE.parent))
+    with open(cache / "locks" / "ballbal.vision.silhouette._find_root.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        waiting = subprocess.Popen([sys.executable, "-c", _CALL_KERNEL], env=env,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert waiting.stdout.readline().strip() == "calling"
+            neighbour = subprocess.run([sys.executable, "-c", _CALL_KERNEL, "bypass"], env=env,
+                                       capture_output=True, text=True, timeout=300)
+            assert neighbour.returncode == 0, neighbour.stderr
+            assert neighbour.stdout.split()[1:] == ["0", "1"]  # the neighbour compiled it
+            assert waiting.poll() is None  # still waiting for the lock
+        except BaseException:
+            waiting.kill()
+            raise
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    out, err = waiting.communicate(timeout=300)
+    assert waiting.returncode == 0, err
+    assert out.split() == ["1", "0"]  # loaded from the cache, not compiled

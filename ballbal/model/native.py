@@ -32,7 +32,6 @@ times with the child in the README.
 """
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import hashlib
 import inspect
@@ -43,7 +42,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from ballbal._numba import numba  # (first: it names the compiled-code cache)
+from ballbal._numba import compile_lock, numba  # (first: it names the compiled-code cache)
 import llvmlite.binding as llvm
 from llvmlite import ir
 from numba import types
@@ -214,33 +213,12 @@ _CHILD_FLAG = "BALLBAL_COMPILING_FOR_PARENT"
 #: Runs in the child: the kernel compiled into the cache, one process at a time per cache.
 _CHILD = """
 import importlib, sys
-from ballbal.model.native import compile_lock
+from ballbal._numba import compile_lock
 module = importlib.import_module(sys.argv[1])
 argument_types, _ = getattr(module, sys.argv[3])()
 with compile_lock(sys.argv[2]):
     getattr(module, sys.argv[2]).compile(tuple(argument_types))
 """
-
-
-@contextlib.contextmanager
-def compile_lock(name: str):
-    """Held while ``name`` is compiled into the cache (``NUMBA_CACHE_DIR``), by whichever
-    process does it: a second process waits here, then finds the kernel in the cache. Where
-    file locks are not available, nothing is held (each process compiles its own)."""
-    try:
-        import fcntl
-
-        os.makedirs(os.environ["NUMBA_CACHE_DIR"], exist_ok=True)
-        lock = open(os.path.join(os.environ["NUMBA_CACHE_DIR"], name + ".lock"), "w")
-    except (ImportError, OSError, KeyError):
-        yield
-        return
-    with lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-        except OSError:
-            pass
-        yield
 
 
 def _compile_in_child(types_function: Callable, dispatcher) -> subprocess.Popen | None:

@@ -239,10 +239,10 @@ def test_a_process_waits_for_the_neighbour_compiling_a_kernel_and_loads_it(tmp_p
 
     (tmp_path / "kernels.py").write_text(_CHILD_MODULE.replace("TWICE.start()\n", ""))
     cache = tmp_path / "cache"
-    cache.mkdir()
+    (cache / "locks").mkdir(parents=True)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), **{native._CHILD_FLAG: "1"},
                PYTHONPATH=os.pathsep.join([str(tmp_path), str(native.PACKAGE_ROOT)]))
-    with open(cache / "twice.lock", "w") as lock:
+    with open(cache / "locks" / "twice.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # a neighbour compiling it
         waiting = subprocess.Popen([sys.executable, "-c", _WAITING], env=env, cwd=tmp_path,
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
