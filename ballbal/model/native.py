@@ -42,7 +42,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from ballbal._numba import compile_lock, numba  # (first: it names the compiled-code cache)
+from ballbal._numba import numba  # (first: it names the compiled-code cache)
 import llvmlite.binding as llvm
 from llvmlite import ir
 from numba import types
@@ -107,8 +107,7 @@ class KernelByName:
     this process compiles its callers; :meth:`ensure` (before the first call of a caller, or
     of the kernel itself from Python) waits for the child and loads the kernel, or compiles it
     here if the child failed. Several processes on one cache (test workers, a command and its
-    rig) compile it once: whoever compiles holds a lock file beside the cache, and the others
-    wait for it and load what it left there.
+    rig) compile it once (``ballbal._numba``: a lock file per kernel).
 
     In a caller, scalars are converted to the compiled types; every other argument must have
     the compiled type exactly (a typing error names it). A caller run before :meth:`ensure`
@@ -160,8 +159,7 @@ class KernelByName:
             if self._child is not None:
                 self._child.wait()
                 self._child = None
-            with compile_lock(self.name):  # loads what another process compiled meanwhile
-                self.dispatcher.compile(self.argument_types)
+            self.dispatcher.compile(self.argument_types)  # (waits for a neighbour compiling it)
             result = self.dispatcher.overloads[self.argument_types]
             if result.signature.return_type != self.return_type:
                 raise TypeError(f"{self.name} returns {result.signature.return_type}, its callers "
@@ -213,11 +211,9 @@ _CHILD_FLAG = "BALLBAL_COMPILING_FOR_PARENT"
 #: Runs in the child: the kernel compiled into the cache, one process at a time per cache.
 _CHILD = """
 import importlib, sys
-from ballbal._numba import compile_lock
 module = importlib.import_module(sys.argv[1])
 argument_types, _ = getattr(module, sys.argv[3])()
-with compile_lock(sys.argv[2]):
-    getattr(module, sys.argv[2]).compile(tuple(argument_types))
+getattr(module, sys.argv[2]).compile(tuple(argument_types))
 """
 
 

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import fake_gige
+from run_checks import SIMULATED_KRC
 
 #: Loop steps (one per frame, 50 Hz) before the right camera is killed, and the run's length.
 KILL_AT_STEP = 100
@@ -25,18 +26,6 @@ DURATION_S = 4.0
 #: s without a frame after which a camera counts as stopped.
 CAMERA_TIMEOUT_S = 0.5
 
-_KRC = """
-import sys
-import numpy as np
-from ballbal.robot.krc_runner import run_krc
-from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
-from ballbal.robot.transport import UdpTransport
-home = tuple(float(v) for v in sys.argv[1].split(","))
-transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", int(sys.argv[2])),
-                         reply_to_sender=False)
-run_krc(KrcSimulator(KrcConfig(home_pose=home), np.random.default_rng(0)), transport,
-        float(sys.argv[3]))
-"""
 
 
 def main(root: Path) -> None:
@@ -46,7 +35,7 @@ def main(root: Path) -> None:
 
     experiment = load_experiment(root / "experiment.yaml")
     cameras = [fake_gige.start("GV01", "127.0.0.1"), fake_gige.start("GV02", "127.0.0.2")]
-    krc = subprocess.Popen([sys.executable, "-c", _KRC,
+    krc = subprocess.Popen([sys.executable, "-c", SIMULATED_KRC,
                             ",".join(map(str, home_pose(experiment.model_params))),
                             str(experiment.rig.fri.client_port), "60"])
     killed: dict[str, float] = {}

@@ -68,3 +68,19 @@ def journal_once_it_spans(folder, pattern: str, span: float, timeout: float, pro
             return found[0] if found else None
         time.sleep(0.1)
     raise AssertionError(f"no journal {pattern} under {folder} after {timeout} s")
+
+
+#: A simulated KRC in a process of its own, for a real-rig run against it: ``python -c
+#: SIMULATED_KRC HOME_POSE(comma-separated) CLIENT_PORT SECONDS``.
+SIMULATED_KRC = """
+import sys
+import numpy as np
+from ballbal.robot.krc_runner import run_krc
+from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
+from ballbal.robot.transport import UdpTransport
+home = tuple(float(v) for v in sys.argv[1].split(","))
+transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", int(sys.argv[2])),
+                         reply_to_sender=False)
+run_krc(KrcSimulator(KrcConfig(home_pose=home), np.random.default_rng(0)), transport,
+        float(sys.argv[3]))
+"""

@@ -42,6 +42,7 @@ from ballbal.vision import sources
 from ballbal.vision.ball_model import load_colour_model
 from ballbal.vision.calib_file import load_stereo_rig
 from ballbal.vision.render import SceneLook, clutter_texture
+from run_checks import SIMULATED_KRC
 
 PERIOD = 0.02
 N_FRAMES = 120  # 2.4 s
@@ -273,25 +274,13 @@ def test_two_folders_of_different_lengths_end_the_run_before_it_starts(recording
     assert not (tmp_path / "runs").exists()  # refused before anything started
 
 
-_KRC = """
-import sys
-import numpy as np
-from ballbal.robot.krc_runner import run_krc
-from ballbal.robot.krc_sim import KrcConfig, KrcSimulator
-from ballbal.robot.transport import UdpTransport
-home = tuple(float(v) for v in sys.argv[1].split(","))
-transport = UdpTransport(("127.0.0.1", 0), peer=("127.0.0.1", int(sys.argv[2])),
-                         reply_to_sender=False)
-run_krc(KrcSimulator(KrcConfig(home_pose=home), np.random.default_rng(0)), transport,
-        float(sys.argv[3]))
-"""
 
 
 @pytest.fixture
 def simulated_krc(recording):
     """The simulated KRC at the recording's plate pose, sending to the run's FRI port."""
     process = subprocess.Popen(
-        [sys.executable, "-c", _KRC, ",".join(map(str, recording["pose"])),
+        [sys.executable, "-c", SIMULATED_KRC, ",".join(map(str, recording["pose"])),
          str(recording["port"]), "60"],
         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     yield process  # the run waits for its first packet (rig.fri.command_timeout)
