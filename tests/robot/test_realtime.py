@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import errno
-import gc
 import logging
 import os
+import subprocess
+import sys
 import threading
 
 import pytest
@@ -60,13 +61,23 @@ def test_granted_priority_is_reported_and_dropped() -> None:
     assert os.sched_getscheduler(0) == os.SCHED_OTHER   # only the calling thread was raised
 
 
+_FREEZE = """
+import gc
+import numpy, ballbal.robot.fri_client
+from ballbal.robot import realtime
+frozen = realtime.freeze_gc()
+print(frozen, gc.get_freeze_count(), sum(gc.get_count()))
+"""
+
+
 def test_freeze_gc_takes_the_start_up_heap_out_of_collections() -> None:
-    frozen = realtime.freeze_gc()
-    try:
-        assert frozen == gc.get_freeze_count() > 1000   # the modules, classes, test session
-        assert sum(gc.get_count()) < 100                # nothing left waiting for a collection
-    finally:
-        gc.unfreeze()
+    """In a fresh interpreter: in this one, threads an earlier test left (a run's, an FRI
+    client's) may freeze or unfreeze the heap at the same time."""
+    out = subprocess.run([sys.executable, "-c", _FREEZE], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split()
+    frozen, count, waiting = (int(v) for v in out)
+    assert frozen == count > 1000   # the modules and classes of the start-up
+    assert waiting < 100            # nothing left waiting for a collection
 
 
 def test_a_kernel_compiled_at_real_time_priority_is_reported(caplog) -> None:
