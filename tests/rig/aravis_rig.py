@@ -2,7 +2,8 @@
 
 Run inside a network namespace of its own (:func:`fake_gige.in_network_namespace`: two
 cameras need two addresses, GigE Vision's control port being fixed): starts Aravis' fake
-cameras on 127.0.0.1 (left) and 127.0.0.2 (right) and the simulated KRC, then
+cameras on 127.0.0.1 (left) and 127.0.0.2 (right), streaming the virtual rig's images of a
+ball at rest at the plate's centre (:func:`ball_at_rest_images`), and the simulated KRC, then
 ``execute_run(rig="real", shadow=True)`` on ``aravis://`` sources; the right camera is killed
 after ``KILL_AT_STEP`` loop steps. Prints one JSON line: the run's directory, how it ended, the
 loop step at which the camera died.
@@ -28,13 +29,43 @@ CAMERA_TIMEOUT_S = 0.5
 
 
 
+def ball_at_rest_images(experiment, root: Path) -> tuple[Path, Path]:
+    """The two cameras' raw frames (``.npy`` in ``root``) of the ball at rest at the centre of
+    the level plate at the KRC's home pose, rendered by the virtual rig's cameras for the
+    calibration in ``root``: what the cameras of a rig holding a ball still would see."""
+    import numpy as np
+
+    from ballbal.model.ball import ball_world_position
+    from ballbal.rig.virtual.cameras import surface_frame
+    from ballbal.rig.virtual.render import VirtualCamera
+    from ballbal.rig.virtual.rig import home_pose
+    from ballbal.vision.calib_file import load_stereo_rig
+    from ballbal.vision.render import SceneLook, clutter_texture
+
+    params = experiment.model_params
+    pose = np.array(home_pose(params))
+    surface = surface_frame(pose, params.plate.pivot_depth)
+    ball = ball_world_position(np.zeros(4), pose, params)
+    look, rngs = SceneLook(), [np.random.default_rng(s) for s in (1, 2, 3)]
+    floor = clutter_texture(look, rngs[0])
+    paths = []
+    for side, camera, rng in zip(("left", "right"), load_stereo_rig(root / "calibration.yaml"),
+                                 rngs[1:]):
+        paths.append(root / f"{side}.npy")
+        np.save(paths[-1], VirtualCamera(camera, look, floor, rng).render(
+            ball, surface, params.ball.radius))
+    return paths[0], paths[1]
+
+
 def main(root: Path) -> None:
     from ballbal.config import load_experiment
     from ballbal.rig.runtime.run import execute_run
     from ballbal.rig.virtual.rig import home_pose
 
     experiment = load_experiment(root / "experiment.yaml")
-    cameras = [fake_gige.start("GV01", "127.0.0.1"), fake_gige.start("GV02", "127.0.0.2")]
+    left, right = ball_at_rest_images(experiment, root)
+    cameras = [fake_gige.start("GV01", "127.0.0.1", image=left),
+               fake_gige.start("GV02", "127.0.0.2", image=right)]
     krc = subprocess.Popen([sys.executable, "-c", SIMULATED_KRC,
                             ",".join(map(str, home_pose(experiment.model_params))),
                             str(experiment.rig.fri.client_port), "60"])

@@ -2,10 +2,11 @@
 real protocol (:mod:`aravis_rig`, in a network namespace of its own: 127.0.0.1 and 127.0.0.2),
 the simulated KRC, the right camera killed after 2 s of a 4 s run.
 
-The fake cameras stream test patterns, not a ball: the supervisor never catches one and stays in
-WAIT (commanding home), so what is checked is the camera path: frames paired and counted, their
-capture times the cameras' (increasing, 20 ms apart), and after the kill the loop going on
-without frames (each step at the frame timeout) to the end of the run, nothing hanging.
+The fake cameras stream the virtual rig's images of a ball at rest at the plate's centre: the
+supervisor catches it (BALANCE, in shadow: computed, not sent). Checked: the camera path
+(frames paired and counted, their capture times the cameras', increasing, 20 ms apart) and,
+after the kill, the supervisor's lost-vision path (FAULT for the vision lost, then LEVEL) while
+the loop goes on without frames to the end of the run, nothing hanging.
 """
 
 from __future__ import annotations
@@ -64,8 +65,10 @@ def run(tmp_path_factory):
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     directory = Path(result["directory"])
-    end = next(e for e in read_events(directory / "events.jsonl") if e["kind"] == "end")
-    return dict(result, journal=read_journal(directory / "journal.csv"), end=end)
+    events = read_events(directory / "events.jsonl")
+    end = next(e for e in events if e["kind"] == "end")
+    return dict(result, journal=read_journal(directory / "journal.csv"), end=end,
+                transitions=[e for e in events if e["kind"] == "transition"])
 
 
 def _free_port() -> int:
@@ -100,7 +103,19 @@ def test_a_camera_killed_mid_run_leaves_the_loop_without_frames_to_the_end(run):
     after = journal[journal["t"] > killed["t"] + 0.1]  # the frames already on their way
     assert len(after) >= 20 and (after["frame_ok"] == 0).all()
     assert journal["t"].iloc[-1] >= aravis_rig.DURATION_S - 0.5  # it went on, nothing hung
-    assert set(journal["state"]) <= {"WAIT", "STOPPED"}  # no ball in a test pattern
     counts, cameras = run["end"]["counts"], run["end"]["cameras"]
     assert counts["missing_frames"] >= len(after)
     assert cameras["unpaired_left"] >= 1  # the left camera went on alone
+
+
+def test_the_ball_the_cameras_show_is_caught_and_losing_a_camera_faults_then_levels(run):
+    journal, killed, transitions = run["journal"], run["killed"], run["transitions"]
+    before = journal[journal["t"] < killed["t"]]
+    assert (before["state"] == "BALANCE").any()  # caught from the cameras' images
+    seen = before[before["state"] == "BALANCE"]
+    assert np.hypot(seen["meas_x_B"], seen["meas_y_B"]).max() < 0.01  # at the centre
+    moves = [(e["from"], e["to"], e["t"], e["cause"]) for e in transitions]
+    fault = next(m for m in moves if m[1] == "FAULT")
+    assert fault[0] == "BALANCE" and fault[2] > killed["t"] and fault[3].startswith("vision lost")
+    assert fault[2] - killed["t"] < 0.5  # within the frames the supervisor tolerates
+    assert any(m[0] == "FAULT" and m[1] == "LEVEL" for m in moves)

@@ -11,8 +11,11 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 BINARY = "arv-fake-gv-camera-0.8"
+HERE = Path(__file__).parent
 #: Discovery rounds (Aravis' own timeout each, ~1 s at most) before a started camera counts as
 #: not coming up.
 DISCOVERY_ROUNDS = 20
@@ -37,22 +40,27 @@ def device_id(serial: str) -> str:
     return f"Aravis-Fake-{serial}"
 
 
-def start(serial: str, address: str = "127.0.0.1") -> subprocess.Popen:
+def start(serial: str, address: str = "127.0.0.1", image: Path | None = None
+          ) -> subprocess.Popen:
     """A fake camera of serial number ``serial`` on ``address``, once Aravis sees it there
     (RuntimeError if it does not come up: the address is not this host's, or another camera
-    holds its control port)."""
+    holds its control port). It streams Aravis' test pattern, or with ``image`` (a ``.npy``
+    of the raw frame) that image (:mod:`fake_gige_image`)."""
     from ballbal.vision.aravis_source import device_ids
 
-    process = subprocess.Popen([BINARY, "-i", address, "-s", serial],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    command = ([BINARY, "-i", address, "-s", serial] if image is None else
+               [sys.executable, str(HERE / "fake_gige_image.py"), address, serial, str(image)])
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True)
     wanted = f"{device_id(serial)} ({address})"
     for _ in range(DISCOVERY_ROUNDS):
         if process.poll() is not None:
-            raise RuntimeError(f"{BINARY} -i {address}: {process.stderr.read().strip()}")
+            raise RuntimeError(f"{command[0]} {address} {serial}: "
+                               f"{process.stderr.read().strip()}")
         if wanted in device_ids():
             return process
     stop(process)
-    raise RuntimeError(f"{BINARY} -i {address} -s {serial}: not seen by Aravis (another "
+    raise RuntimeError(f"fake camera {serial} on {address}: not seen by Aravis (another "
                        f"GigE Vision device holding {address}:3956?)")
 
 
