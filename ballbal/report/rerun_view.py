@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ballbal.errors import UserError
-from ballbal.report.view_frames import PLATE_THICKNESS, ViewFrames
+from ballbal.report.view_frames import PLATE_THICKNESS, ViewFrames, circle_outline
 
 APPLICATION_ID = "ballbal"
 TIMELINE = "time"
@@ -121,6 +121,10 @@ def send_frames(recording: Any, frames: ViewFrames) -> None:
         send(path, time, rr.TextLog.columns(text=texts))
     for path, series in frames.pixels.items():
         send(path, series.time, rr.Points2D.columns(positions=series.values))
+    for path, series in frames.circles.items():
+        send(path, series.time, rr.LineStrips2D.columns(
+            strips=[circle_outline(*row) for row in series.values]
+        ).partition([1] * len(series.values)))
 
 
 def close(recording: Any) -> None:

@@ -30,6 +30,7 @@ Entities (paths as Rerun shows them):
 ``plots/command/<pose>``       the controller's command (simulation) / the pose sent (rig)
 ``supervisor/state``           the supervisor's state at each change (rig)
 ``cameras/<left|right>/ball``  the found ball's centre in pixels (rig)
+``cameras/<c>/ball/circle``    the found ball's outline: a circle of its apparent radius (rig)
 ``cameras/<left|right>/image`` the camera image, downsampled (live rig view only, not mapped
                                here: a journal holds no images)
 =============================  ===========================================================
@@ -69,6 +70,16 @@ class Series:
         return Series(np.asarray(time, dtype=float)[keep], values[keep])
 
 
+#: Points of a found ball's outline (a closed strip: the first point again at the end).
+CIRCLE_POINTS = 33
+
+
+def circle_outline(u: float, v: float, radius: float) -> np.ndarray:
+    """(CIRCLE_POINTS, 2) a closed circle of ``radius`` about (u, v), px."""
+    angle = np.linspace(0.0, 2.0 * np.pi, CIRCLE_POINTS)
+    return np.stack([u + radius * np.cos(angle), v + radius * np.sin(angle)], axis=1)
+
+
 @dataclasses.dataclass(frozen=True)
 class ViewFrames:
     """A run as entities (see the module docstring).
@@ -81,6 +92,7 @@ class ViewFrames:
     scalars : entity path -> Series of values (k,).
     texts : entity path -> (times (k,), texts (k,)).
     pixels : entity path -> Series of values (k, 2), px.
+    circles : entity path -> Series of values (k, 3): centre (2) and radius, px.
     """
 
     plate: Series
@@ -89,6 +101,7 @@ class ViewFrames:
     scalars: dict[str, Series]
     texts: dict[str, tuple[np.ndarray, list[str]]]
     pixels: dict[str, Series]
+    circles: dict[str, Series] = dataclasses.field(default_factory=dict)
 
 
 def plate_series(time: np.ndarray, poses: np.ndarray) -> Series:
@@ -191,6 +204,9 @@ def from_journal(columns: Mapping[str, np.ndarray], params: ModelParams, home: n
     texts = {"supervisor/state": (t[changes], [states[i] for i in changes])} if changes else {}
     pixels = {f"cameras/{c}/ball": Series.where_finite(
         t, pixel_scale * stack((f"u_{c}_px", f"v_{c}_px"))) for c in CAMERAS}
+    circles = {f"cameras/{c}/ball/circle": Series.where_finite(
+        t, pixel_scale * stack((f"u_{c}_px", f"v_{c}_px", f"r_{c}_px")))
+        for c in CAMERAS if f"r_{c}_px" in columns}  # (journals before the radius: none)
     return ViewFrames(plate_series(t, poses), ball,
                       recent_paths(ball.time, ball.values, path_seconds, tail), scalars, texts,
-                      pixels)
+                      pixels, circles)

@@ -54,7 +54,7 @@ class FakeVision:
         p = frame.ball_world + self.rng.normal(0.0, self.noise, 3)
         if self.rng.random() < self.outlier_rate:
             p = p + np.array([0.12, -0.08, 0.0])
-        view = SimpleNamespace(centre_px=np.array([320.0, 240.0]))
+        view = SimpleNamespace(centre_px=np.array([320.0, 240.0]), radius_px=40.0)
         return view, view, BallMeasurement(p, np.eye(3) * self.noise**2, Quality.OK)
 
 

@@ -26,12 +26,14 @@ def journal_rows(n: int = N_STEPS) -> list[list]:
         row.update({f"msr_{n}": HOME[k] for k, n in enumerate(POSE_NAMES)})
         row.update({f"cmd_{n}": HOME[k] for k, n in enumerate(POSE_NAMES)})
         row.update(u_left_px=300.0 + i, v_left_px=200.0, u_right_px=320.0, v_right_px=210.0,
+                   r_left_px=40.0, r_right_px=41.0,
                    p_world_x=0.5 + 0.001 * i, p_world_y=0.1, p_world_z=0.922)
         if i in (3, 4):
-            row.update(u_left_px=math.nan, v_left_px=math.nan, p_world_x=math.nan,
+            row.update(u_left_px=math.nan, v_left_px=math.nan, r_left_px=math.nan,
+                       p_world_x=math.nan,
                        p_world_y=math.nan, p_world_z=math.nan, meas_x_B=math.nan,
                        meas_y_B=math.nan)
         if i in (3, 4, 10):
-            row.update(u_right_px=math.nan, v_right_px=math.nan)
+            row.update(u_right_px=math.nan, v_right_px=math.nan, r_right_px=math.nan)
         out.append([row[c] for c in COLUMNS])
     return out

@@ -84,8 +84,8 @@ def test_a_rig_run_records_its_steps_states_and_sightings(journaled, tmp_path, a
     assert rows["plots/ball/x_B/measured"] == N_STEPS - 2
     assert rows["plots/command/alpha_x"] == N_STEPS
     assert rows["supervisor/state"] == 3  # WAIT, BALANCE, FAULT: at the changes only
-    assert rows["cameras/left/ball"] == N_STEPS - 2
-    assert rows["cameras/right/ball"] == N_STEPS - 3
+    assert rows["cameras/left/ball"] == rows["cameras/left/ball/circle"] == N_STEPS - 2
+    assert rows["cameras/right/ball"] == rows["cameras/right/ball/circle"] == N_STEPS - 3
     assert "plots/ball/x_B/true" not in rows  # no truth journaled: NaN rows are no samples
 
 
@@ -98,6 +98,18 @@ def test_the_journal_mapping_puts_the_home_at_the_origin(journaled):
     assert np.allclose(frames.plate.values[:, 3:], np.eye(3).ravel())
     assert frames.ball.values[0] == pytest.approx([0.0, 0.0, 0.122])
     assert frames.texts["supervisor/state"][1] == ["WAIT", "BALANCE", "FAULT"]
+    circle = frames.circles["cameras/left/ball/circle"]
+    assert circle.values[0] == pytest.approx([300.0, 200.0, 40.0])  # centre and radius, px
+    outline = view_frames.circle_outline(*circle.values[0])
+    assert np.hypot(*(outline - [300.0, 200.0]).T) == pytest.approx(40.0)
+    assert outline[0] == pytest.approx(outline[-1])  # closed
+
+
+def test_a_journal_from_before_the_radius_shows_the_centres_without_circles(journaled):
+    steps = pandas.read_csv(journaled / "journal.csv").drop(columns=["r_left_px", "r_right_px"])
+    frames = view_frames.from_journal({c: steps[c].to_numpy() for c in steps.columns},
+                                      default_experiment().model_params, HOME)
+    assert frames.circles == {} and len(frames.pixels["cameras/left/ball"].time) == N_STEPS - 2
     later = view_frames.from_journal({c: steps[c].to_numpy()[20:] for c in steps.columns},
                                      default_experiment().model_params, HOME,
                                      t0=100.0, last_state="BALANCE")

@@ -128,7 +128,7 @@ def journal_columns(spin: bool) -> tuple[str, ...]:
     """Columns of the step journal (``journal.csv``)."""
     names = state_names(spin)
     return (("t", "t_capture", "t_publish", "frame_ok", "seen_left", "seen_right",
-             "u_left_px", "v_left_px", "u_right_px", "v_right_px",
+             "u_left_px", "v_left_px", "u_right_px", "v_right_px", "r_left_px", "r_right_px",
              "p_world_x", "p_world_y", "p_world_z", "quality", "mahalanobis2",
              "meas_x_B", "meas_y_B", "meas_z_B", "ball_status")
             + tuple("hat_" + n for n in names) + ("ref_x_B", "ref_y_B")
@@ -421,6 +421,8 @@ class RigLoop:
                int(frame is not None), int(left is not None), int(right is not None),
                *(left.centre_px.tolist() if left is not None else [math.nan] * 2),
                *(right.centre_px.tolist() if right is not None else [math.nan] * 2),
+               left.radius_px if left is not None else math.nan,
+               right.radius_px if right is not None else math.nan,
                *(measurement.p_world.tolist() if measurement is not None
                  and measurement.p_world is not None else nan3),
                measurement.quality.value if measurement is not None else "none",
