@@ -82,7 +82,7 @@ def compile_lock(name: str):
     """Held while the kernel ``name`` is compiled into the cache (``NUMBA_CACHE_DIR``), by
     whichever process does it: another process compiling the same kernel waits here and then
     finds it in the cache. Where file locks are not available nothing is held (each process
-    compiles its own), as when this process holds it already."""
+    compiles its own)."""
     try:
         import fcntl
 
@@ -110,7 +110,7 @@ def _compile_once_per_cache(compile_):
     @functools.wraps(compile_)
     def compile(self, sig):
         module = self.py_func.__module__
-        if not (module == "ballbal" or module.startswith("ballbal.")) or not self._cache_enabled():
+        if not (module == "ballbal" or module.startswith("ballbal.")) or not _cache_enabled(self):
             return compile_(self, sig)
         with global_compiler_lock:
             args, _ = numba.core.sigutils.normalize_signature(sig)
@@ -133,7 +133,6 @@ def _cache_enabled(dispatcher) -> bool:
 
 
 if not getattr(Dispatcher.compile, "_ballbal", False):
-    Dispatcher._cache_enabled = _cache_enabled
     Dispatcher.compile = _compile_once_per_cache(Dispatcher.compile)
     Dispatcher.compile._ballbal = True
 
