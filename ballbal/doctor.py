@@ -313,8 +313,11 @@ def compiled_cache_check(cache_dir: Path, package: Path, python_tag: str,
 
 def cache_location() -> tuple[Path, bool]:
     """(the compiled-code cache directory ballbal uses, whether ballbal named it after its
-    sources; see ``ballbal/_numba.py``)."""
-    cache_dir = Path(os.environ.get("NUMBA_CACHE_DIR", ""))
+    sources; see ``ballbal/_numba.py``, which sets ``NUMBA_CACHE_DIR`` when first imported:
+    imported here if no kernel module was yet)."""
+    if "NUMBA_CACHE_DIR" not in os.environ:
+        import ballbal._numba  # noqa: F401  (names the directory)
+    cache_dir = Path(os.environ["NUMBA_CACHE_DIR"])
     named = re.fullmatch(r"[a-z]+-[0-9a-f]{16}-o\w+", cache_dir.name) is not None
     return cache_dir, named and cache_dir.parent.name == "ballbal"
 

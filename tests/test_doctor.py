@@ -331,6 +331,20 @@ def test_the_compiled_cache_counts_kernels_of_this_install(tmp_path):
     assert "your NUMBA_CACHE_DIR" in stale.found
 
 
+def test_the_cache_looked_at_is_ballbals_own_before_any_kernel_module_is_imported(tmp_path):
+    """A fresh ``doctor`` imports no kernel module before this check: the directory must still
+    be the one ballbal names (it was ``.`` once, NUMBA_CACHE_DIR not being set yet)."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    out = subprocess.run([sys.executable, "-c", "from ballbal import doctor; "
+                          "print(*doctor.cache_location())"], env=env, capture_output=True,
+                         text=True, check=True, timeout=120).stdout.split()
+    assert out[0].startswith(str(tmp_path / "ballbal" / "numba-")) and out[1] == "True"
+
+
 def test_the_table_aligns_one_line_per_check():
     table = dr.format_table([dr.Check("python", dr.OK, "3.11.7"),
                              dr.Check("fri packet", dr.FAIL, "nothing", "check the cable")])
