@@ -12,7 +12,9 @@ linearised twin off. Measured in one run and printed as ratios:
    from one 50 Hz instant to the next with the command held (python-control cannot mix a
    continuous plant with a discrete controller), the same measurements, ballbal's
    ``BallPlateEstimator`` (replay) and the same LQR; ``--peer-seconds`` simulated, the rate scaled.
-3. where the time of one 20 ms control step goes (each kernel timed alone from Python).
+3. where the time of one 20 ms control step goes (each kernel timed alone from Python, and the
+   estimator's step from compiled code too, as the loop calls it: its Python call costs more
+   than its work).
 4. batch: ``sim.batch.simulate_batch`` on ``--workers`` threads, simulated seconds per wall
    second: the nonlinear plant with the EKF and with the steady-state filter (``--runs`` runs,
    the per-run engine), and the linear plant with the steady-state filter (``--lockstep-runs``,
@@ -36,11 +38,15 @@ from ballbal.config import EXPERIMENTS_DIR, load_experiment
 from ballbal.control.design import design_experiment
 from ballbal.estimation import filter as est_filter
 from ballbal.estimation import replay_kernel
+from ballbal.estimation.replay_kernel import run_time
 from ballbal.model import plant
 from ballbal.sim import closed_loop, loop_kernel
 from ballbal.sim.batch import simulate_batch
 from ballbal.sim.measurements import draw_errors
 from ballbal.sim.integrator import dopri5_hold
+from ballbal._numba import numba
+
+_ESTIMATOR_CALL = replay_kernel.ESTIMATOR.call
 
 
 def experiment(seconds: float):
@@ -110,6 +116,17 @@ def python_control_loop(e, design) -> tuple[float, float]:
     return time.perf_counter() - start, time.process_time() - cpu
 
 
+@numba.njit
+def _estimator_steps(n, first_frame, est, u, zr, zb, comp_robot, comp_ball, empty, empty_b, targs,
+                     Q, H, R, R_ball, d_max, nis_max, max_consecutive):
+    """n estimator steps from frame ``first_frame`` on, each fusing a robot pose and a ball
+    measurement, called by name as ``sim.loop_kernel`` calls it."""
+    for k in range(n):
+        _ESTIMATOR_CALL(est, u, zr, True, zb, True, first_frame + k, comp_robot, comp_ball,
+                        run_time(False), empty, empty_b, targs, Q, H, R, R_ball, d_max, nis_max,
+                        max_consecutive)
+
+
 def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
     """CPU microseconds per call of the pieces of one control step (timed from Python)."""
     setup = closed_loop.loop_setup(e, design)
@@ -140,8 +157,11 @@ def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
                               a["prm"])
 
     plant_us = timed(plant_period)
-    est = replay_kernel.new_estimator(x, setup.P0, max(a["comp_robot"], a["comp_ball"]))
-    z = np.zeros(2)
+    # as the loop's: the present covariance not kept; measurements where the state is (each
+    # fused, none gated)
+    est = replay_kernel.new_estimator(x, setup.P0, max(a["comp_robot"], a["comp_ball"]),
+                                      present_covariance=False)
+    z = x[15:17].copy()
     frame = [0]
     empty = np.zeros((len(x), len(x)))
     empty_b = np.zeros((len(x), 5))
@@ -154,12 +174,23 @@ def breakdown(e, design, reps: int = 2000) -> dict[str, float]:
                                    a["max_consecutive"])
 
     est_us = timed(estimator)
+    # the same step from compiled code, as the loop calls it: no Python call (the dispatcher's
+    # typing of 20 arguments, the estimator's a tuple of ~40 arrays, is most of the time above)
+    replay_kernel.ESTIMATOR.ensure()
+    args = (est, u, x[:5].copy(), z, a["comp_robot"], a["comp_ball"], empty, empty_b, a["targs"],
+            a["Q"], a["H"], a["R"], a["R_ball"], float(a["d_max"]), float(a["nis_max"]),
+            int(a["max_consecutive"]))
+    _estimator_steps(1, frame[0] + 1, *args)
+    start = time.process_time()
+    _estimator_steps(reps, frame[0] + 2, *args)
+    kernel_us = (time.process_time() - start) / reps * 1e6
     transition = est_filter.PlantTransition(e.model_params, setup.period)
     step_us = timed(lambda: transition(x, u))
     name = ("dopri5, tolerance %g" % setup.tolerance
             if setup.integrator == loop_kernel.INTEGRATORS["dopri5"] else "RK4 at %g s" % (h_sample / sub))
     return {f"plant over one period ({name})": plant_us,
             "estimator step (replay: 4 predicts, 3 updates)": est_us,
+            "  the same, the kernel alone (from compiled code)": kernel_us,
             "  of which one EKF transition (RK4 + Jacobian)": step_us}
 
 
