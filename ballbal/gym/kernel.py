@@ -23,10 +23,10 @@ from typing import NamedTuple
 import numpy as np
 
 from ballbal._numba import numba
-from ballbal.model.plant import ball_on_plate, rhs, rk4_inplace
+from ballbal.model.plant import ball_on_plate, rhs
 from ballbal.model.stack import stack_buffer
-from ballbal.sim.command_limits import shape_frame
-from ballbal.sim.integrator import dopri5_hold
+from ballbal.sim.command_limits import held_command
+from ballbal.sim.integrator import advance_sample
 
 _jit = numba.njit(cache=True)
 
@@ -109,29 +109,17 @@ class Runs(NamedTuple):
 def _advance_one(i, u, lp, runs):
     """Environment i over one frame with the command u (5,)."""
     held = runs.held[i]
-    if lp.limit_cycles > 0:
-        target = stack_buffer(5)
-        for j in range(5):
-            target[j] = u[j] - runs.origin[i, j]
-        shape_frame(runs.limiter[i], target, lp.limit_cycles, lp.limit_dt, lp.half_extent,
-                    lp.max_velocity, lp.max_acceleration, lp.groups, 0, 0.0, held)
-        for j in range(5):
-            held[j] += runs.origin[i, j]
-    else:
-        for j in range(5):
-            held[j] = u[j]
+    held_command(u, lp.limit_cycles, lp.limit_dt, lp.half_extent, lp.max_velocity,
+                 lp.max_acceleration, lp.groups, runs.limiter[i], runs.origin[i],
+                 stack_buffer(5), held)
     x = runs.x[i]
     h_sample = lp.period / lp.samples_per_frame
     if lp.integrator == 1:  # the input jumped: the first stage afresh
         rhs(x, held, lp.gains, lp.code, lp.prm, runs.k1[i])
     for _ in range(lp.samples_per_frame):
-        if lp.integrator == 1:
-            runs.step_size[i] = dopri5_hold(x, held, h_sample, runs.step_size[i], lp.gains,
-                                            lp.code, lp.prm, lp.tolerance, runs.k1[i],
-                                            runs.steps[i])
-        else:
-            rk4_inplace(x, held, h_sample / lp.substeps_per_sample, lp.substeps_per_sample,
-                        lp.gains, lp.code, lp.prm)
+        advance_sample(x, held, h_sample, lp.integrator, lp.substeps_per_sample, lp.tolerance,
+                       runs.step_size[i:i + 1], lp.gains, lp.code, lp.prm, runs.k1[i],
+                       runs.steps[i])
         if not ball_on_plate(x, lp.stop_bound):
             runs.on_plate[i] = False
             break

@@ -62,6 +62,26 @@ def shape_frame(state, target, cycles, dt, half_extent, max_velocity, max_accele
     return shaped
 
 
+@numba.njit(cache=True)
+def held_command(u, cycles, dt, half_extent, max_velocity, max_acceleration, groups, limiter,
+                 origin, target, out):
+    """out (5,) <- the command held over a frame for the controller's u (5,) in pose
+    coordinates: u itself when ``cycles`` is 0, else the mean of the frame's ``cycles`` FRI
+    cycles (:func:`shape_frame` from ``limiter`` (2, 5), in coordinates relative to ``origin``
+    (5,)). Returns the ``Violation`` bits that shaped it (0 when none did). target (5,) is
+    scratch. What ``simulate``'s loop and ``ballbal.gym`` hold over each frame."""
+    if cycles <= 0:
+        out[:] = u
+        return 0
+    for i in range(5):
+        target[i] = u[i] - origin[i]
+    bits = shape_frame(limiter, target, cycles, dt, half_extent, max_velocity, max_acceleration,
+                       groups, 0, 0.0, out)
+    for i in range(5):
+        out[i] += origin[i]
+    return bits
+
+
 def arrays(limits: lim.CartesianLimits, coordinates: int = 6
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(half_extent, max_velocity, max_acceleration, groups) of the first ``coordinates`` limit

@@ -24,7 +24,7 @@ import math
 
 from ballbal._numba import numba
 
-from ballbal.model.plant import rhs
+from ballbal.model.plant import rhs, rk4_inplace
 from ballbal.model.stack import stack_buffer
 
 _jit = numba.njit(cache=True, error_model="numpy")
@@ -43,6 +43,17 @@ _B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
 # error weights: 5th-order minus embedded 4th-order weights (the 7th stage is f at the new x)
 _E1, _E3, _E4 = 71 / 57600, -71 / 16695, 71 / 1920
 _E5, _E6, _E7 = -17253 / 339200, 22 / 525, -1 / 40
+
+
+@_jit
+def advance_sample(x, u, h, integrator, substeps, tol, step_size, gains, code, prm, k1, counts):
+    """Advance x (n,) in place over one output sample of ``h`` s with u (5,) held: by RK4 in
+    ``substeps`` steps (``integrator`` 0) or by :func:`dopri5_hold` (1; ``step_size`` (1,) the
+    next step to try, updated, ``k1`` f(x, u) on entry and on return, ``counts`` its steps)."""
+    if integrator == 1:
+        step_size[0] = dopri5_hold(x, u, h, step_size[0], gains, code, prm, tol, k1, counts)
+    else:
+        rk4_inplace(x, u, h / substeps, substeps, gains, code, prm)
 
 
 @_jit

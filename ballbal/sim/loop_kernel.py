@@ -39,9 +39,9 @@ import numpy as np
 from ballbal.control.disturbance_observer import compensate_into, corrected_into, observer_step
 from ballbal.estimation.replay_kernel import (ESTIMATOR, FUSED, MANEUVER_COUNT, MANEUVER_INTS,
                                              run_time)
-from ballbal.model.plant import affine_into, ball_on_plate, rhs, rk4_inplace
-from ballbal.sim.command_limits import SHAPING_BITS, shape_frame
-from ballbal.sim.integrator import dopri5_hold
+from ballbal.model.plant import affine_into, ball_on_plate, rhs
+from ballbal.sim.command_limits import SHAPING_BITS, held_command
+from ballbal.sim.integrator import advance_sample
 
 _jit = numba.njit(cache=True)
 
@@ -193,19 +193,11 @@ def _command(r, K, xh, x_ref, Ki, integ, out):
 
 @_jit
 def _hold_command(u, limit_cycles, limit_dt, limits, limiter, origin, shaping, target, out):
-    """out (5,) = the command held over the frame for the controller's u (5,): u itself, or
-    (``limit_cycles`` > 0) the FRI session's shaping of it from ``limiter`` (2, 5), in
-    coordinates relative to ``origin`` (5,) (``limits``: ``command_limits.arrays``); counts the
-    frame in ``shaping`` (frames shaped, then per bound of ``_BITS``). target (5,) is scratch."""
-    if limit_cycles <= 0:
-        out[:] = u
-        return
-    for i in range(5):
-        target[i] = u[i] - origin[i]
-    bits = shape_frame(limiter, target, limit_cycles, limit_dt, limits[0], limits[1], limits[2],
-                       limits[3], 0, 0.0, out)
-    for i in range(5):
-        out[i] += origin[i]
+    """out (5,) = the command held over the frame for the controller's u (5,)
+    (``command_limits.held_command``; ``limits``: ``command_limits.arrays``); counts the frame
+    in ``shaping`` (frames shaped, then per bound of ``_BITS``). target (5,) is scratch."""
+    bits = held_command(u, limit_cycles, limit_dt, limits[0], limits[1], limits[2], limits[3],
+                        limiter, origin, target, out)
     if bits != 0:
         shaping[0] += 1
         for j in range(_BITS.shape[0]):
@@ -342,12 +334,9 @@ def run_loop(k_start, k_stop, estimate_only, command_given, plant, control, filt
             if integrator == 2:
                 affine_into(ad_sample, x, bd_sample, u, xs[i])
                 x[:] = xs[i]
-            elif integrator == 1:
-                step_size[0] = dopri5_hold(x, u, h_sample, step_size[0], gains, code, prm, tol,
-                                           k1, steps)
             else:
-                rk4_inplace(x, u, h_sample / substeps_per_sample, substeps_per_sample, gains,
-                            code, prm)
+                advance_sample(x, u, h_sample, integrator, substeps_per_sample, tol, step_size,
+                               gains, code, prm, k1, steps)
             xs[i] = x
             if linear_twin:
                 affine_into(ad_sample, xls[i - 1], bd_sample, us_lin[k], xls[i])
